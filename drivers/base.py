@@ -1,0 +1,181 @@
+"""The base of every input driver: it owns the policy (reconnect with backoff, counting
+rejects, handing readings on); a driver owns only the I/O (``_open``, ``_read``, ``_close``).
+
+Modelled on python-can's ``BusABC.recv`` / ``_recv_internal`` split and on
+aioesphomeapi's reconnect logic (backoff ``min(base * 1.8**tries, max)``, first failure at
+WARNING, the retries at DEBUG).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any
+
+from trinav.errors import ConfigError, DriverError
+from trinav.records import Reading
+
+if TYPE_CHECKING:
+    from trinav.config import InsConfig
+
+log = logging.getLogger("trinav.drivers")
+
+ReadingSink = Callable[[Reading], None]
+
+BACKOFF_BASE = 0.1  # s; a port that comes back is reopened within ~2 s (BACKOFF_MAX)
+BACKOFF_MAX = 1.5
+
+
+def backoff_delay(tries: int, base: float = BACKOFF_BASE, maximum: float = BACKOFF_MAX) -> float:
+    return float(min(base * 1.8**tries, maximum))
+
+
+class RejectCounter:
+    """Counts of rejected / ignored input by reason, per source; written by one thread."""
+
+    __slots__ = ("counts",)
+
+    def __init__(self) -> None:
+        self.counts: Counter[str] = Counter()
+
+    def add(self, reason: str, count: int = 1) -> None:
+        self.counts[reason] += count
+
+    def snapshot(self) -> dict[str, int]:
+        return dict(self.counts)
+
+
+class Source(ABC):
+    """One physical input (a serial port, a CAN bus) feeding one or more INS.
+
+    ``run`` is the thread body: open, read, hand readings to the sink, and on a lost device
+    close and reopen with backoff until ``stop`` is set.  ``connected`` tells the status
+    line whether the device is there.
+    """
+
+    def __init__(self, name: str, ins: Sequence[int]) -> None:
+        self.name = name
+        self.ins = tuple(ins)
+        self.rejects = RejectCounter()
+        self.connected = False
+        self._closed = False
+
+    # --- what a driver implements --------------------------------------------------------
+    @abstractmethod
+    def _open(self) -> None:
+        """Open the device; raise DriverError (or OSError) when it is not there."""
+
+    @abstractmethod
+    def _read(self) -> Iterable[Reading]:
+        """Block for at most ~0.2 s; return the readings decoded meanwhile (maybe none).
+
+        Raise DriverError (or OSError) when the device is lost."""
+
+    @abstractmethod
+    def _close(self) -> None:
+        """Release the device; called once per successful ``_open``."""
+
+    # --- the policy ----------------------------------------------------------------------
+    def run(self, sink: ReadingSink, stop: threading.Event) -> None:
+        tries = 0
+        while not stop.is_set():
+            try:
+                self._open()
+            except (OSError, ValueError) as err:
+                level = logging.WARNING if tries == 0 else logging.DEBUG
+                log.log(level, "%s: cannot open (%s); retrying", self.name, err)
+                stop.wait(backoff_delay(tries))
+                tries += 1
+                continue
+            if tries:
+                log.warning("%s: reopened after %d attempts", self.name, tries)
+            tries = 0
+            self.connected = True
+            try:
+                while not stop.is_set():
+                    for reading in self._read():
+                        sink(reading)
+            except (OSError, ValueError) as err:  # DriverError is an OSError
+                log.warning("%s: device lost (%s); reopening", self.name, err)
+                self.rejects.add("device_lost")
+            finally:
+                self.connected = False
+                self._safe_close()
+            stop.wait(backoff_delay(0))
+
+    def _safe_close(self) -> None:
+        try:
+            self._close()
+        except (OSError, ValueError) as err:
+            log.debug("%s: close failed: %s", self.name, err)
+
+    def shutdown(self) -> None:
+        """Safe to call twice."""
+        if not self._closed:
+            self._closed = True
+            if self.connected:
+                self._safe_close()
+                self.connected = False
+
+
+# --- the registry: config name → (module, factory), imported lazily --------------------------
+DRIVERS: dict[str, tuple[str, str]] = {
+    "nmea0183": ("trinav.drivers.nmea0183", "open_sources"),
+    "nmea2000": ("trinav.drivers.nmea2000", "open_sources"),
+}
+
+LOG_READERS: dict[str, tuple[str, str]] = {
+    "nmea0183": ("trinav.drivers.nmea0183", "read_logs"),
+    "nmea2000": ("trinav.drivers.nmea2000", "read_logs"),
+}
+
+
+def _lookup(table: dict[str, tuple[str, str]], driver: str) -> Any:
+    try:
+        module_name, attr = table[driver]
+    except KeyError as err:
+        raise ConfigError(f"unknown driver {driver!r}; known: {', '.join(sorted(table))}") from err
+    return getattr(importlib.import_module(module_name), attr)
+
+
+def open_sources(ins: Sequence[InsConfig]) -> list[Source]:
+    """One Source per physical input; INS entries that share a bus share its Source."""
+    by_driver: dict[str, list[tuple[int, InsConfig]]] = {}
+    for index, entry in enumerate(ins):
+        by_driver.setdefault(entry.driver, []).append((index, entry))
+    sources: list[Source] = []
+    for driver, entries in by_driver.items():
+        sources.extend(_lookup(DRIVERS, driver)(entries))
+    return sources
+
+
+def read_logs(
+    ins: Sequence[InsConfig], paths: Sequence[str], rejects: RejectCounter, default_date: str | None
+) -> list[Iterable[Reading]]:
+    """Readings from recorded logs, one time-ordered stream per log.
+
+    With one log per [[ins]], log i belongs to INS i; a single log may hold several INS
+    (TAG-block ``s:`` sources for NMEA 0183, source addresses for NMEA 2000)."""
+    if len(paths) not in (1, len(ins)):
+        raise ConfigError(f"analyze takes one log per [[ins]] ({len(ins)}) or one combined log")
+    drivers = {entry.driver for entry in ins}
+    streams: list[Iterable[Reading]] = []
+    if len(paths) == 1 and len(ins) > 1:
+        if len(drivers) != 1:
+            raise ConfigError("a combined log needs all [[ins]] on the same driver")
+        reader = _lookup(LOG_READERS, drivers.pop())
+        streams.append(reader(list(enumerate(ins)), paths[0], rejects, default_date))
+        return streams
+    for index, (entry, path) in enumerate(zip(ins, paths, strict=True)):
+        reader = _lookup(LOG_READERS, entry.driver)
+        streams.append(reader([(index, entry)], path, rejects, default_date))
+    return streams
+
+
+def monotonic() -> float:
+    return time.monotonic()
