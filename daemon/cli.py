@@ -1,0 +1,118 @@
+"""The ``trinav`` command."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from trinav import __version__
+from trinav.errors import ConfigError, TrinavError
+
+log = logging.getLogger("trinav")
+
+EXIT_CONFIG = 2
+
+
+def _setup_logging(level: str) -> None:
+    try:
+        from trinav.logs import setup_logging
+    except ImportError:  # pragma: no cover - logs.py arrives with the service work
+        logging.basicConfig(level=level.upper(), format="%(levelname)s %(name)s: %(message)s")
+        return
+    setup_logging(level)
+
+
+def cmd_check_config(args: argparse.Namespace) -> int:
+    from trinav.config import load
+
+    config = load(args.config)
+    print(f"{config.path}: OK ({len(config.ins)} INS, {len(config.outputs)} outputs)")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from trinav.config import load
+    from trinav.service import run
+
+    return run(load(args.config))
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from trinav.config import load
+    from trinav.outputs import make_outputs
+    from trinav.pipeline import analyze
+
+    config = load(args.config)
+    outputs = make_outputs(config.outputs)
+    if args.stdout or not outputs:
+        from trinav.config import OutputConfig
+        from trinav.outputs import StdoutOutput
+
+        outputs = [StdoutOutput("stdout", OutputConfig(driver="stdout", queue=1))]
+    try:
+        ticks, rejects = analyze(config, args.logs, outputs, default_date=args.date)
+    finally:
+        for out in outputs:
+            out.shutdown()
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(rejects.snapshot().items())) or "none"
+    print(f"trinav analyze: {ticks} ticks; lines rejected or ignored: {counts}", file=sys.stderr)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from trinav.demo import demo
+
+    return demo(duration=args.duration, interval=args.interval, rate=args.rate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="trinav", description="Accuracy of three INS from their redundancy, as NMEA 0183 sentences."
+    )
+    parser.add_argument("--version", action="version", version=f"trinav {__version__}")
+    parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("run", help="the daemon, in the foreground")
+    p.add_argument("--config", "-c", required=True)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("analyze", help="the same pipeline over recorded logs, clocked by their time")
+    p.add_argument("--config", "-c", required=True)
+    p.add_argument("--date", help="YYYY-MM-DD for logs with no RMC/ZDA date")
+    p.add_argument("--stdout", action="store_true", help="write to stdout instead of the configured outputs")
+    p.add_argument("logs", nargs="+", help="one log per [[ins]] in order, or one combined log")
+    p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("check-config", help="validate a configuration file and exit")
+    p.add_argument("config")
+    p.set_defaults(func=cmd_check_config)
+
+    p = sub.add_parser("demo", help="three simulated INS on virtual serial ports, the daemon on them")
+    p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
+    p.add_argument("--interval", type=float, default=1.0, help="tick interval, s")
+    p.add_argument("--rate", type=float, default=5.0, help="INS output rate, Hz")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_logging(args.log_level)
+    try:
+        return int(args.func(args))
+    except ConfigError as err:
+        print(f"trinav: configuration error: {err}", file=sys.stderr)
+        return EXIT_CONFIG
+    except TrinavError as err:
+        print(f"trinav: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

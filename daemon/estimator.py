@@ -1,0 +1,283 @@
+"""The seed's method: accuracy indices of each INS from its deviations from the mean of all.
+
+Pure: samples in, indices out; no I/O, no clock, no logging.  Equation numbers refer to
+the seed paper (shared/seed/method-paper.txt) and to issue 2, which fixes the formulas.
+
+Per INS j and channel c (lat, lon in metres on the local plane; hdg in degrees):
+    y*  = mean of the valid INS at the tick                                  (1,b)
+    u_j = y_j − y*                                                           (1,a)
+    m_u = √(Σu² / (n − 1.45))                                                (3,b)
+    m_y = k·m_u, k = 1.32 lat, 1.49 lon and hdg                              (5,b) and conclusions
+    E   = n·Σu⁴ / (Σu²)² − 3                                                 (6)
+    r   = Σu_lat·u_lon / √(Σu_lat² · Σu_lon²)                                 (7)
+    L   = K_P1E(P, E_h) · K_hm(P) · m_y                                      (8)
+The window stores x = k·u (k of the number of INS valid at that tick, issue 2's two-INS
+rule), so m_y = √(Σx² / (n − 1.45)) whatever the mix of 3- and 2-INS ticks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+from scipy import stats
+
+from trinav.config import EstimatorConfig, SamplingConfig
+from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
+
+# WGS-84: deviations in metres use the radii of curvature at the mean latitude of the tick
+WGS84_A = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+DEG = math.pi / 180.0
+
+KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
+RECOMPUTE_EVERY = 4096  # pushes between exact recomputations of the running sums
+
+
+def radii(lat_deg: float) -> tuple[float, float]:
+    """Meridian (M) and prime-vertical (N) radii of curvature of WGS-84, metres."""
+    s = math.sin(lat_deg * DEG)
+    w = 1.0 - WGS84_E2 * s * s
+    return WGS84_A * (1.0 - WGS84_E2) / (w * math.sqrt(w)), WGS84_A / math.sqrt(w)
+
+
+def wrap180(angle: float) -> float:
+    """Angle in degrees wrapped to (−180, 180]."""
+    a = math.fmod(angle, 360.0)
+    if a <= -180.0:
+        a += 360.0
+    elif a > 180.0:
+        a -= 360.0
+    return a
+
+
+@lru_cache(maxsize=4096)
+def pearson_quantile(probability: float, kurtosis: float) -> float:
+    """K_P1E: two-sided P-quantile, in units of σ, of the symmetric Pearson law with excess
+    kurtosis E (issue 2): E < 0 → beta(a, a), a = (−6/E − 3)/2; E = 0 → normal;
+    E > 0 → Student t with ν = 4 + 6/E scaled to unit variance."""
+    p = (1.0 + probability) / 2.0
+    e = max(kurtosis, KURTOSIS_MIN)
+    if abs(e) < 1e-6:
+        return float(stats.norm.ppf(p))
+    if e < 0:
+        a = (-6.0 / e - 3.0) / 2.0
+        half_width = float(stats.beta.ppf(p, a, a)) - 0.5  # beta(a, a) on [0, 1]
+        return half_width * 2.0 * math.sqrt(2.0 * a + 1.0)  # σ = 1 / (2√(2a + 1))
+    nu = 4.0 + 6.0 / e
+    return float(stats.t.ppf(p, nu)) * math.sqrt((nu - 2.0) / nu)
+
+
+@lru_cache(maxsize=4096)
+def rms_upper_factor(probability: float, dof: float) -> float:
+    """K_hm: upper confidence factor of an RMS estimated with ν degrees of freedom,
+    √(ν / χ²_{1−P}(ν))."""
+    nu = max(dof, 1.0)
+    return math.sqrt(nu / float(stats.chi2.ppf(1.0 - probability, nu)))
+
+
+def effective_dof(n: int, interval: float, correlation_interval: float) -> float:
+    """ν = min(n, n·interval / correlation_interval), at least 1: correlated samples count less."""
+    return max(1.0, min(float(n), n * interval / correlation_interval))
+
+
+def deviations(
+    fixes: Sequence[InsFix],
+) -> tuple[list[tuple[float, float] | None], list[float | None], int, int]:
+    """Deviations of each INS from the mean of the valid ones at one tick.
+
+    Returns (north/east metres per INS or None, heading degrees per INS or None,
+    number of INS in the position mean, number in the heading mean).  Longitude and heading
+    are averaged as differences from the first valid INS, wrapped, so ±180° and 0/360° work."""
+    pos = [(i, f.lat, f.lon) for i, f in enumerate(fixes) if f.lat is not None and f.lon is not None]
+    hdg = [(i, f.heading) for i, f in enumerate(fixes) if f.heading is not None]
+    ne: list[tuple[float, float] | None] = [None] * len(fixes)
+    dh: list[float | None] = [None] * len(fixes)
+    if len(pos) >= 2:
+        lat_mean = math.fsum(p[1] for p in pos) / len(pos)  # type: ignore[misc]
+        lon_ref = pos[0][2]
+        dlon = [wrap180(p[2] - lon_ref) for p in pos]  # type: ignore[operator]
+        dlon_mean = math.fsum(dlon) / len(pos)
+        m, n = radii(lat_mean)
+        east_scale = n * math.cos(lat_mean * DEG) * DEG
+        for (i, lat, _), dl in zip(pos, dlon, strict=True):
+            ne[i] = ((lat - lat_mean) * m * DEG, (dl - dlon_mean) * east_scale)  # type: ignore[operator]
+    if len(hdg) >= 2:
+        ref = hdg[0][1]
+        dhead = [wrap180(h - ref) for _, h in hdg]  # type: ignore[operator]
+        mean = math.fsum(dhead) / len(hdg)
+        for (i, _), d in zip(hdg, dhead, strict=True):
+            dh[i] = wrap180(d - mean)
+    return ne, dh, len(pos), len(hdg)
+
+
+class MomentWindow:
+    """Running Σx², Σx⁴ (and Σx·y for two components) over the samples with tick time in
+    (t − width, t]: O(1) per tick, with an exact recomputation every RECOMPUTE_EVERY pushes so
+    that subtracting expired samples never drifts."""
+
+    __slots__ = ("_pushes", "count", "entries", "s2", "s4", "sxy", "width", "_dims")
+
+    def __init__(self, width: float, dims: int) -> None:
+        self.width = width
+        self._dims = dims
+        self.entries: deque[tuple[float, tuple[float, ...]]] = deque()
+        self.count = 0
+        self.s2 = [0.0] * dims
+        self.s4 = [0.0] * dims
+        self.sxy = 0.0
+        self._pushes = 0
+
+    def push(self, tick: float, values: tuple[float, ...]) -> None:
+        self.entries.append((tick, values))
+        self.count += 1
+        for i, x in enumerate(values):
+            x2 = x * x
+            self.s2[i] += x2
+            self.s4[i] += x2 * x2
+        if self._dims == 2:
+            self.sxy += values[0] * values[1]
+        self._pushes += 1
+        if self._pushes >= RECOMPUTE_EVERY:
+            self.recompute()
+
+    def expire(self, now: float) -> None:
+        oldest = now - self.width
+        entries = self.entries
+        while entries and entries[0][0] <= oldest:
+            _, values = entries.popleft()
+            self.count -= 1
+            for i, x in enumerate(values):
+                x2 = x * x
+                self.s2[i] -= x2
+                self.s4[i] -= x2 * x2
+            if self._dims == 2:
+                self.sxy -= values[0] * values[1]
+        if self.count == 0:
+            self.s2 = [0.0] * self._dims
+            self.s4 = [0.0] * self._dims
+            self.sxy = 0.0
+
+    def recompute(self) -> None:
+        self._pushes = 0
+        for i in range(self._dims):
+            self.s2[i] = math.fsum(v[i] * v[i] for _, v in self.entries)
+            self.s4[i] = math.fsum((v[i] * v[i]) ** 2 for _, v in self.entries)
+        if self._dims == 2:
+            self.sxy = math.fsum(v[0] * v[1] for _, v in self.entries)
+
+
+class MaxHistory:
+    """Largest value over the last ``horizon`` seconds (monotonic deque, O(1) amortised)."""
+
+    __slots__ = ("entries", "horizon")
+
+    def __init__(self, horizon: float) -> None:
+        self.horizon = horizon
+        self.entries: deque[tuple[float, float]] = deque()
+
+    def push(self, t: float, value: float) -> None:
+        entries = self.entries
+        while entries and entries[-1][1] <= value:
+            entries.pop()
+        entries.append((t, value))
+
+    def maximum(self, now: float) -> float | None:
+        entries = self.entries
+        while entries and entries[0][0] <= now - self.horizon:
+            entries.popleft()
+        return entries[0][1] if entries else None
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelMoments:
+    """What the indices of one channel follow from (for tests and the report)."""
+
+    n: int
+    s2: float
+    s4: float
+
+
+class Estimator:
+    """Per INS: a position window (x_north, x_east) and a heading window (x_hdg), and the
+    kurtosis history of each channel over ``kurtosis_horizon``."""
+
+    def __init__(self, n_ins: int, estimator: EstimatorConfig, sampling: SamplingConfig) -> None:
+        self.cfg = estimator
+        self.sampling = sampling
+        self.n_ins = n_ins
+        self.position = [MomentWindow(sampling.window, 2) for _ in range(n_ins)]
+        self.heading = [MomentWindow(sampling.window, 1) for _ in range(n_ins)]
+        self.kurtosis_history = {
+            (j, c): MaxHistory(estimator.kurtosis_horizon) for j in range(n_ins) for c in ("lat", "lon", "hdg")
+        }
+
+    def update(self, sample: Sample) -> list[InsIndices]:
+        """Add one tick's sample to the windows and return every INS's indices at that tick."""
+        t = sample.tick
+        ne, dh, n_pos, n_hdg = deviations(sample.fixes)
+        cfg = self.cfg
+        k_lat, k_lon, k_hdg = cfg.k("lat", n_pos), cfg.k("lon", n_pos), cfg.k("hdg", n_hdg)
+        out: list[InsIndices] = []
+        for j in range(self.n_ins):
+            pw, hw = self.position[j], self.heading[j]
+            pw.expire(t)
+            hw.expire(t)
+            d = ne[j]
+            if d is not None:
+                pw.push(t, (k_lat * d[0], k_lon * d[1]))
+            h = dh[j]
+            if h is not None:
+                hw.push(t, (k_hdg * h,))
+            out.append(self._indices(j, t, d is not None, h is not None, ne[j], dh[j]))
+        return out
+
+    def _indices(
+        self,
+        j: int,
+        t: float,
+        has_position: bool,
+        has_heading: bool,
+        ne: tuple[float, float] | None,
+        dh: float | None,
+    ) -> InsIndices:
+        pw, hw = self.position[j], self.heading[j]
+        min_n = self.sampling.min_samples
+        lat = self._channel(j, "lat", t, pw.count, pw.s2[0], pw.s4[0], has_position)
+        lon = self._channel(j, "lon", t, pw.count, pw.s2[1], pw.s4[1], has_position)
+        hdg = self._channel(j, "hdg", t, hw.count, hw.s2[0], hw.s4[0], has_heading)
+        r = None
+        if pw.count >= min_n and pw.s2[0] > 0 and pw.s2[1] > 0:
+            r = max(-1.0, min(1.0, pw.sxy / math.sqrt(pw.s2[0] * pw.s2[1])))
+        valid = has_position and pw.count >= min_n
+        return InsIndices(
+            ins=j,
+            tick=t,
+            n=pw.count,
+            valid=valid,
+            lat=lat,
+            lon=lon,
+            hdg=hdg,
+            correlation=r,
+            deviation=(ne[0] if ne else None, ne[1] if ne else None, dh),
+        )
+
+    def _channel(
+        self, j: int, channel: str, t: float, n: int, s2: float, s4: float, present: bool
+    ) -> ChannelIndices:
+        cfg = self.cfg
+        history = self.kurtosis_history[(j, channel)]
+        dof = n - cfg.dof_correction
+        rmse = math.sqrt(max(s2, 0.0) / dof) if dof > 0 else None
+        kurtosis = n * s4 / (s2 * s2) - 3.0 if s2 > 0 and n >= 2 else None
+        if present and kurtosis is not None and n >= self.sampling.min_samples:
+            history.push(t, kurtosis)
+        bound = history.maximum(t)
+        limiting = None
+        if rmse is not None and bound is not None:
+            nu = effective_dof(n, self.sampling.interval, cfg.correlation_interval)
+            limiting = pearson_quantile(cfg.probability, bound) * rms_upper_factor(cfg.probability, nu) * rmse
+        return ChannelIndices(n=n, rmse=rmse, kurtosis=kurtosis, kurtosis_bound=bound, limiting_error=limiting)

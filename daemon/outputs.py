@@ -1,0 +1,231 @@
+"""Outputs: where sentences go (serial, file, stdout).
+
+Live, an output never blocks the inputs or the clock: ``send`` puts the sentence on a
+bounded queue that the output's own named thread drains; what does not fit is dropped and
+counted, with a (rate-limited) warning that the line is too slow.  A device that is gone
+is reopened with backoff.  Offline (``analyze``), ``write`` writes straight through.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import threading
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Sequence
+from typing import IO
+
+from trinav.config import OutputConfig
+from trinav.drivers.base import backoff_delay
+from trinav.emitter import Sentence
+from trinav.errors import ConfigError, DriverError
+
+log = logging.getLogger("trinav.outputs")
+
+
+class Output(ABC):
+    def __init__(self, name: str, config: OutputConfig) -> None:
+        self.name = name
+        self.config = config
+        self.kinds: frozenset[str] | None = None  # None: every kind of sentence
+        self.counts: Counter[str] = Counter()
+        self._queue: queue.Queue[str | None] = queue.Queue(maxsize=config.queue)
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._open_now = False
+        self._closed = False
+
+    # --- what an output implements ---------------------------------------------------------
+    @abstractmethod
+    def _open(self) -> None: ...
+
+    @abstractmethod
+    def _write(self, text: str) -> None:
+        """Write one sentence; raise OSError/DriverError when the device is gone."""
+
+    @abstractmethod
+    def _close(self) -> None: ...
+
+    # --- policy ----------------------------------------------------------------------------
+    def accepts(self, sentence: Sentence) -> bool:
+        return self.kinds is None or sentence.kind in self.kinds
+
+    def start(self) -> None:
+        """Live mode: a named writer thread drains the queue."""
+        self._thread = threading.Thread(target=self._run, name=f"output:{self.name}", daemon=True)
+        self._thread.start()
+
+    def send(self, sentences: Sequence[Sentence]) -> None:
+        """Never blocks: a full queue drops the sentence and counts it."""
+        for s in sentences:
+            if not self.accepts(s):
+                continue
+            try:
+                self._queue.put_nowait(s.text)
+            except queue.Full:
+                self.counts["dropped"] += 1
+                log.warning(
+                    "%s: output too slow for the configured sentences and rate; dropping (%d so far)",
+                    self.name,
+                    self.counts["dropped"],
+                )
+
+    def write(self, sentences: Sequence[Sentence]) -> None:
+        """Offline mode: write through, in order, nothing dropped."""
+        if not self._open_now:
+            self._open()
+            self._open_now = True
+        for s in sentences:
+            if self.accepts(s):
+                self._write(s.text)
+                self.counts["sent"] += 1
+
+    def _run(self) -> None:
+        tries = 0
+        pending: str | None = None
+        while not self._stop.is_set():
+            if not self._open_now:
+                try:
+                    self._open()
+                    self._open_now = True
+                    if tries:
+                        log.warning("%s: reopened", self.name)
+                    tries = 0
+                except OSError as err:
+                    log.log(logging.WARNING if tries == 0 else logging.DEBUG, "%s: cannot open (%s)", self.name, err)
+                    self._stop.wait(backoff_delay(tries))
+                    tries += 1
+                    self._drain_while_closed()
+                    continue
+            if pending is None:
+                try:
+                    pending = self._queue.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                if pending is None:
+                    break
+            try:
+                self._write(pending)
+                self.counts["sent"] += 1
+                pending = None
+            except OSError as err:
+                log.warning("%s: write failed (%s); reopening", self.name, err)
+                self._safe_close()
+                self._open_now = False
+
+    def _drain_while_closed(self) -> None:
+        """While the device is absent, what is queued is dropped (and counted), not hoarded."""
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if item is not None:
+                self.counts["dropped"] += 1
+
+    def _safe_close(self) -> None:
+        try:
+            self._close()
+        except OSError as err:
+            log.debug("%s: close failed: %s", self.name, err)
+
+    def shutdown(self, timeout: float = 2.0) -> None:
+        """Flush what is queued (for up to ``timeout``) and close; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None:
+            try:
+                self._queue.put(None, timeout=timeout)
+            except queue.Full:
+                pass
+            self._thread.join(timeout)
+            self._stop.set()
+            self._thread.join(0.5)
+        if self._open_now:
+            self._safe_close()
+            self._open_now = False
+
+
+class StdoutOutput(Output):
+    def _open(self) -> None:
+        pass
+
+    def _write(self, text: str) -> None:
+        try:
+            sys.stdout.write(text.rstrip("\r\n") + "\n")
+            sys.stdout.flush()
+        except BrokenPipeError as err:
+            raise DriverError("stdout closed") from err
+
+    def _close(self) -> None:
+        pass
+
+
+class FileOutput(Output):
+    def __init__(self, name: str, config: OutputConfig) -> None:
+        super().__init__(name, config)
+        self._fh: IO[str] | None = None
+
+    def _open(self) -> None:
+        self._fh = open(self.config.path, "a", encoding="ascii", newline="")  # noqa: SIM115
+
+    def _write(self, text: str) -> None:
+        assert self._fh is not None
+        self._fh.write(text)
+        self._fh.flush()
+
+    def _close(self) -> None:
+        if self._fh is not None:
+            fh, self._fh = self._fh, None
+            fh.close()
+
+
+class SerialOutput(Output):
+    def __init__(self, name: str, config: OutputConfig) -> None:
+        super().__init__(name, config)
+        self._port = None
+
+    def _open(self) -> None:
+        import serial
+
+        try:
+            self._port = serial.serial_for_url(
+                self.config.port, baudrate=self.config.baudrate, timeout=0, write_timeout=1.0
+            )
+        except (serial.SerialException, ValueError) as err:
+            raise DriverError(f"{self.config.port}: {err}") from err
+
+    def _write(self, text: str) -> None:
+        import serial
+
+        assert self._port is not None
+        try:
+            self._port.write(text.encode("ascii"))
+        except serial.SerialTimeoutException as err:
+            self.counts["dropped"] += 1  # the consumer is not reading: drop, keep the port
+            log.debug("%s: write timeout: %s", self.name, err)
+        except (serial.SerialException, TypeError) as err:
+            raise DriverError(f"{self.config.port}: {err}") from err
+
+    def _close(self) -> None:
+        if self._port is not None:
+            port, self._port = self._port, None
+            port.close()
+
+
+OUTPUTS: dict[str, type[Output]] = {"stdout": StdoutOutput, "file": FileOutput, "serial": SerialOutput}
+
+
+def make_outputs(configs: Sequence[OutputConfig]) -> list[Output]:
+    outputs = []
+    for i, cfg in enumerate(configs, start=1):
+        try:
+            cls = OUTPUTS[cfg.driver]
+        except KeyError as err:
+            raise ConfigError(f"output[{i}].driver: unknown output {cfg.driver!r}") from err
+        name = f"output[{i}]:{cfg.driver}" + (f":{cfg.options.get('port') or cfg.options.get('path')}" if cfg.options else "")
+        outputs.append(cls(name, cfg))
+    return outputs

@@ -1,0 +1,94 @@
+"""The pipeline: readings → sampler → estimator → emitter → sentences.
+
+``run`` (daemon/service.py) and ``analyze`` (below) are this same object wired to a
+different clock and different sources.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+from trinav.clock import DataClock
+from trinav.config import Config
+from trinav.drivers.base import RejectCounter, read_logs
+from trinav.emitter import Emitter, Sentence
+from trinav.estimator import Estimator
+from trinav.outputs import Output
+from trinav.records import InsIndices, Reading
+from trinav.sampler import Sampler
+
+log = logging.getLogger("trinav.pipeline")
+
+
+@dataclass(slots=True)
+class TickResult:
+    tick: float
+    indices: list[InsIndices]
+    sentences: list[Sentence] = field(default_factory=list)
+
+
+class Pipeline:
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        n = len(config.ins)
+        self.sampler = Sampler(n, config.sampling)
+        self.estimator = Estimator(n, config.estimator, config.sampling)
+        self.emitter = Emitter(config.emitter.manufacturer, config.estimator.probability, config.sampling.min_samples)
+        self.last: TickResult | None = None
+        self.last_reading: list[Reading | None] = [None] * n
+
+    def add(self, reading: Reading) -> None:
+        self.sampler.add(reading)
+        self.last_reading[reading.ins] = reading
+
+    def advance(self, now: float) -> list[TickResult]:
+        """Every tick the clock ``now`` resolves: its indices and sentences."""
+        next_tick = self.sampler.next_tick
+        if next_tick is not None and now < next_tick:
+            return []  # the common case, kept cheap for analyze's per-reading calls
+        results = []
+        for sample in self.sampler.due(now):
+            indices = self.estimator.update(sample)
+            results.append(TickResult(sample.tick, indices, self.emitter.render(indices)))
+        if results:
+            self.last = results[-1]
+        return results
+
+
+def merged(streams: Sequence[Iterable[Reading]]) -> Iterable[Reading]:
+    """One time-ordered stream of the readings of several logs."""
+    if len(streams) == 1:
+        return streams[0]
+    return heapq.merge(*streams, key=lambda r: r.time)
+
+
+def analyze(
+    config: Config, paths: Sequence[str], outputs: Sequence[Output], default_date: str | None = None
+) -> tuple[int, RejectCounter]:
+    """The pipeline over recorded logs, clocked by the data's own time, as fast as it goes.
+
+    Returns the number of ticks and the counts of rejected lines."""
+    rejects = RejectCounter()
+    pipeline = Pipeline(config)
+    clock = DataClock()
+    ticks = 0
+    first = True
+    for reading in merged(read_logs(config.ins, paths, rejects, default_date)):
+        clock.observe(reading)
+        pipeline.add(reading)
+        if first:
+            pipeline.sampler.start(reading.time)
+            first = False
+        for result in pipeline.advance(clock.now()):
+            ticks += 1
+            for out in outputs:
+                out.write(result.sentences)
+    if clock.latest is not None:  # the end of the data resolves the ticks still waiting
+        for result in pipeline.advance(clock.latest + config.sampling.max_age):
+            ticks += 1
+            for out in outputs:
+                out.write(result.sentences)
+    return ticks, rejects

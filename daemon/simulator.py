@@ -1,0 +1,561 @@
+"""The project's INS simulator: a ship's true track and three INS that err around it.
+
+Used by ``trinav demo``, the tests, the benchmark and the Monte-Carlo validation.
+
+Each INS's error in north and east (metres) and heading (degrees) is the sum of
+
+* a Schuler oscillation (period 84.4 min, random phase),
+* an Earth-rate ("24 h") oscillation (random phase),
+* a first-order Gauss–Markov drift (sigma, tau),
+* white noise (Gaussian, or Student-t for the ``heavy`` law),
+
+as in the seed's Figure 1 (errors of three INS of one type over a day, INS-2 the least
+precise).  North and east oscillations of one INS are in quadrature, as in a real INS where
+the horizontal error circles (Foucault-modulated Schuler loop); their drift and noise can be
+correlated (``ne_corr``).  The three INS are independent of each other, as the method assumes.
+
+Everything is vectorised with numpy; one day at 1 Hz for three INS takes well under a second
+to simulate.  Rendering NMEA lines is the slow part (a few microseconds a line).
+
+Randomness comes from one seed: every (INS, channel, component) has its own stream
+``SeedSequence(seed, spawn_key=(ins, channel, component))``, so a longer voyage with the same
+seed and rate starts with the same errors as a shorter one, and adding a fourth INS does not
+change the first three.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+from scipy.signal import lfilter
+
+from trinav.sentences import ddmmyy, frame, hhmmss
+
+Array = npt.NDArray[np.float64]
+
+# --- constants --------------------------------------------------------------------------------
+
+SCHULER_PERIOD_S: Final = 84.4 * 60.0  # 2π·sqrt(R/g)
+EARTH_RATE_PERIOD_S: Final = 86_164.1  # the INS "24 h" oscillation runs at Earth rate: a sidereal day
+KNOT_MS: Final = 1852.0 / 3600.0
+
+WGS84_A: Final = 6_378_137.0
+WGS84_F: Final = 1.0 / 298.257223563
+WGS84_E2: Final = WGS84_F * (2.0 - WGS84_F)
+
+LAWS: Final = ("mixed", "gaussian", "schuler", "heavy")
+SENTENCES: Final = ("RMC", "GGA", "HDT", "GLL", "ZDA", "THS")
+
+_CHUNK = 4096  # epochs rendered at a time: bounds memory for multi-day voyages
+
+
+# --- geodesy ----------------------------------------------------------------------------------
+
+def meridian_radius(lat_deg: npt.ArrayLike) -> Array:
+    """M, the WGS-84 radius of curvature in the meridian (metres per radian of latitude)."""
+    s = np.sin(np.radians(lat_deg))
+    return np.asarray(WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s * s) ** 1.5, dtype=np.float64)
+
+
+def prime_vertical_radius(lat_deg: npt.ArrayLike) -> Array:
+    """N, the WGS-84 radius of curvature in the prime vertical (N·cos φ metres per radian of lon)."""
+    s = np.sin(np.radians(lat_deg))
+    return np.asarray(WGS84_A / np.sqrt(1.0 - WGS84_E2 * s * s), dtype=np.float64)
+
+
+def wrap_lon(lon: npt.ArrayLike) -> Array:
+    """Longitude in [-180, 180)."""
+    return np.asarray((np.asarray(lon, dtype=np.float64) + 180.0) % 360.0 - 180.0)
+
+
+def wrap_hdg(hdg: npt.ArrayLike) -> Array:
+    """Heading in [0, 360); a tiny negative value must not come back as 360.0."""
+    h = np.asarray(hdg, dtype=np.float64) % 360.0
+    return np.where(h >= 360.0, 0.0, h)
+
+
+# --- error models -----------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class ErrorModel:
+    """The error of one INS: amplitudes of the four components, per channel.
+
+    Position figures apply to north; east is ``east_scale`` times north (the seed's Table 1
+    has longitude errors larger than latitude errors).  Sinusoid figures are amplitudes
+    (RMS = amplitude/√2); Gauss–Markov and noise figures are standard deviations.
+
+    ``law`` reshapes the same total variance per channel (see :meth:`under`):
+    ``mixed`` as configured; ``gaussian`` GM + Gaussian noise only; ``schuler`` a pure Schuler
+    sinusoid + noise (arcsine-like, excess kurtosis ≈ -1.5); ``heavy`` GM + Student-t noise
+    with ``df`` degrees of freedom.
+    """
+
+    schuler_m: float = 50.0
+    daily_m: float = 120.0
+    gm_sigma_m: float = 40.0
+    gm_tau_s: float = 4 * 3600.0  # the seed's correlation interval of INS errors: 4…6 h
+    noise_m: float = 2.0
+    east_scale: float = 1.4
+    schuler_deg: float = 0.015
+    daily_deg: float = 0.04
+    gm_sigma_deg: float = 0.02
+    gm_tau_hdg_s: float = 2 * 3600.0
+    noise_deg: float = 0.003
+    ne_corr: float = 0.0  # correlation of north and east drift and noise (sinusoids are in quadrature)
+    law: str = "mixed"
+    df: float = 5.0  # Student-t degrees of freedom for the heavy law (> 2: finite variance)
+
+    def __post_init__(self) -> None:
+        amplitudes = (self.schuler_m, self.daily_m, self.gm_sigma_m, self.noise_m, self.east_scale,
+                      self.schuler_deg, self.daily_deg, self.gm_sigma_deg, self.noise_deg)
+        if not all(math.isfinite(a) and a >= 0.0 for a in amplitudes):
+            raise ValueError(f"error amplitudes must be finite and >= 0: {self}")
+        if not (self.gm_tau_s > 0.0 and self.gm_tau_hdg_s > 0.0):
+            raise ValueError("Gauss–Markov time constants must be > 0")
+        if not -1.0 <= self.ne_corr <= 1.0:
+            raise ValueError(f"ne_corr must be in [-1, 1], got {self.ne_corr}")
+        if self.law not in LAWS:
+            raise ValueError(f"unknown error law {self.law!r}; one of {', '.join(LAWS)}")
+        if not self.df > 2.0:
+            raise ValueError(f"Student-t df must be > 2 (finite variance), got {self.df}")
+
+    def scaled(self, factor: float) -> ErrorModel:
+        """The same INS type, ``factor`` times less precise in every component."""
+        return replace(
+            self,
+            schuler_m=self.schuler_m * factor, daily_m=self.daily_m * factor,
+            gm_sigma_m=self.gm_sigma_m * factor, noise_m=self.noise_m * factor,
+            schuler_deg=self.schuler_deg * factor, daily_deg=self.daily_deg * factor,
+            gm_sigma_deg=self.gm_sigma_deg * factor, noise_deg=self.noise_deg * factor,
+        )
+
+    def under(self, law: str) -> ErrorModel:
+        """This model reshaped to ``law`` with the same RMS per channel (idempotent).
+
+        gaussian: the sinusoids' variance goes into the GM drift; schuler: the sinusoids' and
+        the drift's variance go into the Schuler sinusoid; heavy: the sinusoids' variance goes
+        into the (Student-t) noise.
+        """
+        if law not in LAWS:
+            raise ValueError(f"unknown error law {law!r}; one of {', '.join(LAWS)}")
+        if law == "mixed":
+            return replace(self, law=law)
+
+        def sin_var(s: float, d: float) -> float:
+            return s * s / 2.0 + d * d / 2.0
+
+        vm, vh = sin_var(self.schuler_m, self.daily_m), sin_var(self.schuler_deg, self.daily_deg)
+        if law == "gaussian":
+            return replace(self, law=law, schuler_m=0.0, daily_m=0.0, schuler_deg=0.0, daily_deg=0.0,
+                           gm_sigma_m=math.sqrt(self.gm_sigma_m**2 + vm),
+                           gm_sigma_deg=math.sqrt(self.gm_sigma_deg**2 + vh))
+        if law == "schuler":
+            return replace(self, law=law, daily_m=0.0, daily_deg=0.0, gm_sigma_m=0.0, gm_sigma_deg=0.0,
+                           schuler_m=math.sqrt(2.0 * (vm + self.gm_sigma_m**2)),
+                           schuler_deg=math.sqrt(2.0 * (vh + self.gm_sigma_deg**2)))
+        return replace(self, law=law, schuler_m=0.0, daily_m=0.0, schuler_deg=0.0, daily_deg=0.0,
+                       noise_m=math.sqrt(self.noise_m**2 + vm), noise_deg=math.sqrt(self.noise_deg**2 + vh))
+
+    def _components(self, channel: str) -> tuple[float, float, float, float]:
+        """(schuler, daily, gm_sigma, noise) of ``channel`` after the law is applied."""
+        m = self.under(self.law)
+        if channel in ("north", "lat"):
+            return m.schuler_m, m.daily_m, m.gm_sigma_m, m.noise_m
+        if channel in ("east", "lon"):
+            k = m.east_scale
+            return k * m.schuler_m, k * m.daily_m, k * m.gm_sigma_m, k * m.noise_m
+        if channel == "hdg":
+            return m.schuler_deg, m.daily_deg, m.gm_sigma_deg, m.noise_deg
+        raise ValueError(f"unknown channel {channel!r}; one of north/lat, east/lon, hdg")
+
+    def rms(self, channel: str) -> float:
+        """Ensemble RMS of the error in ``channel`` (north/lat, east/lon in m; hdg in degrees)."""
+        s, d, g, w = self._components(channel)
+        return math.sqrt(s * s / 2.0 + d * d / 2.0 + g * g + w * w)
+
+    def kurtosis(self, channel: str) -> float:
+        """Ensemble excess kurtosis E of the error in ``channel``: fourth cumulants add.
+
+        A sinusoid of random phase has E = -1.5, Gaussian parts 0, Student-t noise 6/(df-4)
+        (infinite for df <= 4; its sample kurtosis converges slowly for df <= 8).
+        """
+        s, d, _g, w = self._components(channel)
+        var = s * s / 2.0 + d * d / 2.0 + _g * _g + w * w
+        if var == 0.0:
+            return math.nan
+        k4 = -1.5 * ((s * s / 2.0) ** 2 + (d * d / 2.0) ** 2)
+        if self.law == "heavy" and w > 0.0:
+            t_kurt = 6.0 / (self.df - 4.0) if self.df > 4.0 else math.inf
+            mix = 1.0
+            if channel in ("east", "lon"):  # east noise = ρ·(north t) + √(1-ρ²)·(own t)
+                rho = self.ne_corr
+                mix = rho**4 + (1.0 - rho * rho) ** 2
+            k4 += t_kurt * mix * w**4
+        return k4 / (var * var)
+
+    def correlation(self) -> float:
+        """Ensemble correlation of the north and east errors (the seed's r, eq. 7)."""
+        s, d, g, w = self._components("north")
+        var = s * s / 2.0 + d * d / 2.0 + g * g + w * w
+        return self.ne_corr * (g * g + w * w) / var if var > 0.0 else math.nan
+
+
+_BASE = ErrorModel()
+DEFAULT_MODELS: tuple[ErrorModel, ErrorModel, ErrorModel] = (
+    _BASE,
+    _BASE.scaled(1.8),  # INS-2, the least precise device (the seed's Table 1)
+    _BASE.scaled(1.1),
+)
+
+
+# --- the voyage -------------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Voyage:
+    """A simulated voyage: the true track and what each INS says about it.
+
+    Arrays are read-only.  ``lat``/``lon``/``hdg`` and the errors have shape (n_ins, len(t));
+    ``lat = true_lat + err_north/M``, ``lon = true_lon + err_east/(N·cos φ)`` (wrapped to
+    [-180, 180)), ``hdg = true_hdg + err_hdg`` (wrapped to [0, 360)).
+    """
+
+    t: Array  # UTC seconds since the UNIX epoch
+    true_lat: Array  # degrees
+    true_lon: Array
+    true_hdg: Array  # degrees true, [0, 360); the ship steers its course (no leeway, no current)
+    lat: Array  # (n_ins, n)
+    lon: Array
+    hdg: Array
+    err_north_m: Array  # (n_ins, n): the true errors
+    err_east_m: Array
+    err_hdg_deg: Array
+    speed_kn: float = 12.0
+    rate: float = 1.0  # epochs per second
+    models: tuple[ErrorModel, ...] = DEFAULT_MODELS  # as applied (law already reshaped)
+
+    @property
+    def n_ins(self) -> int:
+        return int(self.lat.shape[0])
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def _stream(seed: int, ins: int, channel: int, component: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(ins, channel, component)))
+
+
+def _gauss_markov(unit_drive: Array, sigma: float, tau: float, dt: float) -> Array:
+    """First-order GM x[k] = a·x[k-1] + σ·√(1-a²)·w[k], a = exp(-dt/τ), started stationary."""
+    a = math.exp(-dt / tau)
+    drive = unit_drive * (sigma * math.sqrt(-math.expm1(-2.0 * dt / tau)))
+    drive[0] = sigma * unit_drive[0]
+    return np.asarray(lfilter([1.0], [1.0, -a], drive), dtype=np.float64)
+
+
+def _errors(model: ErrorModel, elapsed: Array, dt: float, seed: int, ins: int) -> tuple[Array, Array, Array]:
+    """(north m, east m, heading deg) errors of one INS at ``elapsed`` seconds since the start."""
+    n = elapsed.shape[0]
+    rho = model.ne_corr
+    heavy = model.law == "heavy"
+    w_schuler = 2.0 * math.pi / SCHULER_PERIOD_S * elapsed
+    w_daily = 2.0 * math.pi / EARTH_RATE_PERIOD_S * elapsed
+
+    def unit_noise(rng: np.random.Generator) -> Array:
+        if heavy:
+            return np.asarray(rng.standard_t(model.df, n) * math.sqrt((model.df - 2.0) / model.df))
+        return rng.standard_normal(n)
+
+    # channel 0 north, 1 east, 2 heading; component 0 phases, 1 GM drive, 2 noise
+    phases_n = _stream(seed, ins, 0, 0).uniform(0.0, 2.0 * math.pi, 2)
+    phases_h = _stream(seed, ins, 2, 0).uniform(0.0, 2.0 * math.pi, 2)
+    drive_n, drive_e = _stream(seed, ins, 0, 1).standard_normal(n), _stream(seed, ins, 1, 1).standard_normal(n)
+    noise_n, noise_e = unit_noise(_stream(seed, ins, 0, 2)), unit_noise(_stream(seed, ins, 1, 2))
+    if rho != 0.0:
+        c = math.sqrt(1.0 - rho * rho)
+        drive_e = rho * drive_n + c * drive_e
+        noise_e = rho * noise_n + c * noise_e
+
+    s, d, g, w = model._components("north")
+    k = model.east_scale
+    gm_n = _gauss_markov(drive_n, g, model.gm_tau_s, dt)
+    gm_e = _gauss_markov(drive_e, k * g, model.gm_tau_s, dt)
+    north = s * np.sin(w_schuler + phases_n[0]) + d * np.sin(w_daily + phases_n[1]) + gm_n + w * noise_n
+    east = k * (s * np.cos(w_schuler + phases_n[0]) + d * np.cos(w_daily + phases_n[1]) + w * noise_e) + gm_e
+
+    s, d, g, w = model._components("hdg")
+    gm_h = _gauss_markov(_stream(seed, ins, 2, 1).standard_normal(n), g, model.gm_tau_hdg_s, dt)
+    hdg = s * np.sin(w_schuler + phases_h[0]) + d * np.sin(w_daily + phases_h[1]) + gm_h
+    hdg += w * unit_noise(_stream(seed, ins, 2, 2))
+    return north, east, hdg
+
+
+def _cumtrapz(y: Array, dt: float) -> Array:
+    out = np.empty_like(y)
+    out[0] = 0.0
+    np.cumsum((y[1:] + y[:-1]) * (dt / 2.0), out=out[1:])
+    return out
+
+
+def _track(elapsed: Array, dt: float, lat0: float, lon0: float, speed_kn: float, course: Array) -> tuple[Array, Array]:
+    """Dead-reckon the true track on WGS-84: dφ = v_N/M dt, dλ = v_E/(N cos φ) dt."""
+    v = speed_kn * KNOT_MS
+    c = np.radians(course)
+    v_north, v_east = v * np.cos(c), v * np.sin(c)
+    lat = lat0 + np.degrees(_cumtrapz(v_north, dt) / meridian_radius(lat0))
+    lat = lat0 + np.degrees(_cumtrapz(v_north / meridian_radius(lat), dt))  # second pass: M at φ(t)
+    if np.any(np.abs(lat) > 89.0):
+        raise ValueError("the track comes within 1° of a pole; shorten the voyage or change course")
+    phi = np.radians(lat)
+    lon = lon0 + np.degrees(_cumtrapz(v_east / (prime_vertical_radius(lat) * np.cos(phi)), dt))
+    return lat, wrap_lon(lon)
+
+
+def simulate(
+    start: float,
+    duration: float,
+    rate: float = 1.0,
+    *,
+    seed: int = 0,
+    models: Sequence[ErrorModel] = DEFAULT_MODELS,
+    lat0: float = 58.0,  # mid-Skagerrak, bound WSW into the North Sea: open water for a day at 12 kn
+    lon0: float = 9.5,
+    speed_kn: float = 12.0,
+    course_deg: float = 250.0,
+    turn_deg: float = 0.0,
+    turn_period_s: float = 6 * 3600.0,
+    law: str | None = None,
+) -> Voyage:
+    """Simulate ``duration`` seconds from ``start`` (UTC epoch seconds) at ``rate`` epochs/s.
+
+    The epochs are ``start + i/rate`` for ``i < floor(duration·rate)``.  The ship steers
+    ``course_deg + turn_deg·sin(2π·elapsed/turn_period_s)`` (gentle weaving when
+    ``turn_deg`` > 0).  ``law``, when given, reshapes every model (see ``ErrorModel.under``).
+    """
+    if not (rate > 0.0 and math.isfinite(rate)):
+        raise ValueError(f"rate must be > 0, got {rate}")
+    if not (duration > 0.0 and math.isfinite(duration)):
+        raise ValueError(f"duration must be > 0, got {duration}")
+    if not models:
+        raise ValueError("at least one error model is needed")
+    if abs(lat0) >= 89.0:
+        raise ValueError(f"lat0 must be within 89° of the equator, got {lat0}")
+    if speed_kn < 0.0 or turn_period_s <= 0.0:
+        raise ValueError("speed_kn must be >= 0 and turn_period_s > 0")
+    applied = tuple(m.under(law if law is not None else m.law) for m in models)
+
+    n = max(1, math.floor(duration * rate + 1e-9))
+    dt = 1.0 / rate
+    elapsed = np.arange(n, dtype=np.float64) * dt
+    t = start + elapsed
+    course = course_deg + turn_deg * np.sin(2.0 * math.pi / turn_period_s * elapsed)
+    true_lat, true_lon = _track(elapsed, dt, lat0, lon0, speed_kn, course)
+    true_hdg = wrap_hdg(course)
+
+    errs = [_errors(m, elapsed, dt, seed, j) for j, m in enumerate(applied)]
+    err_n = np.stack([e[0] for e in errs])
+    err_e = np.stack([e[1] for e in errs])
+    err_h = np.stack([e[2] for e in errs])
+    rad_m, rad_n = meridian_radius(true_lat), prime_vertical_radius(true_lat)
+    lat = true_lat + np.degrees(err_n / rad_m)
+    lon = wrap_lon(true_lon + np.degrees(err_e / (rad_n * np.cos(np.radians(true_lat)))))
+    hdg = wrap_hdg(true_hdg + err_h)
+
+    arrays = (t, true_lat, true_lon, true_hdg, lat, lon, hdg, err_n, err_e, err_h)
+    for a in arrays:
+        a.flags.writeable = False
+    return Voyage(*arrays, speed_kn=float(speed_kn), rate=float(rate), models=applied)
+
+
+# --- NMEA rendering ---------------------------------------------------------------------------
+
+def _shift(t: Array, y: Array, skew: float, period: float | None = None) -> Array:
+    """``y`` at ``t + skew`` by linear interpolation (extrapolating past the ends).
+
+    ``period`` (360 for angles) unwraps before and wraps after.
+    """
+    if skew == 0.0 or t.shape[0] < 2:
+        return y
+    yu = np.unwrap(y, period=period) if period is not None else y
+    tq = t + skew
+    out = np.interp(tq, t, yu)
+    lo, hi = tq < t[0], tq > t[-1]
+    if lo.any():
+        out[lo] = yu[0] + (tq[lo] - t[0]) * (yu[1] - yu[0]) / (t[1] - t[0])
+    if hi.any():
+        out[hi] = yu[-1] + (tq[hi] - t[-1]) * (yu[-1] - yu[-2]) / (t[-1] - t[-2])
+    return out
+
+
+def _coord(x: Array, deg_digits: int, pos: str, neg: str) -> list[str]:
+    """'ddmm.mmmmmm,N' fields: rounded in integer micro-minutes so 59.9999996' carries into a degree."""
+    q = np.rint(np.abs(x) * 60e6).astype(np.int64)
+    deg, rest = np.divmod(q, 60_000_000)
+    mins, frac = np.divmod(rest, 1_000_000)
+    hemi = np.where((x < 0.0) & (q > 0), neg, pos)
+    if deg_digits == 2:
+        return [f"{d:02d}{m:02d}.{f:06d},{h}" for d, m, f, h in
+                zip(deg.tolist(), mins.tolist(), frac.tolist(), hemi.tolist(), strict=True)]
+    return [f"{d:03d}{m:02d}.{f:06d},{h}" for d, m, f, h in
+            zip(deg.tolist(), mins.tolist(), frac.tolist(), hemi.tolist(), strict=True)]
+
+
+def _angle(x: Array, decimals: int) -> list[str]:
+    """Angles in [0, 360) with ``decimals``; rounding up to 360 wraps to 0."""
+    scale = 10**decimals
+    q = np.rint(np.mod(x, 360.0) * scale).astype(np.int64) % (360 * scale)
+    whole, frac = np.divmod(q, scale)
+    return [f"{w}.{f:0{decimals}d}" for w, f in zip(whole.tolist(), frac.tolist(), strict=True)]
+
+
+def _render(
+    t: Array, lat: Array, lon: Array, hdg: Array, cog: Array, speed_kn: float,
+    sentences: Sequence[str], talker: str, quality: int,
+) -> Iterator[tuple[float, str]]:
+    unknown = [s for s in sentences if s not in SENTENCES]
+    if unknown or not sentences:
+        raise ValueError(f"sentences must be some of {', '.join(SENTENCES)}; got {list(sentences)}")
+    if len(talker) != 2 or not talker.isascii() or not talker.isalnum():
+        raise ValueError(f"talker must be two letters, got {talker!r}")
+    sog = f"{speed_kn:.1f}"
+    for i0 in range(0, t.shape[0], _CHUNK):
+        tt = t[i0:i0 + _CHUNK]
+        times = tt.tolist()
+        tms = [hhmmss(x) for x in times]
+        # the date of the rounded time, so 23:59:59.996 is 00:00:00.00 of the next day
+        day = np.floor_divide(np.rint(tt * 100.0).astype(np.int64), 8_640_000)
+        days = {int(k): int(k) * 86400.0 for k in np.unique(day)}
+        need = set(sentences)
+        if need & {"RMC", "GGA", "GLL"}:
+            la = _coord(lat[i0:i0 + _CHUNK], 2, "N", "S")
+            lo = _coord(lon[i0:i0 + _CHUNK], 3, "E", "W")
+        if need & {"HDT", "THS"}:
+            hd = _angle(hdg[i0:i0 + _CHUNK], 3)
+        columns: list[list[str]] = []
+        for kind in sentences:
+            if kind == "RMC":
+                ddmm = {k: ddmmyy(v) for k, v in days.items()}
+                dates = [ddmm[k] for k in day.tolist()]
+                cg = _angle(cog[i0:i0 + _CHUNK], 1)
+                bodies = [f"{talker}RMC,{tm},A,{a},{o},{sog},{c},{d},,,A"
+                          for tm, a, o, c, d in zip(tms, la, lo, cg, dates, strict=True)]
+            elif kind == "GGA":
+                bodies = [f"{talker}GGA,{tm},{a},{o},{quality},08,1.0,0.0,M,0.0,M,,"
+                          for tm, a, o in zip(tms, la, lo, strict=True)]
+            elif kind == "GLL":
+                bodies = [f"{talker}GLL,{a},{o},{tm},A,A" for tm, a, o in zip(tms, la, lo, strict=True)]
+            elif kind == "HDT":
+                bodies = [f"{talker}HDT,{h},T" for h in hd]
+            elif kind == "THS":
+                bodies = [f"{talker}THS,{h},A" for h in hd]
+            else:  # ZDA: hhmmss.ss,dd,mm,yyyy,zone hours,zone minutes
+                dmy = {k: time.strftime("%d,%m,%Y", time.gmtime(v)) for k, v in days.items()}
+                bodies = [f"{talker}ZDA,{tm},{dmy[k]},00,00" for tm, k in zip(tms, day.tolist(), strict=True)]
+            columns.append([frame(b) for b in bodies])
+        for row in zip(times, *columns, strict=True):
+            tk = row[0]
+            for line in row[1:]:
+                yield tk, line
+
+
+def nmea_lines(
+    voyage: Voyage,
+    ins: int,
+    sentences: Sequence[str] = ("RMC", "GGA", "HDT"),
+    talker: str = "IN",
+    skew: float = 0.0,
+) -> Iterator[tuple[float, str]]:
+    """(time, line) for INS ``ins`` (0-based), epoch by epoch, sentences in the given order.
+
+    Lines are CRLF-terminated and checksummed: RMC (with date), GGA (quality 1), HDT, and on
+    request GLL, ZDA, THS; lat/lon with 6 decimals of minutes, headings with 3 decimals,
+    times hhmmss.ss.  ``skew`` seconds shift the INS's epochs (their clocks are not aligned
+    with each other): it reports its state at ``t + skew``, interpolated between simulated
+    epochs, stamped ``t + skew``.  SOG/COG in RMC are the true track's.
+    """
+    if not 0 <= ins < voyage.n_ins:
+        raise ValueError(f"ins must be in 0..{voyage.n_ins - 1}, got {ins}")
+    t = voyage.t
+    return _render(
+        t + skew,
+        _shift(t, voyage.lat[ins], skew),
+        wrap_lon(_shift(t, voyage.lon[ins], skew, 360.0)),
+        wrap_hdg(_shift(t, voyage.hdg[ins], skew, 360.0)),
+        wrap_hdg(_shift(t, voyage.true_hdg, skew, 360.0)),
+        voyage.speed_kn, sentences, talker, quality=1,
+    )
+
+
+def reference_lines(
+    voyage: Voyage,
+    sentences: Sequence[str] = ("RMC", "GGA", "HDT"),
+    talker: str = "GP",
+    skew: float = 0.0,
+) -> Iterator[tuple[float, str]]:
+    """The true track as NMEA: a reference GNSS (with a GNSS compass) for ``trinav report``."""
+    t = voyage.t
+    true_hdg = wrap_hdg(_shift(t, voyage.true_hdg, skew, 360.0))
+    return _render(
+        t + skew,
+        _shift(t, voyage.true_lat, skew),
+        wrap_lon(_shift(t, voyage.true_lon, skew, 360.0)),
+        true_hdg, true_hdg, voyage.speed_kn, sentences, talker, quality=1,
+    )
+
+
+def all_lines(
+    voyage: Voyage,
+    sentences: Sequence[str] = ("RMC", "GGA", "HDT"),
+    talker: str = "IN",
+    skews: Sequence[float] | None = None,
+) -> Iterator[tuple[float, int, str]]:
+    """(time, ins, line) of every INS merged in time order (ties in INS order): a live feed."""
+    skews = _skews(voyage, skews)
+    streams = [((tk, j, line) for tk, line in nmea_lines(voyage, j, sentences, talker, skews[j]))
+               for j in range(voyage.n_ins)]
+    return heapq.merge(*streams, key=lambda item: (item[0], item[1]))
+
+
+def _skews(voyage: Voyage, skews: Sequence[float] | None) -> tuple[float, ...]:
+    if skews is None:
+        return (0.0,) * voyage.n_ins
+    if len(skews) != voyage.n_ins:
+        raise ValueError(f"need one skew per INS ({voyage.n_ins}), got {len(skews)}")
+    return tuple(float(s) for s in skews)
+
+
+def _write(lines: Iterable[tuple[float, str]], path: Path) -> Path:
+    with path.open("w", encoding="ascii", newline="") as fh:  # newline="": keep the CRLF as sent
+        fh.writelines(line for _t, line in lines)
+    return path
+
+
+def write_logs(
+    voyage: Voyage,
+    directory: str | Path,
+    *,
+    sentences: Sequence[str] = ("RMC", "GGA", "HDT"),
+    talker: str = "IN",
+    skews: Sequence[float] | None = None,
+    reference: bool = False,
+) -> list[Path]:
+    """Write ``ins1.nmea`` … one raw NMEA log per INS (CRLF lines, as the INS sent them).
+
+    With ``reference``, also ``reference.nmea`` (the true track, talker GP), listed last.
+    """
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    skews = _skews(voyage, skews)
+    paths = [_write(nmea_lines(voyage, j, sentences, talker, skews[j]), out / f"ins{j + 1}.nmea")
+             for j in range(voyage.n_ins)]
+    if reference:
+        paths.append(_write(reference_lines(voyage), out / "reference.nmea"))
+    return paths

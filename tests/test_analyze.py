@@ -1,0 +1,131 @@
+"""`trinav analyze` over three logs the test writes: every tick's indices equal the issue's
+formulas computed here from what was written."""
+
+from __future__ import annotations
+
+import calendar
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import run_trinav
+from expected import close, expected_indices, gga, hdt, parse_tnv, rmc, written
+
+BASE = float(calendar.timegm((2026, 12, 13, 10, 0, 0)))
+
+
+def make_track(n: int, seed: int, sigma_m=(3.0, 6.0, 4.0), lon0: float = 10.7):
+    rng = np.random.default_rng(seed)
+    t = BASE + np.arange(n, dtype=float)
+    true_lat = 59.9 + np.arange(n) * 1e-5
+    true_lon = lon0 + np.arange(n) * 1e-5
+    true_hdg = (350.0 + np.arange(n) * 0.1) % 360.0
+    lat = np.empty((3, n))
+    lon = np.empty((3, n))
+    hdg = np.empty((3, n))
+    for j, s in enumerate(sigma_m):
+        lat[j] = true_lat + rng.standard_t(5, n) * s / 111_000.0
+        lon[j] = true_lon + rng.normal(0, s, n) / 55_000.0
+        lon[j] = (lon[j] + 180.0) % 360.0 - 180.0
+        hdg[j] = (true_hdg + rng.normal(0, 0.05 * (j + 1), n)) % 360.0
+    return t, lat, lon, hdg
+
+
+def write_logs(tmp: Path, t, lat, lon, hdg, garbage: bool = False) -> list[str]:
+    paths = []
+    rng = np.random.default_rng(99)
+    for j in range(3):
+        p = tmp / f"ins{j + 1}.nmea"
+        with open(p, "w", newline="") as fh:
+            fh.write("# a gpsd-style comment header\n")
+            for i in range(len(t)):
+                fh.write(rmc(t[i], lat[j, i], lon[j, i]))
+                fh.write(gga(t[i], lat[j, i], lon[j, i]))
+                fh.write(hdt(hdg[j, i]))
+                if garbage and i % 7 == 3:
+                    fh.write("$INGGA,bad,checksum*00\r\n")
+                    fh.write(bytes(rng.integers(0, 256, 40, dtype=np.uint8)).decode("latin-1"))
+                    fh.write("\r\n$INHDT,NaN,T*" + "00\r\n")
+        paths.append(str(p))
+    return paths
+
+
+def config(tmp: Path, interval=1.0, window=60.0, min_samples=10) -> str:
+    c = tmp / "trinav.toml"
+    ins = "".join(f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "/dev/null"\n' for j in (1, 2, 3))
+    c.write_text(
+        f"[sampling]\ninterval = {interval}\nwindow = {window}\nmax_age = 0.5\nmin_samples = {min_samples}\n"
+        + ins
+    )
+    return str(c)
+
+
+def check_against_formulas(out: str, t, lat, lon, hdg, window_ticks: int, interval: float = 1.0) -> int:
+    wl = np.empty_like(lat)
+    wo = np.empty_like(lon)
+    for j in range(3):
+        for i in range(lat.shape[1]):
+            wl[j, i], wo[j, i] = written(lat[j, i], lon[j, i])
+    wh = np.round(hdg, 3)
+    # the first tick is the first multiple of the interval after the first reading
+    exp = expected_indices(wl[:, 1:], wo[:, 1:], wh[:, 1:], interval=interval, window_ticks=window_ticks)
+    rows = parse_tnv(out)
+    a_rows = [r for r in rows if r["kind"] == "PTNVA"]
+    l_rows = [r for r in rows if r["kind"] == "PTNVL"]
+    assert len(a_rows) == 3 * (len(t) - 1), len(a_rows)
+    checked = 0
+    for k, (a, lim) in enumerate(zip(a_rows, l_rows, strict=True)):
+        i, j = divmod(k, 3)
+        assert int(a["ins"]) == j + 1
+        e = exp[i][j]
+        assert int(a["n"]) == e.n
+        if e.n < 10:
+            assert a["status"] == "V" and a["m_lat"] == ""
+            continue
+        assert a["status"] == "A" and lim["status"] == "A"
+        assert close(a["m_lat"], e.m["lat"], 2), (a, e)
+        assert close(a["m_lon"], e.m["lon"], 2), (a, e)
+        assert close(a["m_hdg"], e.m["hdg"], 3), (a, e)
+        for c in ("lat", "lon", "hdg"):
+            assert close(a[f"E_{c}"], e.e[c], 2), (c, a, e)
+        assert close(a["r"], e.r, 3)
+        assert close(lim["L_lat"], e.lim["lat"], 2), (lim, e)
+        assert close(lim["L_lon"], e.lim["lon"], 2)
+        assert close(lim["L_hdg"], e.lim["hdg"], 3)
+        assert lim["P"] == "0.95"
+        checked += 1
+    return checked
+
+
+@pytest.mark.timeout(120)
+def test_analyze_matches_formulas_every_tick(tmp_path: Path) -> None:
+    t, lat, lon, hdg = make_track(150, seed=1)
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    res = run_trinav("analyze", "--config", config(tmp_path), "--stdout", *logs)
+    assert res.returncode == 0, res.stderr
+    assert check_against_formulas(res.stdout, t, lat, lon, hdg, window_ticks=60) > 3 * 100
+
+
+@pytest.mark.timeout(120)
+def test_analyze_across_antimeridian(tmp_path: Path) -> None:
+    t, lat, lon, hdg = make_track(40, seed=2, lon0=179.9995)
+    assert (lon > 0).any() and (lon < 0).any()
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    res = run_trinav("analyze", "--config", config(tmp_path), "--stdout", *logs)
+    assert res.returncode == 0, res.stderr
+    assert check_against_formulas(res.stdout, t, lat, lon, hdg, window_ticks=60) > 3 * 25
+
+
+@pytest.mark.timeout(120)
+def test_garbage_changes_only_the_counts(tmp_path: Path) -> None:
+    t, lat, lon, hdg = make_track(60, seed=3)
+    clean = run_trinav("analyze", "--config", config(tmp_path), "--stdout", *write_logs(tmp_path, t, lat, lon, hdg))
+    dirty_dir = tmp_path / "dirty"
+    dirty_dir.mkdir()
+    dirty = run_trinav(
+        "analyze", "--config", config(tmp_path), "--stdout", *write_logs(dirty_dir, t, lat, lon, hdg, garbage=True)
+    )
+    assert clean.returncode == dirty.returncode == 0, dirty.stderr
+    assert dirty.stdout == clean.stdout
+    assert "bad_checksum" in dirty.stderr and "bad_checksum" not in clean.stderr
