@@ -36,7 +36,7 @@ class PtyPair:
 
     def write(self, data: str | bytes) -> None:
         if isinstance(data, str):
-            data = data.encode("ascii", "surrogateescape")
+            data = data.encode("latin-1")
         view = memoryview(data)
         while view:
             n = os.write(self.master, view)
@@ -74,3 +74,72 @@ def real_log(name: str) -> Path:
 
 def run_trinav(*args: str, timeout: float = 60.0, **kw: object) -> subprocess.CompletedProcess[str]:
     return subprocess.run(trinav_cmd(*args), capture_output=True, text=True, timeout=timeout, **kw)  # type: ignore[call-overload]
+
+
+class Reader:
+    """Collects what arrives on a pty master, in a thread, until closed."""
+
+    def __init__(self, fd: int) -> None:
+        import threading
+
+        self.fd = fd
+        self.chunks: list[bytes] = []
+        self._thread = threading.Thread(target=self._run, name="pty-reader", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        while True:
+            try:
+                ready, _, _ = select.select([self.fd], [], [], 0.2)
+                if ready:
+                    data = os.read(self.fd, 4096)
+                    if not data:
+                        return
+                    self.chunks.append(data)
+            except OSError:
+                return
+
+    def text(self) -> str:
+        return b"".join(self.chunks).decode("ascii", "replace")
+
+
+def write_config(path: Path, body: str) -> str:
+    path.write_text(body)
+    return str(path)
+
+
+def ins_block(ports: list[str]) -> str:
+    return "".join(
+        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "{p}"\nbaudrate = 115200\n'
+        for j, p in enumerate(ports, start=1)
+    )
+
+
+@pytest.fixture
+def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """Start `trinav run --config FILE` as a subprocess; stopped with SIGTERM at the end."""
+    import signal
+
+    procs: list[subprocess.Popen[str]] = []
+
+    def start(config_path: str, *extra: str) -> subprocess.Popen[str]:
+        proc = subprocess.Popen(
+            trinav_cmd("run", "--config", config_path, *extra),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        procs.append(proc)
+        return proc
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()

@@ -1,0 +1,613 @@
+"""The NMEA 2000 driver: golden frames, fast packets, NA values, the Source on python-can's
+virtual bus and on an slcan adapter emulated on a pty, recorded logs (the canboat candump
+sample among them)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import struct
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import can
+import pytest
+from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
+from trinav.config import InsConfig
+from trinav.drivers import nmea2000 as n2k
+from trinav.drivers.base import RejectCounter
+from trinav.errors import ConfigError, DriverError
+from trinav.records import Reading
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+CANDUMP_SAMPLE = SHARED / "data" / "real" / "candumpSample3.txt"
+needs_shared = pytest.mark.skipif(not CANDUMP_SAMPLE.exists(), reason=f"{CANDUMP_SAMPLE} is absent")
+
+T0 = 1_700_000_000.25  # a frame timestamp (2023-11-14 22:13:20.25 UTC)
+INS_SOURCES = (0x10, 0x11, 0x12)
+
+
+# --- frames, from the PGN definitions (little-endian fields, IEC 61162-3 / canboat) -------------
+def can_id(pgn: int, source: int, priority: int = 2) -> int:
+    """29-bit identifier: priority (3 bits), PGN (18 bits, PDU2: PF >= 240), source (8 bits)."""
+    assert (pgn >> 8) & 0xFF >= 240, "the PGNs here are all PDU2 (broadcast)"
+    return priority << 26 | pgn << 8 | source
+
+
+def position_rapid(lat: float, lon: float) -> bytes:
+    """129025: latitude, longitude int32, 1e-7 degree."""
+    return struct.pack("<ii", round(lat * 1e7), round(lon * 1e7))
+
+
+def vessel_heading(heading_deg: float | None, reference: int = 0, sid: int = 0xFF) -> bytes:
+    """127250: SID, heading uint16 1e-4 rad, deviation and variation int16 1e-4 rad (here
+    not available, 0x7FFF), reference 2 bits (0 true, 1 magnetic) + 6 reserved bits of 1."""
+    raw = 0xFFFF if heading_deg is None else round(math.radians(heading_deg) * 1e4)
+    return struct.pack("<BHhhB", sid, raw, 0x7FFF, 0x7FFF, 0xFC | reference)
+
+
+def gnss_position(
+    days: int,
+    seconds: float,
+    lat: float,
+    lon: float,
+    sid: int = 1,
+    method: int = 2,
+    time_raw: int | None = None,
+) -> bytes:
+    """129029 (43 bytes, fast packet): SID, date uint16 days since 1970, time uint32 1e-4 s,
+    lat/lon int64 1e-16 degree, altitude int64 1e-6 m, GNSS type 4 bits + method 4 bits,
+    integrity 2 bits + 6 reserved, satellites, HDOP, PDOP int16 0.01, geoidal separation
+    int32 0.01 m, reference stations (0)."""
+    raw_time = round(seconds * 1e4) if time_raw is None else time_raw
+    return (
+        struct.pack("<BHIqqq", sid, days, raw_time, round(lat * 1e16), round(lon * 1e16), 12_345_678)
+        + bytes([method << 4 | 3, 0xFC, 12])
+        + struct.pack("<hhiB", 80, 150, 1_500, 0)
+    )
+
+
+def fast_packet(sequence: int, payload: bytes) -> list[bytes]:
+    """Fast-packet frames: byte 0 = sequence (3 bits) << 5 | frame counter (5 bits); frame 0
+    carries the length then 6 bytes, the others 7 bytes; the last is padded with 0xFF."""
+    frames = [bytes([sequence << 5, len(payload)]) + payload[:6]]
+    for counter, start in enumerate(range(6, len(payload), 7), start=1):
+        frames.append(bytes([sequence << 5 | counter]) + payload[start : start + 7].ljust(7, b"\xff"))
+    return frames
+
+
+def frame(pgn: int, source: int, data: bytes, timestamp: float = T0) -> can.Message:
+    return can.Message(
+        arbitration_id=can_id(pgn, source), data=data, is_extended_id=True, timestamp=timestamp
+    )
+
+
+def ins_entry(
+    source: int, interface: str = "virtual", channel: str = "bus0", bitrate: int = 250000
+) -> InsConfig:
+    options = {"interface": interface, "channel": channel, "bitrate": bitrate, "source": source}
+    return InsConfig(name=f"INS-{source:02X}", driver="nmea2000", options=options)
+
+
+@pytest.fixture
+def rejects() -> RejectCounter:
+    return RejectCounter()
+
+
+@pytest.fixture
+def decoder(rejects: RejectCounter) -> n2k.FrameDecoder:
+    """INS 0, 1, 2 at source addresses 0x10, 0x11, 0x12."""
+    return n2k.FrameDecoder({source: i for i, source in enumerate(INS_SOURCES)}, rejects)
+
+
+def decode_all(decoder: n2k.FrameDecoder, frames: list[can.Message]) -> list[Reading]:
+    return [r for f in frames if (r := decoder.decode(f, received=f.timestamp)) is not None]
+
+
+# --- golden frames -------------------------------------------------------------------------------
+def test_position_rapid_golden_bytes_by_hand(decoder: n2k.FrameDecoder) -> None:
+    # 60.1234567° N = 601234567 = 0x23D61C87, 24.9876543° E = 249876543 = 0x0EE4D03F
+    data = bytes.fromhex("871CD623 3FD0E40E")
+    (reading,) = decode_all(decoder, [frame(129025, 0x11, data)])
+    assert reading == Reading(
+        ins=1,
+        time=T0,
+        lat=pytest.approx(60.1234567, abs=1e-12),
+        lon=pytest.approx(24.9876543, abs=1e-12),
+        heading=None,
+        received=T0,
+    )
+
+
+def test_vessel_heading_golden_bytes_by_hand(decoder: n2k.FrameDecoder) -> None:
+    # SID 1, heading 1.2345 rad = 12345 = 0x3039, deviation and variation n/a (0x7FFF),
+    # reference true (0) under six reserved 1 bits: 0xFC
+    data = bytes.fromhex("01 3930 FF7F FF7F FC")
+    (reading,) = decode_all(decoder, [frame(127250, 0x12, data)])
+    assert reading.ins == 2 and reading.lat is None and reading.lon is None
+    assert reading.heading == pytest.approx(math.degrees(1.2345), abs=1e-9)  # 70.7316…°
+    assert reading.time == T0
+
+
+def test_hand_layouts_match_the_canboat_encoder() -> None:
+    """The packers above are written from the PGN definitions; canboat's database agrees."""
+    from nmea2000 import backend
+
+    db = backend.DATABASE
+    assert db.encode("positionRapidUpdate", {"latitude": 60.1234567, "longitude": 24.9876543}) == (
+        position_rapid(60.1234567, 24.9876543)
+    )
+    assert db.encode("vesselHeading", {"sid": 1, "heading": 1.2345, "reference": 0}) == bytes.fromhex(
+        "013930FF7FFF7FFC"
+    )
+    ours = gnss_position(19675, 45296.1234, 60.5, -24.25)
+    theirs = db.encode(
+        "gnssPositionData",
+        {
+            "sid": 1,
+            "date": 19675,
+            "time": 45296.1234,
+            "latitude": 60.5,
+            "longitude": -24.25,
+            "altitude": 12.345678,
+            "gnssType": 3,
+            "method": 2,
+            "integrity": 0,
+            "numberOfSvs": 12,
+            "hdop": 0.8,
+            "pdop": 1.5,
+            "geoidalSeparation": 15.0,
+            "referenceStations": 0,
+        },
+    )
+    assert theirs == ours
+
+
+def test_gnss_position_fast_packet_golden(decoder: n2k.FrameDecoder) -> None:
+    # 2023-11-14 (19675 days) 12:34:56.1234 UTC; 1e-16° resolution survives
+    payload = gnss_position(19675, 45296.1234, 60.123456789012345, -24.987654321098765)
+    frames = [frame(129029, 0x10, data, T0 + 0.001 * i) for i, data in enumerate(fast_packet(3, payload))]
+    assert len(frames) == 7
+    (reading,) = decode_all(decoder, frames)
+    assert reading.ins == 0 and reading.heading is None
+    assert reading.lat == pytest.approx(60.123456789012345, abs=1e-14)
+    assert reading.lon == pytest.approx(-24.987654321098765, abs=1e-14)
+    assert reading.time == pytest.approx(19675 * 86400 + 45296.1234, abs=1e-6)  # its own, sub-second
+    assert reading.received == frames[-1].timestamp
+
+
+def test_gnss_position_without_time_takes_the_frame_time(decoder: n2k.FrameDecoder) -> None:
+    payload = gnss_position(0xFFFF, 0, 60.5, 25.5, time_raw=0xFFFFFFFF)
+    frames = [frame(129029, 0x10, data, T0 + 0.001 * i) for i, data in enumerate(fast_packet(0, payload))]
+    (reading,) = decode_all(decoder, frames)
+    assert reading.time == frames[-1].timestamp and reading.lat == pytest.approx(60.5)
+
+
+def test_gnss_position_without_fix_is_no_reading(decoder: n2k.FrameDecoder, rejects: RejectCounter) -> None:
+    payload = gnss_position(19675, 100.0, 60.5, 25.5, method=0)
+    assert decode_all(decoder, [frame(129029, 0x10, d) for d in fast_packet(0, payload)]) == []
+    assert rejects.counts["no_fix"] == 1
+
+
+# --- fast-packet reassembly ---------------------------------------------------------------------
+def test_fast_packets_interleaved_by_sequence_and_source(decoder: n2k.FrameDecoder) -> None:
+    a = fast_packet(1, gnss_position(19675, 10.0, 10.0, 20.0))
+    b = fast_packet(2, gnss_position(19675, 11.0, 11.0, 21.0))
+    c = fast_packet(1, gnss_position(19675, 12.0, 12.0, 22.0))  # same sequence as a, other INS
+    frames = [
+        frame(129029, source, data)
+        for triple in zip(a, b, c, strict=True)
+        for source, data in zip((0x10, 0x10, 0x11), triple, strict=True)
+    ]
+    readings = decode_all(decoder, frames)
+    assert sorted((r.ins, r.lat) for r in readings) == [(0, 10.0), (0, 11.0), (1, 12.0)]
+
+
+def test_fast_packet_with_a_missing_frame_is_dropped_alone(decoder: n2k.FrameDecoder) -> None:
+    a = fast_packet(1, gnss_position(19675, 10.0, 10.0, 20.0))
+    b = fast_packet(2, gnss_position(19675, 11.0, 11.0, 21.0))
+    c = fast_packet(3, gnss_position(19675, 12.0, 12.0, 22.0))
+    sent = a[:3] + a[4:] + b[1:] + c  # a lost its frame 3, b its first frame
+    readings = decode_all(decoder, [frame(129029, 0x10, data) for data in sent])
+    assert [r.lat for r in readings] == [12.0]
+
+
+# --- not available, error and out-of-range values -----------------------------------------------
+NOT_AVAILABLE_CASES = {
+    "lat n/a": (129025, struct.pack("<ii", 0x7FFFFFFF, 250000000)),
+    "lat error": (129025, struct.pack("<ii", 0x7FFFFFFE, 250000000)),
+    "lon n/a": (129025, struct.pack("<ii", 600000000, 0x7FFFFFFF)),
+    "lon error": (129025, struct.pack("<ii", 600000000, 0x7FFFFFFE)),
+    "heading n/a": (127250, struct.pack("<BHhhB", 1, 0xFFFF, 0, 0, 0xFC)),
+    "heading error": (127250, struct.pack("<BHhhB", 1, 0xFFFE, 0, 0, 0xFC)),
+    "reference n/a": (127250, struct.pack("<BHhhB", 1, 12345, 0, 0, 0xFF)),
+    "reference error": (127250, struct.pack("<BHhhB", 1, 12345, 0, 0, 0xFE)),
+}
+
+
+@pytest.mark.parametrize(("pgn", "data"), NOT_AVAILABLE_CASES.values(), ids=NOT_AVAILABLE_CASES.keys())
+def test_not_available_and_error_values_are_no_reading(
+    decoder: n2k.FrameDecoder, rejects: RejectCounter, pgn: int, data: bytes
+) -> None:
+    assert decode_all(decoder, [frame(pgn, 0x10, data)]) == []
+    assert rejects.snapshot() == {"not_available": 1}
+
+
+@pytest.mark.parametrize("raw", [0x7FFFFFFFFFFFFFFF, 0x7FFFFFFFFFFFFFFE], ids=["n/a", "error"])
+def test_64_bit_not_available_latitude_is_no_reading(
+    decoder: n2k.FrameDecoder, rejects: RejectCounter, raw: int
+) -> None:
+    payload = bytearray(gnss_position(19675, 10.0, 10.0, 20.0))
+    payload[7:15] = struct.pack("<q", raw)  # latitude
+    assert decode_all(decoder, [frame(129029, 0x10, d) for d in fast_packet(0, bytes(payload))]) == []
+    assert rejects.snapshot() == {"not_available": 1}
+
+
+def test_magnetic_heading_is_counted_not_read(decoder: n2k.FrameDecoder, rejects: RejectCounter) -> None:
+    assert decode_all(decoder, [frame(127250, 0x10, vessel_heading(90.0, reference=1))]) == []
+    assert rejects.snapshot() == {"magnetic_heading": 1}
+
+
+def test_heading_of_2pi_wraps_to_zero_and_beyond_is_out_of_range(
+    decoder: n2k.FrameDecoder, rejects: RejectCounter
+) -> None:
+    wrap = struct.pack("<BHhhB", 1, 62832, 0x7FFF, 0x7FFF, 0xFC)  # 6.2832 rad = 360.0004°
+    beyond = struct.pack("<BHhhB", 1, 63000, 0x7FFF, 0x7FFF, 0xFC)
+    (reading,) = decode_all(decoder, [frame(127250, 0x10, wrap), frame(127250, 0x10, beyond)])
+    assert 0.0 <= reading.heading < 0.001
+    assert rejects.snapshot() == {"out_of_range": 1}
+
+
+def test_position_out_of_range_is_no_reading(decoder: n2k.FrameDecoder, rejects: RejectCounter) -> None:
+    assert decode_all(decoder, [frame(129025, 0x10, position_rapid(91.0, 10.0))]) == []
+    assert rejects.snapshot() == {"out_of_range": 1}
+
+
+def test_other_devices_pgns_and_frames_are_ignored(decoder: n2k.FrameDecoder, rejects: RejectCounter) -> None:
+    frames = [
+        frame(129025, 0x20, position_rapid(10.0, 10.0)),  # another device
+        frame(130306, 0x10, bytes(8)),  # wind data from an INS address
+        frame(129026, 0x10, bytes.fromhex("FFFC1027E803FFFF")),  # COG/SOG: not a heading
+        can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False, timestamp=T0),
+        can.Message(is_error_frame=True, timestamp=T0),
+        frame(129025, 0x10, position_rapid(10.0, 11.0)),
+    ]
+    readings = decode_all(decoder, frames)
+    assert [(r.ins, r.lat, r.lon) for r in readings] == [(0, pytest.approx(10.0), pytest.approx(11.0))]
+    assert rejects.snapshot() == {"other_source": 1, "other_pgn": 2, "not_nmea2000": 1, "bus_error": 1}
+
+
+# --- open_sources --------------------------------------------------------------------------------
+def test_open_sources_makes_one_source_per_bus() -> None:
+    entries = [
+        (0, ins_entry(0x10, channel="a")),
+        (1, ins_entry(0x11, channel="b")),
+        (2, ins_entry(0x12, channel="a")),
+    ]
+    sources = n2k.open_sources(entries)
+    assert [(s.ins, s.channel) for s in sources] == [((0, 2), "a"), ((1,), "b")]  # type: ignore[attr-defined]
+
+
+def test_open_sources_refuses_what_cannot_run() -> None:
+    with pytest.raises(ConfigError, match="different bitrates"):
+        n2k.open_sources([(0, ins_entry(0x10)), (1, ins_entry(0x11, bitrate=500000))])
+    with pytest.raises(ConfigError, match="no interface 'vcan'"):
+        n2k.open_sources([(0, ins_entry(0x10, interface="vcan"))])
+    with pytest.raises(ConfigError, match="source address 16"):
+        n2k.open_sources([(0, ins_entry(0x10)), (1, ins_entry(0x10))])
+
+
+# --- the Source on python-can's virtual bus ------------------------------------------------------
+class Collector:
+    """A reading sink a test can wait on."""
+
+    def __init__(self) -> None:
+        self.readings: list[Reading] = []
+        self._changed = threading.Condition()
+
+    def __call__(self, reading: Reading) -> None:
+        with self._changed:
+            self.readings.append(reading)
+            self._changed.notify_all()
+
+    def wait_for(self, predicate: Callable[[list[Reading]], bool], timeout: float = 10.0) -> bool:
+        with self._changed:
+            return self._changed.wait_for(lambda: predicate(self.readings), timeout)
+
+
+@pytest.fixture
+def virtual_channel() -> str:
+    return f"trinav-test-{uuid.uuid4().hex}"
+
+
+@pytest.fixture
+def sender(virtual_channel: str) -> Iterator[can.BusABC]:
+    bus = can.Bus(interface="virtual", channel=virtual_channel, ignore_config=True)
+    yield bus
+    bus.shutdown()
+
+
+@pytest.fixture
+def three_ins(virtual_channel: str) -> list[tuple[int, InsConfig]]:
+    return [(i, ins_entry(source, channel=virtual_channel)) for i, source in enumerate(INS_SOURCES)]
+
+
+class Running:
+    """A Source's run() on a thread, stopped and joined at the end."""
+
+    def __init__(self, source: n2k.Source) -> None:
+        self.source = source
+        self.sink = Collector()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=source.run, args=(self.sink, self.stop), name=source.name)
+
+    def __enter__(self) -> Running:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(timeout=10)
+        assert not self.thread.is_alive()
+        self.source.shutdown()
+
+
+def wait_until(condition: Callable[[], bool], timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)  # polling a flag another thread sets; no event to wait on
+    return True
+
+
+@pytest.mark.timeout(30)
+def test_virtual_bus_source_reads_three_ins(
+    three_ins: list[tuple[int, InsConfig]], sender: can.BusABC
+) -> None:
+    (source,) = n2k.open_sources(three_ins)
+    with Running(source) as running:
+        assert wait_until(lambda: source.connected)
+        for i, address in enumerate(INS_SOURCES):
+            sender.send(frame(129025, address, position_rapid(60.0 + i, 25.0)))
+            sender.send(frame(127250, address, vessel_heading(10.0 * (i + 1))))
+        sender.send(frame(127250, 0x10, vessel_heading(99.0, reference=1)))
+        sender.send(frame(129025, 0x33, position_rapid(1.0, 1.0)))
+        assert running.sink.wait_for(lambda rs: len(rs) == 6)
+    by_ins = {(r.ins, "pos" if r.lat is not None else "hdg"): r for r in running.sink.readings}
+    for i in range(3):
+        assert by_ins[i, "pos"].lat == pytest.approx(60.0 + i) and by_ins[i, "pos"].heading is None
+        assert by_ins[i, "hdg"].heading == pytest.approx(10.0 * (i + 1), abs=0.01)
+        assert abs(by_ins[i, "pos"].time - time.time()) < 5  # the frame's UNIX timestamp
+        assert abs(by_ins[i, "pos"].received - time.monotonic()) < 5
+    assert source.rejects.counts["magnetic_heading"] == 1
+    assert source.rejects.counts["other_source"] == 1
+
+
+def test_bus_is_opened_with_explicit_arguments_only(
+    three_ins: list[tuple[int, InsConfig]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def no_config_lookup(*args: object, **kwargs: object) -> None:
+        raise AssertionError("python-can's config lookup was consulted")
+
+    monkeypatch.setattr(can.util, "load_config", no_config_lookup)
+    monkeypatch.setenv("CAN_INTERFACE", "socketcan")
+    monkeypatch.setenv("CAN_CHANNEL", "can9")
+    (source,) = n2k.open_sources(three_ins)
+    source._open()  # type: ignore[attr-defined]
+    try:
+        bus = source._bus  # type: ignore[attr-defined]
+        assert isinstance(bus, can.interfaces.virtual.VirtualBus)
+        assert bus.channel_info == f"Virtual bus channel {three_ins[0][1].channel}"
+    finally:
+        source._close()  # type: ignore[attr-defined]
+
+
+def test_lost_bus_raises_driver_error_and_close_is_safe_twice(three_ins: list[tuple[int, InsConfig]]) -> None:
+    (source,) = n2k.open_sources(three_ins)
+    source._open()  # type: ignore[attr-defined]
+    source._bus.shutdown()  # type: ignore[attr-defined]  # the adapter is gone under the driver
+    with pytest.raises(DriverError) as caught:
+        source._read()  # type: ignore[attr-defined]
+    assert isinstance(caught.value.__cause__, can.CanError)
+    source._close()  # type: ignore[attr-defined]
+    source._close()  # type: ignore[attr-defined]
+    source.shutdown()
+    source.shutdown()
+
+
+@pytest.mark.timeout(30)
+def test_source_reopens_after_the_bus_is_lost(
+    three_ins: list[tuple[int, InsConfig]], sender: can.BusABC
+) -> None:
+    (source,) = n2k.open_sources(three_ins)
+    with Running(source) as running:
+        assert wait_until(lambda: source.connected)
+        sender.send(frame(129025, 0x10, position_rapid(60.0, 25.0)))
+        assert running.sink.wait_for(lambda rs: len(rs) == 1)
+        source._bus.shutdown()  # type: ignore[attr-defined]  # unplugged
+        assert wait_until(lambda: source.rejects.counts["device_lost"] == 1)
+        assert wait_until(lambda: source.connected)
+        sender.send(frame(129025, 0x10, position_rapid(61.0, 25.0)))
+        assert running.sink.wait_for(lambda rs: len(rs) == 2)
+    assert running.sink.readings[1].lat == pytest.approx(61.0)
+
+
+# --- an slcan adapter on a pty -------------------------------------------------------------------
+@pytest.fixture
+def slcan_adapter(tmp_path: Path) -> Iterator[SlcanEmulator]:
+    adapter = SlcanEmulator(tmp_path / "ttyCAN0")
+    yield adapter
+    adapter.close()
+
+
+@pytest.mark.timeout(30)
+def test_slcan_emulator_speaks_to_python_can(slcan_adapter: SlcanEmulator) -> None:
+    bus = can.Bus(
+        interface="slcan",
+        channel=str(slcan_adapter.path),
+        bitrate=250000,
+        sleep_after_open=0,
+        ignore_config=True,
+    )
+    try:
+        assert slcan_adapter.opened.wait(5)
+        assert slcan_adapter.bitrate == 250000
+        assert bus.get_version(2) == (10, 13)  # type: ignore[attr-defined]
+        for i in range(20):
+            assert slcan_adapter.send(can_id(129025, 0x10), bytes(range(i, i + 8)))
+        received = [bus.recv(2) for _ in range(20)]
+        assert [(m.arbitration_id, bytes(m.data)) for m in received if m is not None] == [
+            (0x09F80110, bytes(range(i, i + 8))) for i in range(20)
+        ]
+        assert all(m is not None and m.is_extended_id for m in received)
+        bus.send(can.Message(arbitration_id=0x0CEAFF01, data=b"\x00\xee\x00", is_extended_id=True))
+        assert wait_until(lambda: slcan_adapter.transmitted == [(0x0CEAFF01, b"\x00\xee\x00")])
+    finally:
+        bus.shutdown()
+    assert slcan_adapter.closed.wait(5)
+    assert slcan_adapter.commands[:4] == ["C", "S5", "", "O"]
+
+
+@pytest.mark.timeout(60)
+def test_slcan_source_survives_unplug_and_replug(slcan_adapter: SlcanEmulator) -> None:
+    entries = [
+        (i, ins_entry(s, interface="slcan", channel=str(slcan_adapter.path)))
+        for i, s in enumerate(INS_SOURCES)
+    ]
+    (source,) = n2k.open_sources(entries)
+    with Running(source) as running:
+        assert slcan_adapter.opened.wait(15)  # python-can's slcan waits 2 s after opening the port
+        for i, address in enumerate(INS_SOURCES):
+            slcan_adapter.send(can_id(129025, address), position_rapid(60.0 + i, 25.0))
+        assert running.sink.wait_for(lambda rs: len(rs) == 3)
+        assert [r.ins for r in running.sink.readings] == [0, 1, 2]
+
+        slcan_adapter.unplug()
+        assert wait_until(lambda: source.rejects.counts["device_lost"] == 1)
+        assert not source.connected
+        slcan_adapter.replug()
+        assert slcan_adapter.opened.wait(15)
+        slcan_adapter.send(can_id(127250, 0x11), vessel_heading(45.0))
+        assert running.sink.wait_for(lambda rs: len(rs) == 4)
+    assert running.sink.readings[3].ins == 1
+    assert running.sink.readings[3].heading == pytest.approx(45.0, abs=0.01)
+    assert slcan_adapter.bitrate == 250000
+
+
+# --- recorded logs -------------------------------------------------------------------------------
+def sample_frames() -> list[can.Message]:
+    """Three INS at 10 Hz for 2 s: positions, true headings, magnetic headings, others."""
+    frames: list[can.Message] = []
+    for step in range(20):
+        t = T0 + 0.1 * step
+        for i, address in enumerate(INS_SOURCES):
+            frames.append(frame(129025, address, position_rapid(60.0 + 1e-5 * step, 25.0 + i * 1e-6), t))
+            frames.append(frame(127250, address, vessel_heading(100.0 + step, sid=step), t + 0.01))
+            frames.append(frame(127250, address, vessel_heading(95.0, reference=1), t + 0.02))
+        frames.append(frame(129025, 0x2B, position_rapid(1.0, 1.0), t + 0.03))
+    return frames
+
+
+@pytest.mark.parametrize("suffix", [".log", ".log.gz", ".asc", ".blf", ".trc", ".csv"])
+def test_logs_python_can_writes_are_read_back(tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"bus{suffix}"
+    with can.Logger(str(path)) as logger:
+        for message in sample_frames():
+            logger(message)
+    entries = [(i, ins_entry(s)) for i, s in enumerate(INS_SOURCES)]
+    rejects = RejectCounter()
+    readings = list(n2k.read_logs(entries, str(path), rejects, None))
+    assert len(readings) == 20 * 3 * 2
+    assert rejects.counts["magnetic_heading"] == 60 and rejects.counts["other_source"] == 20
+    assert [r.time for r in readings] == sorted(r.time for r in readings)
+    assert readings[0].time == pytest.approx(T0, abs=1e-3) and readings[0].received == readings[0].time
+    first_heading = next(r for r in readings if r.heading is not None)
+    assert first_heading.heading == pytest.approx(100.0, abs=0.01)
+
+
+def test_candump_text_with_comments_and_relative_times(tmp_path: Path) -> None:
+    """candump -l text (whatever its suffix) with '#' comments; times from 0 go on default_date."""
+    path = tmp_path / "bus.txt"
+    path.write_text(
+        "# a comment\n#\n\n"
+        f"(0.100000) can0 {can_id(129025, 0x10):08X}#{position_rapid(60.5, 25.5).hex().upper()}\n"
+        f"# another\n(0.200000) can0 {can_id(127250, 0x11):08X}#{vessel_heading(30.0).hex().upper()}\n"
+    )
+    entries = [(0, ins_entry(0x10)), (1, ins_entry(0x11))]
+    readings = list(n2k.read_logs(entries, str(path), RejectCounter(), "2024-03-01"))
+    midnight = 1709251200.0  # 2024-03-01 00:00 UTC
+    assert [(r.ins, r.time) for r in readings] == [(0, midnight + 0.1), (1, midnight + 0.2)]
+
+
+def test_log_readings_come_in_time_order_when_gnss_time_lags(tmp_path: Path) -> None:
+    path = tmp_path / "bus.log"
+    day, second = divmod(T0, 86400.0)
+    with can.Logger(str(path)) as logger:
+        # a 129029 whose own time is 0.5 s before the 129025 frames logged around it
+        logger(frame(129025, 0x10, position_rapid(60.0, 25.0), T0))
+        for data in fast_packet(0, gnss_position(int(day), second + 0.5, 60.1, 25.0)):
+            logger(frame(129029, 0x10, data, T0 + 1.0))
+        logger(frame(129025, 0x10, position_rapid(60.2, 25.0), T0 + 1.1))
+    readings = list(n2k.read_logs([(0, ins_entry(0x10))], str(path), RejectCounter(), None))
+    assert [r.lat for r in readings] == [pytest.approx(60.0), pytest.approx(60.1), pytest.approx(60.2)]
+    assert readings[1].time == pytest.approx(T0 + 0.5, abs=1e-6)
+
+
+def test_unreadable_logs_are_config_errors(tmp_path: Path) -> None:
+    path = tmp_path / "notes.txt"
+    path.write_text("$GPGGA,not,a,can,log\n")
+    with pytest.raises(ConfigError, match="not a CAN log"):
+        list(n2k.read_logs([(0, ins_entry(0x10))], str(path), RejectCounter(), None))
+    with pytest.raises(ConfigError, match="cannot read"):
+        list(n2k.read_logs([(0, ins_entry(0x10))], str(tmp_path / "absent.log"), RejectCounter(), None))
+
+
+# --- real traffic: canboat's candumpSample3 (Raymarine EV-1, GPS at address 43) ------------------
+GPS, EV1 = 43, 204  # source addresses in the sample: 129025 from 43, 127250 from 204
+
+
+def metres_between(a: Reading, b: Reading) -> float:
+    assert a.lat is not None and a.lon is not None and b.lat is not None and b.lon is not None
+    north = math.radians(b.lat - a.lat) * 6_371_000.0
+    east = math.radians(b.lon - a.lon) * 6_371_000.0 * math.cos(math.radians(a.lat))
+    return math.hypot(north, east)
+
+
+@needs_shared
+def test_candump_sample_positions_are_plausible_and_continuous() -> None:
+    rejects = RejectCounter()
+    entries = [(0, ins_entry(GPS)), (1, ins_entry(EV1))]
+    readings = list(n2k.read_logs(entries, str(CANDUMP_SAMPLE), rejects, None))
+    positions = [r for r in readings if r.lat is not None]
+    assert len(positions) == 165 and all(r.ins == 0 for r in positions)
+    for r in positions:  # moored off La Rochelle
+        assert r.lat == pytest.approx(46.0008, abs=0.001) and r.lon == pytest.approx(-1.3214, abs=0.001)
+        assert 1502984866 <= r.time <= 1502984884  # 2017-08-17, the frames' own timestamps
+    for a, b in itertools.pairwise(positions):
+        assert 0 < b.time - a.time < 1.0
+        assert metres_between(a, b) < 2.0
+    # the EV-1's 175 headings are all magnetic: counted, none read as true
+    assert not any(r.heading is not None for r in readings)
+    assert rejects.counts["magnetic_heading"] == 175
+
+
+@needs_shared
+def test_candump_sample_headings_decode_when_marked_true(tmp_path: Path) -> None:
+    """A copy of the sample with the EV-1's reference bits set to true (0xFD → 0xFC)."""
+    heading_id = f"{can_id(127250, EV1):08X}"[1:]  # priority differs: match PGN and source
+    copy = tmp_path / "sample-true.txt"
+    lines = []
+    for line in CANDUMP_SAMPLE.read_text().splitlines():
+        if heading_id in line and line.endswith("FD"):
+            line = line[:-2] + "FC"
+        lines.append(line)
+    copy.write_text("\n".join(lines) + "\n")
+    readings = list(n2k.read_logs([(0, ins_entry(EV1))], str(copy), RejectCounter(), None))
+    headings = [r.heading for r in readings if r.heading is not None]
+    assert len(headings) == 175
+    assert all(132.0 < h < 133.0 for h in headings)  # 2.315 rad
+    assert max(abs(b - a) for a, b in itertools.pairwise(headings)) < 0.1

@@ -1,0 +1,124 @@
+"""`trinav run` as a black box: three INS on ptys, the ECDIS on a fourth; every emitted
+tick is checked against the formulas computed here from what the test wrote."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import PtyPair, Reader, ins_block, write_config
+from expected import close, expected_indices, gga, hdt, parse_tnv, rmc, written
+
+STEP = 0.25  # s between INS epochs (exact in binary, so tick times coincide with epochs)
+
+
+def feed(pairs: list[PtyPair], seconds: float, seed: int, silent: int | None = None, garbage: bool = False):
+    """Write RMC+GGA+HDT for three INS in real time; return {epoch time: (lat, lon, hdg) per INS}."""
+    rng = np.random.default_rng(seed)
+    t0 = math.ceil(time.time() / STEP) * STEP + STEP
+    written_values: dict[float, list[tuple[float, float, float]]] = {}
+    k = 0
+    while t0 + k * STEP < t0 + seconds:
+        t = t0 + k * STEP
+        delay = t - time.time()
+        if delay > 0:
+            time.sleep(delay)
+        row = []
+        for j, pair in enumerate(pairs):
+            lat = 59.9 + k * 1e-6 + rng.normal(0, 4.0 * (j + 1)) / 111_000
+            lon = 10.7 + k * 1e-6 + rng.normal(0, 3.0 * (j + 1)) / 55_000
+            hdg = (45.0 + rng.normal(0, 0.05 * (j + 1))) % 360
+            row.append((*written(lat, lon), round(hdg, 3)))
+            if j == silent:
+                continue
+            text = rmc(t, lat, lon) + gga(t, lat, lon) + hdt(hdg)
+            if garbage:
+                text = "$INGGA,garbage*11\r\n\x00\xff" + text[:20] + "\r\n" + text
+            pair.write(text)
+        written_values[t] = row
+        k += 1
+    return written_values
+
+
+def run_config(tmp: Path, ports: list[str], out_port: str, window: float = 10.0) -> str:
+    return write_config(
+        tmp / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = %s\nmax_age = 0.3\nmin_samples = 5\n" % window
+        + ins_block(ports)
+        + f'[[output]]\ndriver = "serial"\nport = "{out_port}"\nbaudrate = 115200\n',
+    )
+
+
+def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]], window_ticks: int) -> int:
+    rows = [r for r in parse_tnv(text) if r["kind"] == "PTNVA"]
+    lims = [r for r in parse_tnv(text) if r["kind"] == "PTNVL"]
+    day = math.floor(min(values) / 86400) * 86400
+
+    def tick_time(hhmmss: str) -> float:
+        return day + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
+
+    ticks = sorted({tick_time(r["time"]) for r in rows if int(r["n"]) > 0} & set(values))
+    assert ticks, text[-500:]
+    arr = np.array([[values[t][j] for t in ticks] for j in range(3)])  # (ins, tick, 3)
+    exp = expected_indices(arr[:, :, 0], arr[:, :, 1], arr[:, :, 2], interval=0.5, window_ticks=window_ticks,
+                           min_samples=5)
+    checked = 0
+    for a, lim in zip(rows, lims, strict=True):
+        t = tick_time(a["time"])
+        if t not in ticks:
+            continue
+        i, j = ticks.index(t), int(a["ins"]) - 1
+        e = exp[i][j]
+        assert int(a["n"]) == e.n, (a, e.n)
+        if e.n < 5:
+            assert a["status"] == "V"
+            continue
+        assert a["status"] == "A", a
+        assert close(a["m_lat"], e.m["lat"], 2) and close(a["m_lon"], e.m["lon"], 2), (a, e)
+        assert close(a["m_hdg"], e.m["hdg"], 3) and close(a["r"], e.r, 3), (a, e)
+        assert close(a["E_lat"], e.e["lat"], 2) and close(a["E_hdg"], e.e["hdg"], 2), (a, e)
+        assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
+        checked += 1
+    return checked
+
+
+@pytest.mark.timeout(90)
+def test_run_emits_formulas_live(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon) -> None:
+    reader = Reader(pty_pair.master)
+    proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
+    time.sleep(1.0)  # the daemon opens its ports
+    values = feed(three_ins, 10.0, seed=5)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0, proc.stderr.read()
+    text = reader.text()
+    # 10 s at 0.5 s: ~20 ticks x 3 INS; a tick lost or mis-sampled fails n or the values
+    assert check_ticks(text, values, window_ticks=20) >= 3 * 12
+    for line in text.splitlines():
+        assert len(line) + 1 <= 82 and line.startswith("$PTNV")
+
+
+@pytest.mark.timeout(90)
+def test_run_with_garbage_on_the_lines(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon) -> None:
+    reader = Reader(pty_pair.master)
+    proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
+    time.sleep(1.0)
+    values = feed(three_ins, 8.0, seed=6, garbage=True)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0
+    assert check_ticks(reader.text(), values, window_ticks=20) >= 3 * 8
+
+
+@pytest.mark.timeout(30)
+def test_sigint_stops_cleanly(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon) -> None:
+    proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=10) == 0
