@@ -6,7 +6,7 @@ Each INS's error in north and east (metres) and heading (degrees) is the sum of
 
 * a Schuler oscillation (period 84.4 min, random phase),
 * an Earth-rate ("24 h") oscillation (random phase),
-* a first-order Gauss–Markov drift (sigma, tau),
+* a first-order Gauss-Markov drift (sigma, tau),
 * white noise (Gaussian, or Student-t for the ``heavy`` law),
 
 as in the seed's Figure 1 (errors of three INS of one type over a day, INS-2 the least
@@ -35,7 +35,7 @@ from typing import Final
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import lfilter
+from scipy.signal import lfilter  # type: ignore[import-untyped]  # scipy ships no stubs
 
 from trinav.sentences import ddmmyy, frame, hhmmss
 
@@ -90,7 +90,7 @@ class ErrorModel:
 
     Position figures apply to north; east is ``east_scale`` times north (the seed's Table 1
     has longitude errors larger than latitude errors).  Sinusoid figures are amplitudes
-    (RMS = amplitude/√2); Gauss–Markov and noise figures are standard deviations.
+    (RMS = amplitude/√2); Gauss-Markov and noise figures are standard deviations.
 
     ``law`` reshapes the same total variance per channel (see :meth:`under`):
     ``mixed`` as configured; ``gaussian`` GM + Gaussian noise only; ``schuler`` a pure Schuler
@@ -119,7 +119,7 @@ class ErrorModel:
         if not all(math.isfinite(a) and a >= 0.0 for a in amplitudes):
             raise ValueError(f"error amplitudes must be finite and >= 0: {self}")
         if not (self.gm_tau_s > 0.0 and self.gm_tau_hdg_s > 0.0):
-            raise ValueError("Gauss–Markov time constants must be > 0")
+            raise ValueError("Gauss-Markov time constants must be > 0")
         if not -1.0 <= self.ne_corr <= 1.0:
             raise ValueError(f"ne_corr must be in [-1, 1], got {self.ne_corr}")
         if self.law not in LAWS:
@@ -195,7 +195,7 @@ class ErrorModel:
         if self.law == "heavy" and w > 0.0:
             t_kurt = 6.0 / (self.df - 4.0) if self.df > 4.0 else math.inf
             mix = 1.0
-            if channel in ("east", "lon"):  # east noise = ρ·(north t) + √(1-ρ²)·(own t)
+            if channel in ("east", "lon"):  # east noise = rho·(north t) + √(1-rho²)·(own t)
                 rho = self.ne_corr
                 mix = rho**4 + (1.0 - rho * rho) ** 2
             k4 += t_kurt * mix * w**4
@@ -254,7 +254,7 @@ def _stream(seed: int, ins: int, channel: int, component: int) -> np.random.Gene
 
 
 def _gauss_markov(unit_drive: Array, sigma: float, tau: float, dt: float) -> Array:
-    """First-order GM x[k] = a·x[k-1] + σ·√(1-a²)·w[k], a = exp(-dt/τ), started stationary."""
+    """First-order GM x[k] = a·x[k-1] + sigma·√(1-a²)·w[k], a = exp(-dt/tau), started stationary."""
     a = math.exp(-dt / tau)
     drive = unit_drive * (sigma * math.sqrt(-math.expm1(-2.0 * dt / tau)))
     drive[0] = sigma * unit_drive[0]
@@ -263,7 +263,7 @@ def _gauss_markov(unit_drive: Array, sigma: float, tau: float, dt: float) -> Arr
 
 def _errors(model: ErrorModel, elapsed: Array, dt: float, seed: int, ins: int) -> tuple[Array, Array, Array]:
     """(north m, east m, heading deg) errors of one INS at ``elapsed`` seconds since the start."""
-    n = elapsed.shape[0]
+    n = int(elapsed.shape[0])
     rho = model.ne_corr
     heavy = model.law == "heavy"
     w_schuler = 2.0 * math.pi / SCHULER_PERIOD_S * elapsed
@@ -277,7 +277,8 @@ def _errors(model: ErrorModel, elapsed: Array, dt: float, seed: int, ins: int) -
     # channel 0 north, 1 east, 2 heading; component 0 phases, 1 GM drive, 2 noise
     phases_n = _stream(seed, ins, 0, 0).uniform(0.0, 2.0 * math.pi, 2)
     phases_h = _stream(seed, ins, 2, 0).uniform(0.0, 2.0 * math.pi, 2)
-    drive_n, drive_e = _stream(seed, ins, 0, 1).standard_normal(n), _stream(seed, ins, 1, 1).standard_normal(n)
+    drive_n = _stream(seed, ins, 0, 1).standard_normal(n)
+    drive_e = _stream(seed, ins, 1, 1).standard_normal(n)
     noise_n, noise_e = unit_noise(_stream(seed, ins, 0, 2)), unit_noise(_stream(seed, ins, 1, 2))
     if rho != 0.0:
         c = math.sqrt(1.0 - rho * rho)
@@ -305,7 +306,9 @@ def _cumtrapz(y: Array, dt: float) -> Array:
     return out
 
 
-def _track(elapsed: Array, dt: float, lat0: float, lon0: float, speed_kn: float, course: Array) -> tuple[Array, Array]:
+def _track(
+    elapsed: Array, dt: float, lat0: float, lon0: float, speed_kn: float, course: Array
+) -> tuple[Array, Array]:
     """Dead-reckon the true track on WGS-84: dφ = v_N/M dt, dλ = v_E/(N cos φ) dt."""
     v = speed_kn * KNOT_MS
     c = np.radians(course)
@@ -416,15 +419,18 @@ def _angle(x: Array, decimals: int) -> list[str]:
     return [f"{w}.{f:0{decimals}d}" for w, f in zip(whole.tolist(), frac.tolist(), strict=True)]
 
 
+def _check(sentences: Sequence[str], talker: str) -> None:
+    """Refuse unknown sentences or talkers when the lines are asked for, not when first read."""
+    if not sentences or any(s not in SENTENCES for s in sentences):
+        raise ValueError(f"sentences must be some of {', '.join(SENTENCES)}; got {list(sentences)}")
+    if len(talker) != 2 or not talker.isascii() or not talker.isalnum():
+        raise ValueError(f"talker must be two letters or digits, got {talker!r}")
+
+
 def _render(
     t: Array, lat: Array, lon: Array, hdg: Array, cog: Array, speed_kn: float,
     sentences: Sequence[str], talker: str, quality: int,
 ) -> Iterator[tuple[float, str]]:
-    unknown = [s for s in sentences if s not in SENTENCES]
-    if unknown or not sentences:
-        raise ValueError(f"sentences must be some of {', '.join(SENTENCES)}; got {list(sentences)}")
-    if len(talker) != 2 or not talker.isascii() or not talker.isalnum():
-        raise ValueError(f"talker must be two letters, got {talker!r}")
     sog = f"{speed_kn:.1f}"
     for i0 in range(0, t.shape[0], _CHUNK):
         tt = t[i0:i0 + _CHUNK]
@@ -483,6 +489,7 @@ def nmea_lines(
     """
     if not 0 <= ins < voyage.n_ins:
         raise ValueError(f"ins must be in 0..{voyage.n_ins - 1}, got {ins}")
+    _check(sentences, talker)
     t = voyage.t
     return _render(
         t + skew,
@@ -501,6 +508,7 @@ def reference_lines(
     skew: float = 0.0,
 ) -> Iterator[tuple[float, str]]:
     """The true track as NMEA: a reference GNSS (with a GNSS compass) for ``trinav report``."""
+    _check(sentences, talker)
     t = voyage.t
     true_hdg = wrap_hdg(_shift(t, voyage.true_hdg, skew, 360.0))
     return _render(
@@ -519,9 +527,12 @@ def all_lines(
 ) -> Iterator[tuple[float, int, str]]:
     """(time, ins, line) of every INS merged in time order (ties in INS order): a live feed."""
     skews = _skews(voyage, skews)
-    streams = [((tk, j, line) for tk, line in nmea_lines(voyage, j, sentences, talker, skews[j]))
-               for j in range(voyage.n_ins)]
-    return heapq.merge(*streams, key=lambda item: (item[0], item[1]))
+
+    def tagged(j: int) -> Iterator[tuple[float, int, str]]:
+        for tk, line in nmea_lines(voyage, j, sentences, talker, skews[j]):
+            yield tk, j, line
+
+    return heapq.merge(*(tagged(j) for j in range(voyage.n_ins)), key=lambda item: (item[0], item[1]))
 
 
 def _skews(voyage: Voyage, skews: Sequence[float] | None) -> tuple[float, ...]:

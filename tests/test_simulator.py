@@ -8,7 +8,7 @@ from decimal import Decimal
 from pathlib import Path
 
 import numpy as np
-import pynmea2
+import pynmea2  # type: ignore[import-untyped]  # ships no py.typed
 import pytest
 
 from trinav.sentences import unframe
@@ -44,7 +44,7 @@ def _circular_diff(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
 
 
 def _rms(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.mean(x**2, axis=-1))
+    return np.asarray(np.sqrt(np.mean(x**2, axis=-1)))
 
 
 # --- shape and reproducibility ---------------------------------------------------------------
@@ -88,18 +88,18 @@ def test_ins_are_independent() -> None:
     corr = []
     for seed in range(400):
         v = simulate(START, DAY, 1 / 60, seed=seed)
-        corr.append([np.corrcoef(e)[pairs] for e in (v.err_north_m, v.err_east_m, v.err_hdg_deg)])
+        corr.append([np.asarray(np.corrcoef(e))[pairs] for e in (v.err_north_m, v.err_east_m, v.err_hdg_deg)])
     assert np.all(np.abs(np.mean(corr, axis=0)) < 0.12)  # standard error ≈ 0.03
     short = simulate(START, DAY, 1.0, seed=1, law="gaussian",
                      models=[replace(m, gm_tau_s=60.0, gm_tau_hdg_s=60.0) for m in DEFAULT_MODELS])
     for e in (short.err_north_m, short.err_east_m, short.err_hdg_deg):
-        assert np.all(np.abs(np.corrcoef(e)[pairs]) < 0.15)
+        assert np.all(np.abs(np.asarray(np.corrcoef(e))[pairs]) < 0.15)
 
 
 # --- the track and the error conversion ------------------------------------------------------
 
 def test_track_speed_and_course() -> None:
-    v = simulate(START, 3600.0, 1.0, lat0=10.0, lon0=20.0, speed_kn=12.0, course_deg=45.0, models=DEFAULT_MODELS)
+    v = simulate(START, 3600.0, 1.0, lat0=10.0, lon0=20.0, speed_kn=12.0, course_deg=45.0)
     north = (v.true_lat[-1] - v.true_lat[0]) * math.pi / 180 * meridian_radius(10.0)
     east = ((v.true_lon[-1] - v.true_lon[0]) * math.pi / 180
             * prime_vertical_radius(10.0) * math.cos(math.radians(10.0)))
@@ -203,7 +203,8 @@ def test_laws_have_their_kurtosis() -> None:
     assert gauss.models[0].kurtosis("hdg") == 0.0
     assert abs(_excess_kurtosis(gauss.err_hdg_deg[0])) < 0.5  # ~720 independent samples
     # few degrees of freedom (the default df=5): clearly heavy tails
-    assert _excess_kurtosis(simulate(START, DAY, 1.0, seed=3, models=(base,), law="heavy").err_north_m[0]) > 1.0
+    heavy5 = simulate(START, DAY, 1.0, seed=3, models=(base,), law="heavy")
+    assert _excess_kurtosis(heavy5.err_north_m[0]) > 1.0
 
 
 def test_north_east_correlation_as_configured() -> None:
@@ -226,7 +227,9 @@ def test_bad_models_and_arguments_are_refused() -> None:
     with pytest.raises(ValueError):
         simulate(START, DAY, law="uniform")
     with pytest.raises(ValueError):
-        list(nmea_lines(simulate(START, 10.0), 0, sentences=("VTG",)))
+        nmea_lines(simulate(START, 10.0), 0, sentences=("VTG",))
+    with pytest.raises(ValueError):
+        reference_lines(simulate(START, 10.0), talker="G")
 
 
 # --- NMEA ------------------------------------------------------------------------------------
