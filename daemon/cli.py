@@ -50,7 +50,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         from trinav.config import OutputConfig
         from trinav.outputs import StdoutOutput
 
-        outputs = [StdoutOutput("stdout", OutputConfig(driver="stdout", queue=1))]
+        kinds = sorted({k for o in config.outputs for k in o.sentences}) or None
+        stdout = OutputConfig(driver="stdout", queue=1) if kinds is None else OutputConfig("stdout", 1, tuple(kinds))
+        outputs = [StdoutOutput("stdout", stdout)]
     try:
         ticks, rejects = analyze(config, args.logs, outputs, default_date=args.date)
     finally:
@@ -65,6 +67,29 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from trinav.demo import demo
 
     return demo(duration=args.duration, interval=args.interval, rate=args.rate)
+
+
+# Commands that live in their own module: each has add_arguments(parser) and main(args) -> int.
+MODULE_COMMANDS = {
+    "status": ("trinav.status", "what the running daemon (or its state database) says: ages, indices, rejects"),
+    "replay": ("trinav.replay", "replay recorded logs into serial ports or ptys, like gpsfake"),
+    "report": ("trinav.report", "the seed's Table 1 and Figure 1 for your own logs"),
+}
+
+
+def _module_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    import importlib
+
+    for name, (module_name, help_text) in MODULE_COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name != module_name:
+                raise
+            continue  # not built yet
+        p = sub.add_parser(name, help=help_text)
+        module.add_arguments(p)
+        p.set_defaults(func=module.main)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interval", type=float, default=1.0, help="tick interval, s")
     p.add_argument("--rate", type=float, default=5.0, help="INS output rate, Hz")
     p.set_defaults(func=cmd_demo)
+    _module_commands(sub)
     return parser
 
 

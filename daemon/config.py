@@ -80,15 +80,43 @@ ESTIMATOR: dict[str, Key] = {
     "probability": Key(NUMBER, 0.95, probability),
     "kurtosis_horizon": Key(NUMBER, 259200.0, positive),
     "correlation_interval": Key(NUMBER, 18000.0, positive),
+    # "paper": m_y = k·m_u (the seed); "grubbs": the three-cornered hat (issue 6)
+    "method": Key(str, "paper", one_of("paper", "grubbs")),
 }
 
 EMITTER: dict[str, Key] = {
     "manufacturer": Key(str, "TNV", manufacturer),
 }
 
+STATE: dict[str, Key] = {
+    # default: $STATE_DIRECTORY/trinav.sqlite, else /var/lib/trinav/trinav.sqlite; "" disables
+    "path": Key(str, None),
+}
+
+FUSION: dict[str, Key] = {
+    "position_rate": Key(NUMBER, 1.0, positive),  # Hz of the fused GGA/RMC/HDT/THS/GST
+    "talker": Key(str, "IN", lambda v: None if len(v) == 2 and v.isalpha() and v.isupper() else "must be two upper-case letters"),
+}
+
+INTEGRITY: dict[str, Key] = {
+    "doubtful_factor": Key(NUMBER, 1.0, positive),  # deviation > factor·L → doubtful
+    "fail_after": Key(int, 3, byte_range(1, 10**6)),  # doubtful ticks in a row → invalid
+    "recover_after": Key(int, 10, byte_range(1, 10**6)),  # consistent ticks before re-admission
+}
+
+ALERTS: dict[str, Key] = {
+    "alert_limit_m": Key(NUMBER, 100.0, positive),  # limiting error (lat or lon) above this: alert
+    "repeat_interval": Key(NUMBER, 30.0, positive),  # s between repetitions of an active alert
+    "format": Key(str, "ALR", one_of("ALR", "ALF")),
+}
+
 INS_COMMON: dict[str, Key] = {
     "name": Key(str, None),
     "driver": Key(str, _REQUIRED, one_of("nmea0183", "nmea2000")),
+    # a priori RMSE (issue 5): metres, metres, degrees; none until estimated
+    "apriori_lat": Key(NUMBER, None, positive),
+    "apriori_lon": Key(NUMBER, None, positive),
+    "apriori_hdg": Key(NUMBER, None, positive),
 }
 
 INS_BY_DRIVER: dict[str, dict[str, Key]] = {
@@ -105,15 +133,34 @@ INS_BY_DRIVER: dict[str, dict[str, Key]] = {
     },
 }
 
+SENTENCE_KINDS = ("GGA", "RMC", "HDT", "THS", "GST", "TNVA", "TNVL", "TNVP", "ALR", "ALF")
+DEFAULT_SENTENCES = ("TNVA", "TNVL", "TNVP")
+
+
+def sentence_list(v: Any) -> str | None:
+    bad = [x for x in v if not isinstance(x, str) or x not in SENTENCE_KINDS]
+    if bad or not v:
+        return f"must be a non-empty list of {', '.join(SENTENCE_KINDS)}"
+    return None
+
+
 OUTPUT_COMMON: dict[str, Key] = {
-    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout")),
+    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout", "udp")),
     "queue": Key(int, 256, positive),  # sentences held for a slow consumer before dropping
+    "sentences": Key(list, list(DEFAULT_SENTENCES), sentence_list),
 }
 
 OUTPUT_BY_DRIVER: dict[str, dict[str, Key]] = {
     "serial": {"port": Key(str), "baudrate": Key(int, 4800, positive)},
     "file": {"path": Key(str)},
     "stdout": {},
+    "udp": {
+        "host": Key(str),  # unicast address or multicast group (e.g. NAVD 239.192.0.4)
+        "port": Key(int, 60004, byte_range(1, 65535)),
+        "format": Key(str, "plain", one_of("plain", "iec61162-450")),
+        "source": Key(str, "IN0001"),  # the TAG block's s: (IEC 61162-450 SFI)
+        "ttl": Key(int, 1, byte_range(1, 255)),
+    },
 }
 
 
@@ -137,6 +184,7 @@ class EstimatorConfig:
     probability: float
     kurtosis_horizon: float
     correlation_interval: float
+    method: str = "paper"
 
     def k(self, channel: str, valid_ins: int) -> float:
         """The coefficient m_y/m_u for a channel with 3 (or 2) INS valid at the tick."""
@@ -153,9 +201,35 @@ class EmitterConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class StateConfig:
+    path: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class FusionConfig:
+    position_rate: float
+    talker: str
+
+
+@dataclass(frozen=True, slots=True)
+class IntegrityConfig:
+    doubtful_factor: float
+    fail_after: int
+    recover_after: int
+
+
+@dataclass(frozen=True, slots=True)
+class AlertsConfig:
+    alert_limit_m: float
+    repeat_interval: float
+    format: str
+
+
+@dataclass(frozen=True, slots=True)
 class InsConfig:
     name: str
     driver: str
+    apriori: tuple[float | None, float | None, float | None] = (None, None, None)
     options: dict[str, Any] = field(default_factory=dict)
 
     def __getattr__(self, key: str) -> Any:  # driver-specific keys: entry.port, entry.source…
@@ -169,6 +243,7 @@ class InsConfig:
 class OutputConfig:
     driver: str
     queue: int
+    sentences: tuple[str, ...] = DEFAULT_SENTENCES
     options: dict[str, Any] = field(default_factory=dict)
 
     def __getattr__(self, key: str) -> Any:
@@ -186,6 +261,10 @@ class Config:
     emitter: EmitterConfig
     ins: tuple[InsConfig, ...]
     outputs: tuple[OutputConfig, ...]
+    state: StateConfig = StateConfig(None)
+    fusion: FusionConfig = FusionConfig(1.0, "IN")
+    integrity: IntegrityConfig = IntegrityConfig(1.0, 3, 10)
+    alerts: AlertsConfig = AlertsConfig(100.0, 30.0, "ALR")
 
 
 # --- the loader -------------------------------------------------------------------------------
@@ -252,7 +331,17 @@ def load(path: str | Path) -> Config:
 
 def parse(raw: dict[str, Any], path: str = "<config>") -> Config:
     r = _Reader(path)
-    top = {"sampling": dict, "estimator": dict, "emitter": dict, "ins": list, "output": list}
+    top = {
+        "sampling": dict,
+        "estimator": dict,
+        "emitter": dict,
+        "state": dict,
+        "fusion": dict,
+        "integrity": dict,
+        "alerts": dict,
+        "ins": list,
+        "output": list,
+    }
     unknown = sorted(set(raw) - set(top))
     if unknown:
         raise r.fail(unknown[0], f"unknown section (known: {', '.join(sorted(top))})")
@@ -263,6 +352,10 @@ def parse(raw: dict[str, Any], path: str = "<config>") -> Config:
     sampling = SamplingConfig(**r.section("sampling", raw.get("sampling", {}), SAMPLING))
     estimator = EstimatorConfig(**r.section("estimator", raw.get("estimator", {}), ESTIMATOR))
     emitter = EmitterConfig(**r.section("emitter", raw.get("emitter", {}), EMITTER))
+    state = StateConfig(**r.section("state", raw.get("state", {}), STATE))
+    fusion = FusionConfig(**r.section("fusion", raw.get("fusion", {}), FUSION))
+    integrity = IntegrityConfig(**r.section("integrity", raw.get("integrity", {}), INTEGRITY))
+    alerts = AlertsConfig(**r.section("alerts", raw.get("alerts", {}), ALERTS))
     if sampling.window < sampling.interval:
         raise r.fail("sampling.window", f"must be >= sampling.interval ({sampling.interval:g})")
 
@@ -274,7 +367,14 @@ def parse(raw: dict[str, Any], path: str = "<config>") -> Config:
     ins: list[InsConfig] = []
     for i, entry in enumerate(ins_raw, start=1):
         base, options = r.by_driver(f"ins[{i}]", entry, INS_COMMON, INS_BY_DRIVER)
-        ins.append(InsConfig(name=base["name"] or f"INS-{i}", driver=base["driver"], options=options))
+        ins.append(
+            InsConfig(
+                name=base["name"] or f"INS-{i}",
+                driver=base["driver"],
+                apriori=(base["apriori_lat"], base["apriori_lon"], base["apriori_hdg"]),
+                options=options,
+            )
+        )
     names = [e.name for e in ins]
     if len(set(names)) != len(names):
         raise r.fail("ins.name", f"names must differ: {names}")
@@ -285,7 +385,11 @@ def parse(raw: dict[str, Any], path: str = "<config>") -> Config:
     outputs: list[OutputConfig] = []
     for i, entry in enumerate(raw.get("output", []), start=1):
         base, options = r.by_driver(f"output[{i}]", entry, OUTPUT_COMMON, OUTPUT_BY_DRIVER)
-        outputs.append(OutputConfig(driver=base["driver"], queue=base["queue"], options=options))
+        outputs.append(
+            OutputConfig(
+                driver=base["driver"], queue=base["queue"], sentences=tuple(base["sentences"]), options=options
+            )
+        )
     return Config(
         path=path,
         sampling=sampling,
@@ -293,4 +397,8 @@ def parse(raw: dict[str, Any], path: str = "<config>") -> Config:
         emitter=emitter,
         ins=tuple(ins),
         outputs=tuple(outputs),
+        state=state,
+        fusion=fusion,
+        integrity=integrity,
+        alerts=alerts,
     )

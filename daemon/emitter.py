@@ -6,7 +6,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from trinav.records import InsIndices
-from trinav.sentences import TNVA, TNVL
+from trinav.sentences import TNVA, TNVL, TNVP
+
+Apriori = tuple[float | None, float | None, float | None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,11 +25,25 @@ class Emitter:
         self.probability = f"{probability:g}"
         self.min_samples = min_samples
 
-    def render(self, indices: Sequence[InsIndices]) -> list[Sentence]:
+    def render(self, indices: Sequence[InsIndices], apriori: Sequence[Apriori]) -> list[Sentence]:
         out: list[Sentence] = []
-        for ix in indices:
+        for ix, prior in zip(indices, apriori, strict=True):
             out.extend(self.render_ins(ix))
+            out.append(self.render_apriori(ix.tick, ix.ins, prior))
         return out
+
+    def render_apriori(self, tick: float, ins: int, prior: Apriori) -> Sentence:
+        """A when the a priori RMSE of latitude and longitude are known (heading may lag)."""
+        known = prior[0] is not None and prior[1] is not None
+        values = {
+            "time": tick,
+            "ins": ins + 1,
+            "m_lat": prior[0] if known else None,
+            "m_lon": prior[1] if known else None,
+            "m_hdg": prior[2] if known else None,
+            "status": "A" if known else "V",
+        }
+        return Sentence("TNVP", TNVP.render(self.manufacturer, values))
 
     def render_ins(self, ix: InsIndices) -> list[Sentence]:
         ok = ix.valid

@@ -29,7 +29,7 @@ class Output(ABC):
     def __init__(self, name: str, config: OutputConfig) -> None:
         self.name = name
         self.config = config
-        self.kinds: frozenset[str] | None = None  # None: every kind of sentence
+        self.kinds = frozenset(config.sentences)  # the sentences this output takes
         self.counts: Counter[str] = Counter()
         self._queue: queue.Queue[str | None] = queue.Queue(maxsize=config.queue)
         self._thread: threading.Thread | None = None
@@ -50,7 +50,7 @@ class Output(ABC):
 
     # --- policy ----------------------------------------------------------------------------
     def accepts(self, sentence: Sentence) -> bool:
-        return self.kinds is None or sentence.kind in self.kinds
+        return sentence.kind in self.kinds
 
     def start(self) -> None:
         """Live mode: a named writer thread drains the queue."""

@@ -39,6 +39,9 @@ class Pipeline:
         self.emitter = Emitter(config.emitter.manufacturer, config.estimator.probability, config.sampling.min_samples)
         self.last: TickResult | None = None
         self.last_reading: list[Reading | None] = [None] * n
+        # a priori RMSE per INS (lat m, lon m, hdg deg): from the config, then the larger of it
+        # and every valid estimate (the seed's conclusion); the state store persists it
+        self.apriori: list[list[float | None]] = [list(entry.apriori) for entry in config.ins]
 
     def add(self, reading: Reading) -> None:
         self.sampler.add(reading)
@@ -52,10 +55,25 @@ class Pipeline:
         results = []
         for sample in self.sampler.due(now):
             indices = self.estimator.update(sample)
-            results.append(TickResult(sample.tick, indices, self.emitter.render(indices)))
+            self.update_apriori(indices)
+            sentences = self.emitter.render(indices, [tuple(a) for a in self.apriori])  # type: ignore[misc]
+            results.append(TickResult(sample.tick, indices, sentences))
         if results:
             self.last = results[-1]
         return results
+
+
+    def update_apriori(self, indices: list[InsIndices]) -> None:
+        min_n = self.config.sampling.min_samples
+        for ix in indices:
+            if not ix.valid:
+                continue
+            prior = self.apriori[ix.ins]
+            for c, channel in enumerate((ix.lat, ix.lon, ix.hdg)):
+                if channel.rmse is None or channel.n < min_n:
+                    continue
+                if prior[c] is None or channel.rmse > prior[c]:  # type: ignore[operator]
+                    prior[c] = channel.rmse
 
 
 def merged(streams: Sequence[Iterable[Reading]]) -> Iterable[Reading]:

@@ -150,4 +150,17 @@ TNVL = SentenceSpec(
     ),
 )
 
-SPECS = {"TNVA": TNVA, "TNVL": TNVL}
+# $PTNVP,hhmmss.ss,j,m_lat,m_lon,m_hdg,s*hh — the a priori RMSE (issue 5, the seed's conclusion)
+TNVP = SentenceSpec(
+    "P",
+    (
+        Field("time", "time"),
+        Field("ins", "int"),
+        Field("m_lat", "f2"),
+        Field("m_lon", "f2"),
+        Field("m_hdg", "f3"),
+        Field("status", "str"),
+    ),
+)
+
+SPECS = {"TNVA": TNVA, "TNVL": TNVL, "TNVP": TNVP}
