@@ -17,7 +17,7 @@ from trinav.drivers.base import RejectCounter, read_logs
 from trinav.emitter import Emitter, Sentence
 from trinav.estimator import Estimator
 from trinav.outputs import Output
-from trinav.records import InsIndices, Reading
+from trinav.records import InsIndices, Reading, Sample
 from trinav.sampler import Sampler
 
 log = logging.getLogger("trinav.pipeline")
@@ -26,6 +26,7 @@ log = logging.getLogger("trinav.pipeline")
 @dataclass(slots=True)
 class TickResult:
     tick: float
+    sample: Sample
     indices: list[InsIndices]
     sentences: list[Sentence] = field(default_factory=list)
 
@@ -57,7 +58,7 @@ class Pipeline:
             indices = self.estimator.update(sample)
             self.update_apriori(indices)
             sentences = self.emitter.render(indices, [tuple(a) for a in self.apriori])  # type: ignore[misc]
-            results.append(TickResult(sample.tick, indices, sentences))
+            results.append(TickResult(sample.tick, sample, indices, sentences))
         if results:
             self.last = results[-1]
         return results
