@@ -24,26 +24,25 @@ from __future__ import annotations
 import calendar
 import gzip
 import heapq
-import io
-import logging
 import math
 import re
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TextIO, cast
 
 import can
-from nmea2000 import NMEA2000Decoder, NMEA2000Message
-
+from can.io.generic import MessageReader
+from nmea2000 import (  # type: ignore[import-untyped]  # ships no py.typed marker
+    NMEA2000Decoder,
+    NMEA2000Message,
+)
 from trinav.drivers.base import RejectCounter, Source
 from trinav.errors import ConfigError, DriverError
 from trinav.records import Reading
 
 if TYPE_CHECKING:
     from trinav.config import InsConfig
-
-log = logging.getLogger("trinav.drivers.nmea2000")
 
 PGN_VESSEL_HEADING = 127250
 PGN_POSITION_RAPID = 129025
@@ -56,7 +55,7 @@ RECV_TIMEOUT = 0.2  # s: the base's bound on one _read
 REORDER_HORIZON = 2.0  # s: 129029's own time may run a little behind the frames' time in a log
 RELATIVE_BEFORE = 1e9  # s: log timestamps below this (2001-09-09) count from the log's start
 TWO_PI = 2.0 * math.pi
-HEADING_SLACK = 1.5e-4  # rad: 62832 × 1e-4 rad is 360.0004°, still a heading of 0°
+HEADING_SLACK = 1.5e-4  # rad: 62832 * 1e-4 rad is 360.0004°, still a heading of 0°
 
 # candump -l lines: "(1502984866.421964) slcan0 09F112CC#FF725AFF7FFF7FFD"
 CANDUMP_LINE = re.compile(r"^\(\d+(\.\d*)?\)\s+\S+\s+[0-9A-Fa-f]+#")
@@ -186,17 +185,17 @@ class Nmea2000Source(Source):
                 ignore_config=True,
             )
         except (can.CanError, OSError) as err:
-            raise DriverError(f"{self.name}: {err}") from err
+            raise DriverError(_describe(err)) from err
         self._decoder = FrameDecoder(self._ins_by_source, self.rejects)
 
     def _read(self) -> Iterable[Reading]:
         bus = self._bus
         if bus is None:
-            raise DriverError(f"{self.name}: not open")
+            raise DriverError("not open")
         try:
             frame = bus.recv(timeout=RECV_TIMEOUT)
         except (can.CanError, OSError) as err:  # serial.SerialException is an OSError
-            raise DriverError(f"{self.name}: {err}") from err
+            raise DriverError(_describe(err)) from err
         if frame is None:
             return ()
         reading = self._decoder.decode(frame, time.monotonic())
@@ -214,7 +213,13 @@ class Nmea2000Source(Source):
             port = getattr(bus, "serialPortOrig", None)
             if port is not None:
                 port.close()
-            raise DriverError(f"{self.name}: {err}") from err
+            raise DriverError(_describe(err)) from err
+
+
+def _describe(err: BaseException) -> str:
+    """python-can wraps the OS error ("Could not read from serial device"): say both."""
+    cause = err.__cause__
+    return f"{err}: {cause}" if cause is not None and str(cause) not in str(err) else str(err)
 
 
 def _ins_by_source(entries: list[tuple[int, InsConfig]], where: str) -> dict[int, int]:
@@ -254,53 +259,47 @@ def open_sources(entries: list[tuple[int, InsConfig]]) -> list[Source]:
 
 
 # --- recorded logs -----------------------------------------------------------------------------
-class _SkipComments(io.TextIOBase):
-    """A text file without its '#' comment lines (candump -l files from canboat have a
-    header of them, which can.CanutilsLogReader would fail on)."""
+class _SkipComments:
+    """The lines of a text file without its '#' comment lines (candump -l files from
+    canboat start with some, which can.CanutilsLogReader would fail on)."""
 
-    def __init__(self, file: io.TextIOBase) -> None:
+    def __init__(self, file: TextIO) -> None:
         self._file = file
 
-    def readable(self) -> bool:
-        return True
-
-    def readline(self, size: int | None = -1) -> str:
-        while line := self._file.readline():
-            if not line.lstrip().startswith("#"):
-                return line
-        return ""
+    def __iter__(self) -> Iterator[str]:
+        return (line for line in self._file if not line.lstrip().startswith("#"))
 
     def close(self) -> None:
         self._file.close()
-        super().close()
 
 
-def _open_text(path: str) -> io.TextIOBase:
+def _open_text(path: str) -> TextIO:
     if path.lower().endswith(".gz"):
-        return gzip.open(path, "rt", encoding="ascii", errors="replace")  # type: ignore[return-value]
-    return open(path, encoding="ascii", errors="replace")  # type: ignore[return-value]
+        return gzip.open(path, "rt", encoding="ascii", errors="replace")
+    return open(path, encoding="ascii", errors="replace")  # closed by the reader that reads it
 
 
 def _is_candump(path: str) -> bool:
-    with _SkipComments(_open_text(path)) as text:
-        for line in text:
+    with _open_text(path) as text:
+        for line in _SkipComments(text):
             if line.strip():
                 return CANDUMP_LINE.match(line.strip()) is not None
     return False
 
 
-def _log_reader(path: str) -> can.io.MessageReader:
+def _log_reader(path: str) -> MessageReader:
     """can.LogReader for what it reads by suffix (also gzipped), candump -l text (.log,
     .txt, …) minus its comment lines, ASC with absolute times (its "date" header)."""
     name = path.lower()
     suffix = Path(name[:-3] if name.endswith(".gz") else name).suffix
     try:
         if suffix == ".asc":
-            return can.ASCReader(_open_text(path), relative_timestamp=False)  # type: ignore[arg-type]
+            return can.ASCReader(_open_text(path), relative_timestamp=False)
         if suffix != ".log" and suffix in can.io.player.MESSAGE_READERS:
             return can.LogReader(path)
         if _is_candump(path):
-            return can.CanutilsLogReader(_SkipComments(_open_text(path)))  # type: ignore[arg-type]
+            # CanutilsLogReader only iterates its file and closes it
+            return can.CanutilsLogReader(cast(TextIO, _SkipComments(_open_text(path))))
     except OSError as err:
         raise ConfigError(f"{path}: cannot read: {err.strerror or err}") from err
     readable = ", ".join(sorted(can.io.player.MESSAGE_READERS))

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import can
 import pytest
+from can.interfaces.slcan import slcanBus
+from can.interfaces.virtual import VirtualBus
 from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
 from trinav.config import InsConfig
 from trinav.drivers import nmea2000 as n2k
@@ -112,14 +114,9 @@ def test_position_rapid_golden_bytes_by_hand(decoder: n2k.FrameDecoder) -> None:
     # 60.1234567° N = 601234567 = 0x23D61C87, 24.9876543° E = 249876543 = 0x0EE4D03F
     data = bytes.fromhex("871CD623 3FD0E40E")
     (reading,) = decode_all(decoder, [frame(129025, 0x11, data)])
-    assert reading == Reading(
-        ins=1,
-        time=T0,
-        lat=pytest.approx(60.1234567, abs=1e-12),
-        lon=pytest.approx(24.9876543, abs=1e-12),
-        heading=None,
-        received=T0,
-    )
+    assert (reading.ins, reading.time, reading.received, reading.heading) == (1, T0, T0, None)
+    assert reading.lat == pytest.approx(60.1234567, abs=1e-12)
+    assert reading.lon == pytest.approx(24.9876543, abs=1e-12)
 
 
 def test_vessel_heading_golden_bytes_by_hand(decoder: n2k.FrameDecoder) -> None:
@@ -134,7 +131,7 @@ def test_vessel_heading_golden_bytes_by_hand(decoder: n2k.FrameDecoder) -> None:
 
 def test_hand_layouts_match_the_canboat_encoder() -> None:
     """The packers above are written from the PGN definitions; canboat's database agrees."""
-    from nmea2000 import backend
+    from nmea2000 import backend  # type: ignore[import-untyped]  # ships no py.typed marker
 
     db = backend.DATABASE
     assert db.encode("positionRapidUpdate", {"latitude": 60.1234567, "longitude": 24.9876543}) == (
@@ -257,7 +254,7 @@ def test_heading_of_2pi_wraps_to_zero_and_beyond_is_out_of_range(
     wrap = struct.pack("<BHhhB", 1, 62832, 0x7FFF, 0x7FFF, 0xFC)  # 6.2832 rad = 360.0004°
     beyond = struct.pack("<BHhhB", 1, 63000, 0x7FFF, 0x7FFF, 0xFC)
     (reading,) = decode_all(decoder, [frame(127250, 0x10, wrap), frame(127250, 0x10, beyond)])
-    assert 0.0 <= reading.heading < 0.001
+    assert reading.heading is not None and 0.0 <= reading.heading < 0.001
     assert rejects.snapshot() == {"out_of_range": 1}
 
 
@@ -276,7 +273,7 @@ def test_other_devices_pgns_and_frames_are_ignored(decoder: n2k.FrameDecoder, re
         frame(129025, 0x10, position_rapid(10.0, 11.0)),
     ]
     readings = decode_all(decoder, frames)
-    assert [(r.ins, r.lat, r.lon) for r in readings] == [(0, pytest.approx(10.0), pytest.approx(11.0))]
+    assert [(r.ins, r.lat, r.lon) for r in readings] == [(0, 10.0, 11.0)]  # exact in 1e-7 degree
     assert rejects.snapshot() == {"other_source": 1, "other_pgn": 2, "not_nmea2000": 1, "bus_error": 1}
 
 
@@ -288,7 +285,10 @@ def test_open_sources_makes_one_source_per_bus() -> None:
         (2, ins_entry(0x12, channel="a")),
     ]
     sources = n2k.open_sources(entries)
-    assert [(s.ins, s.channel) for s in sources] == [((0, 2), "a"), ((1,), "b")]  # type: ignore[attr-defined]
+    assert [(s.ins, s.channel) for s in sources if isinstance(s, n2k.Nmea2000Source)] == [
+        ((0, 2), "a"),
+        ((1,), "b"),
+    ]
 
 
 def test_open_sources_refuses_what_cannot_run() -> None:
@@ -338,7 +338,7 @@ def three_ins(virtual_channel: str) -> list[tuple[int, InsConfig]]:
 class Running:
     """A Source's run() on a thread, stopped and joined at the end."""
 
-    def __init__(self, source: n2k.Source) -> None:
+    def __init__(self, source: n2k.Nmea2000Source) -> None:
         self.source = source
         self.sink = Collector()
         self.stop = threading.Event()
@@ -355,6 +355,18 @@ class Running:
         self.source.shutdown()
 
 
+def one_bus(entries: list[tuple[int, InsConfig]]) -> n2k.Nmea2000Source:
+    (source,) = n2k.open_sources(entries)
+    assert isinstance(source, n2k.Nmea2000Source)
+    return source
+
+
+def pull_the_plug(source: n2k.Nmea2000Source) -> None:
+    """The bus object dies under the driver, as when a USB adapter is pulled out."""
+    assert source._bus is not None
+    source._bus.shutdown()
+
+
 def wait_until(condition: Callable[[], bool], timeout: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout
     while not condition():
@@ -368,7 +380,7 @@ def wait_until(condition: Callable[[], bool], timeout: float = 10.0) -> bool:
 def test_virtual_bus_source_reads_three_ins(
     three_ins: list[tuple[int, InsConfig]], sender: can.BusABC
 ) -> None:
-    (source,) = n2k.open_sources(three_ins)
+    source = one_bus(three_ins)
     with Running(source) as running:
         assert wait_until(lambda: source.connected)
         for i, address in enumerate(INS_SOURCES):
@@ -396,25 +408,25 @@ def test_bus_is_opened_with_explicit_arguments_only(
     monkeypatch.setattr(can.util, "load_config", no_config_lookup)
     monkeypatch.setenv("CAN_INTERFACE", "socketcan")
     monkeypatch.setenv("CAN_CHANNEL", "can9")
-    (source,) = n2k.open_sources(three_ins)
-    source._open()  # type: ignore[attr-defined]
+    source = one_bus(three_ins)
+    source._open()
     try:
-        bus = source._bus  # type: ignore[attr-defined]
-        assert isinstance(bus, can.interfaces.virtual.VirtualBus)
+        bus = source._bus
+        assert isinstance(bus, VirtualBus)
         assert bus.channel_info == f"Virtual bus channel {three_ins[0][1].channel}"
     finally:
-        source._close()  # type: ignore[attr-defined]
+        source._close()
 
 
 def test_lost_bus_raises_driver_error_and_close_is_safe_twice(three_ins: list[tuple[int, InsConfig]]) -> None:
-    (source,) = n2k.open_sources(three_ins)
-    source._open()  # type: ignore[attr-defined]
-    source._bus.shutdown()  # type: ignore[attr-defined]  # the adapter is gone under the driver
+    source = one_bus(three_ins)
+    source._open()
+    pull_the_plug(source)  # the adapter is gone under the driver
     with pytest.raises(DriverError) as caught:
-        source._read()  # type: ignore[attr-defined]
+        source._read()
     assert isinstance(caught.value.__cause__, can.CanError)
-    source._close()  # type: ignore[attr-defined]
-    source._close()  # type: ignore[attr-defined]
+    source._close()
+    source._close()
     source.shutdown()
     source.shutdown()
 
@@ -423,12 +435,12 @@ def test_lost_bus_raises_driver_error_and_close_is_safe_twice(three_ins: list[tu
 def test_source_reopens_after_the_bus_is_lost(
     three_ins: list[tuple[int, InsConfig]], sender: can.BusABC
 ) -> None:
-    (source,) = n2k.open_sources(three_ins)
+    source = one_bus(three_ins)
     with Running(source) as running:
         assert wait_until(lambda: source.connected)
         sender.send(frame(129025, 0x10, position_rapid(60.0, 25.0)))
         assert running.sink.wait_for(lambda rs: len(rs) == 1)
-        source._bus.shutdown()  # type: ignore[attr-defined]  # unplugged
+        pull_the_plug(source)
         assert wait_until(lambda: source.rejects.counts["device_lost"] == 1)
         assert wait_until(lambda: source.connected)
         sender.send(frame(129025, 0x10, position_rapid(61.0, 25.0)))
@@ -456,7 +468,8 @@ def test_slcan_emulator_speaks_to_python_can(slcan_adapter: SlcanEmulator) -> No
     try:
         assert slcan_adapter.opened.wait(5)
         assert slcan_adapter.bitrate == 250000
-        assert bus.get_version(2) == (10, 13)  # type: ignore[attr-defined]
+        assert isinstance(bus, slcanBus)
+        assert bus.get_version(2) == (10, 13)
         for i in range(20):
             assert slcan_adapter.send(can_id(129025, 0x10), bytes(range(i, i + 8)))
         received = [bus.recv(2) for _ in range(20)]
@@ -478,7 +491,7 @@ def test_slcan_source_survives_unplug_and_replug(slcan_adapter: SlcanEmulator) -
         (i, ins_entry(s, interface="slcan", channel=str(slcan_adapter.path)))
         for i, s in enumerate(INS_SOURCES)
     ]
-    (source,) = n2k.open_sources(entries)
+    source = one_bus(entries)
     with Running(source) as running:
         assert slcan_adapter.opened.wait(15)  # python-can's slcan waits 2 s after opening the port
         for i, address in enumerate(INS_SOURCES):
