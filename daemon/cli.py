@@ -66,7 +66,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from trinav.demo import demo
 
-    return demo(duration=args.duration, interval=args.interval, rate=args.rate)
+    return demo(duration=args.duration, interval=args.interval, rate=args.rate, speed=args.speed)
 
 
 # Commands that live in their own module: each has add_arguments(parser) and main(args) -> int.
@@ -117,8 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="three simulated INS on virtual serial ports, the daemon on them")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
-    p.add_argument("--interval", type=float, default=1.0, help="tick interval, s")
-    p.add_argument("--rate", type=float, default=5.0, help="INS output rate, Hz")
+    p.add_argument("--interval", type=float, default=60.0, help="tick interval, s of voyage time (default 60)")
+    p.add_argument("--rate", type=float, default=5.0, help="epochs per INS per wall-clock second (default 5)")
+    p.add_argument(
+        "--speed", type=float, default=60.0, help="voyage seconds per wall-clock second (default 60; 1 = real time)"
+    )
     p.set_defaults(func=cmd_demo)
     _module_commands(sub)
     return parser

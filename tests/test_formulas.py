@@ -1,0 +1,185 @@
+"""Every formula of the estimator pinned to numbers computed by hand (issue 2)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from trinav.config import parse
+from trinav.estimator import (
+    Estimator,
+    MaxHistory,
+    MomentWindow,
+    deviations,
+    effective_dof,
+    pearson_quantile,
+    radii,
+    rms_upper_factor,
+    wrap180,
+)
+from trinav.records import InsFix, Sample
+
+
+def config(**sampling: float):
+    s = {"interval": 3600.0, "window": 4 * 3600.0, "max_age": 2.0, "min_samples": 4, **sampling}
+    return parse(
+        {
+            "sampling": s,
+            "ins": [{"driver": "nmea0183", "port": f"/dev/ttyUSB{i}"} for i in range(3)],
+        }
+    )
+
+
+# --- K_P1E and K_hm: the issue's table --------------------------------------------------------
+@pytest.mark.parametrize(
+    ("kurtosis", "expected"),
+    [(-1.5, 1.410), (-1.2, 1.645), (0.0, 1.960), (3.0, 1.998)],
+)
+def test_pearson_quantile_matches_the_issue(kurtosis: float, expected: float) -> None:
+    assert round(pearson_quantile(0.95, kurtosis), 3) == expected
+
+
+def test_pearson_quantile_closed_forms() -> None:
+    # arcsine (E = −1.5): P(|X| ≤ x) = (2/π)·asin(x/R), σ = R/√2 → K = √2·sin(0.95·π/2)
+    assert pearson_quantile(0.95, -1.5) == pytest.approx(math.sqrt(2) * math.sin(0.95 * math.pi / 2), rel=1e-9)
+    # uniform (E = −1.2): K = 0.95·√3
+    assert pearson_quantile(0.95, -1.2) == pytest.approx(0.95 * math.sqrt(3), rel=1e-9)
+    # semicircle (E = −1, beta(1.5, 1.5)): hand value 1.75668
+    assert pearson_quantile(0.95, -1.0) == pytest.approx(1.756679, abs=1e-6)
+    # t with ν = 6 (E = 3): t₀.₉₇₅(6) = 2.446912 scaled by √(4/6)
+    assert pearson_quantile(0.95, 3.0) == pytest.approx(2.446912 * math.sqrt(4 / 6), abs=1e-6)
+    # below −2 is clamped, never a math error
+    assert 1.0 < pearson_quantile(0.95, -5.0) < 1.05
+
+
+def test_rms_upper_factor_by_hand() -> None:
+    # χ²₀.₀₅(1) = 0.00393214 → √(1/0.00393214) = 15.94724
+    assert rms_upper_factor(0.95, 1.0) == pytest.approx(15.94724, abs=1e-5)
+    # χ²₀.₀₅(24) = 13.84843 → √(24/13.84843) = 1.316453
+    assert rms_upper_factor(0.95, 24.0) == pytest.approx(1.316453, abs=1e-6)
+    assert rms_upper_factor(0.95, 0.2) == rms_upper_factor(0.95, 1.0)  # ν ≥ 1
+
+
+def test_effective_dof() -> None:
+    assert effective_dof(24, 3600, 18000) == pytest.approx(4.8)  # 24 hourly samples, 5 h correlation
+    assert effective_dof(24, 36000, 18000) == 24.0  # never more than n
+    assert effective_dof(2, 1, 18000) == 1.0  # at least 1
+
+
+# --- geometry ---------------------------------------------------------------------------------
+def test_radii_and_wrap() -> None:
+    m, n = radii(0.0)
+    assert m == pytest.approx(6335439.327, abs=1e-3)  # a(1 − e²)
+    assert n == pytest.approx(6378137.0, abs=1e-6)
+    assert wrap180(190.0) == -170.0 and wrap180(-180.0) == 180.0 and wrap180(180.0) == 180.0
+
+
+def test_deviations_by_hand() -> None:
+    # at the equator 1e-5° of latitude is 1e-5·π/180·M = 1.105742 m
+    fixes = (
+        InsFix(1e-5, 0.0, 359.0),
+        InsFix(0.0, 0.0, 1.0),
+        InsFix(-1e-5, 0.0, 0.0),
+    )
+    ne, dh, n_pos, n_hdg = deviations(fixes)
+    assert (n_pos, n_hdg) == (3, 3)
+    assert ne[0][0] == pytest.approx(1.105742, abs=1e-6) and ne[1][0] == pytest.approx(0.0, abs=1e-12)
+    # headings 359, 1, 0 → mean 0 across north: deviations −1, +1, 0
+    assert dh == pytest.approx([-1.0, 1.0, 0.0])
+
+
+def test_deviations_across_the_antimeridian() -> None:
+    fixes = (InsFix(0.0, 179.99999, None), InsFix(0.0, -179.99999, None), InsFix(0.0, 180.0, None))
+    ne, dh, _, n_hdg = deviations(fixes)
+    east = 1e-5 * math.pi / 180 * 6378137.0
+    assert ne[0][1] == pytest.approx(-east, rel=1e-6) and ne[1][1] == pytest.approx(east, rel=1e-6)
+    assert n_hdg == 0 and dh == [None, None, None]
+
+
+# --- the estimator on a hand example ----------------------------------------------------------
+HAND = [  # headings of INS-1..3 at four hourly ticks; INS-1's deviations: 1, 0, 2, −1
+    (11.0, 10.0, 9.0),
+    (10.0, 10.0, 10.0),
+    (13.0, 10.0, 10.0),
+    (9.0, 11.0, 10.0),
+]
+
+
+def _run(est: Estimator, rows, t0: float = 0.0):
+    out = None
+    for i, row in enumerate(rows):
+        fixes = tuple(InsFix(0.0, 0.0, h) for h in row)
+        out = est.update(Sample(t0 + (i + 1) * 3600.0, fixes))
+    return out
+
+
+def test_estimator_heading_by_hand() -> None:
+    cfg = config()
+    est = Estimator(3, cfg.estimator, cfg.sampling)
+    ix = _run(est, HAND)[0]
+    # Σu² = 6, n = 4: m_u = √(6 / 2.55) = 1.533930, m_y = 1.49·m_u = 2.285556
+    assert ix.hdg.n == 4
+    assert ix.hdg.rmse == pytest.approx(2.285556, abs=1e-6)
+    # Σu⁴ = 18: E = 4·18/36 − 3 = −1
+    assert ix.hdg.kurtosis == pytest.approx(-1.0, abs=1e-12)
+    assert ix.hdg.kurtosis_bound == pytest.approx(-1.0, abs=1e-12)
+    # ν = min(4, 4·3600/18000) → 1: L = 1.756679 · 15.947239 · 2.285556 = 64.02797
+    assert ix.hdg.limiting_error == pytest.approx(64.02797, abs=1e-4)
+    assert ix.valid is True and ix.lat.rmse == 0.0  # equal positions: zero deviations, still valid
+    assert ix.n == 4
+
+
+def test_window_expires_old_samples() -> None:
+    cfg = config(window=2 * 3600.0, min_samples=2)
+    est = Estimator(3, cfg.estimator, cfg.sampling)
+    ix = _run(est, HAND)[0]
+    # window (t − 2 h, t]: the last two deviations 2, −1 → m_y = 1.49·√(5 / 0.55)
+    assert ix.hdg.n == 2
+    assert ix.hdg.rmse == pytest.approx(1.49 * math.sqrt(5 / 0.55), rel=1e-12)
+
+
+def test_two_ins_coefficient() -> None:
+    cfg = config(min_samples=2)
+    est = Estimator(3, cfg.estimator, cfg.sampling)
+    fixes = (InsFix(None, None, 11.0), InsFix(None, None, 9.0), InsFix(None, None, None))
+    ix = None
+    for i in range(3):
+        ix = est.update(Sample((i + 1) * 3600.0, fixes))
+    # two INS: u = ±1 each tick, k₂ = 1.49·√(4/3): m_y = k₂·√(3 / 1.55)
+    assert ix[0].hdg.rmse == pytest.approx(1.49 * math.sqrt(4 / 3) * math.sqrt(3 / 1.55), rel=1e-12)
+    assert ix[2].hdg.n == 0 and ix[2].hdg.rmse is None
+
+
+def test_correlation_by_hand() -> None:
+    w = MomentWindow(10.0, 2)
+    for t, (x, y) in enumerate([(1.0, 2.0), (-1.0, -1.0), (2.0, 1.0)]):
+        w.push(float(t), (x, y))
+    # Σxy = 2 + 1 + 2 = 5, Σx² = 6, Σy² = 6 → r = 5/6
+    assert w.sxy / math.sqrt(w.s2[0] * w.s2[1]) == pytest.approx(5 / 6)
+
+
+def test_running_sums_equal_exact_sums_after_many_updates() -> None:
+    import random
+
+    rng = random.Random(4)
+    w = MomentWindow(100.0, 2)
+    values = []
+    for t in range(20_000):
+        v = (rng.gauss(0, 1e3), rng.gauss(0, 1e-3))
+        values.append((t, v))
+        w.expire(float(t))
+        w.push(float(t), v)
+    kept = [v for (t, v) in values if t > 19_999 - 100]
+    assert w.count == len(kept) == 100
+    assert w.s2[0] == pytest.approx(math.fsum(x * x for x, _ in kept), rel=1e-12)
+    assert w.s4[1] == pytest.approx(math.fsum((y * y) ** 2 for _, y in kept), rel=1e-9)
+
+
+def test_kurtosis_bound_is_the_max_over_the_horizon() -> None:
+    h = MaxHistory(horizon=10.0)
+    for t, e in [(1, -1.0), (2, 3.0), (3, 0.5), (11, 0.2)]:
+        h.push(float(t), e)
+    assert h.maximum(11.0) == 3.0  # the 3.0 of t = 2 is still inside (1, 11]
+    assert h.maximum(12.0) == 0.5  # t = 2 has left (2, 12]
+    assert h.maximum(30.0) is None

@@ -1,0 +1,80 @@
+"""The sampler: ticks on UTC multiples, values interpolated at the tick time."""
+
+from __future__ import annotations
+
+import pytest
+
+from trinav.config import SamplingConfig
+from trinav.records import Reading
+from trinav.sampler import Sampler
+
+
+def sampler(interval: float = 1.0, max_age: float = 0.5, n: int = 3) -> Sampler:
+    return Sampler(n, SamplingConfig(interval=interval, window=60.0, max_age=max_age, min_samples=2))
+
+
+def test_ticks_on_utc_multiples() -> None:
+    s = sampler(interval=3600.0)
+    assert s.first_tick_after(7200.0) == 10800.0
+    assert s.first_tick_after(7199.5) == 7200.0
+    s = sampler(interval=0.1)
+    assert s.first_tick_after(12.34) == pytest.approx(12.4)
+
+
+def test_interpolates_at_the_tick() -> None:
+    s = sampler(n=2)
+    s.start(9.5)
+    s.add(Reading(0, 9.8, 10.0, 20.0, None))
+    s.add(Reading(0, 10.2, 10.4, 20.4, None))
+    s.add(Reading(1, 9.9, 11.0, 21.0, 350.0))
+    s.add(Reading(1, 10.3, 11.0, 21.0, 10.0))
+    s.add(Reading(0, 9.8, None, None, 359.0))
+    s.add(Reading(0, 10.2, None, None, 1.0))
+    (sample,) = s.due(10.3)
+    assert sample.tick == 10.0
+    a, b = sample.fixes
+    assert a.lat == pytest.approx(10.2) and a.lon == pytest.approx(20.2)
+    assert a.heading == pytest.approx(0.0) or a.heading == pytest.approx(360.0)  # across north
+    assert b.heading == pytest.approx(350.0 + 20.0 * 0.1 / 0.4)
+
+
+def test_longitude_interpolated_across_the_antimeridian() -> None:
+    s = sampler(n=1)
+    s.start(9.5)
+    s.add(Reading(0, 9.5, 0.0, 179.9, None))
+    s.add(Reading(0, 10.5, 0.0, -179.9, None))
+    (sample,) = s.due(10.6)
+    assert abs(sample.fixes[0].lon) == pytest.approx(180.0)
+
+
+def test_waits_for_the_reading_after_the_tick_at_most_max_age() -> None:
+    s = sampler(n=2, max_age=0.5)
+    s.start(9.5)
+    s.add(Reading(0, 9.9, 1.0, 1.0, None))
+    s.add(Reading(1, 9.9, 2.0, 2.0, None))
+    s.add(Reading(0, 10.1, 1.2, 1.2, None))
+    assert s.due(10.2) == []  # INS-2 has nothing after the tick yet: wait
+    (sample,) = s.due(10.5)  # max_age passed: INS-2's latest (0.1 s old) is used
+    assert sample.fixes[0].lat == pytest.approx(1.1)
+    assert sample.fixes[1].lat == 2.0
+
+
+def test_too_old_is_missing() -> None:
+    s = sampler(n=2, max_age=0.5)
+    s.start(8.0)
+    s.add(Reading(0, 8.9, 1.0, 1.0, None))  # INS-1 then silent
+    s.add(Reading(1, 9.9, 2.0, 2.0, None))
+    s.add(Reading(1, 10.1, 2.0, 2.0, None))
+    samples = s.due(10.1)
+    assert [x.tick for x in samples] == [9.0, 10.0]
+    assert samples[0].fixes[0].lat == 1.0  # 0.1 s old at tick 9
+    assert samples[1].fixes[0].lat is None  # 1.1 s old at tick 10: missing
+
+
+def test_a_clock_jump_does_not_flood_ticks() -> None:
+    s = sampler(interval=1.0)
+    s.start(0.0)
+    assert len(s.due(3.0)) == 3
+    samples = s.due(100_000.0)
+    assert len(samples) <= 2
+    assert s.skipped_ticks > 99_000
