@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import signal
 import struct
 import threading
 import time
@@ -14,9 +15,12 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 from can.interfaces.slcan import slcanBus
 from can.interfaces.virtual import VirtualBus
+from conftest import write_config
+from expected import close, expected_indices, parse_tnv
 from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
 from trinav.config import InsConfig
 from trinav.drivers import nmea2000 as n2k
@@ -624,3 +628,126 @@ def test_candump_sample_headings_decode_when_marked_true(tmp_path: Path) -> None
     assert len(headings) == 175
     assert all(132.0 < h < 133.0 for h in headings)  # 2.315 rad
     assert max(abs(b - a) for a, b in itertools.pairwise(headings)) < 0.1
+
+
+# --- the whole daemon: three INS on one slcan bus, sentences on stdout --------------------------
+TICK = 0.5  # [sampling] interval
+FRAME_STEP = 0.1  # s: the INS send at 10 Hz
+WINDOW_TICKS = 60  # window = 30 s
+
+
+def decoded_lat_lon(lat: float, lon: float) -> tuple[float, float]:
+    """What 129025 carries back: 1e-7 degree."""
+    return round(lat * 1e7) / 1e7, round(lon * 1e7) / 1e7
+
+
+def decoded_heading(heading: float) -> float:
+    """What 127250 carries back: 1e-4 rad."""
+    return math.degrees(round(math.radians(heading) * 1e4) / 1e4)
+
+
+def feed_bus(
+    adapter: SlcanEmulator, seconds: float, seed: int
+) -> dict[float, list[tuple[float, float, float]]]:
+    """Send what three INS and other devices would, at 10 Hz in real time, and return the
+    decoded values of each INS at each tick.
+
+    Each INS holds its value over [tick - 0.25, tick + 0.25) and changes it halfway between
+    ticks: the frame timestamps are the host's reception times, and whatever their jitter,
+    the daemon interpolates at a tick between two readings of that tick's value."""
+    rng = np.random.default_rng(seed)
+    first_tick = math.ceil(time.time() / TICK) * TICK + 2 * TICK
+    values: dict[float, list[tuple[float, float, float]]] = {}
+    steps = round(seconds / FRAME_STEP)
+    for k in range(-2, steps + 3):  # from first_tick - 0.2 to the last tick + 0.2
+        t = first_tick + k * FRAME_STEP
+        tick = first_tick + round(k * FRAME_STEP / TICK) * TICK
+        if tick not in values:
+            i = round((tick - first_tick) / TICK)
+            values[tick] = [
+                (
+                    *decoded_lat_lon(
+                        59.9 + i * 2e-6 + rng.normal(0, 3.0 * (j + 1)) / 111_000,
+                        10.7 + i * 2e-6 + rng.normal(0, 2.0 * (j + 1)) / 55_000,
+                    ),
+                    decoded_heading((359.9 + rng.normal(0, 0.05 * (j + 1))) % 360),  # wraps
+                )
+                for j in range(3)
+            ]
+        delay = t - time.time()
+        if delay > 0:
+            time.sleep(delay)
+        for (lat, lon, heading), address in zip(values[tick], INS_SOURCES, strict=True):
+            adapter.send(can_id(129025, address), position_rapid(lat, lon))
+            adapter.send(can_id(127250, address), vessel_heading(heading, sid=k % 250))
+            adapter.send(can_id(127250, address), vessel_heading((heading + 13.0) % 360, reference=1))
+            adapter.send(can_id(130306, address), bytes.fromhex("FF2003D20AFAFFFF"))  # wind, from an INS
+        adapter.send(can_id(129025, 0x2B), position_rapid(46.0, -1.3))  # a GPS of the bridge
+        if k % 10 == 0:  # and its 129029, a fast packet, once a second
+            day, second = divmod(t, 86400.0)
+            for data in fast_packet(k // 10 % 8, gnss_position(int(day), second, 46.0, -1.3)):
+                adapter.send(can_id(129029, 0x2B, priority=3), data)
+    return values
+
+
+def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]], min_samples: int) -> int:
+    """Every PTNVA/PTNVL of a tick we fed against the formulas over what we sent."""
+    rows = [r for r in parse_tnv(text) if r["kind"] == "PTNVA"]
+    limits = [r for r in parse_tnv(text) if r["kind"] == "PTNVL"]
+    day = math.floor(min(values) / 86400) * 86400
+
+    def tick_time(hhmmss: str) -> float:
+        return day + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
+
+    ticks = sorted({tick_time(r["time"]) for r in rows if int(r["n"]) > 0} & set(values))
+    assert ticks, text[-500:]
+    sent = np.array([[values[t][j] for t in ticks] for j in range(3)])  # (ins, tick, channel)
+    expected = expected_indices(
+        sent[:, :, 0], sent[:, :, 1], sent[:, :, 2], interval=TICK, window_ticks=WINDOW_TICKS,
+        min_samples=min_samples,
+    )  # fmt: skip
+    checked = 0
+    for a, lim in zip(rows, limits, strict=True):
+        t = tick_time(a["time"])
+        if t not in ticks:
+            continue
+        e = expected[ticks.index(t)][int(a["ins"]) - 1]
+        assert e is not None and int(a["n"]) == e.n, (a, e)
+        if e.n < min_samples:
+            assert a["status"] == "V", a
+            continue
+        assert a["status"] == "A" and lim["status"] == "A", (a, lim)
+        assert close(a["m_lat"], e.m["lat"], 2) and close(a["m_lon"], e.m["lon"], 2), (a, e)
+        assert close(a["m_hdg"], e.m["hdg"], 3) and close(a["r"], e.r, 3), (a, e)
+        assert close(a["E_lat"], e.e["lat"], 2) and close(a["E_hdg"], e.e["hdg"], 2), (a, e)
+        assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
+        checked += 1
+    return checked
+
+
+@pytest.mark.timeout(90)
+def test_run_three_ins_on_one_slcan_bus(tmp_path: Path, slcan_adapter: SlcanEmulator, daemon) -> None:  # type: ignore[no-untyped-def]
+    ins = "".join(
+        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "slcan"\n'
+        f'channel = "{slcan_adapter.path}"\nbitrate = 250000\nsource = {address}\n'
+        for j, address in enumerate(INS_SOURCES, start=1)
+    )
+    config = write_config(
+        tmp_path / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n"
+        + ins
+        + '[[output]]\ndriver = "stdout"\n',
+    )
+    proc = daemon(config)
+    assert slcan_adapter.opened.wait(20), "the daemon did not open the adapter"
+    assert slcan_adapter.bitrate == 250000
+    values = feed_bus(slcan_adapter, 12.0, seed=7)
+    time.sleep(1.5)  # the last ticks resolve (max_age)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=15)
+    assert proc.returncode == 0, err
+    assert slcan_adapter.dropped == 0
+    # 12 s at 0.5 s: ~24 ticks x 3 INS; a mis-decoded frame (a magnetic heading taken as
+    # true, another device's position) or a tick sampled off its value fails n or the values
+    assert check_ticks(out, values, min_samples=3) >= 3 * 20
+    assert slcan_adapter.closed.is_set()  # the daemon closed the channel on its way out
