@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from can.interfaces.slcan import slcanBus
 from can.interfaces.virtual import VirtualBus
-from conftest import write_config
+from conftest import run_trinav, write_config
 from expected import close, expected_indices, parse_tnv
 from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
 from trinav.config import InsConfig
@@ -751,3 +751,65 @@ def test_run_three_ins_on_one_slcan_bus(tmp_path: Path, slcan_adapter: SlcanEmul
     # true, another device's position) or a tick sampled off its value fails n or the values
     assert check_ticks(out, values, min_samples=3) >= 3 * 20
     assert slcan_adapter.closed.is_set()  # the daemon closed the channel on its way out
+
+
+def recorded_bus(
+    seconds: float, seed: int
+) -> tuple[list[can.Message], dict[float, list[tuple[float, float, float]]]]:
+    """The frames of feed_bus as a recording starting at T0 (no real time), and the values."""
+    rng = np.random.default_rng(seed)
+    first_tick = math.ceil(T0 / TICK) * TICK + TICK
+    frames: list[can.Message] = []
+    values: dict[float, list[tuple[float, float, float]]] = {}
+    for k in range(-2, round(seconds / FRAME_STEP) + 3):
+        t = first_tick + k * FRAME_STEP
+        tick = first_tick + round(k * FRAME_STEP / TICK) * TICK
+        if tick not in values:
+            values[tick] = [
+                (
+                    *decoded_lat_lon(
+                        -33.9 + rng.normal(0, 3.0 * (j + 1)) / 111_000,
+                        179.9999 + rng.normal(0, 2.0 * (j + 1)) / 92_000,  # across the antimeridian
+                    ),
+                    decoded_heading(rng.normal(180.0, 0.05 * (j + 1))),
+                )
+                for j in range(3)
+            ]
+        for (lat, lon, heading), address in zip(values[tick], INS_SOURCES, strict=True):
+            lon = lon - 360.0 if lon > 180.0 else lon
+            frames.append(frame(129025, address, position_rapid(lat, lon), t))
+            frames.append(frame(127250, address, vessel_heading(heading), t + 0.001))
+            frames.append(frame(127250, address, vessel_heading(heading + 13.0, reference=1), t + 0.002))
+        frames.append(frame(129025, 0x2B, position_rapid(46.0, -1.3), t + 0.003))
+    for tick, row in values.items():  # what the INS said, on the same side as the others
+        values[tick] = [(lat, lon - 360.0 if lon > 180.0 else lon, hdg) for lat, lon, hdg in row]
+    return frames, values
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("suffix", [".txt", ".blf"])
+def test_analyze_a_recorded_bus(tmp_path: Path, suffix: str) -> None:
+    frames, values = recorded_bus(40.0, seed=11)
+    log_path = tmp_path / f"bus{suffix}"
+    if suffix == ".txt":  # candump -l text as canboat's samples are, '#' header and all
+        lines = [f"({m.timestamp:.6f}) can0 {m.arbitration_id:08X}#{m.data.hex().upper()}" for m in frames]
+        log_path.write_text("# candump -l of three INS\n#\n" + "\n".join(lines) + "\n")
+    else:
+        with can.Logger(str(log_path)) as logger:
+            for message in frames:
+                logger(message)
+    ins = "".join(
+        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "socketcan"\n'
+        f'channel = "can0"\nsource = {address}\n'
+        for j, address in enumerate(INS_SOURCES, start=1)
+    )
+    config = write_config(
+        tmp_path / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n" + ins,
+    )
+    done = run_trinav("analyze", "--config", config, "--stdout", str(log_path))
+    assert done.returncode == 0, done.stderr
+    steps = len(frames) // 10  # 10 frames each 0.1 s: counted, not read
+    assert f"magnetic_heading {3 * steps}, other_source {steps}" in done.stderr
+    # 40 s at 0.5 s: 80 ticks x 3 INS, the window (60 ticks) full for the last 20
+    assert check_ticks(done.stdout, values, min_samples=3) >= 3 * 78
