@@ -37,6 +37,7 @@ from nmea2000 import (  # type: ignore[import-untyped]  # ships no py.typed mark
     NMEA2000Decoder,
     NMEA2000Message,
 )
+
 from trinav.drivers.base import RejectCounter, Source
 from trinav.errors import ConfigError, DriverError
 from trinav.records import Reading

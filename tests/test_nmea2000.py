@@ -22,6 +22,7 @@ from can.interfaces.virtual import VirtualBus
 from conftest import run_trinav, write_config
 from expected import close, expected_indices, parse_tnv
 from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
+
 from trinav.config import InsConfig
 from trinav.drivers import nmea2000 as n2k
 from trinav.drivers.base import RejectCounter
