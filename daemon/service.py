@@ -1,4 +1,15 @@
-"""``trinav run``: the pipeline on live sources and the data-anchored clock."""
+"""``trinav run``: the pipeline on live sources and the data-anchored clock, as a service.
+
+The loop (one thread, the main one) takes readings, advances the clock, and at each tick
+sends the sentences to the outputs, persists the sample (daemon/state.py), rewrites the
+status file (daemon/status.py) and the one-line STATUS= for systemd.  It pings the systemd
+watchdog itself, so a hung loop (not only a dead process) gets the service restarted.
+
+Signals: SIGTERM/SIGINT stop (exit 0, STOPPING=1); SIGHUP reloads the configuration
+in-process (RELOADING=1 … READY=1): the new file is validated first and a broken one is
+logged and ignored; a valid one rebuilds the inputs and outputs, and the pipeline too if
+its settings changed (then the window is restored from the state database).
+"""
 
 from __future__ import annotations
 
@@ -11,56 +22,154 @@ from collections.abc import Callable
 from types import FrameType
 
 from trinav.clock import LiveClock
-from trinav.config import Config
+from trinav.config import Config, load
 from trinav.drivers.base import Source, open_sources
+from trinav.errors import ConfigError, StateError
+from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
 from trinav.pipeline import Pipeline, TickResult
 from trinav.records import Reading
+from trinav.state import StateStore, open_state, state_path, status_path
 
 log = logging.getLogger("trinav.service")
 
 LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock again
+EXIT_STATE = 2  # a state database this trinav must not touch: like a bad config, not restartable
+
+# typical lengths of the per-INS sentences (CRLF included), for the output capacity check
+SENTENCE_CHARS = {"TNVA": 72, "TNVL": 48, "TNVP": 44}
+
+
+def output_load(config: Config, kinds: tuple[str, ...]) -> float:
+    """Characters per second that the per-tick sentences ``kinds`` need on one output."""
+    per_tick = sum(SENTENCE_CHARS.get(k, 0) for k in kinds) * len(config.ins)
+    return per_tick / config.sampling.interval
+
+
+def check_output_capacity(config: Config, outputs: list[Output]) -> list[str]:
+    """One warning per serial output whose baud rate cannot carry the configured sentences."""
+    warnings = []
+    for out in outputs:
+        baud = out.config.options.get("baudrate") if out.config.driver == "serial" else None
+        if not baud:
+            continue
+        need = output_load(config, out.config.sentences)
+        capacity = baud / 10.0  # 8N1: ten bits a character
+        if need > capacity:
+            warnings.append(
+                f"{out.name}: {baud} baud carries {capacity:.0f} characters/s, the configured sentences"
+                f" ({', '.join(out.config.sentences)} for {len(config.ins)} INS every"
+                f" {config.sampling.interval:g} s) need ~{need:.0f}: the line is too slow, sentences"
+                " will be dropped (raise the baud rate, the interval, or choose fewer sentences)"
+            )
+    return warnings
+
+
+def _pipeline_settings(config: Config) -> tuple[object, ...]:
+    """What the pipeline is built from: equal settings keep the pipeline on reload."""
+    ins = tuple((e.name, e.apriori) for e in config.ins)
+    return (config.sampling, config.estimator, config.emitter, ins)
 
 
 class Daemon:
-    def __init__(self, config: Config, outputs: list[Output] | None = None) -> None:
+    def __init__(
+        self, config: Config, outputs: list[Output] | None = None, notifier: Notifier | None = None
+    ) -> None:
         self.config = config
-        self.pipeline = Pipeline(config)
         self.clock = LiveClock()
+        self.notifier = notifier if notifier is not None else Notifier.from_env()
+        self.stop = threading.Event()
+        self.on_tick: list[Callable[[TickResult], None]] = []
+        self.on_loop: list[Callable[[], None]] = []
+        self.state: StateStore | None = None
+        self.status_file = status_path(config)
+        self.state_failures = 0
+        self.restored = 0  # samples restored from the state database at the last (re)start
+        self._reload_requested = False
+        self._started = False
+        self._build(config, outputs)
+
+    def _build(self, config: Config, outputs: list[Output] | None = None) -> None:
+        """Sources, outputs and queue of one configuration (nothing opened yet)."""
+        self.pipeline = Pipeline(config)
         self.sources: list[Source] = open_sources(config.ins)
         self.outputs = outputs if outputs is not None else make_outputs(config.outputs)
         self.readings: queue.SimpleQueue[Reading] = queue.SimpleQueue()
-        self.stop = threading.Event()
+        self._io_stop = threading.Event()  # stops this generation's input threads (reload)
         self._threads: list[threading.Thread] = []
-        self.on_tick: list[Callable[[TickResult], None]] = []
-        self.on_loop: list[Callable[[], None]] = []
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
+        """Open the state store (and restore the window), start outputs and inputs, schedule the
+        first tick.  Raises StateError for a database from a newer trinav."""
+        if self.state is None:
+            self.state = open_state(self.config)
+        self._restore(self.pipeline)
+        self._start_io()
+        self._schedule()
+        self._started = True
+
+    def _restore(self, pipeline: Pipeline) -> None:
+        if self.state is None:
+            return
+        now = self.clock.now()
+        self.restored = self.state.restore(pipeline, now)
+        if self.restored:
+            log.info(
+                "state: %d samples restored from %s (last tick %s)",
+                self.restored,
+                self.state.path,
+                _utc(self.state.last_tick()),
+            )
+
+    def _schedule(self) -> None:
+        now = self.clock.now()
+        last = self.state.last_tick() if self.state is not None else None
+        # never tick again at a stored tick time (a quick restart within one interval)
+        self.pipeline.sampler.start(max(now, last) if last is not None and last <= now + self.config.sampling.interval else now)
+
+    def _start_io(self) -> None:
+        for warning in check_output_capacity(self.config, self.outputs):
+            log.warning("%s", warning)
         for out in self.outputs:
             out.start()
         for src in self.sources:
             t = threading.Thread(
-                target=src.run, args=(self.readings.put, self.stop), name=f"input:{src.name}", daemon=True
+                target=src.run, args=(self.readings.put, self._io_stop), name=f"input:{src.name}", daemon=True
             )
             t.start()
             self._threads.append(t)
-        self.pipeline.sampler.start(self.clock.now())
+
+    def _stop_io(self) -> None:
+        self._io_stop.set()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        for src in self.sources:
+            src.shutdown()
+        for out in self.outputs:
+            out.shutdown()
 
     def install_signal_handlers(self) -> None:
         def stop(signum: int, frame: FrameType | None) -> None:
-            log.info("signal %d: stopping", signum)
+            log.info("signal %s: stopping", signal.Signals(signum).name)
             self.stop.set()
+
+        def hangup(signum: int, frame: FrameType | None) -> None:
+            self._reload_requested = True  # done by the loop, between ticks
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGHUP, hangup)
 
     def run_forever(self) -> None:
         """The loop: readings in, ticks out, until ``stop`` is set."""
-        readings = self.readings
-        pipeline = self.pipeline
         clock = self.clock
+        watchdog = self.notifier.watchdog_interval()
+        last_ping = time.monotonic()
+        if watchdog is not None:
+            self.notifier.watchdog()
         while not self.stop.is_set():
+            readings, pipeline = self.readings, self.pipeline  # both change on reload
             try:
                 reading = readings.get(timeout=LOOP_PERIOD)
             except queue.Empty:
@@ -77,23 +186,96 @@ class Daemon:
                 log.warning("the INS clock stepped back; restarting the tick schedule")
                 pipeline.sampler.reset_schedule(now)
             for result in pipeline.advance(now):
-                for out in self.outputs:
-                    out.send(result.sentences)
-                for hook in self.on_tick:
-                    hook(result)
+                self._tick(result)
+            if watchdog is not None and time.monotonic() - last_ping >= watchdog:
+                self.notifier.watchdog()
+                last_ping = time.monotonic()
+            if self._reload_requested:
+                self._reload_requested = False
+                self.reload()
             for loop_hook in self.on_loop:
                 loop_hook()
+
+    def _tick(self, result: TickResult) -> None:
+        for out in self.outputs:
+            out.send(result.sentences)
+        if self.state is not None:
+            try:
+                self.state.save(result.sample, self.pipeline.apriori)
+            except Exception as err:  # a full or failing disk must not stop the navigation data
+                self.state_failures += 1
+                log.warning("state: cannot persist the tick (%s); %d ticks lost so far", err, self.state_failures)
+        from trinav.status import write_status  # the status file's format lives with its reader
+
+        write_status(self)
+        self.notifier.status(self.status_line())
+        for hook in self.on_tick:
+            hook(result)
+
+    # --- reload -------------------------------------------------------------------------------
+    def reload(self) -> bool:
+        """Re-read the configuration file; True if the new one is in force."""
+        self.notifier.reloading()
+        try:
+            try:
+                new = load(self.config.path)
+            except ConfigError as err:
+                log.error("reload: %s; still running with the previous configuration", err)
+                return False
+            self._apply(new)
+            return True
+        finally:
+            self.notifier.ready()
+
+    def _apply(self, new: Config) -> None:
+        keep_pipeline = _pipeline_settings(new) == _pipeline_settings(self.config)
+        old_pipeline = self.pipeline
+        self._stop_io()
+        if state_path(new) != (self.state.path if self.state is not None else state_path(self.config)):
+            if self.state is not None:
+                self.state.close()
+            self.state = None
+            try:
+                self.state = open_state(new)
+            except StateError as err:
+                log.error("reload: %s; running without persistence", err)
+        elif self.state is not None:
+            self.state.names = [e.name for e in new.ins]
+            self.state.keep = max(new.sampling.window, new.estimator.kurtosis_horizon)
+        self.config = new
+        self.status_file = status_path(new)
+        self._build(new)
+        if keep_pipeline:
+            old_pipeline.config = new
+            self.pipeline = old_pipeline
+            how = "estimator and window kept"
+        else:
+            self._restore(self.pipeline)
+            self._schedule()
+            how = (
+                f"pipeline settings changed: estimator rebuilt from {self.restored} stored samples"
+                if self.state is not None
+                else "pipeline settings changed: estimator restarted empty (no state persistence)"
+            )
+        self._start_io()
+        log.warning(
+            "reload: %s reloaded in-process, not restarted: %d inputs and %d outputs reopened; %s",
+            new.path,
+            len(self.sources),
+            len(self.outputs),
+            how,
+        )
 
     def shutdown(self) -> None:
         """Safe to call twice."""
         self.stop.set()
-        for t in self._threads:
-            t.join(timeout=1.0)
-        for src in self.sources:
-            src.shutdown()
-        for out in self.outputs:
-            out.shutdown()
+        self._stop_io()
+        if self.state is not None:
+            self.state.close()
+            self.state = None
+        self.notifier.close()
 
+    # --- what the status shows ------------------------------------------------------------------
     def rejects(self) -> dict[str, int]:
         total: dict[str, int] = {}
         for src in self.sources:
@@ -101,21 +283,52 @@ class Daemon:
                 total[reason] = total.get(reason, 0) + count
         return total
 
+    def status_line(self) -> str:
+        """STATUS=: INS valid, last tick, rejects by reason (the largest first)."""
+        last = self.pipeline.last
+        n = len(self.config.ins)
+        valid = sum(1 for ix in last.indices if ix.valid) if last is not None else 0
+        rejects = {k: v for k, v in self.rejects().items() if k != "comment" and v}
+        total = sum(rejects.values())
+        text = f"{valid}/{n} INS valid, last tick {_utc(last.tick if last else None)}, {total} rejected lines"
+        if rejects:
+            top = sorted(rejects.items(), key=lambda kv: -kv[1])[:3]
+            text += " (" + ", ".join(f"{k} {v}" for k, v in top) + ")"
+        dropped = sum(out.counts.get("dropped", 0) for out in self.outputs)
+        if dropped:
+            text += f", {dropped} sentences dropped"
+        return text
+
+
+def _utc(t: float | None) -> str:
+    if t is None:
+        return "none"
+    centiseconds = round(t * 100)
+    return time.strftime("%H:%M:%S", time.gmtime(centiseconds // 100)) + f".{centiseconds % 100:02d}Z"
+
 
 def run(config: Config) -> int:
     daemon = Daemon(config)
     daemon.install_signal_handlers()
-    daemon.start()
+    try:
+        daemon.start()
+    except StateError as err:
+        log.error("%s", err)
+        daemon.shutdown()
+        return EXIT_STATE
+    daemon.notifier.ready()
     log.info(
-        "running: %d INS, interval %g s, window %g s, %d outputs",
+        "running: %d INS, interval %g s, window %g s, %d outputs, state %s",
         len(config.ins),
         config.sampling.interval,
         config.sampling.window,
         len(daemon.outputs),
+        daemon.state.path if daemon.state is not None else "not persisted",
     )
     try:
         daemon.run_forever()
     finally:
+        daemon.notifier.stopping()
         daemon.shutdown()
     return 0
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import calendar
 import logging
 import math
+import os
 import re
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -131,10 +132,9 @@ def _seconds_of_day(text: str) -> float | None:
 def _day_start(ddmmyy: str) -> float | None:
     day, month, yy = int(ddmmyy[0:2]), int(ddmmyy[2:4]), int(ddmmyy[4:6])
     year = 2000 + yy if yy < 80 else 1900 + yy
-    try:
-        return float(calendar.timegm((year, month, day, 0, 0, 0)))
-    except ValueError:
+    if not _valid_date(year, month, day):  # timegm takes day 0 or 99 without a word
         return None
+    return float(calendar.timegm((year, month, day, 0, 0, 0)))
 
 
 def _valid_date(year: int, month: int, day: int) -> bool:
@@ -193,16 +193,24 @@ class NmeaParser:
 
     # --- framing ----------------------------------------------------------------------------
     def feed(self, chunk: bytes, received: float) -> list[Reading]:
-        data = self._pending + chunk
+        """Any bytes in any chunking give the same readings and the same reject counts."""
+        if self._dropping:  # inside an overlong line: nothing is kept until its end
+            end = chunk.find(b"\n")
+            if end < 0:
+                return []
+            chunk = chunk[end + 1 :]
+            self._dropping = False
+        data = self._pending + chunk if self._pending else chunk
         lines = data.split(b"\n")
         self._pending = lines.pop()
-        if self._dropping and lines:
-            lines.pop(0)  # the tail of an overlong line
-            self._dropping = False
         if len(self._pending) > MAX_PENDING:
             self.rejects.add("too_long")
             self._pending = b""
             self._dropping = True
+        if any(len(line) > MAX_PENDING for line in lines):
+            # counted here, whatever it starts with, as when it arrives in pieces (above)
+            self.rejects.add("too_long", sum(1 for line in lines if len(line) > MAX_PENDING))
+            lines = [line for line in lines if len(line) <= MAX_PENDING]
         return self.parse_lines(lines, received)
 
     def reset(self) -> None:
@@ -439,6 +447,20 @@ class NmeaParser:
 
 
 # --- the serial Source ------------------------------------------------------------------------
+IDENTITY_CHECK = 0.5  # s of silence between checks that the port's path still names our device
+
+
+def _device_identity(port: str) -> tuple[int, int, int] | None:
+    """(device, inode, rdev) the path leads to (symlinks followed); None for URLs or no file."""
+    if "://" in port:
+        return None
+    try:
+        st = os.stat(port)
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino, st.st_rdev)
+
+
 class Nmea0183Source(Source):
     """One serial port (device path or any pyserial URL) carrying one INS."""
 
@@ -447,6 +469,8 @@ class Nmea0183Source(Source):
         self.port: str = entry.port
         self.baudrate: int = entry.baudrate
         self._serial = None
+        self._identity: tuple[int, int, int] | None = None
+        self._checked = 0.0
         self.parser = NmeaParser(
             index,
             self.rejects,
@@ -462,6 +486,8 @@ class Nmea0183Source(Source):
         except (serial.SerialException, OSError, ValueError) as err:
             raise DriverError(f"{self.port}: {err}") from err
         self.parser.reset()
+        self._identity = _device_identity(self.port)
+        self._checked = time.monotonic()
 
     def _read(self) -> Iterable[Reading]:
         import serial
@@ -474,8 +500,23 @@ class Nmea0183Source(Source):
             # pyserial raises TypeError from a closed fd on some paths
             raise DriverError(f"{self.port}: {err}") from err
         if not chunk:
+            self._check_device()
             return ()
         return self.parser.feed(chunk, time.monotonic())
+
+    def _check_device(self) -> None:
+        """A silent port whose path is gone or now names another device (a /dev/serial/by-id
+        link re-pointed at a re-plugged adapter) is lost, even if the old fd still reads."""
+        if self._identity is None:
+            return
+        now = time.monotonic()
+        if now - self._checked < IDENTITY_CHECK:
+            return
+        self._checked = now
+        current = _device_identity(self.port)
+        if current != self._identity:
+            what = "is gone" if current is None else "now names another device"
+            raise DriverError(f"{self.port} {what}")
 
     def _close(self) -> None:
         if self._serial is not None:

@@ -1,0 +1,294 @@
+"""The state store: the samples of the window (and of the kurtosis horizon) and the a priori
+RMSE, in SQLite (WAL), so that after a restart or a power cut the estimates carry on.
+
+What is stored is the sampler's output, not the estimator's sums: each tick's ``Sample``
+(tick time, every INS's interpolated lat/lon/heading).  On start the stored samples are fed
+back through ``Estimator.update`` in tick order, which rebuilds the windows *and* the
+kurtosis history exactly (the estimator is pure), and survives a change of the estimator's
+settings between runs (new k, new window: the samples are recomputed under the new ones).
+
+Durability (WAL, ``synchronous=NORMAL``): one transaction per tick.  A killed process
+(SIGKILL, OOM, crash) loses nothing that was committed: the WAL is in the OS's page cache.
+A power cut may lose the ticks committed since the WAL was last synced to disk (SQLite
+syncs it at each checkpoint, every ~1000 pages, i.e. some hundred ticks), never the
+database's consistency.  ``FULL`` would sync every tick; the last minutes of a 24 h window
+are not worth an fsync per tick on an SD card.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import sqlite3
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from trinav.errors import StateError
+from trinav.records import InsFix, Sample
+
+if TYPE_CHECKING:
+    from trinav.config import Config
+    from trinav.pipeline import Pipeline
+
+log = logging.getLogger("trinav.state")
+
+SCHEMA_VERSION = 1  # PRAGMA user_version; bump with a migration in _migrate
+DEFAULT_DIR = "/var/lib/trinav"
+DB_NAME = "trinav.sqlite"
+STATUS_NAME = "trinav.status.json"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+-- one row per tick: fixes is a JSON list, one [lat, lon, heading] (nulls allowed) per INS in
+-- the order of meta 'ins' (the INS names); floats round-trip exactly through JSON
+CREATE TABLE IF NOT EXISTS sample (tick REAL PRIMARY KEY, fixes TEXT NOT NULL) WITHOUT ROWID;
+-- keyed by INS name: reordering [[ins]] in the config keeps each INS's a priori RMSE
+CREATE TABLE IF NOT EXISTS apriori (ins TEXT PRIMARY KEY, lat REAL, lon REAL, hdg REAL);
+"""
+
+
+def default_state_dir(environ: dict[str, str] | None = None) -> Path:
+    """``$STATE_DIRECTORY`` (systemd's StateDirectory=; the first if several), else /var/lib/trinav."""
+    env = os.environ if environ is None else environ
+    state_dir = env.get("STATE_DIRECTORY", "").split(":")[0]
+    return Path(state_dir) if state_dir else Path(DEFAULT_DIR)
+
+
+def state_path(config: Config, environ: dict[str, str] | None = None) -> Path | None:
+    """Where the state database is: ``[state] path``, the default, or None ("" disables)."""
+    configured = config.state.path
+    if configured == "":
+        return None
+    if configured is None:
+        return default_state_dir(environ) / DB_NAME
+    return Path(configured)
+
+
+def status_path(config: Config, environ: dict[str, str] | None = None) -> Path:
+    """The daemon's status file: beside the database, or in the default state directory."""
+    db = state_path(config, environ)
+    if db is None:
+        return default_state_dir(environ) / STATUS_NAME
+    return db.with_name(STATUS_NAME) if db.name == DB_NAME else db.with_suffix(".status.json")
+
+
+def writable_dir(directory: Path) -> bool:
+    return directory.is_dir() and os.access(directory, os.W_OK | os.X_OK)
+
+
+def _fix_row(fix: InsFix) -> list[float | None]:
+    return [fix.lat, fix.lon, fix.heading]
+
+
+def _finite_or_none(value: Any) -> float | None:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    return None
+
+
+class StateStore:
+    """One SQLite database, owned by the daemon's loop thread (sqlite3 objects are per thread)."""
+
+    def __init__(self, path: Path, names: Sequence[str], keep: float) -> None:
+        """Open (or create) the database; StateError if it cannot be used."""
+        self.path = path
+        self.names = list(names)
+        self.keep = keep  # s of samples kept: max(window, kurtosis_horizon)
+        self.ticks_written = 0
+        self.write_seconds = 0.0  # total time spent in save(), for the status and the docs
+        try:
+            self._db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
+        except sqlite3.Error as err:
+            raise StateError(f"{path}: cannot open the state database: {err}") from err
+        try:
+            self._setup()
+        except sqlite3.DatabaseError as err:
+            self._db.close()
+            raise StateError(f"{path}: not a usable state database: {err}") from err
+        except StateError:
+            self._db.close()
+            raise
+
+    @classmethod
+    def read_only(cls, path: Path, names: Sequence[str], keep: float) -> StateStore:
+        """For ``trinav status``: no schema set-up, no journal-mode switch, no writes."""
+        store = cls.__new__(cls)
+        store.path, store.names, store.keep = path, list(names), keep
+        store.ticks_written, store.write_seconds = 0, 0.0
+        store._db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, check_same_thread=False)
+        return store
+
+    def _setup(self) -> None:
+        db = self._db
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        if version > SCHEMA_VERSION:
+            raise StateError(
+                f"{self.path}: state database has schema version {version}, written by a newer trinav"
+                f" (this one reads version {SCHEMA_VERSION}); upgrade trinav, or move the file away"
+                " to start with an empty state"
+            )
+        mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+        if str(mode).lower() != "wal":
+            log.warning("%s: journal mode is %s, not WAL", self.path, mode)
+        db.execute("PRAGMA synchronous=NORMAL")
+        db.execute("BEGIN IMMEDIATE")
+        for statement in filter(None, (s.strip() for s in _SCHEMA.split(";"))):
+            db.execute(statement)
+        if version < SCHEMA_VERSION:
+            db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        db.execute("COMMIT")
+
+    # --- restore --------------------------------------------------------------------------
+    def stored_names(self) -> list[str] | None:
+        row = self._db.execute("SELECT value FROM meta WHERE key = 'ins'").fetchone()
+        return list(json.loads(row[0])) if row else None
+
+    def samples(self, since: float, until: float) -> list[Sample]:
+        """The stored samples with tick in (since, until], in the current INS order."""
+        stored = self.stored_names() or self.names
+        where = {name: i for i, name in enumerate(stored)}
+        out = []
+        for tick, fixes_json in self._db.execute(
+            "SELECT tick, fixes FROM sample WHERE tick > ? AND tick <= ? ORDER BY tick", (since, until)
+        ):
+            try:
+                rows = json.loads(fixes_json)
+            except ValueError:
+                log.warning("%s: unreadable sample at %s skipped", self.path, tick)
+                continue
+            fixes = []
+            for name in self.names:  # INS added since: missing; removed: dropped
+                i = where.get(name)
+                row = rows[i] if i is not None and i < len(rows) and isinstance(rows[i], list) else None
+                if row is None or len(row) != 3:
+                    fixes.append(InsFix(None, None, None))
+                else:
+                    fixes.append(InsFix(*(_finite_or_none(v) for v in row)))
+            out.append(Sample(float(tick), tuple(fixes)))
+        return out
+
+    def apriori(self) -> dict[str, tuple[float | None, float | None, float | None]]:
+        return {
+            name: (_finite_or_none(a), _finite_or_none(b), _finite_or_none(c))
+            for name, a, b, c in self._db.execute("SELECT ins, lat, lon, hdg FROM apriori")
+        }
+
+    def last_tick(self) -> float | None:
+        row = self._db.execute("SELECT max(tick) FROM sample").fetchone()
+        return None if row is None or row[0] is None else float(row[0])
+
+    def count(self) -> int:
+        return int(self._db.execute("SELECT count(*) FROM sample").fetchone()[0])
+
+    def restore(self, pipeline: Pipeline, now: float) -> int:
+        """Feed the stored samples of (now − keep, now] back through the estimator and take the
+        stored a priori RMSE (the larger of it and the config's).  Returns the samples fed.
+
+        Samples after ``now`` (a clock that was wrong before the restart) are not fed: they
+        would hold the tick schedule in the future; they are pruned by the next ticks' time."""
+        samples = self.samples(now - self.keep, now)
+        for sample in samples:
+            pipeline.estimator.update(sample)
+        stored = self.apriori()
+        for j, name in enumerate(self.names):
+            prior = stored.get(name)
+            if prior is None:
+                continue
+            current = pipeline.apriori[j]
+            for c in range(3):
+                if prior[c] is not None and (current[c] is None or prior[c] > current[c]):  # type: ignore[operator]
+                    current[c] = prior[c]
+        if self.stored_names() != self.names:
+            self._rewrite(samples)
+        return len(samples)
+
+    def _rewrite(self, samples: Sequence[Sample]) -> None:
+        """The INS changed (names, order): store what was kept in the new order."""
+        db = self._db
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            db.execute("DELETE FROM sample")
+            db.executemany(
+                "INSERT INTO sample (tick, fixes) VALUES (?, ?)",
+                [(s.tick, json.dumps([_fix_row(f) for f in s.fixes])) for s in samples],
+            )
+            db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),))
+            db.execute("COMMIT")
+        except BaseException:
+            db.execute("ROLLBACK")
+            raise
+
+    # --- one tick -------------------------------------------------------------------------
+    def save(self, sample: Sample, apriori: Sequence[Sequence[float | None]]) -> None:
+        """Persist one tick in one transaction, and prune what no window needs any more."""
+        started = time.perf_counter()
+        db = self._db
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            db.execute(
+                "INSERT OR REPLACE INTO sample (tick, fixes) VALUES (?, ?)",
+                (sample.tick, json.dumps([_fix_row(f) for f in sample.fixes])),
+            )
+            db.executemany(
+                "INSERT OR REPLACE INTO apriori (ins, lat, lon, hdg) VALUES (?, ?, ?, ?)",
+                [(name, *prior) for name, prior in zip(self.names, apriori, strict=True)],
+            )
+            if self.ticks_written == 0:
+                db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),))
+            db.execute("DELETE FROM sample WHERE tick <= ?", (sample.tick - self.keep,))
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
+        self.ticks_written += 1
+        self.write_seconds += time.perf_counter() - started
+
+    def integrity(self) -> str:
+        return str(self._db.execute("PRAGMA integrity_check").fetchone()[0])
+
+    def close(self) -> None:
+        """Safe to call twice."""
+        db, self._db = self._db, None  # type: ignore[assignment]
+        if db is not None:
+            try:
+                db.close()
+            except sqlite3.Error as err:
+                log.debug("%s: close failed: %s", self.path, err)
+
+
+def open_state(config: Config, environ: dict[str, str] | None = None) -> StateStore | None:
+    """The daemon's state store, or None (disabled, or a directory it cannot write: one warning).
+
+    Raises StateError for a database it must not touch (a newer schema)."""
+    path = state_path(config, environ)
+    if path is None:
+        log.info("state persistence disabled ([state] path = \"\")")
+        return None
+    if not writable_dir(path.parent):
+        log.warning(
+            "%s is not a writable directory: running without persistence (the window starts empty"
+            " at each start; set [state] path)",
+            path.parent,
+        )
+        return None
+    keep = max(config.sampling.window, config.estimator.kurtosis_horizon)
+    names = [entry.name for entry in config.ins]
+    try:
+        return StateStore(path, names, keep)
+    except StateError as err:
+        if "newer trinav" in str(err) or not path.exists():
+            raise
+        # a file that is not a database (truncated by a broken disk, or not ours): keep it for
+        # inspection and start afresh rather than leave the ship without indices
+        aside = path.with_name(f"{path.name}.unusable-{time.strftime('%Y%m%dT%H%M%S')}")
+        log.error("%s; moved to %s, starting with an empty state", err, aside)
+        for suffix in ("", "-wal", "-shm"):
+            src = Path(str(path) + suffix)
+            if src.exists():
+                src.rename(Path(str(aside) + suffix))
+        return StateStore(path, names, keep)
