@@ -123,10 +123,14 @@ class Daemon:
             )
 
     def _schedule(self) -> None:
-        now = self.clock.now()
+        # The first tick leaves the inputs max_age to deliver a reading before it (ports are
+        # opened as this runs), so that a restart's first tick is not V for want of data; and
+        # it never repeats a stored tick (a restart within one interval).
+        start = self.clock.now() + self.config.sampling.max_age
         last = self.state.last_tick() if self.state is not None else None
-        # never tick again at a stored tick time (a quick restart within one interval)
-        self.pipeline.sampler.start(max(now, last) if last is not None and last <= now + self.config.sampling.interval else now)
+        if last is not None and start < last <= start + self.config.sampling.interval:
+            start = last
+        self.pipeline.sampler.start(start)
 
     def _start_io(self) -> None:
         for warning in check_output_capacity(self.config, self.outputs):

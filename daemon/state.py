@@ -44,11 +44,15 @@ STATUS_NAME = "trinav.status.json"
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 -- one row per tick: fixes is a JSON list, one [lat, lon, heading] (nulls allowed) per INS in
--- the order of meta 'ins' (the INS names); floats round-trip exactly through JSON
+-- the order of meta 'ins' (the INS names), and floats round-trip exactly through JSON
 CREATE TABLE IF NOT EXISTS sample (tick REAL PRIMARY KEY, fixes TEXT NOT NULL) WITHOUT ROWID;
 -- keyed by INS name: reordering [[ins]] in the config keeps each INS's a priori RMSE
 CREATE TABLE IF NOT EXISTS apriori (ins TEXT PRIMARY KEY, lat REAL, lon REAL, hdg REAL);
 """
+
+
+class UnusableState(StateError):
+    """The file is not an SQLite database (or a corrupt one): moved aside, not fatal."""
 
 
 def default_state_dir(environ: dict[str, str] | None = None) -> Path:
@@ -106,9 +110,12 @@ class StateStore:
             raise StateError(f"{path}: cannot open the state database: {err}") from err
         try:
             self._setup()
-        except sqlite3.DatabaseError as err:
+        except sqlite3.OperationalError as err:  # locked, read-only, I/O: the file may be fine
             self._db.close()
-            raise StateError(f"{path}: not a usable state database: {err}") from err
+            raise StateError(f"{path}: cannot use the state database: {err}") from err
+        except sqlite3.DatabaseError as err:  # "file is not a database", "disk image is malformed"
+            self._db.close()
+            raise UnusableState(f"{path}: not a usable state database: {err}") from err
         except StateError:
             self._db.close()
             raise
@@ -137,7 +144,7 @@ class StateStore:
         db.execute("PRAGMA synchronous=NORMAL")
         db.execute("BEGIN IMMEDIATE")
         for statement in filter(None, (s.strip() for s in _SCHEMA.split(";"))):
-            db.execute(statement)
+            db.execute(statement)  # one by one: executescript would commit the transaction
         if version < SCHEMA_VERSION:
             db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         db.execute("COMMIT")
@@ -280,9 +287,7 @@ def open_state(config: Config, environ: dict[str, str] | None = None) -> StateSt
     names = [entry.name for entry in config.ins]
     try:
         return StateStore(path, names, keep)
-    except StateError as err:
-        if "newer trinav" in str(err) or not path.exists():
-            raise
+    except UnusableState as err:
         # a file that is not a database (truncated by a broken disk, or not ours): keep it for
         # inspection and start afresh rather than leave the ship without indices
         aside = path.with_name(f"{path.name}.unusable-{time.strftime('%Y%m%dT%H%M%S')}")
