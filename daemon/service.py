@@ -29,7 +29,7 @@ from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
 from trinav.pipeline import Pipeline, TickResult
 from trinav.records import Reading
-from trinav.state import StateStore, open_state, state_path, status_path
+from trinav.state import StateStore, keep_seconds, open_state, state_path, status_path
 
 log = logging.getLogger("trinav.service")
 
@@ -245,7 +245,7 @@ class Daemon:
                 log.error("reload: %s; running without persistence", err)
         elif self.state is not None:
             self.state.names = [e.name for e in new.ins]
-            self.state.keep = max(new.sampling.window, new.estimator.kurtosis_horizon)
+            self.state.keep = keep_seconds(new)
         self.config = new
         self.status_file = status_path(new)
         self._build(new)

@@ -101,7 +101,7 @@ class StateStore:
         """Open (or create) the database; StateError if it cannot be used."""
         self.path = path
         self.names = list(names)
-        self.keep = keep  # s of samples kept: max(window, kurtosis_horizon)
+        self.keep = keep  # s of samples kept: window + kurtosis_horizon (see keep_seconds)
         self.ticks_written = 0
         self.write_seconds = 0.0  # total time spent in save(), for the status and the docs
         try:
@@ -268,6 +268,14 @@ class StateStore:
                 log.debug("%s: close failed: %s", self.path, err)
 
 
+def keep_seconds(config: Config) -> float:
+    """How far back samples are kept: the kurtosis bound E_h at t is the largest E over
+    (t − horizon, t], and each of those E is computed over its own window, so replaying the
+    samples of (t − horizon − window, t] rebuilds E_h as well as the window.  (Keeping only
+    max(window, horizon) would make the first E_h after a restart smaller than it was.)"""
+    return config.sampling.window + config.estimator.kurtosis_horizon
+
+
 def open_state(config: Config, environ: dict[str, str] | None = None) -> StateStore | None:
     """The daemon's state store, or None (disabled, or a directory it cannot write: one warning).
 
@@ -283,7 +291,7 @@ def open_state(config: Config, environ: dict[str, str] | None = None) -> StateSt
             path.parent,
         )
         return None
-    keep = max(config.sampling.window, config.estimator.kurtosis_horizon)
+    keep = keep_seconds(config)
     names = [entry.name for entry in config.ins]
     try:
         return StateStore(path, names, keep)

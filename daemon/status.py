@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trinav.state import DB_NAME, STATUS_NAME, default_state_dir
+from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
 
 if TYPE_CHECKING:
     from trinav.records import ChannelIndices, InsIndices
@@ -230,7 +230,7 @@ def _recompute(db_path: Path, config_path: str) -> tuple[list[InsIndices], list[
 
     config = load(config_path)
     names = [e.name for e in config.ins]
-    keep = max(config.sampling.window, config.estimator.kurtosis_horizon)
+    keep = keep_seconds(config)
     try:
         store = StateStore.read_only(db_path, names, keep)
         try:
@@ -247,7 +247,7 @@ def _recompute(db_path: Path, config_path: str) -> tuple[list[InsIndices], list[
 
 
 def _needed(config: Any) -> int:
-    keep = max(config.sampling.window, config.estimator.kurtosis_horizon)
+    keep = keep_seconds(config)
     return int(keep / config.sampling.interval) + 2
 
 
