@@ -445,9 +445,11 @@ def test_source_reopens_after_the_bus_is_lost(
         assert wait_until(lambda: source.connected)
         sender.send(frame(129025, 0x10, position_rapid(60.0, 25.0)))
         assert running.sink.wait_for(lambda rs: len(rs) == 1)
+        lost_bus = source._bus
         pull_the_plug(source)
         assert wait_until(lambda: source.rejects.counts["device_lost"] == 1)
-        assert wait_until(lambda: source.connected)
+        # a new bus, opened (the flag alone may still be the old bus's)
+        assert wait_until(lambda: source._bus not in (None, lost_bus) and source.connected)
         sender.send(frame(129025, 0x10, position_rapid(61.0, 25.0)))
         assert running.sink.wait_for(lambda rs: len(rs) == 2)
     assert running.sink.readings[1].lat == pytest.approx(61.0)
@@ -506,7 +508,7 @@ def test_slcan_source_survives_unplug_and_replug(slcan_adapter: SlcanEmulator) -
 
         slcan_adapter.unplug()
         assert wait_until(lambda: source.rejects.counts["device_lost"] == 1)
-        assert not source.connected
+        assert wait_until(lambda: not source.connected)
         slcan_adapter.replug()
         assert slcan_adapter.opened.wait(15)
         slcan_adapter.send(can_id(127250, 0x11), vessel_heading(45.0))
