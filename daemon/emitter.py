@@ -1,12 +1,20 @@
-"""Indices → sentences: $PTNVA and $PTNVL per INS per tick (issue 2's interface)."""
+"""Indices → sentences: $PTNVA, $PTNVL and $PTNVP per INS per tick (issue 2's interface),
+and the fused fix → GGA, RMC, GST, HDT, THS (issue 6).
+
+Status letter of $PTNVA/$PTNVL: A valid, D doubtful (the integrity mark: its deviation
+exceeded doubtful_factor × its limiting error at this tick, daemon/integrity.py),
+V not valid (not delivering, fewer than min_samples in the window, or marked invalid by
+the integrity check).  Numeric fields are shown for A and D, empty for V.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
-from trinav.records import InsIndices
-from trinav.sentences import TNVA, TNVL, TNVP
+from trinav.fusion import ellipse
+from trinav.records import DOUBTFUL, INVALID, FusedFix, InsIndices
+from trinav.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP
 
 Apriori = tuple[float | None, float | None, float | None]
 
@@ -17,19 +25,67 @@ class Sentence:
 
     kind: str
     text: str
+    time: float | None = None  # the data time it describes (the 61162-450 TAG block's c:)
+
+
+PROPRIETARY_KINDS = frozenset({"TNVA", "TNVL", "TNVP"})
+FUSED_KINDS = frozenset({"GGA", "RMC", "GST", "HDT", "THS"})
+ALERT_KINDS = frozenset({"ALR", "ALF"})
+
+GGA_QUALITY = 6  # estimated (dead reckoning): what an inertial position is, to IEC 61162-1
+RMC_MODE = "E"  # estimated (dead reckoning)
 
 
 class Emitter:
-    def __init__(self, manufacturer: str, probability: float, min_samples: int) -> None:
+    def __init__(self, manufacturer: str, probability: float, min_samples: int, talker: str = "IN") -> None:
         self.manufacturer = manufacturer
         self.probability = f"{probability:g}"
         self.min_samples = min_samples
+        self.talker = talker
 
-    def render(self, indices: Sequence[InsIndices], apriori: Sequence[Apriori]) -> list[Sentence]:
+    def render(
+        self,
+        indices: Sequence[InsIndices],
+        apriori: Sequence[Apriori],
+        marks: Sequence[str] | None = None,
+        kinds: Collection[str] = PROPRIETARY_KINDS,
+    ) -> list[Sentence]:
         out: list[Sentence] = []
-        for ix, prior in zip(indices, apriori, strict=True):
-            out.extend(self.render_ins(ix))
-            out.append(self.render_apriori(ix.tick, ix.ins, prior))
+        both = "TNVA" in kinds or "TNVL" in kinds
+        for j, (ix, prior) in enumerate(zip(indices, apriori, strict=True)):
+            if both:
+                out.extend(self.render_ins(ix, marks[j] if marks is not None else None))
+            if "TNVP" in kinds:
+                out.append(self.render_apriori(ix.tick, ix.ins, prior))
+        return out
+
+    def render_fused(self, fix: FusedFix, kinds: Collection[str] = FUSED_KINDS) -> list[Sentence]:
+        """GGA, RMC, GST (position) and HDT, THS (heading) of the fused fix, those asked for."""
+        t, talker = fix.time, self.talker
+        out: list[Sentence] = []
+        if fix.lat is not None:
+            if "GGA" in kinds:
+                values = {"time": t, "lat": fix.lat, "lon": fix.lon, "quality": GGA_QUALITY}
+                out.append(Sentence("GGA", GGA.render(talker, values), t))
+            if "RMC" in kinds:
+                values = {"time": t, "status": "A", "lat": fix.lat, "lon": fix.lon, "date": t, "mode": RMC_MODE}
+                out.append(Sentence("RMC", RMC.render(talker, values), t))
+            if "GST" in kinds and fix.cov_ne is not None:
+                major, minor, orientation = ellipse(fix.cov_ne)
+                values = {
+                    "time": t,
+                    "major": major,
+                    "minor": minor,
+                    "orientation": orientation,
+                    "lat_sd": fix.cov_ne[0] ** 0.5,
+                    "lon_sd": fix.cov_ne[1] ** 0.5,
+                }
+                out.append(Sentence("GST", GST.render(talker, values), t))
+        if fix.heading is not None:
+            if "HDT" in kinds:
+                out.append(Sentence("HDT", HDT.render(talker, {"heading": fix.heading}), t))
+            if "THS" in kinds:
+                out.append(Sentence("THS", THS.render(talker, {"heading": fix.heading, "mode": "A"}), t))
         return out
 
     def render_apriori(self, tick: float, ins: int, prior: Apriori) -> Sentence:
@@ -43,16 +99,16 @@ class Emitter:
             "m_hdg": prior[2] if known else None,
             "status": "A" if known else "V",
         }
-        return Sentence("TNVP", TNVP.render(self.manufacturer, values))
+        return Sentence("TNVP", TNVP.render(self.manufacturer, values), tick)
 
-    def render_ins(self, ix: InsIndices) -> list[Sentence]:
-        ok = ix.valid
+    def render_ins(self, ix: InsIndices, mark: str | None = None) -> list[Sentence]:
+        ok = ix.valid and mark != INVALID
         hdg_ok = ok and ix.hdg.n >= self.min_samples
 
         def pick(value: float | None, show: bool) -> float | None:
             return value if show else None
 
-        status = "A" if ok else "V"
+        status = ("D" if mark == DOUBTFUL else "A") if ok else "V"
         a = TNVA.render(
             self.manufacturer,
             {
@@ -81,4 +137,4 @@ class Emitter:
                 "status": status,
             },
         )
-        return [Sentence("TNVA", a), Sentence("TNVL", lim)]
+        return [Sentence("TNVA", a, ix.tick), Sentence("TNVL", lim, ix.tick)]

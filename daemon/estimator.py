@@ -13,6 +13,14 @@ Per INS j and channel c (lat, lon in metres on the local plane; hdg in degrees):
     L   = K_P1E(P, E_h) · K_hm(P) · m_y                                      (8)
 The window stores x = k·u (k of the number of INS valid at that tick, issue 2's two-INS
 rule), so m_y = √(Σx² / (n − 1.45)) whatever the mix of 3- and 2-INS ticks.
+
+``method = "grubbs"`` (issue 6) replaces m_y = k·m_u by Grubbs' three-cornered hat, which
+needs no equal-accuracy assumption: with m_uj² = Σu_j² / (n − 1.45) over the ticks at which
+all N INS delivered (N = 3: σ_j² = 3·m_uj² − ½·Σ_k m_uk²; in general, from
+E[u_j²] = (1 − 2/N)·σ_j² + Σσ²/N², σ_j² = (m_uj² − S/N²) / (1 − 2/N), S = Σ_k m_uk² / (1 − 1/N)).
+An estimate below the floor (GRUBBS_FLOOR·m_uj, e.g. a negative σ² for a much better INS
+beside two worse ones, or few samples) is raised to it and flagged (ChannelIndices.clamped).
+Until that window holds min_samples ticks, and with two INS, the seed's k·m_u stands.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ DEG = math.pi / 180.0
 
 KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
 RECOMPUTE_EVERY = 4096  # pushes between exact recomputations of the running sums
+GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
 
 
 def radii(lat_deg: float) -> tuple[float, float]:
@@ -214,6 +223,10 @@ class Estimator:
         self.kurtosis_history = {
             (j, c): MaxHistory(estimator.kurtosis_horizon) for j in range(n_ins) for c in ("lat", "lon", "hdg")
         }
+        # Grubbs: raw deviations u at the ticks when all INS delivered (the hat needs one n)
+        self.grubbs = estimator.method == "grubbs" and n_ins >= 3
+        self.raw_position = [MomentWindow(sampling.window, 2) for _ in range(n_ins)] if self.grubbs else []
+        self.raw_heading = [MomentWindow(sampling.window, 1) for _ in range(n_ins)] if self.grubbs else []
 
     def update(self, sample: Sample) -> list[InsIndices]:
         """Add one tick's sample to the windows and return every INS's indices at that tick."""
@@ -221,7 +234,6 @@ class Estimator:
         ne, dh, n_pos, n_hdg = deviations(sample.fixes)
         cfg = self.cfg
         k_lat, k_lon, k_hdg = cfg.k("lat", n_pos), cfg.k("lon", n_pos), cfg.k("hdg", n_hdg)
-        out: list[InsIndices] = []
         for j in range(self.n_ins):
             pw, hw = self.position[j], self.heading[j]
             pw.expire(t)
@@ -232,7 +244,38 @@ class Estimator:
             h = dh[j]
             if h is not None:
                 hw.push(t, (k_hdg * h,))
-            out.append(self._indices(j, t, d is not None, h is not None, ne[j], dh[j]))
+        hat: list[list[tuple[float, bool] | None]] | None = None
+        if self.grubbs:
+            hat = self._grubbs_update(t, ne, dh, n_pos, n_hdg)
+        return [
+            self._indices(j, t, ne[j] is not None, dh[j] is not None, ne[j], dh[j], hat[j] if hat else None)
+            for j in range(self.n_ins)
+        ]
+
+    def _grubbs_update(
+        self,
+        t: float,
+        ne: list[tuple[float, float] | None],
+        dh: list[float | None],
+        n_pos: int,
+        n_hdg: int,
+    ) -> list[list[tuple[float, bool] | None]]:
+        """Push the raw deviations of a tick where all INS delivered; σ_j per INS and channel
+        (lat, lon, hdg) as (σ, clamped), or None while the window is short."""
+        n_ins = self.n_ins
+        for j in range(n_ins):
+            self.raw_position[j].expire(t)
+            self.raw_heading[j].expire(t)
+        if n_pos == n_ins:
+            for j in range(n_ins):
+                self.raw_position[j].push(t, ne[j])  # type: ignore[arg-type]
+        if n_hdg == n_ins:
+            for j in range(n_ins):
+                self.raw_heading[j].push(t, (dh[j],))  # type: ignore[arg-type]
+        out: list[list[tuple[float, bool] | None]] = [[None, None, None] for _ in range(n_ins)]
+        for c, (windows, dim) in enumerate(((self.raw_position, 0), (self.raw_position, 1), (self.raw_heading, 0))):
+            for j, sigma in enumerate(grubbs_sigmas([w.s2[dim] for w in windows], windows[0].count, self.cfg.dof_correction, self.sampling.min_samples)):
+                out[j][c] = sigma
         return out
 
     def _indices(
@@ -243,12 +286,14 @@ class Estimator:
         has_heading: bool,
         ne: tuple[float, float] | None,
         dh: float | None,
+        hat: list[tuple[float, bool] | None] | None = None,
     ) -> InsIndices:
         pw, hw = self.position[j], self.heading[j]
         min_n = self.sampling.min_samples
-        lat = self._channel(j, "lat", t, pw.count, pw.s2[0], pw.s4[0], has_position)
-        lon = self._channel(j, "lon", t, pw.count, pw.s2[1], pw.s4[1], has_position)
-        hdg = self._channel(j, "hdg", t, hw.count, hw.s2[0], hw.s4[0], has_heading)
+        h = hat or (None, None, None)
+        lat = self._channel(j, "lat", t, pw.count, pw.s2[0], pw.s4[0], has_position, h[0])
+        lon = self._channel(j, "lon", t, pw.count, pw.s2[1], pw.s4[1], has_position, h[1])
+        hdg = self._channel(j, "hdg", t, hw.count, hw.s2[0], hw.s4[0], has_heading, h[2])
         r = None
         if pw.count >= min_n and pw.s2[0] > 0 and pw.s2[1] > 0:
             r = max(-1.0, min(1.0, pw.sxy / math.sqrt(pw.s2[0] * pw.s2[1])))
@@ -266,12 +311,23 @@ class Estimator:
         )
 
     def _channel(
-        self, j: int, channel: str, t: float, n: int, s2: float, s4: float, present: bool
+        self,
+        j: int,
+        channel: str,
+        t: float,
+        n: int,
+        s2: float,
+        s4: float,
+        present: bool,
+        hat: tuple[float, bool] | None = None,
     ) -> ChannelIndices:
         cfg = self.cfg
         history = self.kurtosis_history[(j, channel)]
         dof = n - cfg.dof_correction
         rmse = math.sqrt(max(s2, 0.0) / dof) if dof > 0 else None
+        clamped = False
+        if hat is not None:
+            rmse, clamped = hat
         kurtosis = n * s4 / (s2 * s2) - 3.0 if s2 > 0 and n >= 2 else None
         if present and kurtosis is not None and n >= self.sampling.min_samples:
             history.push(t, kurtosis)
@@ -280,4 +336,28 @@ class Estimator:
         if rmse is not None and bound is not None:
             nu = effective_dof(n, self.sampling.interval, cfg.correlation_interval)
             limiting = pearson_quantile(cfg.probability, bound) * rms_upper_factor(cfg.probability, nu) * rmse
-        return ChannelIndices(n=n, rmse=rmse, kurtosis=kurtosis, kurtosis_bound=bound, limiting_error=limiting)
+        return ChannelIndices(
+            n=n, rmse=rmse, kurtosis=kurtosis, kurtosis_bound=bound, limiting_error=limiting, clamped=clamped
+        )
+
+
+def grubbs_sigmas(
+    s2: Sequence[float], n: int, dof_correction: float, min_samples: int
+) -> list[tuple[float, bool] | None]:
+    """Grubbs' N-cornered hat: each INS's own error σ from the Σu² of the deviations from the
+    mean of all N (same n ticks), as (σ, clamped); None for all while n < min_samples.
+
+    E[u_j²] = (1 − 2/N)·σ_j² + S/N² with S = Σσ²; summing, Σ_k E[u_k²] = (1 − 1/N)·S.
+    N = 3: σ_j² = 3·m_uj² − ½·Σ_k m_uk² (issue 6)."""
+    count = len(s2)
+    dof = n - dof_correction
+    if count < 3 or n < min_samples or dof <= 0:
+        return [None] * count
+    mu2 = [max(v, 0.0) / dof for v in s2]
+    total = math.fsum(mu2) / (1.0 - 1.0 / count)
+    out: list[tuple[float, bool] | None] = []
+    for m2 in mu2:
+        var = (m2 - total / (count * count)) / (1.0 - 2.0 / count)
+        floor = GRUBBS_FLOOR * GRUBBS_FLOOR * m2
+        out.append((math.sqrt(floor), True) if var < floor else (math.sqrt(var), False))
+    return out

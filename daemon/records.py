@@ -54,6 +54,7 @@ class ChannelIndices:
     kurtosis: float | None  # excess kurtosis E of the window
     kurtosis_bound: float | None  # E_h, max E over the kurtosis horizon
     limiting_error: float | None  # L at probability P
+    clamped: bool = False  # Grubbs: the variance estimate came out below the floor and was raised to it
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,3 +70,26 @@ class InsIndices:
     hdg: ChannelIndices
     correlation: float | None  # r of lat/lon deviations
     deviation: tuple[float | None, float | None, float | None] = field(default=(None, None, None))
+
+
+# Integrity marks (IEC 61924-2 asks an INS for valid / doubtful / invalid marking)
+VALID = "valid"
+DOUBTFUL = "doubtful"
+INVALID = "invalid"
+
+
+@dataclass(frozen=True, slots=True)
+class FusedFix:
+    """The combined position and heading of the INS valid at one epoch (daemon/fusion.py).
+
+    ``cov_ne`` is the fused covariance (σ²_north, σ²_east, cov_north_east) in m², None until
+    every INS used has valid estimates (equal weights meanwhile); ``var_hdg`` likewise, deg²."""
+
+    time: float
+    lat: float | None
+    lon: float | None
+    heading: float | None
+    used_position: tuple[int, ...]
+    used_heading: tuple[int, ...]
+    cov_ne: tuple[float, float, float] | None = None
+    var_hdg: float | None = None

@@ -1,7 +1,10 @@
-"""NMEA 0183 framing and the proprietary sentences trinav emits, declared as data.
+"""NMEA 0183 framing and the sentences trinav emits, declared as data.
 
 One sentence writer: every emitted line goes through :func:`frame`; every proprietary
-sentence is a :class:`SentenceSpec` whose ``render`` and ``parse`` round-trip.
+sentence is a :class:`SentenceSpec`, every standard one (GGA, RMC, HDT, THS, GST, ALR, ALF)
+a :class:`StandardSpec`, and for both ``render`` and ``parse`` round-trip
+(``render(parse(line)) == line``).  A field that does not parse raises SentenceError:
+a bad field never becomes a number.
 """
 
 from __future__ import annotations
@@ -74,26 +77,114 @@ def _parse_float(s: str) -> float | None:
     return float(s) if s else None
 
 
+def _parse_number(text: str, kind: type) -> object:
+    if not text:
+        return None
+    try:
+        value = kind(text)
+    except ValueError as err:
+        raise SentenceError(f"not a number: {text!r}") from err
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SentenceError(f"not a finite number: {text!r}")
+    return value
+
+
+def render_coordinate(value: float | None, degree_digits: int) -> str:
+    """'ddmm.mmmmmm,N' (latitude, 2 degree digits) or 'dddmm.mmmmmm,E' (longitude, 3), rounded
+    in whole micro-minutes so that 59.9999996' carries into the degree; empty ',' for None."""
+    if value is None or not math.isfinite(value):
+        return ","
+    q = round(abs(value) * 60e6)
+    deg, rest = divmod(q, 60_000_000)
+    minutes, frac = divmod(rest, 1_000_000)
+    pos, neg = ("N", "S") if degree_digits == 2 else ("E", "W")
+    hemi = neg if value < 0 and q > 0 else pos
+    return f"{deg:0{degree_digits}d}{minutes:02d}.{frac:06d},{hemi}"
+
+
+def parse_coordinate(number: str, hemi: str, degree_digits: int) -> float | None:
+    """Degrees from 'ddmm.mmmm' and its hemisphere letter; None when both are empty."""
+    if not number and not hemi:
+        return None
+    signs = {"N": 1.0, "S": -1.0} if degree_digits == 2 else {"E": 1.0, "W": -1.0}
+    if hemi not in signs or len(number) < degree_digits + 2 or not number[:degree_digits].isdigit():
+        raise SentenceError(f"bad coordinate: {number!r},{hemi!r}")
+    minutes = _parse_number(number[degree_digits:], float)
+    assert isinstance(minutes, float)
+    if not 0.0 <= minutes < 60.0:
+        raise SentenceError(f"bad minutes: {number!r}")
+    return signs[hemi] * (int(number[:degree_digits]) + minutes / 60.0)
+
+
 @dataclass(frozen=True, slots=True)
 class Field:
+    """One field: ``kind`` is 'time' (hhmmss.ss from UNIX seconds), 'date' (ddmmyy from UNIX
+    seconds), 'int', 'id3' (three digits), 'str', 'f1'..'f4' (fixed decimals), 'lat'/'lon'
+    (two comma-separated parts: ddmm.mmmmmm and the hemisphere).  ``default`` renders when
+    the value is absent (constant fields such as GGA's 'M')."""
+
     name: str
-    kind: str  # 'time' | 'int' | 'str' | 'f1'..'f4' (fixed decimals)
+    kind: str
+    default: object = None
+
+    @property
+    def width(self) -> int:
+        return 2 if self.kind in ("lat", "lon") else 1
 
     def render(self, value: object) -> str:
-        if self.kind == "time":
+        if value is None:
+            value = self.default
+        kind = self.kind
+        if kind in ("lat", "lon"):
+            return render_coordinate(value, 2 if kind == "lat" else 3)  # type: ignore[arg-type]
+        if value is None:
+            return ""
+        if isinstance(value, str):  # parsed text renders back as it was (time, date, str)
+            return value
+        if kind == "time":
             return hhmmss(float(value))  # type: ignore[arg-type]
-        if self.kind == "int":
-            return "" if value is None else str(int(value))  # type: ignore[call-overload]
-        if self.kind == "str":
-            return "" if value is None else str(value)
-        return _fmt(int(self.kind[1]))(value)  # type: ignore[arg-type]
+        if kind == "date":
+            return ddmmyy(float(value))  # type: ignore[arg-type]
+        if kind == "int":
+            return str(int(value))  # type: ignore[call-overload]
+        if kind == "id3":
+            return f"{int(value):03d}"  # type: ignore[call-overload]
+        if kind == "str":
+            return str(value)
+        return _fmt(int(kind[1]))(value)  # type: ignore[arg-type]
 
-    def parse(self, text: str) -> object:
-        if self.kind in ("time", "str"):
-            return text
-        if self.kind == "int":
-            return int(text) if text else None
-        return _parse_float(text)
+    def parse(self, parts: list[str]) -> object:
+        text = parts[0]
+        kind = self.kind
+        if kind in ("lat", "lon"):
+            return parse_coordinate(text, parts[1], 2 if kind == "lat" else 3)
+        if kind in ("time", "date", "str"):
+            return text or None
+        if kind in ("int", "id3"):
+            if kind == "id3" and text and len(text) != 3:
+                raise SentenceError(f"not a three-digit identifier: {text!r}")
+            return _parse_number(text, int)
+        return _parse_number(text, float)
+
+
+def _render_fields(address: str, fields: tuple[Field, ...], values: dict[str, object]) -> str:
+    parts = [address]
+    parts.extend(f.render(values.get(f.name)) for f in fields)
+    line = frame(",".join(parts))
+    if len(line) > MAX_SENTENCE:
+        raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
+    return line
+
+
+def _parse_fields(parts: list[str], fields: tuple[Field, ...], line: str) -> dict[str, object]:
+    if len(parts) != sum(f.width for f in fields):
+        raise SentenceError(f"wrong number of fields: {line!r}")
+    out: dict[str, object] = {}
+    i = 0
+    for f in fields:
+        out[f.name] = f.parse(parts[i : i + f.width])
+        i += f.width
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,18 +195,32 @@ class SentenceSpec:
     fields: tuple[Field, ...]
 
     def render(self, manufacturer: str, values: dict[str, object]) -> str:
-        parts = [f"P{manufacturer}{self.suffix}"]
-        parts.extend(f.render(values.get(f.name)) for f in self.fields)
-        line = frame(",".join(parts))
-        if len(line) > MAX_SENTENCE:
-            raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
-        return line
+        return _render_fields(f"P{manufacturer}{self.suffix}", self.fields, values)
 
     def parse(self, line: str, manufacturer: str) -> dict[str, object]:
         parts = unframe(line).split(",")
-        if parts[0] != f"P{manufacturer}{self.suffix}" or len(parts) != len(self.fields) + 1:
+        if parts[0] != f"P{manufacturer}{self.suffix}":
             raise SentenceError(f"not a P{manufacturer}{self.suffix} sentence: {line!r}")
-        return {f.name: f.parse(text) for f, text in zip(self.fields, parts[1:], strict=True)}
+        return _parse_fields(parts[1:], self.fields, line)
+
+
+@dataclass(frozen=True, slots=True)
+class StandardSpec:
+    """A standard sentence: talker (two letters) + formatter (e.g. "GGA"), then the fields."""
+
+    formatter: str
+    fields: tuple[Field, ...]
+
+    def render(self, talker: str, values: dict[str, object]) -> str:
+        return _render_fields(f"{talker}{self.formatter}", self.fields, values)
+
+    def parse(self, line: str) -> tuple[str, dict[str, object]]:
+        """(talker, values) of a line of this formatter; raises SentenceError."""
+        parts = unframe(line).split(",")
+        address = parts[0]
+        if len(address) != 5 or address[2:] != self.formatter:
+            raise SentenceError(f"not a {self.formatter} sentence: {line!r}")
+        return address[:2], _parse_fields(parts[1:], self.fields, line)
 
 
 # $PTNVA,hhmmss.ss,j,n,m_lat,m_lon,m_hdg,E_lat,E_lon,E_hdg,r,s*hh
@@ -164,3 +269,107 @@ TNVP = SentenceSpec(
 )
 
 SPECS = {"TNVA": TNVA, "TNVL": TNVL, "TNVP": TNVP}
+
+# --- standard sentences (IEC 61162-1 / NMEA 0183 4.x) --------------------------------------------
+
+# GGA: time, lat, lon, quality (6 = estimated / dead reckoning: what an INS is), satellites,
+# HDOP, altitude, M, geoid separation, M, age of differential data, reference station
+GGA = StandardSpec(
+    "GGA",
+    (
+        Field("time", "time"),
+        Field("lat", "lat"),
+        Field("lon", "lon"),
+        Field("quality", "int"),
+        Field("satellites", "str"),
+        Field("hdop", "f1"),
+        Field("altitude", "f1"),
+        Field("altitude_unit", "str", "M"),
+        Field("separation", "f1"),
+        Field("separation_unit", "str", "M"),
+        Field("dgps_age", "str"),
+        Field("dgps_station", "str"),
+    ),
+)
+
+# RMC: time, status A/V, lat, lon, SOG kn, COG deg true, date, magnetic variation and its
+# direction, mode indicator (E = estimated / dead reckoning)
+RMC = StandardSpec(
+    "RMC",
+    (
+        Field("time", "time"),
+        Field("status", "str"),
+        Field("lat", "lat"),
+        Field("lon", "lon"),
+        Field("sog", "f1"),
+        Field("cog", "f1"),
+        Field("date", "date"),
+        Field("variation", "f1"),
+        Field("variation_dir", "str"),
+        Field("mode", "str"),
+    ),
+)
+
+# HDT: heading degrees true, T
+HDT = StandardSpec("HDT", (Field("heading", "f3"), Field("true", "str", "T")))
+
+# THS: heading degrees true, mode indicator (A autonomous, E estimated, V not valid)
+THS = StandardSpec("THS", (Field("heading", "f3"), Field("mode", "str")))
+
+# GST: time, RMS of the pseudorange residuals (empty: no ranges), σ of the error ellipse's
+# semi-major and semi-minor axes (m), orientation of the semi-major axis (degrees from true
+# north), σ of latitude, longitude, altitude (m; altitude empty)
+GST = StandardSpec(
+    "GST",
+    (
+        Field("time", "time"),
+        Field("rms", "f2"),
+        Field("major", "f2"),
+        Field("minor", "f2"),
+        Field("orientation", "f1"),
+        Field("lat_sd", "f2"),
+        Field("lon_sd", "f2"),
+        Field("alt_sd", "f2"),
+    ),
+)
+
+# ALR (IEC 61162-1): time of the last change of the condition, alert identifier (three
+# digits), condition (A threshold exceeded, V not exceeded), acknowledge state
+# (A acknowledged, V not acknowledged), text
+ALR = StandardSpec(
+    "ALR",
+    (
+        Field("time", "time"),
+        Field("id", "id3"),
+        Field("condition", "str"),
+        Field("acknowledged", "str"),
+        Field("text", "str"),
+    ),
+)
+
+# ALF (IEC 61162-1 ed. 5, the BAM alert of IEC 62923): number of sentences, sentence number,
+# sequential message identifier, time of the last change, category (A/B/C), priority
+# (E emergency alarm, A alarm, W warning, C caution), state (V active-unacknowledged,
+# S silenced, A active-acknowledged, O/U responsibility transferred, N normal), manufacturer
+# mnemonic (proprietary alerts), alert identifier, instance, revision counter, escalation
+# counter, text (title, at most 16 characters in sentence 1)
+ALF = StandardSpec(
+    "ALF",
+    (
+        Field("sentences", "int", 1),
+        Field("sentence", "int", 1),
+        Field("sequence", "int"),
+        Field("time", "time"),
+        Field("category", "str"),
+        Field("priority", "str"),
+        Field("state", "str"),
+        Field("manufacturer", "str"),
+        Field("id", "int"),
+        Field("instance", "int"),
+        Field("revision", "int"),
+        Field("escalation", "int", 0),
+        Field("text", "str"),
+    ),
+)
+
+STANDARD_SPECS = {"GGA": GGA, "RMC": RMC, "HDT": HDT, "THS": THS, "GST": GST, "ALR": ALR, "ALF": ALF}
