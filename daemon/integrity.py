@@ -6,8 +6,10 @@ At each accuracy tick, for the INS that delivered a position:
 
 * The trusted set R is the delivering INS not marked invalid.  Their deviations are taken
   from the mean of R, and each INS's exceedance is q_j = max over lat, lon, hdg of
-  |deviation| / (doubtful_factor · L), with L the limiting error of the *previous* tick
-  (a deviation must not widen its own limit first).  While L is unknown, q = 0.
+  |deviation| / (doubtful_factor · L), with L the limiting error of the last tick at which
+  the INS was valid: a deviation must not widen its own limit first, and a persistent fault,
+  which the window's L slowly absorbs, is held against the accuracy the INS had before it.
+  While L is unknown, q = 0.
 * Isolation: while R holds three or more INS and its worst q exceeds 1, that INS is
   doubtful and leaves R, and the mean is taken again without it.  Three INS can isolate one
   fault: a fault D on one INS moves the mean of three by D/3, which would otherwise make
@@ -83,7 +85,7 @@ class Integrity:
         self.marks: list[str] = [VALID] * n_ins
         self.doubtful_run = [0] * n_ins  # doubtful ticks in a row
         self.consistent_run = [0] * n_ins  # consistent ticks in a row while invalid
-        self.limits: list[Limits] = [(None, None, None)] * n_ins  # L of the previous tick
+        self.limits: list[Limits] = [(None, None, None)] * n_ins  # L of the last tick marked valid
         self.exceedance: list[float] = [0.0] * n_ins  # q_j of the last tick (for status)
         self.seen = [False] * n_ins  # has delivered a position since start
 
@@ -116,8 +118,9 @@ class Integrity:
         for j in range(n):
             self._step(j, delivering[j], j in doubtful, q[j])
         self.exceedance = q
-        # the limits this tick's deviations are held against at the next one
-        self.limits = [(ix.lat.limiting_error, ix.lon.limiting_error, ix.hdg.limiting_error) for ix in indices]
+        for j, ix in enumerate(indices):  # what the next tick's deviations are held against
+            if self.marks[j] == VALID and delivering[j]:
+                self.limits[j] = (ix.lat.limiting_error, ix.lon.limiting_error, ix.hdg.limiting_error)
         return list(self.marks)
 
     def _step(self, j: int, delivering: bool, doubtful: bool, q: float) -> None:

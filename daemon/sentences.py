@@ -102,6 +102,16 @@ def render_coordinate(value: float | None, degree_digits: int) -> str:
     return f"{deg:0{degree_digits}d}{minutes:02d}.{frac:06d},{hemi}"
 
 
+def render_angle(value: float, decimals: int) -> str:
+    """An angle in [0, 360) with fixed decimals; what rounds up to 360 is 0 (never '360.000')."""
+    if not math.isfinite(value):
+        return ""
+    scale = 10**decimals
+    q = round(value * scale) % (360 * scale)
+    whole, frac = divmod(q, scale)
+    return f"{whole}.{frac:0{decimals}d}" if decimals else str(whole)
+
+
 def parse_coordinate(number: str, hemi: str, degree_digits: int) -> float | None:
     """Degrees from 'ddmm.mmmm' and its hemisphere letter; None when both are empty."""
     if not number and not hemi:
@@ -119,7 +129,8 @@ def parse_coordinate(number: str, hemi: str, degree_digits: int) -> float | None
 @dataclass(frozen=True, slots=True)
 class Field:
     """One field: ``kind`` is 'time' (hhmmss.ss from UNIX seconds), 'date' (ddmmyy from UNIX
-    seconds), 'int', 'id3' (three digits), 'str', 'f1'..'f4' (fixed decimals), 'lat'/'lon'
+    seconds), 'int', 'id3' (three digits), 'str', 'f1'..'f4' (fixed decimals), 'a1'..'a3'
+    (angles in [0, 360), fixed decimals), 'lat'/'lon'
     (two comma-separated parts: ddmm.mmmmmm and the hemisphere).  ``default`` renders when
     the value is absent (constant fields such as GGA's 'M')."""
 
@@ -151,6 +162,8 @@ class Field:
             return f"{int(value):03d}"  # type: ignore[call-overload]
         if kind == "str":
             return str(value)
+        if kind[0] == "a":
+            return render_angle(float(value), int(kind[1]))  # type: ignore[arg-type]
         return _fmt(int(kind[1]))(value)  # type: ignore[arg-type]
 
     def parse(self, parts: list[str]) -> object:
@@ -302,7 +315,7 @@ RMC = StandardSpec(
         Field("lat", "lat"),
         Field("lon", "lon"),
         Field("sog", "f1"),
-        Field("cog", "f1"),
+        Field("cog", "a1"),
         Field("date", "date"),
         Field("variation", "f1"),
         Field("variation_dir", "str"),
@@ -311,10 +324,10 @@ RMC = StandardSpec(
 )
 
 # HDT: heading degrees true, T
-HDT = StandardSpec("HDT", (Field("heading", "f3"), Field("true", "str", "T")))
+HDT = StandardSpec("HDT", (Field("heading", "a3"), Field("true", "str", "T")))
 
 # THS: heading degrees true, mode indicator (A autonomous, E estimated, V not valid)
-THS = StandardSpec("THS", (Field("heading", "f3"), Field("mode", "str")))
+THS = StandardSpec("THS", (Field("heading", "a3"), Field("mode", "str")))
 
 # GST: time, RMS of the pseudorange residuals (empty: no ranges), σ of the error ellipse's
 # semi-major and semi-minor axes (m), orientation of the semi-major axis (degrees from true

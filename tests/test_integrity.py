@@ -1,0 +1,130 @@
+"""Integrity marks: an INS driven off by a fault is doubtful, then invalid, excluded from the
+fused position, an ALR is raised, and everything clears once it is consistent again."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from trinav.config import parse
+from trinav.estimator import radii
+from trinav.integrity import Integrity, deviations_from, exceedance
+from trinav.pipeline import EpochResult, Pipeline, TickResult
+from trinav.records import DOUBTFUL, INVALID, VALID, InsFix, Reading
+from trinav.sentences import ALR, TNVA
+
+START = 1765620000.0
+LAT0, LON0 = 58.0, 9.5
+M_RADIUS, N_RADIUS = radii(LAT0)
+DEG_N = math.degrees(1.0 / M_RADIUS)  # degrees of latitude per metre north
+DEG_E = math.degrees(1.0 / (N_RADIUS * math.cos(math.radians(LAT0))))
+
+
+def config(**integrity: int) -> dict:
+    return {
+        "sampling": {"interval": 1.0, "window": 60.0, "max_age": 0.5, "min_samples": 10},
+        # ν = n (independent 1 s samples here): K_hm near 1, so the limits are tight
+        "estimator": {"correlation_interval": 1.0},
+        "integrity": {"doubtful_factor": 1.0, "fail_after": 3, "recover_after": 10, **integrity},
+        "alerts": {"repeat_interval": 5.0},
+        "ins": [{"driver": "nmea0183", "port": "/dev/null"} for _ in range(3)],
+        "output": [{"driver": "stdout", "sentences": ["GGA", "TNVA", "ALR"]}],
+    }
+
+
+def run(seconds: int, fault: tuple[int, int, float] | None, seed: int = 1, sigma=(3.0, 4.0, 3.5)):
+    """Three INS at 1 Hz; ``fault`` = (first second, last second, metres north on INS-2)."""
+    rng = np.random.default_rng(seed)
+    pipeline = Pipeline(parse(config()))
+    results: list[TickResult | EpochResult] = []
+    for k in range(seconds):
+        t = START + k
+        for j, s in enumerate(sigma):
+            north, east = rng.normal(0.0, s, 2)
+            if fault and j == 1 and fault[0] <= k <= fault[1]:
+                north += fault[2]
+            hdg = (250.0 + rng.normal(0.0, 0.02)) % 360.0
+            pipeline.add(Reading(j, t, LAT0 + north * DEG_N, LON0 + east * DEG_E, hdg))
+        results.extend(pipeline.advance(t))
+    return results
+
+
+def statuses(results, ins: int) -> dict[float, str]:
+    out = {}
+    for r in results:
+        if isinstance(r, TickResult):
+            for s in r.sentences:
+                if s.kind == "TNVA":
+                    values = TNVA.parse(s.text, "TNV")
+                    if values["ins"] == ins:
+                        out[r.tick] = values["status"]
+    return out
+
+
+@pytest.mark.timeout(30)
+def test_fault_marks_doubtful_then_invalid_excludes_and_alerts() -> None:
+    first, last = 100, 140
+    results = run(220, (first, last, 100.0))
+    st2 = statuses(results, 2)
+    fault_ticks = [START + k for k in range(first, last + 1)]
+    # doubtful at the first faulty tick, invalid (V) after fail_after = 3 in a row
+    assert [st2[t] for t in fault_ticks[:4]] == ["D", "D", "V", "V"]
+    assert all(st2[t] == "V" for t in fault_ticks[2:])  # held against its pre-fault limits
+    # the two good INS are not dragged into doubt by the fault's third in the mean
+    for ins in (1, 3):
+        st = statuses(results, ins)
+        assert all(st[t] == "A" for t in fault_ticks), ins
+    # excluded from the fused position while invalid
+    epochs = {r.tick: r for r in results if isinstance(r, EpochResult)}
+    for t in fault_ticks[3:]:
+        assert epochs[t].fused is not None and epochs[t].fused.used_position == (0, 2)
+    assert epochs[START + 50].fused.used_position == (0, 1, 2)
+    # valid again after recover_after = 10 consistent ticks in a row (noise may restart the count)
+    after = [START + k for k in range(last + 1, last + 40)]
+    back = next(t for t in after if st2[t] == "A")
+    assert START + last + 10 <= back <= START + last + 30
+    # ALR 012 raised when INS-2 became invalid, repeated, cleared when it came back
+    alr = [ALR.parse(s.text)[1] for r in results for s in r.sentences if s.kind == "ALR"]
+    ins2 = [a for a in alr if a["id"] == 12]
+    assert ins2[0]["condition"] == "A" and ins2[0]["acknowledged"] == "V"
+    assert ins2[-1]["condition"] == "V"
+    assert len(ins2) >= 2 + (back - fault_ticks[2]) // 5 - 1  # repeated every 5 s while active
+    assert {a["id"] for a in alr} >= {12, 20}  # and "fewer than three INS valid"
+    assert all(a["id"] != 21 for a in alr)  # two left: the fused position never stopped
+
+
+@pytest.mark.timeout(30)
+def test_healthy_ins_stay_valid_mostly() -> None:
+    results = run(300, None, seed=4)
+    for ins in (1, 2, 3):
+        st = statuses(results, ins)
+        assert "V" not in [v for t, v in st.items() if t > START + 15]
+        assert sum(v == "D" for v in st.values()) <= 0.05 * len(st)
+
+
+def test_not_delivering_is_invalid_only_after_start() -> None:
+    integ = Integrity(3, parse(config()).integrity)
+    none = InsFix(None, None, None)
+    fix = InsFix(LAT0, LON0, 10.0)
+
+    class Ix:  # only the limits are read
+        class C:
+            limiting_error = None
+
+        lat = lon = hdg = C()
+
+    assert integ.update([none, none, none], [Ix()] * 3) == [VALID] * 3  # never heard: not estimated
+    assert integ.update([fix, fix, fix], [Ix()] * 3) == [VALID] * 3
+    assert integ.update([fix, none, fix], [Ix()] * 3) == [VALID, INVALID, VALID]
+    assert DOUBTFUL not in integ.marks
+
+
+def test_deviation_and_exceedance_by_hand() -> None:
+    fixes = [InsFix(LAT0, LON0, 359.0), InsFix(LAT0 + 30 * DEG_N, LON0, 1.0), InsFix(LAT0, LON0 + 10 * DEG_E, None)]
+    dev = deviations_from(fixes, [0, 1])
+    assert dev[0][0] == pytest.approx(-15.0, abs=1e-6) and dev[1][0] == pytest.approx(15.0, abs=1e-6)
+    assert dev[2][1] == pytest.approx(10.0, abs=1e-3) and dev[2][2] is None
+    assert dev[0][2] == pytest.approx(-1.0) and dev[1][2] == pytest.approx(1.0)  # across 0/360
+    assert exceedance((15.0, -3.0, 1.0), (10.0, 10.0, None), 1.5) == pytest.approx(1.0)

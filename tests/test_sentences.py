@@ -1,0 +1,132 @@
+"""The sentence renderers pinned by golden lines; render ∘ parse is the identity; ≤ 82 chars."""
+
+from __future__ import annotations
+
+import pytest
+
+from expected import cks
+from trinav.sentences import (
+    ALF,
+    ALR,
+    GGA,
+    GST,
+    HDT,
+    MAX_SENTENCE,
+    RMC,
+    THS,
+    TNVA,
+    TNVL,
+    TNVP,
+    SentenceError,
+    render_coordinate,
+)
+
+T = 1765620000.25  # 2025-12-13 10:00:00.25 UTC
+
+PROPRIETARY = [
+    (
+        TNVA,
+        {"time": T, "ins": 2, "n": 24, "m_lat": 12.345, "m_lon": -0.001, "m_hdg": 0.0123, "E_lat": -1.234,
+         "E_lon": 0.5, "E_hdg": 3.0, "r": -0.4567, "status": "D"},
+        "$PTNVA,100000.25,2,24,12.35,0.00,0.012,-1.23,0.50,3.00,-0.457,D*01\r\n",
+    ),
+    (
+        TNVL,
+        {"time": T, "ins": 2, "P": "0.95", "L_lat": 30.1, "L_lon": 40.2, "L_hdg": 0.05, "status": "A"},
+        "$PTNVL,100000.25,2,0.95,30.10,40.20,0.050,A*1A\r\n",
+    ),
+    (TNVP, {"time": T, "ins": 3, "status": "V"}, "$PTNVP,100000.25,3,,,,V*01\r\n"),
+]
+
+STANDARD = [
+    (
+        GGA,
+        {"time": T, "lat": -33.8568, "lon": 151.2153, "quality": 6},
+        "$INGGA,100000.25,3351.408000,S,15112.918000,E,6,,,,M,,M,,*70\r\n",
+    ),
+    (
+        RMC,
+        {"time": T, "status": "A", "lat": 59.9, "lon": -0.0000001, "date": T, "mode": "E"},
+        "$INRMC,100000.25,A,5954.000000,N,00000.000006,W,,,131225,,,E*53\r\n",
+    ),
+    (HDT, {"heading": 359.9996}, "$INHDT,0.000,T*25\r\n"),  # rounds up to 360: wraps to 0
+    (THS, {"heading": 45.5, "mode": "A"}, "$INTHS,45.500,A*13\r\n"),
+    (
+        GST,
+        {"time": T, "major": 12.345, "minor": 3.21, "orientation": 33.33, "lat_sd": 10.0, "lon_sd": 7.5},
+        "$INGST,100000.25,,12.35,3.21,33.3,10.00,7.50,*74\r\n",
+    ),
+    (
+        ALR,
+        {"time": T, "id": 12, "condition": "A", "acknowledged": "V",
+         "text": "INS 2 invalid: excluded from fused position"},
+        "$INALR,100000.25,012,A,V,INS 2 invalid: excluded from fused position*39\r\n",
+    ),
+    (
+        ALF,
+        {"sequence": 3, "time": T, "category": "B", "priority": "W", "state": "V", "manufacturer": "TNV",
+         "id": 3101, "instance": 2, "revision": 1, "text": "INS 2 invalid"},
+        "$INALF,1,1,3,100000.25,B,W,V,TNV,3101,2,1,0,INS 2 invalid*53\r\n",
+    ),
+]
+
+
+def _checksum_ok(line: str) -> bool:
+    body, given = line.rstrip("\r\n")[1:].rsplit("*", 1)
+    return cks(body) == given
+
+
+@pytest.mark.parametrize(("spec", "values", "golden"), PROPRIETARY, ids=lambda x: getattr(x, "suffix", None))
+def test_proprietary_golden_and_round_trip(spec, values, golden: str) -> None:
+    line = spec.render("TNV", values)
+    assert line == golden
+    assert _checksum_ok(line) and len(line) <= MAX_SENTENCE
+    assert spec.render("TNV", spec.parse(line, "TNV")) == line
+
+
+@pytest.mark.parametrize(("spec", "values", "golden"), STANDARD, ids=lambda x: getattr(x, "formatter", None))
+def test_standard_golden_and_round_trip(spec, values, golden: str) -> None:
+    line = spec.render("IN", values)
+    assert line == golden
+    assert _checksum_ok(line) and len(line) <= MAX_SENTENCE
+    talker, parsed = spec.parse(line)
+    assert talker == "IN"
+    assert spec.render(talker, parsed) == line
+
+
+def test_parsed_values_are_numbers_or_none() -> None:
+    _, gga = GGA.parse(STANDARD[0][2])
+    assert gga["lat"] == pytest.approx(-33.8568, abs=1e-9) and gga["lon"] == pytest.approx(151.2153, abs=1e-9)
+    assert gga["quality"] == 6 and gga["hdop"] is None and gga["altitude_unit"] == "M"
+    _, gst = GST.parse(STANDARD[4][2])
+    assert gst["rms"] is None and gst["alt_sd"] is None and gst["major"] == 12.35 and gst["orientation"] == 33.3
+    a = TNVA.parse(PROPRIETARY[0][2], "TNV")
+    assert a["m_lat"] == 12.35 and a["r"] == -0.457 and a["status"] == "D"
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        "$INGGA,100000.25,3351.408000,S,15112.918000,E,6,,,,M,,M,,*71\r\n",  # checksum
+        "$INGGA,100000.25,33x1.408000,S,15112.918000,E,6,,,,M,,M,,",  # no checksum
+        "$INHDT,0.000,T,extra*" + cks("INHDT,0.000,T,extra") + "\r\n",  # field count
+        "$INHDT,nan,T*" + cks("INHDT,nan,T") + "\r\n",  # not finite
+        "$INHDT,abc,T*" + cks("INHDT,abc,T") + "\r\n",  # not a number
+        "$INGGA,100000.25,3361.408000,S,15112.918000,E,6,,,,M,,M,,*" + cks("INGGA,100000.25,3361.408000,S,15112.918000,E,6,,,,M,,M,,"),
+    ],
+)
+def test_bad_fields_never_become_numbers(bad: str) -> None:
+    spec = GGA if "GGA" in bad else HDT
+    with pytest.raises(SentenceError):
+        spec.parse(bad)
+
+
+def test_coordinates_carry_into_the_degree() -> None:
+    assert render_coordinate(59.99999999999, 2) == "6000.000000,N"
+    assert render_coordinate(-0.0, 3) == "00000.000000,E"
+    assert render_coordinate(None, 2) == ","
+
+
+def test_overlong_sentence_is_refused() -> None:
+    with pytest.raises(SentenceError):
+        ALR.render("IN", {"time": T, "id": 1, "condition": "A", "acknowledged": "V", "text": "x" * 60})
