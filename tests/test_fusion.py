@@ -1,0 +1,81 @@
+"""The fused fix: inverse-variance weights, its covariance and error ellipse, by hand."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from trinav.fusion import ellipse, fuse
+from trinav.records import INVALID, VALID, ChannelIndices, InsFix, InsIndices
+
+LAT0, LON0 = 58.0, 9.5
+
+
+def ix(j: int, m_lat: float, m_lon: float, m_hdg: float, r: float = 0.0, valid: bool = True, n: int = 50):
+    def ch(m: float) -> ChannelIndices:
+        return ChannelIndices(n=n, rmse=m, kurtosis=0.0, kurtosis_bound=0.0, limiting_error=2 * m)
+
+    return InsIndices(ins=j, tick=0.0, n=n, valid=valid, lat=ch(m_lat), lon=ch(m_lon), hdg=ch(m_hdg), correlation=r)
+
+
+FIXES = [InsFix(58.0001, 9.5002, 359.0), InsFix(58.0004, 9.5001, 1.0), InsFix(58.0, 9.5, 2.0)]
+
+
+def test_equal_weights_until_the_estimates_are_valid() -> None:
+    fix = fuse(10.0, FIXES, [VALID] * 3, [None, None, None], 10)
+    assert fix is not None and fix.cov_ne is None and fix.var_hdg is None
+    assert fix.lat == pytest.approx((58.0001 + 58.0004 + 58.0) / 3, abs=1e-12)
+    assert fix.lon == pytest.approx((9.5002 + 9.5001 + 9.5) / 3, abs=1e-12)
+    assert fix.heading == pytest.approx(2.0 / 3.0, abs=1e-9)  # (−1 + 1 + 2)/3 across 0/360
+    assert fix.used_position == (0, 1, 2)
+
+
+def test_inverse_variance_weights_and_covariance() -> None:
+    indices = [ix(0, 1.0, 2.0, 0.1, r=0.5), ix(1, 2.0, 2.0, 0.2), ix(2, 2.0, 4.0, 0.2, r=-0.5)]
+    fix = fuse(10.0, FIXES, [VALID] * 3, indices, 10)
+    assert fix is not None and fix.cov_ne is not None
+    w_n = [1.0, 0.25, 0.25]
+    w_e = [0.25, 0.25, 1 / 16]
+    lat = sum(w * f.lat for w, f in zip(w_n, FIXES)) / sum(w_n)
+    lon = sum(w * f.lon for w, f in zip(w_e, FIXES)) / sum(w_e)
+    assert fix.lat == pytest.approx(lat, abs=1e-12) and fix.lon == pytest.approx(lon, abs=1e-12)
+    var_n, var_e, cov = fix.cov_ne
+    assert var_n == pytest.approx(1 / 1.5) and var_e == pytest.approx(1 / (0.5625))
+    # Σ w_N w_E r σ_N σ_E / (W_N W_E) = (0.5/(1·2) − 0.5/(2·4)) / (1.5 · 0.5625)
+    assert cov == pytest.approx((0.25 - 0.0625) / (1.5 * 0.5625))
+    assert fix.heading == pytest.approx((100 * -1 + 25 * 1 + 25 * 2) / 150 % 360.0)
+    assert fix.var_hdg == pytest.approx(1 / 150)
+
+
+def test_invalid_ins_is_excluded_and_one_left_is_no_fusion() -> None:
+    indices = [ix(j, 2.0, 2.0, 0.1) for j in range(3)]
+    fix = fuse(10.0, FIXES, [VALID, INVALID, VALID], indices, 10)
+    assert fix is not None and fix.used_position == (0, 2) and fix.used_heading == (0, 2)
+    assert fix.lat == pytest.approx((58.0001 + 58.0) / 2, abs=1e-12)
+    assert fuse(10.0, FIXES, [INVALID, INVALID, VALID], indices, 10) is None
+
+
+def test_one_estimate_not_valid_means_equal_weights_for_all() -> None:
+    indices = [ix(0, 1.0, 1.0, 0.1), ix(1, 5.0, 5.0, 0.5, valid=False), ix(2, 2.0, 2.0, 0.1)]
+    fix = fuse(10.0, FIXES, [VALID] * 3, indices, 10)
+    assert fix is not None and fix.cov_ne is None
+    assert fix.lat == pytest.approx((58.0001 + 58.0004 + 58.0) / 3, abs=1e-12)
+
+
+def test_ellipse_by_hand() -> None:
+    assert ellipse((9.0, 4.0, 0.0)) == pytest.approx((3.0, 2.0, 0.0))
+    assert ellipse((4.0, 9.0, 0.0)) == pytest.approx((3.0, 2.0, 90.0))
+    # equal variances, positive covariance: the major axis points NE (45°)
+    major, minor, theta = ellipse((5.0, 5.0, 3.0))
+    assert (major, minor, theta) == pytest.approx((math.sqrt(8.0), math.sqrt(2.0), 45.0))
+    major, minor, theta = ellipse((5.0, 5.0, -3.0))
+    assert theta == pytest.approx(135.0)
+
+
+def test_fused_position_across_the_antimeridian() -> None:
+    fixes = [InsFix(10.0, 179.9999, 0.0), InsFix(10.0, -179.9999, 0.0), InsFix(10.0, 179.9999, 0.0)]
+    fix = fuse(0.0, fixes, [VALID] * 3, [None] * 3, 10)
+    assert fix is not None and fix.lon == pytest.approx(179.9999 + 0.0002 / 3, abs=1e-9)
+
+
