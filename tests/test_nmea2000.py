@@ -816,3 +816,48 @@ def test_analyze_a_recorded_bus(tmp_path: Path, suffix: str) -> None:
     assert f"magnetic_heading {3 * steps}, other_source {steps}" in done.stderr
     # 40 s at 0.5 s: 80 ticks x 3 INS, the window (60 ticks) full for the last 20
     assert check_ticks(done.stdout, values, min_samples=3) >= 3 * 78
+
+
+@pytest.mark.timeout(120)
+def test_run_survives_the_adapter_unplugged(tmp_path: Path, slcan_adapter: SlcanEmulator, daemon) -> None:  # type: ignore[no-untyped-def]
+    """The INS on a vanished adapter go V, the daemon keeps going and reopens it when it is back."""
+    ins = "".join(
+        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "slcan"\n'
+        f'channel = "{slcan_adapter.path}"\nsource = {address}\n'
+        for j, address in enumerate(INS_SOURCES, start=1)
+    )
+    config = write_config(
+        tmp_path / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n"
+        + ins
+        + '[[output]]\ndriver = "stdout"\nsentences = ["TNVA"]\n',
+    )
+    proc = daemon(config)
+    assert slcan_adapter.opened.wait(20)
+    feed_bus(slcan_adapter, 4.0, seed=1)
+    slcan_adapter.unplug()
+    unplugged = time.time()
+    time.sleep(3.0)
+    assert proc.poll() is None, proc.stderr.read()
+    slcan_adapter.replug()
+    assert slcan_adapter.opened.wait(20), "the daemon did not reopen the adapter"
+    back = time.time()
+    resumed = feed_bus(slcan_adapter, 7.0, seed=2)  # integrity re-admits after 10 consistent ticks
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=15)
+    assert proc.returncode == 0, err
+    assert "device lost" in err and "reopened" in err
+
+    day = math.floor(unplugged / 86400) * 86400
+    status: dict[float, dict[int, str]] = {}
+    for row in parse_tnv(out):
+        hhmmss = row["time"]
+        tick = day + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
+        status.setdefault(tick, {})[int(row["ins"])] = row["status"]
+    before = [s for t, s in status.items() if t < unplugged]
+    outage = [s for t, s in status.items() if unplugged + 1.0 + TICK <= t <= back]  # max_age, a tick
+    after = [status.get(t) for t in sorted(resumed)[-3:]]  # fed, the integrity wait over
+    assert any(s == {1: "A", 2: "A", 3: "A"} for s in before)
+    assert len(outage) >= 4 and all(s == {1: "V", 2: "V", 3: "V"} for s in outage), outage
+    assert after and all(s == {1: "A", 2: "A", 3: "A"} for s in after), after
