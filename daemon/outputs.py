@@ -1,4 +1,4 @@
-"""Outputs: where sentences go (serial, file, stdout).
+"""Outputs: where sentences go (serial, file, stdout, UDP).
 
 Live, an output never blocks the inputs or the clock: ``send`` puts the sentence on a
 bounded queue that the output's own named thread drains; what does not fit is dropped and
@@ -8,10 +8,13 @@ is reopened with backoff.  Offline (``analyze``), ``write`` writes straight thro
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import queue
+import socket
 import sys
 import threading
+import time
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Sequence
@@ -21,6 +24,7 @@ from trinav.config import OutputConfig
 from trinav.drivers.base import backoff_delay
 from trinav.emitter import Sentence
 from trinav.errors import ConfigError, DriverError
+from trinav.sentences import checksum
 
 log = logging.getLogger("trinav.outputs")
 
@@ -52,6 +56,10 @@ class Output(ABC):
     def accepts(self, sentence: Sentence) -> bool:
         return sentence.kind in self.kinds
 
+    def encode(self, sentence: Sentence) -> str:
+        """What goes on the line for one sentence (the UDP output wraps it in a datagram)."""
+        return sentence.text
+
     def start(self) -> None:
         """Live mode: a named writer thread drains the queue."""
         self._thread = threading.Thread(target=self._run, name=f"output:{self.name}", daemon=True)
@@ -63,7 +71,7 @@ class Output(ABC):
             if not self.accepts(s):
                 continue
             try:
-                self._queue.put_nowait(s.text)
+                self._queue.put_nowait(self.encode(s))
             except queue.Full:
                 self.counts["dropped"] += 1
                 log.warning(
@@ -79,7 +87,7 @@ class Output(ABC):
             self._open_now = True
         for s in sentences:
             if self.accepts(s):
-                self._write(s.text)
+                self._write(self.encode(s))
                 self.counts["sent"] += 1
 
     def _run(self) -> None:
@@ -216,7 +224,68 @@ class SerialOutput(Output):
             port.close()
 
 
-OUTPUTS: dict[str, type[Output]] = {"stdout": StdoutOutput, "file": FileOutput, "serial": SerialOutput}
+UDPBC = "UdPbC\0"  # IEC 61162-450 header of a sentence datagram
+LINE_COUNT_MAX = 999  # the TAG block's n: runs 1..999 and wraps
+
+
+def tag_block(source: str, unix_time: float, line_count: int) -> str:
+    """IEC 61162-450 / 61162-1 TAG block: \\s:source,c:UNIX seconds,n:line count*hh\\."""
+    body = f"s:{source},c:{int(unix_time)},n:{line_count}"
+    return f"\\{body}*{checksum(body):02X}\\"
+
+
+class UdpOutput(Output):
+    """UDP datagrams, one sentence each, to a unicast address or a multicast group.
+
+    ``format = "iec61162-450"``: ``UdPbC\0`` + TAG block (s: source, c: the sentence's data
+    time in UNIX seconds or else the wall clock, n: line count) + the sentence.
+    ``format = "plain"``: the bare sentence (OpenCPN, kplex, Signal K)."""
+
+    def __init__(self, name: str, config: OutputConfig) -> None:
+        super().__init__(name, config)
+        self._sock: socket.socket | None = None
+        self._address: tuple[str, int] | None = None
+        self._line_count = 0
+        self._framed = config.format == "iec61162-450"
+
+    def encode(self, sentence: Sentence) -> str:
+        if not self._framed:
+            return sentence.text
+        self._line_count = self._line_count % LINE_COUNT_MAX + 1
+        stamp = sentence.time if sentence.time is not None else time.time()
+        return UDPBC + tag_block(self.config.source, stamp, self._line_count) + sentence.text
+
+    def _open(self) -> None:
+        host, port = self.config.host, self.config.port
+        try:
+            family, _, _, _, address = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0]
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+        except OSError as err:
+            raise DriverError(f"udp {host}:{port}: {err}") from err
+        sock.setblocking(False)  # a full socket buffer drops the datagram, never blocks
+        if ipaddress.ip_address(address[0]).is_multicast:
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, self.config.ttl)
+        self._sock, self._address = sock, (address[0], address[1])
+
+    def _write(self, text: str) -> None:
+        assert self._sock is not None and self._address is not None
+        try:
+            self._sock.sendto(text.encode("ascii"), self._address)
+        except (BlockingIOError, ConnectionRefusedError):
+            self.counts["dropped"] += 1  # no room, or nobody listening on unicast: drop, keep going
+
+    def _close(self) -> None:
+        if self._sock is not None:
+            sock, self._sock = self._sock, None
+            sock.close()
+
+
+OUTPUTS: dict[str, type[Output]] = {
+    "stdout": StdoutOutput,
+    "file": FileOutput,
+    "serial": SerialOutput,
+    "udp": UdpOutput,
+}
 
 
 def make_outputs(configs: Sequence[OutputConfig]) -> list[Output]:
@@ -226,6 +295,10 @@ def make_outputs(configs: Sequence[OutputConfig]) -> list[Output]:
             cls = OUTPUTS[cfg.driver]
         except KeyError as err:
             raise ConfigError(f"output[{i}].driver: unknown output {cfg.driver!r}") from err
-        name = f"output[{i}]:{cfg.driver}" + (f":{cfg.options.get('port') or cfg.options.get('path')}" if cfg.options else "")
+        if cfg.driver == "udp":
+            where = f":{cfg.options.get('host')}:{cfg.options.get('port')}"
+        else:
+            where = f":{cfg.options.get('port') or cfg.options.get('path')}" if cfg.options else ""
+        name = f"output[{i}]:{cfg.driver}{where}"
         outputs.append(cls(name, cfg))
     return outputs
