@@ -92,9 +92,13 @@ class FrameDecoder:
         message = self._decoder.decode(frame)
         if message is None:  # a fast-packet frame awaiting the rest, or undecodable
             return None
-        if pgn == PGN_VESSEL_HEADING:
-            return self._heading(ins, message, frame.timestamp, received)
-        return self._position(ins, message, frame.timestamp, received)
+        try:
+            if pgn == PGN_VESSEL_HEADING:
+                return self._heading(ins, message, frame.timestamp, received)
+            return self._position(ins, message, frame.timestamp, received)
+        except ValueError:  # a field id the installed nmea2000 does not have (get_field_by_id)
+            self._rejects.add("undecodable")
+            return None
 
     def _heading(self, ins: int, message: NMEA2000Message, stamp: float, received: float) -> Reading | None:
         reference = _field(message, "reference").raw_value
