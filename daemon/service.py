@@ -27,7 +27,7 @@ from trinav.drivers.base import Source, open_sources
 from trinav.errors import ConfigError, StateError
 from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
-from trinav.pipeline import Pipeline, TickResult
+from trinav.pipeline import Pipeline, Result, TickResult
 from trinav.records import Reading
 from trinav.state import StateStore, keep_seconds, open_state, state_path, status_path
 
@@ -131,6 +131,8 @@ class Daemon:
         if last is not None and start < last <= start + self.config.sampling.interval:
             start = last
         self.pipeline.sampler.start(start)
+        if self.pipeline.epochs is not None:
+            self.pipeline.epochs.start(start)
 
     def _start_io(self) -> None:
         for warning in check_output_capacity(self.config, self.outputs):
@@ -200,9 +202,12 @@ class Daemon:
             for loop_hook in self.on_loop:
                 loop_hook()
 
-    def _tick(self, result: TickResult) -> None:
-        for out in self.outputs:
-            out.send(result.sentences)
+    def _tick(self, result: Result) -> None:
+        if result.sentences:
+            for out in self.outputs:
+                out.send(result.sentences)
+        if not isinstance(result, TickResult):
+            return  # a fusion epoch: sentences only, no sample to persist
         if self.state is not None:
             try:
                 self.state.save(result.sample, self.pipeline.apriori)

@@ -192,14 +192,19 @@ class StateStore:
         return int(self._db.execute("SELECT count(*) FROM sample").fetchone()[0])
 
     def restore(self, pipeline: Pipeline, now: float) -> int:
-        """Feed the stored samples of (now − keep, now] back through the estimator and take the
-        stored a priori RMSE (the larger of it and the config's).  Returns the samples fed.
+        """Feed the stored samples of (now − keep, now] back through the estimator (and the
+        integrity marks), and take the stored a priori RMSE (the larger of it and the
+        config's).  Returns the number of samples fed.
 
         Samples after ``now`` (a clock that was wrong before the restart) are not fed: they
         would hold the tick schedule in the future; they are pruned by the next ticks' time."""
         samples = self.samples(now - self.keep, now)
         for sample in samples:
-            pipeline.estimator.update(sample)
+            # the estimator and the integrity marks are pure: replaying rebuilds both (an INS
+            # isolated as faulty before the restart is still invalid after it)
+            indices = pipeline.estimator.update(sample)
+            pipeline.integrity.update(sample.fixes, indices)
+            pipeline.indices = list(indices)
         stored = self.apriori()
         for j, name in enumerate(self.names):
             prior = stored.get(name)

@@ -83,18 +83,27 @@ class Source(ABC):
     # --- the policy ----------------------------------------------------------------------
     def run(self, sink: ReadingSink, stop: threading.Event) -> None:
         tries = 0
+        lost_at: float | None = None  # monotonic time the device was lost (or first failed)
         while not stop.is_set():
             try:
                 self._open()
             except (OSError, ValueError) as err:
                 level = logging.WARNING if tries == 0 else logging.DEBUG
                 log.log(level, "%s: cannot open (%s); retrying", self.name, err)
+                if lost_at is None:
+                    lost_at = time.monotonic()
                 stop.wait(backoff_delay(tries))
                 tries += 1
                 continue
-            if tries:
-                log.warning("%s: reopened after %d attempts", self.name, tries)
+            if lost_at is not None:
+                log.warning(
+                    "%s: reopened, %.1f s after it was lost (%d failed attempts)",
+                    self.name,
+                    time.monotonic() - lost_at,
+                    tries,
+                )
             tries = 0
+            lost_at = None
             self.connected = True
             try:
                 while not stop.is_set():
@@ -103,6 +112,7 @@ class Source(ABC):
             except (OSError, ValueError) as err:  # DriverError is an OSError
                 log.warning("%s: device lost (%s); reopening", self.name, err)
                 self.rejects.add("device_lost")
+                lost_at = time.monotonic()
             finally:
                 self.connected = False
                 self._safe_close()

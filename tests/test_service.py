@@ -107,11 +107,17 @@ def service_config(
     state: str | None = None,
     extra: str = "",
     name: str = "trinav.toml",
+    integrity: str = "doubtful_factor = 100.0\nrecover_after = 1\n",
 ) -> str:
+    """A config for these tests.  The integrity marks (issue 6) are made permissive by
+    default: a test of a fault in the service must not see a random D from the noise, nor
+    wait out recover_after consistent ticks after an INS returns (which is integrity's rule,
+    tested in test_integrity)."""
     state_line = f'[state]\npath = "{state if state is not None else tmp / "state.sqlite"}"\n'
     body = (
         f"[sampling]\ninterval = {interval}\nwindow = {window}\nmax_age = {max_age}\nmin_samples = {min_samples}\n"
         f"[estimator]\nkurtosis_horizon = {2 * window}\ncorrelation_interval = {interval}\n"
+        + f"[integrity]\n{integrity}"
         + state_line
         + extra
         + ins_block(ports)
