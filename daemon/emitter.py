@@ -63,7 +63,7 @@ class Emitter:
         """GGA, RMC, GST (position) and HDT, THS (heading) of the fused fix, those asked for."""
         t, talker = fix.time, self.talker
         out: list[Sentence] = []
-        if fix.lat is not None:
+        if fix.lat is not None:  # GGA before RMC: gpsd 3.22 loses the fix mode the other way round
             if "GGA" in kinds:
                 values = {"time": t, "lat": fix.lat, "lon": fix.lon, "quality": GGA_QUALITY}
                 out.append(Sentence("GGA", GGA.render(talker, values), t))

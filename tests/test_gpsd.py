@@ -1,0 +1,215 @@
+"""A real NMEA client on the gateway's serial output: Debian's gpsd reads the fused
+RMC/GGA/GST/HDT/THS from a socat pty pair and must report the same fix, heading and GST.
+
+gpsd runs in the foreground (-N), bound to loopback only (no -G), on a free port, with its
+control socket in the test's tmp directory; started as root it drops to its own user.
+Needs the Debian packages gpsd and socat (skipped with a reason otherwise)."""
+
+from __future__ import annotations
+
+import calendar
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from conftest import PtyPair, ins_block, write_config
+from test_run import feed
+from trinav.sentences import GGA, GST, HDT, RMC, unframe
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("gpsd") is None or shutil.which("socat") is None,
+    reason="needs gpsd and socat (apt-get install -y gpsd gpsd-clients socat)",
+)
+
+
+def wait_for(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Watcher:
+    """gpsd's JSON reports, collected by a thread from a ?WATCH connection."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
+        self.sock.sendall(b'?WATCH={"enable":true,"json":true}\n')
+        self.lines: list[str] = []
+        self._buf = b""
+        self._thread = threading.Thread(target=self._run, name="gpsd-watch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except OSError:
+                return
+            if not data:
+                return
+            self._buf += data
+            *done, self._buf = self._buf.split(b"\n")
+            self.lines.extend(d.decode("ascii", "replace").strip() for d in done)
+
+    def reports(self, cls: str) -> list[dict]:
+        out = []
+        for line in list(self.lines):
+            if f'"class":"{cls}"' not in line:
+                continue
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                # gpsd 3.22 writes ATT with a stray comma when it has a time: take the fields we need
+                fields = dict(re.findall(r'"(time|heading)":"?([^",}]+)"?', line))
+                out.append({"class": cls, **fields})
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def gpsd_on_pty(tmp_path: Path) -> Iterator[tuple[str, Watcher]]:
+    """(the gateway's end of a socat pty pair, a watcher of gpsd reading the other end)."""
+    gw, gps = tmp_path / "gateway-tty", tmp_path / "gpsd-tty"
+    socat = subprocess.Popen(
+        ["socat", f"pty,raw,echo=0,link={gw}", f"pty,raw,echo=0,link={gps}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    procs = [socat]
+    watcher = None
+    try:
+        wait_for(lambda: gw.exists() and gps.exists(), 5.0, "socat's ptys")
+        port = free_port()
+        gpsd = subprocess.Popen(
+            ["gpsd", "-N", "-n", "-S", str(port), "-F", str(tmp_path / "gpsd.sock"), str(gps)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        )
+        procs.append(gpsd)
+
+        def connectable() -> bool:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                return True
+            except OSError:
+                return False
+
+        wait_for(connectable, 10.0, "gpsd's port")
+        watcher = Watcher(port)
+        yield str(gw), watcher
+    finally:
+        if watcher is not None:
+            watcher.close()
+        for proc in reversed(procs):
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def gateway_epochs(path: Path) -> dict[str, dict[str, dict]]:
+    """What the gateway computed, by sentence time: {time: {"RMC": values, ...}} (HDT/THS
+    follow their epoch's RMC)."""
+    out: dict[str, dict[str, dict]] = {}
+    current = None
+    for line in path.read_text().splitlines():
+        body = unframe(line)
+        kind = body[2:5]
+        spec = {"RMC": RMC, "GGA": GGA, "GST": GST, "HDT": HDT}.get(kind)
+        if spec is None:
+            continue
+        _, values = spec.parse(line)
+        if kind == "RMC":
+            current = values["time"]
+        if current is not None:
+            out.setdefault(str(current), {})[kind] = values
+    return out
+
+
+def iso(day: float, hhmmss: str) -> float:
+    return day + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
+
+
+def gpsd_time(text: str) -> float:
+    base, frac = text.rstrip("Z").split(".")
+    return calendar.timegm(time.strptime(base, "%Y-%m-%dT%H:%M:%S")) + float("0." + frac)
+
+
+@pytest.mark.timeout(90)
+def test_gpsd_reports_the_fused_fix_heading_and_gst(
+    tmp_path: Path, three_ins: list[PtyPair], gpsd_on_pty: tuple[str, Watcher], daemon
+) -> None:
+    gw_port, watcher = gpsd_on_pty
+    fused_log = tmp_path / "fused.nmea"
+    cfg = write_config(
+        tmp_path / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = 10\nmax_age = 0.3\nmin_samples = 5\n"
+        '[state]\npath = ""\n[fusion]\nposition_rate = 1\n'
+        + ins_block([p.path for p in three_ins])
+        + f'[[output]]\ndriver = "serial"\nport = "{gw_port}"\nbaudrate = 115200\n'
+        + 'sentences = ["RMC", "GGA", "GST", "HDT", "THS"]\n'
+        + f'[[output]]\ndriver = "file"\npath = "{fused_log}"\nsentences = ["RMC", "GGA", "GST", "HDT", "THS"]\n',
+    )
+    proc = daemon(cfg)
+    time.sleep(1.0)  # the daemon opens its ports (as test_run does)
+    values = feed(three_ins, 12.0, seed=8)
+    wait_for(lambda: len(watcher.reports("TPV")) >= 8 and watcher.reports("GST"), 10.0, "gpsd's reports")
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0, proc.stderr.read()
+    (tmp_path / "gpsd.json").write_text("\n".join(watcher.lines))  # for a failure's post-mortem
+    day = math.floor(min(values) / 86400) * 86400
+
+    ours = {iso(day, t): v for t, v in gateway_epochs(fused_log).items()}
+    assert len(ours) >= 8
+    tpv = [r for r in watcher.reports("TPV") if r.get("mode", 0) >= 2 and "time" in r]
+    matched = 0
+    for r in tpv:
+        epoch = ours.get(gpsd_time(r["time"]))
+        if epoch is None or "RMC" not in epoch:
+            continue
+        rmc = epoch["RMC"]
+        assert r["lat"] == pytest.approx(rmc["lat"], abs=2e-9) and r["lon"] == pytest.approx(rmc["lon"], abs=2e-9)
+        assert r["status"] == 5  # gpsd's "dead reckoning": what GGA quality 6 / RMC mode E say
+        matched += 1
+    assert matched >= 8, (len(tpv), len(ours), watcher.lines[:40])
+
+    gst_matched = 0
+    for r in watcher.reports("GST"):
+        epoch = ours.get(gpsd_time(r["time"]))
+        if epoch is None or "GST" not in epoch:
+            continue
+        g = epoch["GST"]
+        assert r["major"] == pytest.approx(g["major"], abs=1e-6) and r["minor"] == pytest.approx(g["minor"], abs=1e-6)
+        assert r["orient"] == pytest.approx(g["orientation"], abs=1e-6)
+        assert r["lat"] == pytest.approx(g["lat_sd"], abs=1e-6) and r["lon"] == pytest.approx(g["lon_sd"], abs=1e-6)
+        assert "rms" not in r and "alt" not in r  # the fields we leave empty
+        gst_matched += 1
+    assert gst_matched >= 3
+
+    headings = {round(e["HDT"]["heading"], 3) for e in ours.values() if "HDT" in e}
+    att = [float(r["heading"]) for r in watcher.reports("ATT") if "heading" in r]
+    assert len(att) >= 8
+    assert sum(round(h, 3) in headings for h in att) >= 0.9 * len(att)
