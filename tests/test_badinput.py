@@ -1,0 +1,238 @@
+"""Bad input on the lines: property-based tests (hypothesis) over the one line reader and
+parser, the corpus of bad lines (tests/corpus/bad_lines.txt, one entry per bug found), and
+the parser against pynmea2 on real recorded logs."""
+
+from __future__ import annotations
+
+import calendar
+import codecs
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from conftest import real_log
+from expected import cks, gga, hdt, rmc
+from trinav.drivers.base import RejectCounter
+from trinav.drivers.nmea0183 import MAX_PENDING, NmeaParser
+
+DAY = float(calendar.timegm((2026, 12, 13, 0, 0, 0)))
+T = DAY + 12 * 3600 + 35 * 60 + 19.5
+CORPUS = Path(__file__).with_name("corpus") / "bad_lines.txt"
+
+
+def parser(rejects: RejectCounter | None = None) -> NmeaParser:
+    return NmeaParser(0, rejects if rejects is not None else RejectCounter(), default_date=lambda: DAY)
+
+
+def feed_chunks(data: bytes, cuts: list[int]) -> tuple[list[tuple], dict[str, int]]:
+    """Feed ``data`` cut at ``cuts``; the readings (without reception time) and the rejects."""
+    rejects = RejectCounter()
+    p = parser(rejects)
+    out = []
+    last = 0
+    for cut in sorted(set(c for c in cuts if 0 < c < len(data))) + [len(data)]:
+        out.extend(p.feed(data[last:cut], 1.0))
+        last = cut
+    return [(r.ins, r.time, r.lat, r.lon, r.heading) for r in out], rejects.snapshot()
+
+
+def check_reading(r: tuple) -> None:
+    _, t, lat, lon, heading = r
+    assert math.isfinite(t)
+    if lat is not None:
+        assert math.isfinite(lat) and -90 <= lat <= 90
+        assert math.isfinite(lon) and -180 <= lon <= 180
+    if heading is not None:
+        assert math.isfinite(heading) and 0 <= heading < 360
+
+
+GOOD = (rmc(T, 59.91, 10.75) + gga(T, 59.91, 10.75) + hdt(123.456)).encode("ascii")
+
+
+# --- the corpus ------------------------------------------------------------------------------
+def corpus() -> list[tuple[str, bytes, str]]:
+    entries = []
+    for raw in CORPUS.read_text(encoding="ascii").splitlines():
+        if not raw.strip() or raw.startswith("#"):
+            continue
+        reason, line, why = raw.split("\t")
+        entries.append((reason, codecs.decode(line, "unicode_escape").encode("latin-1"), why))
+    return entries
+
+
+@pytest.mark.parametrize(("reason", "line", "why"), corpus(), ids=lambda v: v if isinstance(v, str) else None)
+def test_corpus_line_rejected_for_its_reason(reason: str, line: bytes, why: str) -> None:
+    readings, rejects = feed_chunks(line + b"\r\n", [])
+    assert readings == [], why
+    assert rejects == {reason: 1}, why
+    # the same line between good ones: both good epochs are still read, the bad one counted
+    later = (rmc(T + 1, 59.91, 10.75) + gga(T + 1, 59.91, 10.75)).encode()
+    readings, rejects = feed_chunks(GOOD + line + b"\r\n" + later, [])
+    assert len(readings) == 5, why
+    assert rejects.get(reason) == 1, why
+
+
+def test_corpus_is_not_empty_and_covers_every_reason() -> None:
+    reasons = {r for r, _, _ in corpus()}
+    assert reasons >= {
+        "bad_checksum", "no_checksum", "too_long", "not_ascii", "malformed", "out_of_range",
+        "invalid_fix", "unsupported", "bad_tag_block",
+    }
+
+
+# --- properties ------------------------------------------------------------------------------
+cuts = st.lists(st.integers(min_value=0, max_value=4000), max_size=30)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.binary(max_size=3000), cut=cuts)
+def test_any_bytes_any_chunking_never_raise(data: bytes, cut: list[int]) -> None:
+    readings, _ = feed_chunks(data, cut)
+    for r in readings:
+        check_reading(r)
+
+
+line_noise = st.binary(max_size=300).map(lambda b: b.replace(b"\n", b""))
+
+
+@settings(max_examples=300, deadline=None)
+@given(before=st.binary(max_size=2000), after=st.binary(max_size=2000), cut=cuts)
+def test_good_sentences_between_garbage_are_read(before: bytes, after: bytes, cut: list[int]) -> None:
+    data = before + b"\n" + GOOD + after
+    readings, _ = feed_chunks(data, cut)
+    lat_lon = [r for r in readings if r[2] is not None and abs(r[1] - T) < 1e-6]
+    headings = [r for r in readings if r[4] is not None and abs(r[4] - 123.456) < 1e-9]
+    assert len(lat_lon) >= 2 and len(headings) >= 1, readings
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    parts=st.lists(st.one_of(st.binary(max_size=200), st.just(GOOD), st.sampled_from([b"\r\n", b"\n", b"\x00"])), max_size=12),
+    cut=cuts,
+)
+def test_chunking_changes_nothing(parts: list[bytes], cut: list[int]) -> None:
+    data = b"".join(parts)
+    assert feed_chunks(data, cut) == feed_chunks(data, [])
+
+
+FIELD = st.text(alphabet="0123456789.,-+NSEWAVTMeE naINF*$", max_size=12)
+TYPES = st.sampled_from(["GGA", "RMC", "GLL", "GNS", "HDT", "THS", "ZDA", "VTG"])
+
+
+@st.composite
+def sentence_like(draw: st.DrawFn) -> bytes:
+    """Lines that pass the checksum: the parser's field patterns, not the framing, are tested."""
+    talker = draw(st.sampled_from(["GP", "GN", "IN", "HE", "II"]))
+    fields = draw(st.lists(FIELD, max_size=14))
+    body = f"{talker}{draw(TYPES)}," + ",".join(fields)
+    if draw(st.booleans()):
+        return f"${body}*{cks(body)}\r\n".encode("ascii")
+    return f"${body}*{cks(body)}".encode("ascii")  # no line end (the last of a stream)
+
+
+@settings(max_examples=1500, deadline=None)
+@given(lines=st.lists(sentence_like(), min_size=1, max_size=10))
+def test_checksummed_junk_fields_never_become_bad_numbers(lines: list[bytes]) -> None:
+    readings, _ = feed_chunks(b"\r\n".join(lines) + b"\r\n", [])
+    for r in readings:
+        check_reading(r)
+
+
+@pytest.mark.timeout(60)
+def test_memory_stays_bounded_without_line_ends() -> None:
+    rejects = RejectCounter()
+    p = parser(rejects)
+    chunk = bytes(range(256)).replace(b"\n", b"") * 16  # 4 KB, no line end
+    for _ in range(2500):  # 10 MB
+        assert p.feed(chunk, 1.0) == []
+        assert len(p._pending) <= MAX_PENDING
+    assert rejects.snapshot() == {"too_long": 1}  # one endless line, counted once
+    readings = p.feed(b"\n" + GOOD, 1.0)
+    assert len(readings) == 3  # the first good epoch after the endless line
+
+
+def test_partial_line_at_the_end_of_a_stream() -> None:
+    p = parser()
+    line = gga(T, 59.91, 10.75).rstrip("\r\n").encode()
+    assert p.feed(line[:20], 1.0) == [] and p.feed(line[20:], 1.0) == []
+    assert len(p.flush(1.0)) == 1
+
+
+def test_time_backwards_dropped_and_counted() -> None:
+    rejects = RejectCounter()
+    p = parser(rejects)
+    data = (gga(T, 59.91, 10.75) + gga(T - 5, 59.91, 10.75) + gga(T + 1, 59.91, 10.75)).encode()
+    readings = p.feed(data, 1.0)
+    assert [r.time for r in readings] == [T, T + 1]
+    assert rejects.snapshot() == {"time_backwards": 1}
+
+
+def test_midnight_rollover_without_a_new_date() -> None:
+    """GGA carries no date: past 23:59:59 the day goes on by itself; RMC's date agrees."""
+    p = parser()
+    end = DAY + 86400 - 0.5
+    data = (gga(end, 59.9, 10.7) + gga(end + 0.5, 59.9, 10.7) + gga(end + 1.0, 59.9, 10.7)).encode()
+    times = [r.time for r in p.feed(data, 1.0)]
+    assert times == [end, end + 0.5, end + 1.0]
+    times = [r.time for r in p.feed(rmc(end + 1.5, 59.9, 10.7).encode(), 1.0)]
+    assert times == [end + 1.5]
+
+
+def test_year_rollover_by_rmc_date() -> None:
+    p = parser()
+    new_year = float(calendar.timegm((2027, 1, 1, 0, 0, 0)))
+    data = (rmc(new_year - 0.25, 59.9, 10.7) + rmc(new_year, 59.9, 10.7) + gga(new_year + 0.25, 59.9, 10.7)).encode()
+    assert [r.time for r in p.feed(data, 1.0)] == [new_year - 0.25, new_year, new_year + 0.25]
+
+
+# --- against pynmea2 on real logs --------------------------------------------------------------
+@pytest.mark.parametrize("name", ["gpsd-rst39.log", "gpsd-saab-r4.log"])
+def test_positions_and_headings_agree_with_pynmea2(name: str) -> None:
+    pynmea2 = pytest.importorskip("pynmea2")
+    path = real_log(name)
+    p = NmeaParser(0, RejectCounter(), default_date=lambda: DAY)
+    compared = {"position": 0, "heading": 0}
+    for raw in path.read_bytes().split(b"\n"):
+        line = raw.rstrip(b"\r")
+        ours = p.parse_lines([line], 0.0)
+        try:
+            msg = pynmea2.parse(line.decode("ascii"), check=True)
+        except (pynmea2.ParseError, UnicodeDecodeError, ValueError, AttributeError):
+            assert ours == [], line  # what pynmea2 cannot parse, we do not read either
+            continue
+        kind = type(msg).__name__
+        theirs_valid = {
+            "GGA": lambda m: m.gps_qual not in (None, 0, "0", "") and m.lat != "",
+            "RMC": lambda m: m.status == "A" and m.lat != "",
+            "GLL": lambda m: m.status == "A" and m.lat != "",
+            "HDT": lambda m: m.heading not in (None, ""),
+        }.get(kind)
+        if theirs_valid is None:
+            assert ours == [], (kind, line)  # PASHR, VTG, ZDA, AIVDM…: no reading
+            continue
+        if not theirs_valid(msg):
+            assert ours == [], line
+            continue
+        if kind == "HDT":
+            # a log has no reception time: HDT takes the time of the INS's last timed sentence
+            assert len(ours) == 1, line
+            assert ours[0].heading == pytest.approx(float(msg.heading), abs=1e-12)
+            compared["heading"] += 1
+            continue
+        if not ours:
+            # the only reason to drop a valid fix pynmea2 reads: its time goes backwards
+            assert p.rejects.snapshot().get("time_backwards"), line
+            continue
+        r = ours[0]
+        assert r.lat == pytest.approx(msg.latitude, abs=1e-9), line
+        assert r.lon == pytest.approx(msg.longitude, abs=1e-9), line
+        assert (r.time - DAY) % 86400 == pytest.approx(
+            msg.timestamp.hour * 3600 + msg.timestamp.minute * 60 + msg.timestamp.second + msg.timestamp.microsecond / 1e6,
+            abs=1e-6,
+        )
+        compared["position"] += 1
+    print(f"\n{name}: agreed with pynmea2 on {compared}")
+    assert compared["position"] >= 20 and compared["heading"] >= 4, compared
