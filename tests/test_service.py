@@ -50,6 +50,7 @@ class Feeder:
     def __init__(self, pairs: list[PtyPair | None], seed: int = 1, step: float = STEP) -> None:
         self.pairs = list(pairs)
         self.silent: set[int] = set()
+        self.offset = 0.0  # s added to the time written in the sentences (an INS clock step)
         self.step = step
         self.epochs = 0
         self._rng = np.random.default_rng(seed)
@@ -84,7 +85,8 @@ class Feeder:
                 hdg = (45.0 + self._rng.normal(0, 0.05 * (j + 1))) % 360
                 if pair is None or j in self.silent:
                     continue
-                text = (rmc(t, lat, lon) + gga(t, lat, lon) + hdt(hdg)).encode("ascii")
+                ts = t + self.offset
+                text = (rmc(ts, lat, lon) + gga(ts, lat, lon) + hdt(hdg)).encode("ascii")
                 try:
                     os.set_blocking(pair.master, False)
                     os.write(pair.master, text)

@@ -1,0 +1,178 @@
+"""The clock: a stepped system clock changes nothing while the INS anchor it; a jump of the
+data's time neither floods ticks nor stalls them; one INS with a wrong clock does not move
+it; readings going back in time are dropped and counted (test_badinput has the parser's
+side, midnight and year rollover)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from conftest import PtyPair, Reader
+from test_service import Feeder, service, service_config, tnva, wait_for  # noqa: F401 - service is a fixture
+from trinav.clock import STALE, LiveClock
+from trinav.config import SamplingConfig
+from trinav.records import Reading
+from trinav.sampler import CATCH_UP_TICKS, Sampler
+
+T0 = 1_797_000_000.0
+
+
+class FakeTime:
+    def __init__(self) -> None:
+        self.mono = 1000.0
+        self.wall = T0
+
+    def advance(self, dt: float) -> None:
+        self.mono += dt
+        self.wall += dt
+
+
+def reading(ins: int, t: float, received: float) -> Reading:
+    return Reading(ins, t, 59.9, 10.7, None, received)
+
+
+def test_anchored_clock_ignores_a_stepped_system_clock() -> None:
+    ft = FakeTime()
+    clock = LiveClock(lambda: ft.mono, lambda: ft.wall)
+    for j in range(3):
+        clock.observe(reading(j, T0, ft.mono))
+    assert clock.now() == pytest.approx(T0)
+    ft.wall -= 3600.0  # NTP steps the system clock back an hour
+    ft.advance(1.0)
+    assert clock.now() == pytest.approx(T0 + 1.0)
+    assert not clock.stepped_back()
+    ft.wall += 7200.0  # and forward
+    ft.advance(1.0)
+    assert clock.now() == pytest.approx(T0 + 2.0)
+
+
+def test_no_input_falls_back_to_the_system_clock_and_sees_its_step_back() -> None:
+    ft = FakeTime()
+    clock = LiveClock(lambda: ft.mono, lambda: ft.wall)
+    assert clock.now() == T0
+    ft.wall -= 60.0
+    assert clock.now() == T0 - 60.0
+    assert clock.stepped_back() and not clock.stepped_back()  # reported once
+
+
+def test_jitter_never_runs_the_clock_backwards() -> None:
+    ft = FakeTime()
+    clock = LiveClock(lambda: ft.mono, lambda: ft.wall)
+    clock.observe(reading(0, T0, ft.mono))
+    first = clock.now()
+    clock.observe(reading(0, T0 - 0.2, ft.mono))  # a late anchor: 0.2 s behind
+    assert clock.now() == first
+    assert not clock.stepped_back()
+
+
+def test_one_ins_with_a_wrong_clock_does_not_move_it() -> None:
+    ft = FakeTime()
+    clock = LiveClock(lambda: ft.mono, lambda: ft.wall)
+    clock.observe(reading(0, T0, ft.mono))
+    clock.observe(reading(1, T0 + 3600.0, ft.mono))  # INS-2 an hour ahead
+    clock.observe(reading(2, T0, ft.mono))
+    assert clock.now() == pytest.approx(T0)
+
+
+def test_stale_anchors_fall_back_to_the_system_clock() -> None:
+    ft = FakeTime()
+    clock = LiveClock(lambda: ft.mono, lambda: ft.wall)
+    clock.observe(reading(0, T0 - 100.0, ft.mono))  # an INS 100 s behind UTC
+    assert clock.now() == pytest.approx(T0 - 100.0)
+    ft.advance(STALE + 1.0)
+    assert clock.now() == pytest.approx(ft.wall)  # silent for STALE: the system's UTC
+
+
+def make_sampler(interval: float = 1.0) -> Sampler:
+    return Sampler(3, SamplingConfig(interval=interval, window=60.0, max_age=0.5, min_samples=5))
+
+
+def test_a_jump_ahead_skips_instead_of_flooding() -> None:
+    s = make_sampler()
+    s.start(T0)
+    for k in range(5):
+        for j in range(3):
+            s.add(reading(j, T0 + k * 0.5, 0.0))
+    assert len(s.due(T0 + 2.0)) >= 1
+    later = T0 + 3600.0
+    for j in range(3):
+        s.add(reading(j, later, 0.0))
+    samples = s.due(later + 0.6)
+    assert 1 <= len(samples) <= 2  # not 3600 empty ticks
+    assert s.skipped_ticks >= 3590
+    assert samples[-1].tick == later
+    assert all(f.lat is not None for f in samples[-1].fixes)
+
+
+def test_a_small_gap_is_ticked_through() -> None:
+    """Below the catch-up threshold every tick is emitted (missing INS), none skipped."""
+    s = make_sampler()
+    s.start(T0)
+    gap = (CATCH_UP_TICKS - 2) * 1.0
+    for j in range(3):
+        s.add(reading(j, T0 + gap, 0.0))
+    samples = s.due(T0 + gap + 0.6)
+    assert [x.tick for x in samples] == [T0 + k for k in range(1, int(gap) + 1)]
+    assert s.skipped_ticks == 0
+
+
+def test_reset_schedule_after_a_step_back() -> None:
+    s = make_sampler()
+    s.start(T0 + 3600.0)
+    s.reset_schedule(T0 + 0.2)
+    assert s.next_tick == T0 + 1.0
+    for j in range(3):
+        s.add(reading(j, T0 + 1.0, 0.0))
+    assert [x.tick for x in s.due(T0 + 1.6)] == [T0 + 1.0]
+
+
+def tick_seconds(rows: list[dict[str, str]]) -> list[float]:
+    return [int(r["time"][:2]) * 3600 + int(r["time"][2:4]) * 60 + float(r["time"][4:]) for r in rows]
+
+
+@pytest.mark.timeout(90)
+def test_ins_time_jumps_ahead_an_hour(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service) -> None:  # noqa: F811
+    reader = Reader(pty_pair.master)
+    svc = service(service_config(tmp_path, [p.path for p in three_ins], pty_pair.path, window=5.0))
+    with Feeder(list(three_ins)) as feeder:
+        wait_for(lambda: len(tnva(reader)) >= 9, 30, "ticks before the jump")
+        before = tick_seconds(tnva(reader))[-1]
+        feeder.offset = 3600.0  # all three INS clocks step an hour ahead (e.g. a wrong leap)
+        mark = len(reader.chunks)
+        wait_for(lambda: any(t > before + 3000 for t in tick_seconds(tnva(reader, mark))), 10, "ticks at the new time")
+        wait_for(lambda: len(tnva(reader, mark)) >= 3 * 12, 15, "a dozen ticks after the jump")
+        rows = tnva(reader, mark)
+        times = sorted(set(tick_seconds(rows)))
+        # a handful of ticks between the two times at most, not 7200 empty ones
+        assert sum(1 for t in times if before + 1 < t < before + 3599) <= 2, times[:10]
+        late = [t for t in times if t > before + 3000]
+        assert all(math.isclose(b - a, 0.5) for a, b in zip(late, late[1:], strict=False)), late
+    assert svc.stop() == 0
+
+
+@pytest.mark.timeout(90)
+def test_ins_time_steps_back_ticks_go_on_and_readings_are_counted(
+    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service  # noqa: F811
+) -> None:
+    reader = Reader(pty_pair.master)
+    svc = service(service_config(tmp_path, [p.path for p in three_ins], pty_pair.path, window=5.0))
+    status = tmp_path / "state.status.json"
+    with Feeder(list(three_ins)) as feeder:
+        wait_for(lambda: len(tnva(reader)) >= 9, 30, "ticks before the step")
+        feeder.offset = -3600.0
+        mark = len(reader.chunks)
+
+        def backwards() -> int:
+            try:
+                return int(json.loads(status.read_text())["rejects"].get("time_backwards", 0))
+            except (OSError, ValueError, KeyError):
+                return 0
+
+        wait_for(lambda: backwards() >= 3 * 10, 15, "time_backwards counted")
+        wait_for(lambda: len(tnva(reader, mark)) >= 3 * 8, 15, "ticks go on (no stall)")
+    assert svc.proc.poll() is None
+    assert svc.stop() == 0
