@@ -119,18 +119,45 @@ def ins_block(ports: list[str]) -> str:
 
 @pytest.fixture
 def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
-    """Start `trinav run --config FILE` as a subprocess; stopped with SIGTERM at the end."""
+    """Start `trinav run --config FILE` as a subprocess; stopped with SIGTERM at the end.
+
+    The process gets a NOTIFY_SOCKET bound here, so ``proc.wait_ready(timeout)`` waits for
+    the daemon's READY=1 (inputs open, first tick scheduled) instead of sleeping."""
     import signal
+    import socket
+    import time as _time
 
     procs: list[subprocess.Popen[str]] = []
+    sockets: list[socket.socket] = []
 
     def start(config_path: str, *extra: str) -> subprocess.Popen[str]:
+        notify_path = tmp_path / f"notify-{len(procs)}.sock"
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sock.bind(str(notify_path))
+        sockets.append(sock)
+        env = {**os.environ, "NOTIFY_SOCKET": str(notify_path)}
         proc = subprocess.Popen(
             trinav_cmd("run", "--config", config_path, *extra),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            env=env,
         )
+        messages: list[str] = []
+
+        def wait_ready(timeout: float = 20.0) -> None:
+            deadline = _time.monotonic() + timeout
+            while not any("READY=1" in m for m in messages):
+                left = deadline - _time.monotonic()
+                assert left > 0, f"no READY=1 from the daemon within {timeout} s: {messages}"
+                assert proc.poll() is None, f"the daemon exited with {proc.returncode}"
+                sock.settimeout(min(left, 0.5))
+                try:
+                    messages.append(sock.recv(4096).decode())
+                except TimeoutError:
+                    continue
+
+        proc.wait_ready = wait_ready  # type: ignore[attr-defined]
         procs.append(proc)
         return proc
 
@@ -143,3 +170,5 @@ def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+    for sock in sockets:
+        sock.close()

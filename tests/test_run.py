@@ -92,7 +92,7 @@ def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]]
 def test_run_emits_formulas_live(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon) -> None:
     reader = Reader(pty_pair.master)
     proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
-    time.sleep(1.0)  # the daemon opens its ports
+    proc.wait_ready()  # the daemon has opened its ports
     values = feed(three_ins, 10.0, seed=5)
     time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
@@ -108,7 +108,7 @@ def test_run_emits_formulas_live(tmp_path: Path, three_ins: list[PtyPair], pty_p
 def test_run_with_garbage_on_the_lines(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon) -> None:
     reader = Reader(pty_pair.master)
     proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
-    time.sleep(1.0)
+    proc.wait_ready()
     values = feed(three_ins, 8.0, seed=6, garbage=True)
     time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
@@ -119,6 +119,6 @@ def test_run_with_garbage_on_the_lines(tmp_path: Path, three_ins: list[PtyPair],
 @pytest.mark.timeout(30)
 def test_sigint_stops_cleanly(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon) -> None:
     proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
-    time.sleep(1.0)
+    proc.wait_ready()
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=10) == 0
