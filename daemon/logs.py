@@ -117,6 +117,9 @@ class RateLimitFilter(logging.Filter):
                 del self._windows[key]
 
 
+QUIET_LIBRARIES = ("nmea2000", "can")
+
+
 def setup_logging(
     level: str = "info", force_journal: bool | None = None, *, stream: TextIO | None = None
 ) -> logging.Handler:
@@ -140,4 +143,7 @@ def setup_logging(
         old.close()
     root.addHandler(handler)
     root.setLevel(levelno)
+    # libraries that narrate every (re)open at INFO: their warnings still come through
+    for chatty in QUIET_LIBRARIES:
+        logging.getLogger(chatty).setLevel(max(levelno, logging.WARNING))
     return handler
