@@ -143,28 +143,7 @@ class Field:
         return 2 if self.kind in ("lat", "lon") else 1
 
     def render(self, value: object) -> str:
-        if value is None:
-            value = self.default
-        kind = self.kind
-        if kind in ("lat", "lon"):
-            return render_coordinate(value, 2 if kind == "lat" else 3)  # type: ignore[arg-type]
-        if value is None:
-            return ""
-        if isinstance(value, str):  # parsed text renders back as it was (time, date, str)
-            return value
-        if kind == "time":
-            return hhmmss(float(value))  # type: ignore[arg-type]
-        if kind == "date":
-            return ddmmyy(float(value))  # type: ignore[arg-type]
-        if kind == "int":
-            return str(int(value))  # type: ignore[call-overload]
-        if kind == "id3":
-            return f"{int(value):03d}"  # type: ignore[call-overload]
-        if kind == "str":
-            return str(value)
-        if kind[0] == "a":
-            return render_angle(float(value), int(kind[1]))  # type: ignore[arg-type]
-        return _fmt(int(kind[1]))(value)  # type: ignore[arg-type]
+        return _RENDER[self.kind](self.default if value is None else value)
 
     def parse(self, parts: list[str]) -> object:
         text = parts[0]
@@ -180,10 +159,35 @@ class Field:
         return _parse_number(text, float)
 
 
+def _text_or(render):  # type: ignore[no-untyped-def]
+    """Parsed text renders back as it was; None as an empty field; numbers through ``render``."""
+
+    def field(value: object) -> str:
+        if value is None:
+            return ""
+        if value.__class__ is str:
+            return value  # type: ignore[return-value]
+        return render(value)  # type: ignore[no-any-return]
+
+    return field
+
+
+_RENDER = {
+    "lat": lambda v: render_coordinate(v, 2),
+    "lon": lambda v: render_coordinate(v, 3),
+    "time": _text_or(lambda v: hhmmss(float(v))),
+    "date": _text_or(lambda v: ddmmyy(float(v))),
+    "int": _text_or(lambda v: str(int(v))),
+    "id3": _text_or(lambda v: f"{int(v):03d}"),
+    "str": _text_or(str),
+    **{f"f{d}": _text_or(_fmt(d)) for d in range(1, 5)},
+    **{f"a{d}": _text_or(lambda v, d=d: render_angle(float(v), d)) for d in range(1, 4)},
+}
+
+
 def _render_fields(address: str, fields: tuple[Field, ...], values: dict[str, object]) -> str:
-    parts = [address]
-    parts.extend(f.render(values.get(f.name)) for f in fields)
-    line = frame(",".join(parts))
+    get = values.get
+    line = frame(",".join([address, *[f.render(get(f.name)) for f in fields]]))
     if len(line) > MAX_SENTENCE:
         raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
     return line
