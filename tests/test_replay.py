@@ -321,3 +321,41 @@ def test_real_log_three_times_through_analyze_and_replay(tmp_path: Path, daemon)
     # and the same logs replayed through ptys into the daemon give the same sentences
     live = tnv_lines(replay_into_run(tmp_path, logs, daemon))
     assert contains_block(live, tnv_lines(out))
+
+
+@pytest.mark.timeout(60)
+def test_can_log_replayed_onto_a_bus_with_its_timing() -> None:
+    import argparse
+    import threading
+
+    import can
+
+    from trinav import replay
+
+    log = real_log("candumpSample3.txt")
+    channel = f"trinav-replay-{os.getpid()}"
+    rx = can.Bus(interface="virtual", channel=channel, ignore_config=True, receive_own_messages=False)
+    parser = argparse.ArgumentParser()
+    replay.add_arguments(parser)
+    args = parser.parse_args(["--can-interface", "virtual", "--can-channel", channel, "--speed", "20", str(log)])
+    done = threading.Event()
+    thread = threading.Thread(target=lambda: (replay.main(args), done.set()), name="replay-can", daemon=True)
+    try:
+        started = time.monotonic()
+        thread.start()
+        frames = []
+        while True:
+            msg = rx.recv(0.2)
+            if msg is not None:
+                frames.append((time.monotonic(), msg))
+            elif done.is_set():
+                break
+        elapsed = time.monotonic() - started
+    finally:
+        rx.shutdown()
+    want = list(replay.can_messages(str(log)))
+    assert len(frames) == len(want) == 2368
+    assert [m.arbitration_id for _, m in frames] == [m.arbitration_id for m in want]
+    assert [bytes(m.data) for _, m in frames] == [bytes(m.data) for m in want]
+    span = want[-1].timestamp - want[0].timestamp  # 17.4 s of bus traffic at 20x: ~0.9 s
+    assert span / 20 * 0.8 < elapsed < span / 20 + 3.0, elapsed
