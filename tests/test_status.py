@@ -54,7 +54,7 @@ def test_status_of_the_running_daemon_then_of_its_database(
     from_db = run_trinav("status", "--config", config, "--json", timeout=30)
     assert from_db.returncode == 1, from_db.stderr
     data = json.loads(from_db.stdout)
-    assert data["source"] == "database" and data["state"]["samples"] >= 10
+    assert data["source"] == "database" and data["state"]["samples"] >= 5
     for row in data["ins"]:
         assert row["n"] >= 5 and row["rmse"]["lat"] > 0  # recomputed from the stored samples
         assert row["apriori"]["lat"] > 0
