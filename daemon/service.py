@@ -28,7 +28,7 @@ from trinav.errors import ConfigError, StateError
 from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
 from trinav.pipeline import Pipeline, Result, TickResult
-from trinav.records import Reading
+from trinav.records import INVALID, Reading
 from trinav.state import StateStore, keep_seconds, open_state, state_path, status_path
 
 log = logging.getLogger("trinav.service")
@@ -89,10 +89,16 @@ class Daemon:
         self._started = False
         self._build(config, outputs)
 
-    def _build(self, config: Config, outputs: list[Output] | None = None) -> None:
-        """Sources, outputs and queue of one configuration (nothing opened yet)."""
-        self.pipeline = Pipeline(config)
-        self.sources: list[Source] = open_sources(config.ins)
+    def _build(
+        self,
+        config: Config,
+        outputs: list[Output] | None = None,
+        sources: list[Source] | None = None,
+        pipeline: Pipeline | None = None,
+    ) -> None:
+        """Pipeline, sources, outputs and queue of one configuration (nothing opened yet)."""
+        self.pipeline = pipeline if pipeline is not None else Pipeline(config)
+        self.sources: list[Source] = sources if sources is not None else open_sources(config.ins)
         self.outputs = outputs if outputs is not None else make_outputs(config.outputs)
         self.readings: queue.SimpleQueue[Reading] = queue.SimpleQueue()
         self._io_stop = threading.Event()  # stops this generation's input threads (reload)
@@ -213,7 +219,9 @@ class Daemon:
                 self.state.save(result.sample, self.pipeline.apriori)
             except Exception as err:  # a full or failing disk must not stop the navigation data
                 self.state_failures += 1
-                log.warning("state: cannot persist the tick (%s); %d ticks lost so far", err, self.state_failures)
+                log.warning(
+                    "state: cannot persist the tick (%s); %d ticks lost so far", err, self.state_failures
+                )
         from trinav.status import write_status  # the status file's format lives with its reader
 
         write_status(self)
@@ -231,14 +239,23 @@ class Daemon:
             except ConfigError as err:
                 log.error("reload: %s; still running with the previous configuration", err)
                 return False
-            self._apply(new)
-            return True
+            return self._apply(new)
         finally:
             self.notifier.ready()
 
-    def _apply(self, new: Config) -> None:
+    def _apply(self, new: Config) -> bool:
         keep_pipeline = _pipeline_settings(new) == _pipeline_settings(self.config)
-        old_pipeline = self.pipeline
+        try:  # everything that can fail, before anything of the running configuration stops
+            sources = open_sources(new.ins)
+            outputs = make_outputs(new.outputs)
+            pipeline = self.pipeline if keep_pipeline else Pipeline(new)
+        except Exception as err:  # e.g. a driver whose library is missing
+            log.error(
+                "reload: %s cannot be set up (%s); still running with the previous configuration",
+                new.path,
+                err,
+            )
+            return False
         self._stop_io()
         if state_path(new) != (self.state.path if self.state is not None else state_path(self.config)):
             if self.state is not None:
@@ -253,10 +270,10 @@ class Daemon:
             self.state.keep = keep_seconds(new)
         self.config = new
         self.status_file = status_path(new)
-        self._build(new)
         if keep_pipeline:
-            old_pipeline.config = new
-            self.pipeline = old_pipeline
+            pipeline.config = new
+        self._build(new, outputs, sources, pipeline)
+        if keep_pipeline:
             how = "estimator and window kept"
         else:
             self._restore(self.pipeline)
@@ -274,6 +291,7 @@ class Daemon:
             len(self.outputs),
             how,
         )
+        return True
 
     def shutdown(self) -> None:
         """Safe to call twice."""
@@ -296,7 +314,12 @@ class Daemon:
         """STATUS=: INS valid, last tick, rejects by reason (the largest first)."""
         last = self.pipeline.last
         n = len(self.config.ins)
-        valid = sum(1 for ix in last.indices if ix.valid) if last is not None else 0
+        marks = list(last.marks) if last is not None and last.marks else [None] * n
+        valid = (
+            sum(1 for ix, m in zip(last.indices, marks, strict=False) if ix.valid and m != INVALID)
+            if last
+            else 0
+        )
         rejects = {k: v for k, v in self.rejects().items() if k != "comment" and v}
         total = sum(rejects.values())
         text = f"{valid}/{n} INS valid, last tick {_utc(last.tick if last else None)}, {total} rejected lines"

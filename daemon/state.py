@@ -228,7 +228,9 @@ class StateStore:
                 "INSERT INTO sample (tick, fixes) VALUES (?, ?)",
                 [(s.tick, json.dumps([_fix_row(f) for f in s.fixes])) for s in samples],
             )
-            db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),))
+            db.execute(
+                "INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),)
+            )
             db.execute("COMMIT")
         except BaseException:
             db.execute("ROLLBACK")
@@ -250,7 +252,9 @@ class StateStore:
                 [(name, *prior) for name, prior in zip(self.names, apriori, strict=True)],
             )
             if self.ticks_written == 0:
-                db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),))
+                db.execute(
+                    "INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),)
+                )
             db.execute("DELETE FROM sample WHERE tick <= ?", (sample.tick - self.keep,))
             db.execute("COMMIT")
         except BaseException:
@@ -287,7 +291,7 @@ def open_state(config: Config, environ: dict[str, str] | None = None) -> StateSt
     Raises StateError for a database it must not touch (a newer schema)."""
     path = state_path(config, environ)
     if path is None:
-        log.info("state persistence disabled ([state] path = \"\")")
+        log.info('state persistence disabled ([state] path = "")')
         return None
     if not writable_dir(path.parent):
         log.warning(

@@ -19,7 +19,9 @@ status is stale (what is printed is the last known state); 2 nothing to read.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import math
 import os
 import sqlite3
@@ -29,6 +31,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trinav.records import DOUBTFUL, INVALID
 from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
 
 if TYPE_CHECKING:
@@ -54,6 +57,13 @@ def _channels(ix: InsIndices, attr: str) -> dict[str, float | None]:
 
 
 # --- the daemon's side -----------------------------------------------------------------------
+def status_letter(ix: InsIndices, mark: str | None) -> str:
+    """The status of $PTNVA: A valid, D doubtful (integrity), V invalid or not yet estimated."""
+    if not ix.valid or mark == INVALID:
+        return "V"
+    return "D" if mark == DOUBTFUL else "A"
+
+
 def snapshot(daemon: Daemon) -> dict[str, Any]:
     """Everything ``trinav status`` prints, as plain JSON values."""
     config, pipeline = daemon.config, daemon.pipeline
@@ -68,6 +78,7 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
         src = by_ins.get(j)
         reading = pipeline.last_reading[j]
         ix = last.indices[j] if last is not None and j < len(last.indices) else None
+        mark = last.marks[j] if last is not None and j < len(getattr(last, "marks", ())) else None
         row: dict[str, Any] = {
             "index": j + 1,
             "name": entry.name,
@@ -75,6 +86,8 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
             "connected": bool(src.connected) if src is not None else None,
             "last_reading_age_s": _num(mono - reading.received) if reading is not None else None,
             "valid": ix.valid if ix is not None else None,
+            "status": status_letter(ix, mark) if ix is not None else None,  # as in $PTNVA
+            "integrity": mark,
             "n": ix.n if ix is not None else 0,
             "rmse": _channels(ix, "rmse") if ix is not None else None,
             "kurtosis": _channels(ix, "kurtosis") if ix is not None else None,
@@ -100,7 +113,9 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
             "restored_samples": daemon.restored,
             "ticks_written": state.ticks_written if state is not None else 0,
             "mean_write_ms": (
-                _num(1000.0 * state.write_seconds / state.ticks_written) if state and state.ticks_written else None
+                _num(1000.0 * state.write_seconds / state.ticks_written)
+                if state and state.ticks_written
+                else None
             ),
             "failures": daemon.state_failures,
         },
@@ -119,24 +134,30 @@ def write_status(daemon: Daemon) -> bool:
     path = daemon.status_file
     try:
         data = json.dumps(snapshot(daemon), separators=(",", ":"))
+    except Exception:  # a bug here must not stop the navigation data: said once, loudly
+        if "snapshot" not in _warned:
+            _warned.add("snapshot")
+            logging.getLogger("trinav.status").exception(
+                "cannot build the status; the status file is not updated"
+            )
+        return False
+    try:
         fd, tmp = tempfile.mkstemp(prefix=".status-", dir=path.parent)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
                 fh.write(data)
             os.replace(tmp, path)
         except BaseException:
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(tmp)
-            except OSError:
-                pass
             raise
     except OSError as err:
         if str(path) not in _warned:
             _warned.add(str(path))
-            import logging
-
             logging.getLogger("trinav.status").warning(
-                "cannot write the status file %s (%s): `trinav status` will read the state database", path, err
+                "cannot write the status file %s (%s): `trinav status` will read the state database",
+                path,
+                err,
             )
         return False
     return True
@@ -145,7 +166,9 @@ def write_status(daemon: Daemon) -> bool:
 # --- the command -----------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", "-c", help="the daemon's config (finds its state; recomputes indices)")
-    parser.add_argument("--state", help=f"the state database (default $STATE_DIRECTORY or /var/lib/trinav/{DB_NAME})")
+    parser.add_argument(
+        "--state", help=f"the state database (default $STATE_DIRECTORY or /var/lib/trinav/{DB_NAME})"
+    )
     parser.add_argument("--json", action="store_true", help="machine-readable output")
 
 
@@ -298,15 +321,18 @@ def render(data: dict[str, Any], where: str) -> str:
         return f"trinav status: {data['error']}"
     if data.get("source") == "daemon":
         state = "running" if data.get("running") else "NOT RUNNING (last known state)"
-        lines.append(f"trinav {state}, pid {data.get('pid')}; status written {data['age_s']:.1f} s ago ({where})")
+        lines.append(
+            f"trinav {state}, pid {data.get('pid')}; status written {data['age_s']:.1f} s ago ({where})"
+        )
     else:
         lines.append(f"trinav is not running here; from the state database {where}")
     lines.append(f"config {data.get('config') or '-'}; last tick {_clock(data.get('last_tick'))}")
     state = data.get("state") or {}
     if data.get("source") == "daemon":
+        restored, written = state.get("restored_samples", 0), state.get("ticks_written", 0)
         lines.append(
-            f"state {state.get('path') or 'not persisted'}: {state.get('restored_samples', 0)} samples restored at"
-            f" start, {state.get('ticks_written', 0)} ticks written"
+            f"state {state.get('path') or 'not persisted'}: {restored} samples restored at"
+            f" start, {written} ticks written"
             + (f" ({state['mean_write_ms']:.2f} ms each)" if state.get("mean_write_ms") is not None else "")
             + (f", {state['failures']} FAILED" if state.get("failures") else "")
         )
@@ -314,8 +340,10 @@ def render(data: dict[str, Any], where: str) -> str:
         lines.append(f"{state.get('samples', 0)} samples stored")
     p = data.get("probability")
     head = (
-        f"{'#':>1} {'name':<10} {'link':<5} {'age s':>6} {'st':<2} {'n':>5}  {'m_lat':>7} {'m_lon':>7} {'m_hdg':>6}"
-        f"  {'E_lat':>6} {'E_lon':>6} {'E_hdg':>6}  {'L_lat':>7} {'L_lon':>7} {'L_hdg':>6}  {'r':>6}"
+        f"{'#':>1} {'name':<10} {'link':<5} {'age s':>6} {'st':<2} {'n':>5}"
+        f"  {'m_lat':>7} {'m_lon':>7} {'m_hdg':>6}"
+        f"  {'E_lat':>6} {'E_lon':>6} {'E_hdg':>6}"
+        f"  {'L_lat':>7} {'L_lon':>7} {'L_hdg':>6}  {'r':>6}"
         f"  {'apriori lat/lon/hdg':<22}"
     )
     lines.append("")
@@ -324,12 +352,13 @@ def render(data: dict[str, Any], where: str) -> str:
         m, e, lim = row.get("rmse") or {}, row.get("kurtosis") or {}, row.get("limiting_error") or {}
         a = row.get("apriori") or {}
         link = {True: "up", False: "DOWN", None: "-"}[row.get("connected")]
-        status = {True: "A", False: "V", None: "-"}[row.get("valid")]
+        status = row.get("status") or {True: "A", False: "V", None: "-"}[row.get("valid")]
         age = row.get("last_reading_age_s")
         if age is not None and data.get("source") == "daemon":
             age += data.get("age_s", 0.0)
         lines.append(
-            f"{row['index']:>1} {row['name']:<10} {link:<5} {_fmt(age, 1):>6} {status:<2} {row.get('n') or 0:>5}"
+            f"{row['index']:>1} {row['name']:<10} {link:<5} {_fmt(age, 1):>6} {status:<2}"
+            f" {row.get('n') or 0:>5}"
             f"  {_fmt(m.get('lat'), 2):>7} {_fmt(m.get('lon'), 2):>7} {_fmt(m.get('hdg'), 3):>6}"
             f"  {_fmt(e.get('lat'), 2):>6} {_fmt(e.get('lon'), 2):>6} {_fmt(e.get('hdg'), 2):>6}"
             f"  {_fmt(lim.get('lat'), 2):>7} {_fmt(lim.get('lon'), 2):>7} {_fmt(lim.get('hdg'), 3):>6}"

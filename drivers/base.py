@@ -17,7 +17,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from trinav.errors import ConfigError, DriverError
+from trinav.errors import ConfigError
 from trinav.records import Reading
 
 if TYPE_CHECKING:

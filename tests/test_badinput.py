@@ -10,11 +10,11 @@ import math
 from pathlib import Path
 
 import pytest
+from conftest import real_log
+from expected import cks, gga, hdt, rmc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import real_log
-from expected import cks, gga, hdt, rmc
 from trinav.drivers.base import RejectCounter
 from trinav.drivers.nmea0183 import MAX_PENDING, NmeaParser
 
@@ -33,7 +33,7 @@ def feed_chunks(data: bytes, cuts: list[int]) -> tuple[list[tuple], dict[str, in
     p = parser(rejects)
     out = []
     last = 0
-    for cut in sorted(set(c for c in cuts if 0 < c < len(data))) + [len(data)]:
+    for cut in [*sorted(set(c for c in cuts if 0 < c < len(data))), len(data)]:
         out.extend(p.feed(data[last:cut], 1.0))
         last = cut
     return [(r.ins, r.time, r.lat, r.lon, r.heading) for r in out], rejects.snapshot()
@@ -78,8 +78,15 @@ def test_corpus_line_rejected_for_its_reason(reason: str, line: bytes, why: str)
 def test_corpus_is_not_empty_and_covers_every_reason() -> None:
     reasons = {r for r, _, _ in corpus()}
     assert reasons >= {
-        "bad_checksum", "no_checksum", "too_long", "not_ascii", "malformed", "out_of_range",
-        "invalid_fix", "unsupported", "bad_tag_block",
+        "bad_checksum",
+        "no_checksum",
+        "too_long",
+        "not_ascii",
+        "malformed",
+        "out_of_range",
+        "invalid_fix",
+        "unsupported",
+        "bad_tag_block",
     }
 
 
@@ -110,7 +117,10 @@ def test_good_sentences_between_garbage_are_read(before: bytes, after: bytes, cu
 
 @settings(max_examples=300, deadline=None)
 @given(
-    parts=st.lists(st.one_of(st.binary(max_size=200), st.just(GOOD), st.sampled_from([b"\r\n", b"\n", b"\x00"])), max_size=12),
+    parts=st.lists(
+        st.one_of(st.binary(max_size=200), st.just(GOOD), st.sampled_from([b"\r\n", b"\n", b"\x00"])),
+        max_size=12,
+    ),
     cut=cuts,
 )
 def test_chunking_changes_nothing(parts: list[bytes], cut: list[int]) -> None:
@@ -184,7 +194,9 @@ def test_midnight_rollover_without_a_new_date() -> None:
 def test_year_rollover_by_rmc_date() -> None:
     p = parser()
     new_year = float(calendar.timegm((2027, 1, 1, 0, 0, 0)))
-    data = (rmc(new_year - 0.25, 59.9, 10.7) + rmc(new_year, 59.9, 10.7) + gga(new_year + 0.25, 59.9, 10.7)).encode()
+    data = (
+        rmc(new_year - 0.25, 59.9, 10.7) + rmc(new_year, 59.9, 10.7) + gga(new_year + 0.25, 59.9, 10.7)
+    ).encode()
     assert [r.time for r in p.feed(data, 1.0)] == [new_year - 0.25, new_year, new_year + 0.25]
 
 
@@ -230,7 +242,10 @@ def test_positions_and_headings_agree_with_pynmea2(name: str) -> None:
         assert r.lat == pytest.approx(msg.latitude, abs=1e-9), line
         assert r.lon == pytest.approx(msg.longitude, abs=1e-9), line
         assert (r.time - DAY) % 86400 == pytest.approx(
-            msg.timestamp.hour * 3600 + msg.timestamp.minute * 60 + msg.timestamp.second + msg.timestamp.microsecond / 1e6,
+            msg.timestamp.hour * 3600
+            + msg.timestamp.minute * 60
+            + msg.timestamp.second
+            + msg.timestamp.microsecond / 1e6,
             abs=1e-6,
         )
         compared["position"] += 1

@@ -3,16 +3,19 @@ data's time neither floods ticks nor stalls them; one INS with a wrong clock doe
 it; readings going back in time are dropped and counted (test_badinput has the parser's
 side, midnight and year rollover)."""
 
+# ruff: noqa: F401, F811 - `service` is a fixture imported from test_service and used as an argument
+
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
 
 import pytest
-
 from conftest import PtyPair, Reader
-from test_service import Feeder, service, service_config, tnva, wait_for  # noqa: F401 - service is a fixture
+from test_service import Feeder, service, service_config, tnva, wait_for
+
 from trinav.clock import STALE, LiveClock
 from trinav.config import SamplingConfig
 from trinav.records import Reading
@@ -135,7 +138,9 @@ def tick_seconds(rows: list[dict[str, str]]) -> list[float]:
 
 
 @pytest.mark.timeout(90)
-def test_ins_time_jumps_ahead_an_hour(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service) -> None:  # noqa: F811
+def test_ins_time_jumps_ahead_an_hour(
+    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service
+) -> None:
     reader = Reader(pty_pair.master)
     svc = service(service_config(tmp_path, [p.path for p in three_ins], pty_pair.path, window=5.0))
     with Feeder(list(three_ins)) as feeder:
@@ -143,20 +148,27 @@ def test_ins_time_jumps_ahead_an_hour(tmp_path: Path, three_ins: list[PtyPair], 
         before = tick_seconds(tnva(reader))[-1]
         feeder.offset = 3600.0  # all three INS clocks step an hour ahead (e.g. a wrong leap)
         mark = len(reader.chunks)
-        wait_for(lambda: any(t > before + 3000 for t in tick_seconds(tnva(reader, mark))), 10, "ticks at the new time")
+        wait_for(
+            lambda: any(t > before + 3000 for t in tick_seconds(tnva(reader, mark))),
+            10,
+            "ticks at the new time",
+        )
         wait_for(lambda: len(tnva(reader, mark)) >= 3 * 12, 15, "a dozen ticks after the jump")
         rows = tnva(reader, mark)
         times = sorted(set(tick_seconds(rows)))
         # a handful of ticks between the two times at most, not 7200 empty ones
         assert sum(1 for t in times if before + 1 < t < before + 3599) <= 2, times[:10]
         late = [t for t in times if t > before + 3000]
-        assert all(math.isclose(b - a, 0.5) for a, b in zip(late, late[1:], strict=False)), late
+        assert all(math.isclose(b - a, 0.5) for a, b in itertools.pairwise(late)), late
     assert svc.stop() == 0
 
 
 @pytest.mark.timeout(90)
 def test_ins_time_steps_back_ticks_go_on_and_readings_are_counted(
-    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service  # noqa: F811
+    tmp_path: Path,
+    three_ins: list[PtyPair],
+    pty_pair: PtyPair,
+    service,
 ) -> None:
     reader = Reader(pty_pair.master)
     svc = service(service_config(tmp_path, [p.path for p in three_ins], pty_pair.path, window=5.0))

@@ -2,17 +2,19 @@
 back (a new pty), an INS gone silent, an output port that vanishes, a consumer too slow
 for the sentences."""
 
+# ruff: noqa: F401, F811 - `service` is a fixture imported from test_service and used as an argument
+
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import time
 from pathlib import Path
 
 import pytest
-
 from conftest import PtyPair, Reader, write_config
-from test_service import Feeder, service, service_config, tnva, wait_for  # noqa: F401 - service is a fixture
+from test_service import Feeder, service, service_config, tnva, wait_for
 
 INTERVAL = 0.5
 
@@ -42,7 +44,11 @@ def repoint(link: Path, target: str) -> None:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("old_pty", ["closed", "left open"])
 def test_unplugged_behind_a_symlink_comes_back(
-    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service, old_pty: str  # noqa: F811
+    tmp_path: Path,
+    three_ins: list[PtyPair],
+    pty_pair: PtyPair,
+    service,
+    old_pty: str,
 ) -> None:
     """INS-1 behind a by-id-like symlink: unplugged for 3 s, then the link names a new pty.
 
@@ -64,9 +70,9 @@ def test_unplugged_behind_a_symlink_comes_back(
             mark = len(reader.chunks)
             wait_for(lambda: is_invalid(reader, 1, mark), 5, "INS-1 V while unplugged")
             time.sleep(3.0)  # the scenario: 3 s without the device
-            assert all(
-                r["status"] == "A" for r in tnva(reader, mark) if int(r["ins"]) in (2, 3)
-            ), [(r["time"], r["ins"], r["status"], r["n"]) for r in tnva(reader, mark)]
+            assert all(r["status"] == "A" for r in tnva(reader, mark) if int(r["ins"]) in (2, 3)), [
+                (r["time"], r["ins"], r["status"], r["n"]) for r in tnva(reader, mark)
+            ]
             if old_pty == "closed":
                 os.symlink(replacement.path, link)
             else:
@@ -86,7 +92,9 @@ def test_unplugged_behind_a_symlink_comes_back(
 
 
 @pytest.mark.timeout(90)
-def test_one_ins_silent_the_others_go_on(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service) -> None:  # noqa: F811
+def test_one_ins_silent_the_others_go_on(
+    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service
+) -> None:
     reader = Reader(pty_pair.master)
     svc = service(service_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
     with Feeder(list(three_ins)) as feeder:
@@ -109,7 +117,7 @@ def test_one_ins_silent_the_others_go_on(tmp_path: Path, three_ins: list[PtyPair
 
 
 @pytest.mark.timeout(90)
-def test_serial_output_unplugged_behind_a_symlink(tmp_path: Path, three_ins: list[PtyPair], service) -> None:  # noqa: F811
+def test_serial_output_unplugged_behind_a_symlink(tmp_path: Path, three_ins: list[PtyPair], service) -> None:
     first, second = PtyPair(), PtyPair()
     try:
         link = tmp_path / "usb-ECDIS-port0"
@@ -134,13 +142,15 @@ def test_serial_output_unplugged_behind_a_symlink(tmp_path: Path, three_ins: lis
 
 
 @pytest.mark.timeout(120)
-def test_slow_consumer_never_stalls_the_daemon(tmp_path: Path, three_ins: list[PtyPair], service) -> None:  # noqa: F811
+def test_slow_consumer_never_stalls_the_daemon(tmp_path: Path, three_ins: list[PtyPair], service) -> None:
     """An output nobody reads (the extreme of a 4800-baud line): its sentences are dropped and
     counted, while the ticks go on, on time, to a file output."""
     stuck = PtyPair()  # nobody ever reads its master: the kernel's buffer fills, then writes time out
     try:
         out_file = tmp_path / "out.nmea"
-        body = Path(service_config(tmp_path, [p.path for p in three_ins], None, interval=0.1, window=5.0)).read_text()
+        body = Path(
+            service_config(tmp_path, [p.path for p in three_ins], None, interval=0.1, window=5.0)
+        ).read_text()
         config = write_config(
             tmp_path / "slow.toml",
             body
@@ -161,12 +171,14 @@ def test_slow_consumer_never_stalls_the_daemon(tmp_path: Path, three_ins: list[P
             wait_for(lambda: serial_dropped() > 0, 90, "dropped sentences counted on the stuck output")
             t0 = time.monotonic()
             size0 = out_file.stat().st_size
-            wait_for(lambda: out_file.stat().st_size > size0 + 9 * 60 * 10, 10, "ten more ticks in the file output")
+            wait_for(
+                lambda: out_file.stat().st_size > size0 + 9 * 60 * 10, 10, "ten more ticks in the file output"
+            )
             assert time.monotonic() - t0 < 10
         text = out_file.read_text()
         ticks = sorted({line.split(",")[1] for line in text.splitlines() if line.startswith("$PTNVA")})
         secs = [int(t[:2]) * 3600 + int(t[2:4]) * 60 + float(t[4:]) for t in ticks]
-        gaps = [round(b - a, 2) for a, b in zip(secs, secs[1:], strict=False) if b > a]
+        gaps = [round(b - a, 2) for a, b in itertools.pairwise(secs) if b > a]
         assert max(gaps) <= 0.2 + 1e-9, gaps  # no tick lost on the file output while the serial one is stuck
         log = svc.stderr()
         assert "the line is too slow" in log  # the start-up capacity check (4800 baud)

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import PtyPair, Reader, ins_block, trinav_cmd, write_config
 from expected import gga, hdt, parse_tnv, rmc
 
@@ -117,7 +116,8 @@ def service_config(
     tested in test_integrity)."""
     state_line = f'[state]\npath = "{state if state is not None else tmp / "state.sqlite"}"\n'
     body = (
-        f"[sampling]\ninterval = {interval}\nwindow = {window}\nmax_age = {max_age}\nmin_samples = {min_samples}\n"
+        f"[sampling]\ninterval = {interval}\nwindow = {window}\nmax_age = {max_age}\n"
+        f"min_samples = {min_samples}\n"
         f"[estimator]\nkurtosis_horizon = {2 * window}\ncorrelation_interval = {interval}\n"
         + f"[integrity]\n{integrity}"
         + state_line
@@ -247,7 +247,9 @@ def test_notify_ready_watchdog_status_stopping(
         wait_for(lambda: notify_listener.texts().count("WATCHDOG=1") >= 5, 20, "five WATCHDOG=1")
         wait_for(lambda: all_valid(tnva(reader)), 30, "all three INS valid")
         wait_for(
-            lambda: any(m.startswith("STATUS=3/3 INS valid") for m in notify_listener.texts()), 10, "STATUS= 3/3"
+            lambda: any(m.startswith("STATUS=3/3 INS valid") for m in notify_listener.texts()),
+            10,
+            "STATUS= 3/3",
         )
         svc.signal(signal.SIGTERM)
         assert svc.proc.wait(timeout=10) == 0, svc.stderr()
@@ -274,9 +276,16 @@ def test_status_line_counts_rejects_by_reason(
         for _ in range(7):
             three_ins[0].write("$INGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*00\r\n")
         wait_for(
-            lambda: any("bad_checksum 7" in m for m in notify_listener.texts()), 20, "STATUS= with bad_checksum 7"
+            lambda: any("bad_checksum 7" in m for m in notify_listener.texts()),
+            20,
+            "STATUS= with bad_checksum 7",
         )
     assert svc.stop() == 0
+
+
+def tick_of(row: dict[str, str]) -> float:
+    t = row["time"]
+    return int(t[:2]) * 3600 + int(t[2:4]) * 60 + float(t[4:])
 
 
 def _reload_config(tmp: Path, ports: list[str], out: str, **kw: object) -> str:
@@ -308,9 +317,9 @@ def test_sighup_reload_changed_then_broken_config(
             assert "reloaded in-process" in svc.stderr()
             assert "estimator and window kept" in svc.stderr()
             assert int(tnva(reader_b)[0]["n"]) >= n_before  # the window carried on
-            a_rows = len(tnva(reader_a))
-            time.sleep(1.5)  # nothing may arrive on the old port: the time it would take
-            assert len(tnva(reader_a)) == a_rows
+            wait_for(lambda: len(tnva(reader_b)) >= 6, 10, "two ticks on the new port")
+            # nothing goes to the old port any more: its last tick is before the new port's first
+            assert max(tick_of(r) for r in tnva(reader_a)) < min(tick_of(r) for r in tnva(reader_b))
 
             # changed pipeline settings (min_samples): rebuilt from the state database
             _reload_config(tmp_path, ports, out_b.path, min_samples=6)
@@ -323,7 +332,9 @@ def test_sighup_reload_changed_then_broken_config(
             Path(config).write_text("[sampling]\ninterval = -1\n")
             mark = len(notify_listener.messages)
             svc.signal(signal.SIGHUP)
-            wait_for(lambda: "still running with the previous configuration" in svc.stderr(), 20, "reload error")
+            wait_for(
+                lambda: "still running with the previous configuration" in svc.stderr(), 20, "reload error"
+            )
             assert "sampling.interval" in svc.stderr()
             wait_for(lambda: "READY=1" in notify_listener.texts()[mark:], 10, "READY=1 after a failed reload")
             mark_b = len(reader_b.chunks)
@@ -336,11 +347,14 @@ def test_sighup_reload_changed_then_broken_config(
 
 
 @pytest.mark.timeout(30)
-def test_output_capacity_warning_at_start(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service) -> None:
+def test_output_capacity_warning_at_start(
+    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service
+) -> None:
     ports = [p.path for p in three_ins]
     body = Path(service_config(tmp_path, ports, None, interval=1.0)).read_text()
     config = write_config(
-        tmp_path / "slow.toml", body + f'[[output]]\ndriver = "serial"\nport = "{pty_pair.path}"\nbaudrate = 4800\n'
+        tmp_path / "slow.toml",
+        body + f'[[output]]\ndriver = "serial"\nport = "{pty_pair.path}"\nbaudrate = 4800\n',
     )
     svc = service(config)
     wait_for(lambda: "the line is too slow" in svc.stderr(), 20, "the capacity warning")

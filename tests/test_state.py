@@ -1,6 +1,8 @@
 """The state store: the window survives a restart and a SIGKILL, exactly; the database
 stays intact; a newer schema is refused with one clear message (exit 2)."""
 
+# ruff: noqa: F401, F811 - `service` is a fixture imported from test_service and used as an argument
+
 from __future__ import annotations
 
 import dataclasses
@@ -17,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import PtyPair, Reader, run_trinav
-from test_service import Feeder, service, service_config, tnva, wait_for  # noqa: F401 - service is a fixture
+from test_service import Feeder, service, service_config, tnva, wait_for
+
 from trinav.config import parse
 from trinav.errors import StateError
 from trinav.pipeline import Pipeline
@@ -29,7 +31,9 @@ from trinav.state import SCHEMA_VERSION, StateStore, open_state
 T0 = 1_797_000_000.0  # a UTC multiple of every interval used here
 
 
-def make_config(state: Path | str, names=("A", "B", "C"), interval=1.0, window=20.0, horizon=40.0, apriori=None):
+def make_config(
+    state: Path | str, names=("A", "B", "C"), interval=1.0, window=20.0, horizon=40.0, apriori=None
+):
     ins = []
     for j, name in enumerate(names):
         entry = {"name": name, "driver": "nmea0183", "port": f"/dev/null{j}"}
@@ -85,7 +89,8 @@ def same(a: object, b: object, rel: float = 1e-9) -> bool:
         return len(a) == len(b) and all(same(x, y, rel) for x, y in zip(a, b, strict=True))
     if dataclasses.is_dataclass(a) and dataclasses.is_dataclass(b):
         return type(a) is type(b) and all(
-            same(getattr(a, f.name), getattr(b, f.name), rel) for f in dataclasses.fields(a)  # type: ignore[arg-type]
+            same(getattr(a, f.name), getattr(b, f.name), rel)
+            for f in dataclasses.fields(a)  # type: ignore[arg-type]
         )
     return a == b
 
@@ -177,7 +182,9 @@ def test_not_a_database_is_moved_aside(tmp_path: Path, caplog: pytest.LogCapture
     assert "moved to" in caplog.text
 
 
-def test_unwritable_directory_runs_without_persistence(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_unwritable_directory_runs_without_persistence(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     with caplog.at_level(logging.WARNING, "trinav.state"):
         store = open_state(make_config(tmp_path / "missing" / "s.sqlite"))
     assert store is None
@@ -260,7 +267,8 @@ def test_per_tick_write_cost(tmp_path: Path, record_property) -> None:  # type: 
         costs.append(time.perf_counter() - t)
     assert store.count() == 86400
     costs_ms = np.array(costs) * 1e3
-    figures = f"median {np.median(costs_ms):.3f} ms, p99 {np.percentile(costs_ms, 99):.3f} ms, max {costs_ms.max():.2f} ms"
+    p50, p99 = np.median(costs_ms), np.percentile(costs_ms, 99)
+    figures = f"median {p50:.3f} ms, p99 {p99:.3f} ms, max {costs_ms.max():.2f} ms"
     record_property("state_write_ms", figures)
     print(f"\nper-tick state write (3 INS, 86400 rows): {figures}")
     assert store.integrity() == "ok"
@@ -310,14 +318,20 @@ def test_sigkill_at_any_moment_keeps_the_database_intact(tmp_path: Path) -> None
 
 
 @pytest.mark.timeout(120)
-def test_sigkill_restart_carries_the_window_on(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service) -> None:
+def test_sigkill_restart_carries_the_window_on(
+    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service
+) -> None:
     reader = Reader(pty_pair.master)
     state = tmp_path / "state.sqlite"
-    config = service_config(tmp_path, [p.path for p in three_ins], pty_pair.path, window=10.0, state=str(state))
+    config = service_config(
+        tmp_path, [p.path for p in three_ins], pty_pair.path, window=10.0, state=str(state)
+    )
     with Feeder(list(three_ins)):
         first = service(config)
         # the window is full: 10 s at 0.5 s, 20 samples for every INS
-        wait_for(lambda: all(int(r["n"]) >= 20 for r in tnva(reader)[-3:]) and len(tnva(reader)) >= 3, 40, "n = 20")
+        wait_for(
+            lambda: all(int(r["n"]) >= 20 for r in tnva(reader)[-3:]) and len(tnva(reader)) >= 3, 40, "n = 20"
+        )
         first.proc.send_signal(signal.SIGKILL)
         first.proc.wait()
         before = tnva(reader)
@@ -331,7 +345,10 @@ def test_sigkill_restart_carries_the_window_on(tmp_path: Path, three_ins: list[P
         second = service(config, log="stderr2.log")
         wait_for(lambda: len(tnva(reader, mark)) >= 3, 30, "the first tick after the restart")
         first_rows = tnva(reader, mark)[:3]
-        print(f"\nbefore SIGKILL n = {last_n}; first tick after restart: {[(r['ins'], r['n'], r['status']) for r in first_rows]}")
+        print(
+            f"\nbefore SIGKILL n = {last_n}; first tick after restart:"
+            f" {[(r['ins'], r['n'], r['status']) for r in first_rows]}"
+        )
         for row in first_rows:
             # restored 20 minus what expired during the restart, plus this tick: carries on
             assert row["status"] == "A", (row, second.stderr())

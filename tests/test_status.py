@@ -1,19 +1,23 @@
 """`trinav status`: from the running daemon's status file, else from its state database."""
 
+# ruff: noqa: F401, F811 - `service` is a fixture imported from test_service and used as an argument
+
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
 import pytest
-
 from conftest import PtyPair, Reader, run_trinav
-from test_service import Feeder, all_valid, service, service_config, tnva, wait_for  # noqa: F401 - fixture
+from test_service import Feeder, all_valid, service, service_config, tnva, wait_for
 
 
 @pytest.mark.timeout(120)
 def test_status_of_the_running_daemon_then_of_its_database(
-    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service  # noqa: F811
+    tmp_path: Path,
+    three_ins: list[PtyPair],
+    pty_pair: PtyPair,
+    service,
 ) -> None:
     reader = Reader(pty_pair.master)
     config = service_config(tmp_path, [p.path for p in three_ins], pty_pair.path)
@@ -29,7 +33,9 @@ def test_status_of_the_running_daemon_then_of_its_database(
             assert result.returncode == 0, result.stderr
             return json.loads(result.stdout)
 
-        data = wait_for(lambda: (d := status_json())["rejects"].get("bad_checksum") == 4 and d, 15, "rejects shown")
+        data = wait_for(
+            lambda: (d := status_json())["rejects"].get("bad_checksum") == 4 and d, 15, "rejects shown"
+        )
         assert data["running"] is True and data["source"] == "daemon"
         assert [r["name"] for r in data["ins"]] == ["INS-1", "INS-2", "INS-3"]
         for row in data["ins"]:
