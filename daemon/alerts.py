@@ -41,15 +41,21 @@ class AlertKind:
 
 
 def ins_invalid(j: int) -> AlertKind:
-    return AlertKind(10 + j, 3101, j, "W", f"INS {j} invalid", f"INS {j} invalid: excluded from fused position")
+    return AlertKind(
+        10 + j, 3101, j, "W", f"INS {j} invalid", f"INS {j} invalid: excluded from fused position"
+    )
 
 
-FEWER_THAN_THREE = AlertKind(20, 3102, 1, "C", "<3 INS valid", "fewer than three INS valid: no fault isolation")
+FEWER_THAN_THREE = AlertKind(
+    20, 3102, 1, "C", "<3 INS valid", "fewer than three INS valid: no fault isolation"
+)
 FEWER_THAN_TWO = AlertKind(21, 3103, 1, "A", "<2 INS valid", "fewer than two INS valid: no fused position")
 
 
 def limit_exceeded(j: int, limit: float) -> AlertKind:
-    return AlertKind(30 + j, 3104, j, "W", f"INS {j} L>{limit:g} m", f"INS {j} limiting error above {limit:g} m")
+    return AlertKind(
+        30 + j, 3104, j, "W", f"INS {j} L>{limit:g} m", f"INS {j} limiting error above {limit:g} m"
+    )
 
 
 def clamped(j: int) -> AlertKind:

@@ -68,7 +68,14 @@ class Emitter:
                 values = {"time": t, "lat": fix.lat, "lon": fix.lon, "quality": GGA_QUALITY}
                 out.append(Sentence("GGA", GGA.render(talker, values), t))
             if "RMC" in kinds:
-                values = {"time": t, "status": "A", "lat": fix.lat, "lon": fix.lon, "date": t, "mode": RMC_MODE}
+                values = {
+                    "time": t,
+                    "status": "A",
+                    "lat": fix.lat,
+                    "lon": fix.lon,
+                    "date": t,
+                    "mode": RMC_MODE,
+                }
                 out.append(Sentence("RMC", RMC.render(talker, values), t))
             if "GST" in kinds and fix.cov_ne is not None:
                 major, minor, orientation = ellipse(fix.cov_ne)

@@ -128,7 +128,7 @@ class MomentWindow:
     (t − width, t]: O(1) per tick, with an exact recomputation every RECOMPUTE_EVERY pushes so
     that subtracting expired samples never drifts."""
 
-    __slots__ = ("_pushes", "count", "entries", "s2", "s4", "sxy", "width", "_dims")
+    __slots__ = ("_dims", "_pushes", "count", "entries", "s2", "s4", "sxy", "width")
 
     def __init__(self, width: float, dims: int) -> None:
         self.width = width
@@ -221,7 +221,9 @@ class Estimator:
         self.position = [MomentWindow(sampling.window, 2) for _ in range(n_ins)]
         self.heading = [MomentWindow(sampling.window, 1) for _ in range(n_ins)]
         self.kurtosis_history = {
-            (j, c): MaxHistory(estimator.kurtosis_horizon) for j in range(n_ins) for c in ("lat", "lon", "hdg")
+            (j, c): MaxHistory(estimator.kurtosis_horizon)
+            for j in range(n_ins)
+            for c in ("lat", "lon", "hdg")
         }
         # Grubbs: raw deviations u at the ticks when all INS delivered (the hat needs one n)
         self.grubbs = estimator.method == "grubbs" and n_ins >= 3
@@ -273,8 +275,17 @@ class Estimator:
             for j in range(n_ins):
                 self.raw_heading[j].push(t, (dh[j],))  # type: ignore[arg-type]
         out: list[list[tuple[float, bool] | None]] = [[None, None, None] for _ in range(n_ins)]
-        for c, (windows, dim) in enumerate(((self.raw_position, 0), (self.raw_position, 1), (self.raw_heading, 0))):
-            for j, sigma in enumerate(grubbs_sigmas([w.s2[dim] for w in windows], windows[0].count, self.cfg.dof_correction, self.sampling.min_samples)):
+        for c, (windows, dim) in enumerate(
+            ((self.raw_position, 0), (self.raw_position, 1), (self.raw_heading, 0))
+        ):
+            for j, sigma in enumerate(
+                grubbs_sigmas(
+                    [w.s2[dim] for w in windows],
+                    windows[0].count,
+                    self.cfg.dof_correction,
+                    self.sampling.min_samples,
+                )
+            ):
                 out[j][c] = sigma
         return out
 

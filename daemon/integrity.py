@@ -68,7 +68,9 @@ def deviations_from(
     return out
 
 
-def exceedance(deviation: tuple[float | None, float | None, float | None], limits: Limits, factor: float) -> float:
+def exceedance(
+    deviation: tuple[float | None, float | None, float | None], limits: Limits, factor: float
+) -> float:
     """max over channels of |deviation| / (factor · L); 0 where either is unknown."""
     q = 0.0
     for d, lim in zip(deviation, limits, strict=True):

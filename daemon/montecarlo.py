@@ -19,6 +19,7 @@ import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -59,7 +60,7 @@ class Trial:
         return np.asarray(sigmas * per_run.std(axis=0, ddof=1) / math.sqrt(self.runs))
 
 
-def _config(n: int, interval: float, method: str) -> dict:
+def _config(n: int, interval: float, method: str) -> dict[str, Any]:
     return {
         "sampling": {"interval": interval, "window": n * interval, "max_age": 1.0, "min_samples": 10},
         "estimator": {"method": method},
@@ -105,7 +106,13 @@ def trial(
     return Trial(law, n, method, runs, ratio, covered, cfg.estimator.probability)
 
 
-def table(runs: int = 200, ns: Sequence[int] = (24, 96, 192), methods: Sequence[str] = ("paper", "grubbs")) -> str:
+def _col(a: np.ndarray, c: int, signed: bool = False) -> str:
+    return "/".join(f"{v:+.2f}" if signed else f"{v:.2f}" for v in a[:, c])
+
+
+def table(
+    runs: int = 200, ns: Sequence[int] = (24, 96, 192), methods: Sequence[str] = ("paper", "grubbs")
+) -> str:
     rows = [
         "| law | n | method | bias m_y/m − 1, lat (INS 1/2/3) | spread, lat | bias, lon | spread, lon "
         "| coverage of L (lat/lon/hdg) ± 3 s.e. |",
@@ -117,11 +124,9 @@ def table(runs: int = 200, ns: Sequence[int] = (24, 96, 192), methods: Sequence[
                 tr = trial(law, n, runs, method)
                 b, s, cov, margin = tr.bias(), tr.spread(), tr.coverage(), tr.coverage_margin()
 
-                def col(a: np.ndarray, c: int) -> str:
-                    return "/".join(f"{v:+.2f}" if a is b else f"{v:.2f}" for v in a[:, c])
-
                 rows.append(
-                    f"| {law} | {n} | {method} | {col(b, 0)} | {col(s, 0)} | {col(b, 1)} | {col(s, 1)} | "
+                    f"| {law} | {n} | {method} | {_col(b, 0, True)} | {_col(s, 0)} | {_col(b, 1, True)} "
+                    f"| {_col(s, 1)} | "
                     + "/".join(f"{c:.3f}" for c in cov)
                     + f" ± {max(margin):.3f} |"
                 )

@@ -8,6 +8,7 @@ is reopened with backoff.  Offline (``analyze``), ``write`` writes straight thro
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import logging
 import queue
@@ -102,7 +103,12 @@ class Output(ABC):
                         log.warning("%s: reopened", self.name)
                     tries = 0
                 except OSError as err:
-                    log.log(logging.WARNING if tries == 0 else logging.DEBUG, "%s: cannot open (%s)", self.name, err)
+                    log.log(
+                        logging.WARNING if tries == 0 else logging.DEBUG,
+                        "%s: cannot open (%s)",
+                        self.name,
+                        err,
+                    )
                     self._stop.wait(backoff_delay(tries))
                     tries += 1
                     self._drain_while_closed()
@@ -145,10 +151,8 @@ class Output(ABC):
             return
         self._closed = True
         if self._thread is not None:
-            try:
+            with contextlib.suppress(queue.Full):
                 self._queue.put(None, timeout=timeout)
-            except queue.Full:
-                pass
             self._thread.join(timeout)
             self._stop.set()
             self._thread.join(0.5)
@@ -265,7 +269,7 @@ class UdpOutput(Output):
         sock.setblocking(False)  # a full socket buffer drops the datagram, never blocks
         if ipaddress.ip_address(address[0]).is_multicast:
             sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, self.config.ttl)
-        self._sock, self._address = sock, (address[0], address[1])
+        self._sock, self._address = sock, (str(address[0]), int(address[1]))
 
     def _write(self, text: str) -> None:
         assert self._sock is not None and self._address is not None

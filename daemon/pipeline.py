@@ -12,7 +12,7 @@ from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
 from trinav import alerts as alert_kinds
-from trinav.alerts import Alerts, AlertKind
+from trinav.alerts import AlertKind, Alerts
 from trinav.clock import DataClock
 from trinav.config import SENTENCE_KINDS, Config
 from trinav.drivers.base import RejectCounter, read_logs
@@ -61,7 +61,10 @@ class Pipeline:
         self.sampler = Sampler(n, config.sampling)
         self.estimator = Estimator(n, config.estimator, config.sampling)
         self.emitter = Emitter(
-            config.emitter.manufacturer, config.estimator.probability, config.sampling.min_samples, config.fusion.talker
+            config.emitter.manufacturer,
+            config.estimator.probability,
+            config.sampling.min_samples,
+            config.fusion.talker,
         )
         self.integrity = Integrity(n, config.integrity)
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
@@ -74,7 +77,9 @@ class Pipeline:
         self.apriori: list[list[float | None]] = [list(entry.apriori) for entry in config.ins]
         self._started = False  # some INS delivered at a tick: from then on alerts are meaningful
         self._alert_ins_invalid = [alert_kinds.ins_invalid(j) for j in range(1, n + 1)]
-        self._alert_limit = [alert_kinds.limit_exceeded(j, config.alerts.alert_limit_m) for j in range(1, n + 1)]
+        self._alert_limit = [
+            alert_kinds.limit_exceeded(j, config.alerts.alert_limit_m) for j in range(1, n + 1)
+        ]
         self._alert_clamped = [alert_kinds.clamped(j) for j in range(1, n + 1)]
         self.epochs: Sampler | None = None
         self.kinds: frozenset[str] = frozenset()
@@ -89,7 +94,9 @@ class Pipeline:
         if self.kinds & (FUSED_KINDS | ALERT_KINDS):
             if self.epochs is None:
                 rate = self.config.fusion.position_rate
-                self.epochs = Sampler(len(self.config.ins), replace(self.config.sampling, interval=1.0 / rate))
+                self.epochs = Sampler(
+                    len(self.config.ins), replace(self.config.sampling, interval=1.0 / rate)
+                )
         else:
             self.epochs = None
 
@@ -160,7 +167,9 @@ class Pipeline:
                 sentences.append(Sentence(kind, text, sample.tick))
         return EpochResult(sample.tick, fix, sentences)
 
-    def _conditions(self, sample: Sample, indices: list[InsIndices], marks: list[str]) -> dict[AlertKind, bool]:
+    def _conditions(
+        self, sample: Sample, indices: list[InsIndices], marks: list[str]
+    ) -> dict[AlertKind, bool]:
         delivering = [f.lat is not None and f.lon is not None for f in sample.fixes]
         if not self._started:
             self._started = any(delivering)
@@ -174,7 +183,9 @@ class Pipeline:
             shown = ix.valid and marks[j] != INVALID
             lim = max(ix.lat.limiting_error or 0.0, ix.lon.limiting_error or 0.0)
             conditions[self._alert_limit[j]] = shown and lim > limit
-            conditions[self._alert_clamped[j]] = shown and (ix.lat.clamped or ix.lon.clamped or ix.hdg.clamped)
+            conditions[self._alert_clamped[j]] = shown and (
+                ix.lat.clamped or ix.lon.clamped or ix.hdg.clamped
+            )
         if len(indices) >= 3:
             conditions[alert_kinds.FEWER_THAN_THREE] = valid < 3
         conditions[alert_kinds.FEWER_THAN_TWO] = valid < 2

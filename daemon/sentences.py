@@ -63,6 +63,7 @@ def ddmmyy(t: float) -> str:
 
 # --- field kinds: (render, parse); None renders as an empty field -----------------------------
 
+
 def _fmt(decimals: int):  # type: ignore[no-untyped-def]
     def render(v: float | None) -> str:
         if v is None or not math.isfinite(v):

@@ -17,8 +17,13 @@ def test_alr_raise_repeat_clear() -> None:
     raised = a.update(T0 + 1, {invalid2: True})
     assert [k for k, _ in raised] == ["ALR"]
     _, v = ALR.parse(raised[0][1])
-    assert v == {"time": "100001.00", "id": 12, "condition": "A", "acknowledged": "V",
-                 "text": "INS 2 invalid: excluded from fused position"}
+    assert v == {
+        "time": "100001.00",
+        "id": 12,
+        "condition": "A",
+        "acknowledged": "V",
+        "text": "INS 2 invalid: excluded from fused position",
+    }
     assert a.update(T0 + 2, {invalid2: True}) == []  # unchanged, not yet due
     assert a.repeat(T0 + 30.5) == []
     again = a.repeat(T0 + 31)
@@ -34,13 +39,13 @@ def test_alr_raise_repeat_clear() -> None:
 def test_alf_fields_and_revision() -> None:
     a = Alerts(AlertsConfig(100.0, 30.0, "ALF"), "IN", "TNV")
     lim = kinds.limit_exceeded(3, 100.0)
-    (kind, line), = a.update(T0, {lim: True})
+    ((kind, line),) = a.update(T0, {lim: True})
     assert kind == "ALF"
     _, v = ALF.parse(line)
     assert v["priority"] == "W" and v["state"] == "V" and v["category"] == "B"
     assert v["manufacturer"] == "TNV" and v["id"] == 3104 and v["instance"] == 3 and v["revision"] == 1
     assert v["text"] == "INS 3 L>100 m" and len(v["text"]) <= 16
-    (_, line), = a.update(T0 + 5, {lim: False})
+    ((_, line),) = a.update(T0 + 5, {lim: False})
     _, v = ALF.parse(line)
     assert v["state"] == "N" and v["revision"] == 2
 

@@ -16,7 +16,9 @@ def ix(j: int, m_lat: float, m_lon: float, m_hdg: float, r: float = 0.0, valid: 
     def ch(m: float) -> ChannelIndices:
         return ChannelIndices(n=n, rmse=m, kurtosis=0.0, kurtosis_bound=0.0, limiting_error=2 * m)
 
-    return InsIndices(ins=j, tick=0.0, n=n, valid=valid, lat=ch(m_lat), lon=ch(m_lon), hdg=ch(m_hdg), correlation=r)
+    return InsIndices(
+        ins=j, tick=0.0, n=n, valid=valid, lat=ch(m_lat), lon=ch(m_lon), hdg=ch(m_hdg), correlation=r
+    )
 
 
 FIXES = [InsFix(58.0001, 9.5002, 359.0), InsFix(58.0004, 9.5001, 1.0), InsFix(58.0, 9.5, 2.0)]
@@ -37,8 +39,8 @@ def test_inverse_variance_weights_and_covariance() -> None:
     assert fix is not None and fix.cov_ne is not None
     w_n = [1.0, 0.25, 0.25]
     w_e = [0.25, 0.25, 1 / 16]
-    lat = sum(w * f.lat for w, f in zip(w_n, FIXES)) / sum(w_n)
-    lon = sum(w * f.lon for w, f in zip(w_e, FIXES)) / sum(w_e)
+    lat = sum(w * f.lat for w, f in zip(w_n, FIXES, strict=True)) / sum(w_n)
+    lon = sum(w * f.lon for w, f in zip(w_e, FIXES, strict=True)) / sum(w_e)
     assert fix.lat == pytest.approx(lat, abs=1e-12) and fix.lon == pytest.approx(lon, abs=1e-12)
     var_n, var_e, cov = fix.cov_ne
     assert var_n == pytest.approx(1 / 1.5) and var_e == pytest.approx(1 / (0.5625))
@@ -77,5 +79,3 @@ def test_fused_position_across_the_antimeridian() -> None:
     fixes = [InsFix(10.0, 179.9999, 0.0), InsFix(10.0, -179.9999, 0.0), InsFix(10.0, 179.9999, 0.0)]
     fix = fuse(0.0, fixes, [VALID] * 3, [None] * 3, 10)
     assert fix is not None and fix.lon == pytest.approx(179.9999 + 0.0002 / 3, abs=1e-9)
-
-

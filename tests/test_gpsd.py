@@ -10,7 +10,6 @@ from __future__ import annotations
 import calendar
 import json
 import math
-import os
 import re
 import shutil
 import signal
@@ -22,9 +21,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
 from conftest import PtyPair, ins_block, write_config
 from test_run import feed
+
 from trinav.sentences import GGA, GST, HDT, RMC, unframe
 
 pytestmark = pytest.mark.skipif(
@@ -95,7 +94,8 @@ def gpsd_on_pty(tmp_path: Path) -> Iterator[tuple[str, Watcher]]:
     gw, gps = tmp_path / "gateway-tty", tmp_path / "gpsd-tty"
     socat = subprocess.Popen(
         ["socat", f"pty,raw,echo=0,link={gw}", f"pty,raw,echo=0,link={gps}"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
     )
     procs = [socat]
     watcher = None
@@ -104,7 +104,8 @@ def gpsd_on_pty(tmp_path: Path) -> Iterator[tuple[str, Watcher]]:
         port = free_port()
         gpsd = subprocess.Popen(
             ["gpsd", "-N", "-n", "-S", str(port), "-F", str(tmp_path / "gpsd.sock"), str(gps)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
         )
         procs.append(gpsd)
 
@@ -171,7 +172,8 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
         + ins_block([p.path for p in three_ins])
         + f'[[output]]\ndriver = "serial"\nport = "{gw_port}"\nbaudrate = 115200\n'
         + 'sentences = ["RMC", "GGA", "GST", "HDT", "THS"]\n'
-        + f'[[output]]\ndriver = "file"\npath = "{fused_log}"\nsentences = ["RMC", "GGA", "GST", "HDT", "THS"]\n',
+        + f'[[output]]\ndriver = "file"\npath = "{fused_log}"\n'
+        + 'sentences = ["RMC", "GGA", "GST", "HDT", "THS"]\n',
     )
     proc = daemon(cfg)
     time.sleep(1.0)  # the daemon opens its ports (as test_run does)
@@ -191,7 +193,9 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
         if epoch is None or "RMC" not in epoch:
             continue
         rmc = epoch["RMC"]
-        assert r["lat"] == pytest.approx(rmc["lat"], abs=2e-9) and r["lon"] == pytest.approx(rmc["lon"], abs=2e-9)
+        assert r["lat"] == pytest.approx(rmc["lat"], abs=2e-9) and r["lon"] == pytest.approx(
+            rmc["lon"], abs=2e-9
+        )
         assert r["status"] == 5  # gpsd's "dead reckoning": what GGA quality 6 / RMC mode E say
         matched += 1
     assert matched >= 8, (len(tpv), len(ours), watcher.lines[:40])
@@ -202,9 +206,13 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
         if epoch is None or "GST" not in epoch:
             continue
         g = epoch["GST"]
-        assert r["major"] == pytest.approx(g["major"], abs=1e-6) and r["minor"] == pytest.approx(g["minor"], abs=1e-6)
+        assert r["major"] == pytest.approx(g["major"], abs=1e-6) and r["minor"] == pytest.approx(
+            g["minor"], abs=1e-6
+        )
         assert r["orient"] == pytest.approx(g["orientation"], abs=1e-6)
-        assert r["lat"] == pytest.approx(g["lat_sd"], abs=1e-6) and r["lon"] == pytest.approx(g["lon_sd"], abs=1e-6)
+        assert r["lat"] == pytest.approx(g["lat_sd"], abs=1e-6) and r["lon"] == pytest.approx(
+            g["lon_sd"], abs=1e-6
+        )
         assert "rms" not in r and "alt" not in r  # the fields we leave empty
         gst_matched += 1
     assert gst_matched >= 3

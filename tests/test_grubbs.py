@@ -20,8 +20,18 @@ K_EQUAL = 1.0 / math.sqrt(2.0 / 3.0)
 
 def white(sigma_m: float) -> ErrorModel:
     """Independent errors from epoch to epoch (white noise only), sigma metres north and east."""
-    return ErrorModel(schuler_m=0.0, daily_m=0.0, gm_sigma_m=0.0, noise_m=sigma_m, east_scale=1.0,
-                      schuler_deg=0.0, daily_deg=0.0, gm_sigma_deg=0.0, noise_deg=sigma_m * 0.01, law="gaussian")
+    return ErrorModel(
+        schuler_m=0.0,
+        daily_m=0.0,
+        gm_sigma_m=0.0,
+        noise_m=sigma_m,
+        east_scale=1.0,
+        schuler_deg=0.0,
+        daily_deg=0.0,
+        gm_sigma_deg=0.0,
+        noise_deg=sigma_m * 0.01,
+        law="gaussian",
+    )
 
 
 def estimator_config(method: str, n: int, k: float | None = None) -> dict:
@@ -40,7 +50,10 @@ def last_indices(voyage: Voyage, method: str, k: float | None = None):
     est = Estimator(3, cfg.estimator, cfg.sampling)
     out = None
     for i in range(len(voyage)):
-        fixes = tuple(InsFix(float(voyage.lat[j, i]), float(voyage.lon[j, i]), float(voyage.hdg[j, i])) for j in range(3))
+        fixes = tuple(
+            InsFix(float(voyage.lat[j, i]), float(voyage.lon[j, i]), float(voyage.hdg[j, i]))
+            for j in range(3)
+        )
         out = est.update(Sample(float(voyage.t[i]), fixes))
     assert out is not None
     return out
@@ -50,7 +63,11 @@ def relative_errors(voyage: Voyage, indices) -> list[float]:
     """|m_y / true RMS − 1| per INS and channel, the truth being the realised RMS of the errors."""
     out = []
     for j, ix in enumerate(indices):
-        for ch, err in (("lat", voyage.err_north_m[j]), ("lon", voyage.err_east_m[j]), ("hdg", voyage.err_hdg_deg[j])):
+        for ch, err in (
+            ("lat", voyage.err_north_m[j]),
+            ("lon", voyage.err_east_m[j]),
+            ("hdg", voyage.err_hdg_deg[j]),
+        ):
             true = math.sqrt(float((err**2).mean()))
             out.append(abs(getattr(ix, ch).rmse / true - 1.0))
     return out
@@ -102,8 +119,15 @@ def test_clamped_estimate_is_flagged_and_alerted() -> None:
     results = []
     for i in range(len(voyage)):
         for j in range(3):
-            pipeline.add(Reading(j, float(voyage.t[i]), float(voyage.lat[j, i]), float(voyage.lon[j, i]),
-                                 float(voyage.hdg[j, i])))
+            pipeline.add(
+                Reading(
+                    j,
+                    float(voyage.t[i]),
+                    float(voyage.lat[j, i]),
+                    float(voyage.lon[j, i]),
+                    float(voyage.hdg[j, i]),
+                )
+            )
         results.extend(pipeline.advance(float(voyage.t[i])))
     last = pipeline.last
     assert last is not None and last.indices[0].lat.clamped and not last.indices[1].lat.clamped

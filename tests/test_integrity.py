@@ -122,7 +122,11 @@ def test_not_delivering_is_invalid_only_after_start() -> None:
 
 
 def test_deviation_and_exceedance_by_hand() -> None:
-    fixes = [InsFix(LAT0, LON0, 359.0), InsFix(LAT0 + 30 * DEG_N, LON0, 1.0), InsFix(LAT0, LON0 + 10 * DEG_E, None)]
+    fixes = [
+        InsFix(LAT0, LON0, 359.0),
+        InsFix(LAT0 + 30 * DEG_N, LON0, 1.0),
+        InsFix(LAT0, LON0 + 10 * DEG_E, None),
+    ]
     dev = deviations_from(fixes, [0, 1])
     assert dev[0][0] == pytest.approx(-15.0, abs=1e-6) and dev[1][0] == pytest.approx(15.0, abs=1e-6)
     assert dev[2][1] == pytest.approx(10.0, abs=1e-3) and dev[2][2] is None

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
 from expected import cks
+
 from trinav.sentences import (
     ALF,
     ALR,
@@ -26,8 +26,19 @@ T = 1765620000.25  # 2025-12-13 10:00:00.25 UTC
 PROPRIETARY = [
     (
         TNVA,
-        {"time": T, "ins": 2, "n": 24, "m_lat": 12.345, "m_lon": -0.001, "m_hdg": 0.0123, "E_lat": -1.234,
-         "E_lon": 0.5, "E_hdg": 3.0, "r": -0.4567, "status": "D"},
+        {
+            "time": T,
+            "ins": 2,
+            "n": 24,
+            "m_lat": 12.345,
+            "m_lon": -0.001,
+            "m_hdg": 0.0123,
+            "E_lat": -1.234,
+            "E_lon": 0.5,
+            "E_hdg": 3.0,
+            "r": -0.4567,
+            "status": "D",
+        },
         "$PTNVA,100000.25,2,24,12.35,0.00,0.012,-1.23,0.50,3.00,-0.457,D*01\r\n",
     ),
     (
@@ -58,14 +69,29 @@ STANDARD = [
     ),
     (
         ALR,
-        {"time": T, "id": 12, "condition": "A", "acknowledged": "V",
-         "text": "INS 2 invalid: excluded from fused position"},
+        {
+            "time": T,
+            "id": 12,
+            "condition": "A",
+            "acknowledged": "V",
+            "text": "INS 2 invalid: excluded from fused position",
+        },
         "$INALR,100000.25,012,A,V,INS 2 invalid: excluded from fused position*39\r\n",
     ),
     (
         ALF,
-        {"sequence": 3, "time": T, "category": "B", "priority": "W", "state": "V", "manufacturer": "TNV",
-         "id": 3101, "instance": 2, "revision": 1, "text": "INS 2 invalid"},
+        {
+            "sequence": 3,
+            "time": T,
+            "category": "B",
+            "priority": "W",
+            "state": "V",
+            "manufacturer": "TNV",
+            "id": 3101,
+            "instance": 2,
+            "revision": 1,
+            "text": "INS 2 invalid",
+        },
         "$INALF,1,1,3,100000.25,B,W,V,TNV,3101,2,1,0,INS 2 invalid*53\r\n",
     ),
 ]
@@ -99,7 +125,9 @@ def test_parsed_values_are_numbers_or_none() -> None:
     assert gga["lat"] == pytest.approx(-33.8568, abs=1e-9) and gga["lon"] == pytest.approx(151.2153, abs=1e-9)
     assert gga["quality"] == 6 and gga["hdop"] is None and gga["altitude_unit"] == "M"
     _, gst = GST.parse(STANDARD[4][2])
-    assert gst["rms"] is None and gst["alt_sd"] is None and gst["major"] == 12.35 and gst["orientation"] == 33.3
+    assert (
+        gst["rms"] is None and gst["alt_sd"] is None and gst["major"] == 12.35 and gst["orientation"] == 33.3
+    )
     a = TNVA.parse(PROPRIETARY[0][2], "TNV")
     assert a["m_lat"] == 12.35 and a["r"] == -0.457 and a["status"] == "D"
 
@@ -112,7 +140,8 @@ def test_parsed_values_are_numbers_or_none() -> None:
         "$INHDT,0.000,T,extra*" + cks("INHDT,0.000,T,extra") + "\r\n",  # field count
         "$INHDT,nan,T*" + cks("INHDT,nan,T") + "\r\n",  # not finite
         "$INHDT,abc,T*" + cks("INHDT,abc,T") + "\r\n",  # not a number
-        "$INGGA,100000.25,3361.408000,S,15112.918000,E,6,,,,M,,M,,*" + cks("INGGA,100000.25,3361.408000,S,15112.918000,E,6,,,,M,,M,,"),
+        "$INGGA,100000.25,3361.408000,S,15112.918000,E,6,,,,M,,M,,*"
+        + cks("INGGA,100000.25,3361.408000,S,15112.918000,E,6,,,,M,,M,,"),
     ],
 )
 def test_bad_fields_never_become_numbers(bad: str) -> None:

@@ -8,9 +8,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
 from conftest import run_trinav
 from expected import cks
+
 from trinav.config import OutputConfig
 from trinav.emitter import Sentence
 from trinav.outputs import UdpOutput, make_outputs
@@ -57,7 +57,9 @@ def test_iec61162_450_datagram_round_trips(receiver: socket.socket) -> None:
     port = receiver.getsockname()[1]
     out = UdpOutput("udp", udp_config(port, "iec61162-450"))
     lines = [HDT.render("IN", {"heading": h}) for h in (10.0, 20.0, 30.0)]
-    out.write([Sentence("HDT", line, T + i) for i, line in enumerate(lines)] + [Sentence("TNVA", "$PTNVA*00\r\n")])
+    out.write(
+        [Sentence("HDT", line, T + i) for i, line in enumerate(lines)] + [Sentence("TNVA", "$PTNVA*00\r\n")]
+    )
     got = [parse_450(receiver.recv(2048)) for _ in lines]
     out.shutdown()
     assert [s for _, s in got] == lines  # TNVA was not asked for
