@@ -24,6 +24,7 @@ from types import FrameType
 from trinav.clock import LiveClock
 from trinav.config import Config, load
 from trinav.drivers.base import Source, open_sources
+from trinav.emitter import Sentence
 from trinav.errors import ConfigError, StateError
 from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
@@ -36,33 +37,43 @@ log = logging.getLogger("trinav.service")
 LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock again
 EXIT_STATE = 2  # a state database this trinav must not touch: like a bad config, not restartable
 
-# typical lengths of the per-INS sentences (CRLF included), for the output capacity check
-SENTENCE_CHARS = {"TNVA": 72, "TNVL": 48, "TNVP": 44}
+LOAD_SPAN_TICKS = 5  # ticks of emitted text measured before a line is judged too slow
 
 
-def output_load(config: Config, kinds: tuple[str, ...]) -> float:
-    """Characters per second that the per-tick sentences ``kinds`` need on one output."""
-    per_tick = sum(SENTENCE_CHARS.get(k, 0) for k in kinds) * len(config.ins)
-    return per_tick / config.sampling.interval
+class LineLoad:
+    """The characters per second one serial output is given, measured on what is emitted
+    (every sentence kind, ticks and fusion epochs), against what its baud rate carries (8N1:
+    ten bits a character).  One warning per output when the line cannot keep up on average:
+    bursts within that are what the output's queue is for."""
 
+    def __init__(self, output: Output, interval: float) -> None:
+        self.output = output
+        self.capacity = float(output.config.options["baudrate"]) / 10.0
+        self.span = LOAD_SPAN_TICKS * interval
+        self.first: float | None = None
+        self.chars = 0
+        self.warned = False
 
-def check_output_capacity(config: Config, outputs: list[Output]) -> list[str]:
-    """One warning per serial output whose baud rate cannot carry the configured sentences."""
-    warnings = []
-    for out in outputs:
-        baud = out.config.options.get("baudrate") if out.config.driver == "serial" else None
-        if not baud:
-            continue
-        need = output_load(config, out.config.sentences)
-        capacity = baud / 10.0  # 8N1: ten bits a character
-        if need > capacity:
-            warnings.append(
-                f"{out.name}: {baud} baud carries {capacity:.0f} characters/s, the configured sentences"
-                f" ({', '.join(out.config.sentences)} for {len(config.ins)} INS every"
-                f" {config.sampling.interval:g} s) need ~{need:.0f}: the line is too slow, sentences"
-                " will be dropped (raise the baud rate, the interval, or choose fewer sentences)"
-            )
-    return warnings
+    def add(self, tick: float, sentences: list[Sentence]) -> str | None:
+        """Count one result's text; the warning text, once, when the line is too slow."""
+        if self.first is None:
+            self.first = tick  # the text of the first result opens the span, it is not in it
+            return None
+        self.chars += sum(len(s.text) for s in sentences if self.output.accepts(s))
+        elapsed = tick - self.first
+        if self.warned or elapsed < self.span:
+            return None
+        need = self.chars / elapsed
+        if need <= self.capacity:
+            return None
+        self.warned = True
+        cfg = self.output.config
+        return (
+            f"{self.output.name}: {cfg.options['baudrate']} baud carries {self.capacity:.0f} characters/s,"
+            f" the configured sentences ({', '.join(cfg.sentences)}) need {need:.0f}: the line is too slow"
+            " for the configured sentences and rate; sentences will be dropped (raise the baud rate"
+            " or the interval, or choose fewer sentences)"
+        )
 
 
 def _pipeline_settings(config: Config) -> tuple[object, ...]:
@@ -87,6 +98,7 @@ class Daemon:
         self.restored = 0  # samples restored from the state database at the last (re)start
         self._reload_requested = False
         self._started = False
+        self._loads: list[LineLoad] = []
         self._build(config, outputs)
 
     def _build(
@@ -141,8 +153,12 @@ class Daemon:
             self.pipeline.epochs.start(start)
 
     def _start_io(self) -> None:
-        for warning in check_output_capacity(self.config, self.outputs):
-            log.warning("%s", warning)
+        interval = self.config.sampling.interval
+        self._loads = [
+            LineLoad(out, interval)
+            for out in self.outputs
+            if out.config.driver == "serial" and out.config.options.get("baudrate")
+        ]
         for out in self.outputs:
             out.start()
         for src in self.sources:
@@ -212,6 +228,10 @@ class Daemon:
         if result.sentences:
             for out in self.outputs:
                 out.send(result.sentences)
+        for line_load in self._loads:
+            warning = line_load.add(result.tick, result.sentences)
+            if warning:
+                log.warning("%s", warning)
         if not isinstance(result, TickResult):
             return  # a fusion epoch: sentences only, no sample to persist
         if self.state is not None:

@@ -181,7 +181,7 @@ def test_slow_consumer_never_stalls_the_daemon(tmp_path: Path, three_ins: list[P
         gaps = [round(b - a, 2) for a, b in itertools.pairwise(secs) if b > a]
         assert max(gaps) <= 0.2 + 1e-9, gaps  # no tick lost on the file output while the serial one is stuck
         log = svc.stderr()
-        assert "the line is too slow" in log  # the start-up capacity check (4800 baud)
+        assert log.count("the line is too slow") == 1  # the measured load against 4800 baud, once
         assert "output too slow for the configured sentences and rate" in log  # the drops
         assert log.count("output too slow") <= 6, "rate limited"
         assert svc.stop() == 0

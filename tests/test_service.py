@@ -346,17 +346,22 @@ def test_sighup_reload_changed_then_broken_config(
         out_b.close()
 
 
-@pytest.mark.timeout(30)
-def test_output_capacity_warning_at_start(
-    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(("interval", "too_slow"), [(1.0, False), (0.5, True)])
+def test_line_too_slow_warned_once(
+    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, service, interval: float, too_slow: bool
 ) -> None:
+    """4800 baud carries 480 characters/s: three INS' PTNVA+PTNVL+PTNVP (~140 characters
+    each with their usual values) fit at 1 Hz, not at 2 Hz."""
+    reader = Reader(pty_pair.master)
     ports = [p.path for p in three_ins]
-    body = Path(service_config(tmp_path, ports, None, interval=1.0)).read_text()
+    body = Path(service_config(tmp_path, ports, None, interval=interval)).read_text()
     config = write_config(
         tmp_path / "slow.toml",
         body + f'[[output]]\ndriver = "serial"\nport = "{pty_pair.path}"\nbaudrate = 4800\n',
     )
     svc = service(config)
-    wait_for(lambda: "the line is too slow" in svc.stderr(), 20, "the capacity warning")
-    assert svc.stderr().count("the line is too slow") == 1
+    with Feeder(list(three_ins)):
+        wait_for(lambda: len(tnva(reader)) >= 3 * 12, 30, "twelve ticks")
     assert svc.stop() == 0
+    assert svc.stderr().count("the line is too slow") == (1 if too_slow else 0), svc.stderr()
