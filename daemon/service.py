@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import queue
 import signal
+import sqlite3
 import threading
 import time
 from collections.abc import Callable
@@ -131,7 +132,12 @@ class Daemon:
         if self.state is None:
             return
         now = self.clock.now()
-        self.restored = self.state.restore(pipeline, now)
+        try:
+            self.restored = self.state.restore(pipeline, now)
+        except sqlite3.Error as err:  # an I/O error reading: run on, the ticks still get written
+            log.error("state: cannot restore from %s (%s); the window starts empty", self.state.path, err)
+            self.restored = 0
+            return
         if self.restored:
             log.info(
                 "state: %d samples restored from %s (last tick %s)",

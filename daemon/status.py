@@ -75,7 +75,7 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
             by_ins[j] = src
     ins = []
     for j, entry in enumerate(config.ins):
-        src = by_ins.get(j)
+        source = by_ins.get(j)
         reading = pipeline.last_reading[j]
         ix = last.indices[j] if last is not None and j < len(last.indices) else None
         mark = last.marks[j] if last is not None and j < len(getattr(last, "marks", ())) else None
@@ -83,7 +83,7 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
             "index": j + 1,
             "name": entry.name,
             "port": entry.options.get("port") or entry.options.get("channel"),
-            "connected": bool(src.connected) if src is not None else None,
+            "connected": bool(source.connected) if source is not None else None,
             "last_reading_age_s": _num(mono - reading.received) if reading is not None else None,
             "valid": ix.valid if ix is not None else None,
             "status": status_letter(ix, mark) if ix is not None else None,  # as in $PTNVA
@@ -95,7 +95,7 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
             "correlation": _num(ix.correlation) if ix is not None else None,
             "apriori": dict(zip(CHANNELS, (_num(v) for v in pipeline.apriori[j]), strict=True)),
             # a source shared by several INS (one CAN bus) reports its rejects on each of them
-            "rejects": src.rejects.snapshot() if src is not None else {},
+            "rejects": source.rejects.snapshot() if source is not None else {},
         }
         ins.append(row)
     state = daemon.state
@@ -320,9 +320,9 @@ def render(data: dict[str, Any], where: str) -> str:
     if data.get("error"):
         return f"trinav status: {data['error']}"
     if data.get("source") == "daemon":
-        state = "running" if data.get("running") else "NOT RUNNING (last known state)"
+        running = "running" if data.get("running") else "NOT RUNNING (last known state)"
         lines.append(
-            f"trinav {state}, pid {data.get('pid')}; status written {data['age_s']:.1f} s ago ({where})"
+            f"trinav {running}, pid {data.get('pid')}; status written {data['age_s']:.1f} s ago ({where})"
         )
     else:
         lines.append(f"trinav is not running here; from the state database {where}")
