@@ -20,6 +20,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from types import FrameType
 
 from trinav.clock import LiveClock
@@ -31,7 +32,7 @@ from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
 from trinav.pipeline import Pipeline, Result, TickResult
 from trinav.records import INVALID, Reading
-from trinav.state import StateStore, keep_seconds, open_state, state_path, status_path
+from trinav.state import StateStore, keep_seconds, open_state, state_path, status_path, writable_dir
 
 log = logging.getLogger("trinav.service")
 
@@ -94,7 +95,7 @@ class Daemon:
         self.on_tick: list[Callable[[TickResult], None]] = []
         self.on_loop: list[Callable[[], None]] = []
         self.state: StateStore | None = None
-        self.status_file = status_path(config)
+        self.status_file = _status_file(config)
         self.state_failures = 0
         self.restored = 0  # samples restored from the state database at the last (re)start
         self._reload_requested = False
@@ -295,7 +296,7 @@ class Daemon:
             self.state.names = [e.name for e in new.ins]
             self.state.keep = keep_seconds(new)
         self.config = new
-        self.status_file = status_path(new)
+        self.status_file = _status_file(new)
         if keep_pipeline:
             pipeline.config = new
         self._build(new, outputs, sources, pipeline)
@@ -356,6 +357,15 @@ class Daemon:
         if dropped:
             text += f", {dropped} sentences dropped"
         return text
+
+
+def _status_file(config: Config) -> Path | None:
+    """The status file, or None (quietly) where it cannot be: the state's warning says it."""
+    path = status_path(config)
+    if writable_dir(path.parent):
+        return path
+    log.info("no status file (%s is not a writable directory)", path.parent)
+    return None
 
 
 def _utc(t: float | None) -> str:

@@ -296,7 +296,7 @@ def open_state(config: Config, environ: dict[str, str] | None = None) -> StateSt
     if not writable_dir(path.parent):
         log.warning(
             "%s is not a writable directory: running without persistence (the window starts empty"
-            " at each start; set [state] path)",
+            " at each start) and without a status file for `trinav status`; set [state] path",
             path.parent,
         )
         return None

@@ -132,6 +132,8 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
 def write_status(daemon: Daemon) -> bool:
     """Rewrite the status file atomically; False (and one warning) if it cannot be written."""
     path = daemon.status_file
+    if path is None:
+        return False
     try:
         data = json.dumps(snapshot(daemon), separators=(",", ":"))
     except Exception:  # a bug here must not stop the navigation data: said once, loudly
