@@ -8,7 +8,9 @@ Time rule (README, "Time of a reading"): a reading carries the UTC time of its o
 sentence (hhmmss.ss) on the INS's current date (from RMC or ZDA; a time of day more than
 12 h before the previous one rolls the date over).  HDT and THS carry no time: they take the
 time of the same INS's last timed sentence when that was received less than 0.5 s ago (the
-same epoch), else the reception time mapped to UTC.  Until a date is known, the date of
+same epoch), else that time plus the monotonic time elapsed since it when it was received
+less than 10 s ago (the INS's own clock carried on, whatever the computer's clock says),
+else the reception time mapped to UTC by the system clock.  Until a date is known, the date of
 ``default_date`` (analyze: ``--date`` or the first RMC/ZDA in the log; run: today's UTC
 date) is used.
 """
@@ -39,6 +41,7 @@ log = logging.getLogger("trinav.drivers.nmea0183")
 MAX_LINE = 82  # characters from '$' to the checksum, plus CRLF (IEC 61162-1)
 MAX_PENDING = 1024  # bytes held without a line end before they are dropped as overlong
 EPOCH_GAP = 0.5  # s: an untimed sentence this soon after a timed one is of the same epoch
+TIMED_LATE = 10.0  # s: an untimed sentence this soon after a timed one takes the INS's time
 
 # --- declared sentence patterns ---------------------------------------------------------------
 # One regex per field kind; the sentence pattern is built from the declaration, so a bad
@@ -422,10 +425,14 @@ class NmeaParser:
             utc = last[0]
         elif tag_time is not None:
             utc = tag_time
+        elif last is not None and (
+            self._wall_from_received is None or 0 <= received - last[1] <= TIMED_LATE
+        ):
+            # the INS's own UTC carried on by the monotonic clock: a heading at 10 Hz between
+            # 1 Hz positions stays on the INS's time even when the computer's clock is off
+            utc = last[0] + (received - last[1])
         elif self._wall_from_received is not None:
             utc = self._wall_from_received(received)
-        elif last is not None:
-            utc = last[0] + (received - last[1])
         else:
             self.rejects.add("no_date")
             return None

@@ -188,3 +188,28 @@ def test_ins_time_steps_back_ticks_go_on_and_readings_are_counted(
         wait_for(lambda: len(tnva(reader, mark)) >= 3 * 8, 15, "ticks go on (no stall)")
     assert svc.proc.poll() is None
     assert svc.stop() == 0
+
+
+def test_heading_between_positions_keeps_the_ins_time_when_the_system_clock_is_off() -> None:
+    """A 10 Hz HDT between 1 Hz GGAs, on a computer whose clock is an hour behind: the
+    heading takes the INS's time carried on by the monotonic clock, not the system's."""
+    from expected import gga, hdt
+
+    from trinav.drivers.base import RejectCounter
+    from trinav.drivers.nmea0183 import NmeaParser
+
+    day = math.floor(T0 / 86400) * 86400
+    parser = NmeaParser(
+        0,
+        RejectCounter(),
+        default_date=lambda: day,
+        wall_from_received=lambda received: T0 - 3600.0 + (received - 50.0),  # an hour off
+    )
+    (pos,) = parser.feed(gga(T0, 59.9, 10.7).encode(), 50.0)
+    (same_epoch,) = parser.feed(hdt(10.0).encode(), 50.1)
+    (between,) = parser.feed(hdt(11.0).encode(), 50.7)
+    assert pos.time == T0 and same_epoch.time == T0
+    assert between.time == pytest.approx(T0 + 0.7)
+    # no timed sentence for 30 s: the system's clock, an hour behind, so dropped as backwards
+    assert parser.feed(hdt(12.0).encode(), 80.0) == []
+    assert parser.rejects.snapshot() == {"time_backwards": 1}
