@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
-from scipy import stats
+from scipy import special  # the C inverse CDFs under scipy.stats' ppf: ~1 µs a call, exact
 
 from trinav.config import EstimatorConfig, SamplingConfig
 from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
@@ -71,13 +71,13 @@ def pearson_quantile(probability: float, kurtosis: float) -> float:
     p = (1.0 + probability) / 2.0
     e = max(kurtosis, KURTOSIS_MIN)
     if abs(e) < 1e-6:
-        return float(stats.norm.ppf(p))
+        return float(special.ndtri(p))  # norm.ppf
     if e < 0:
         a = (-6.0 / e - 3.0) / 2.0
-        half_width = float(stats.beta.ppf(p, a, a)) - 0.5  # beta(a, a) on [0, 1]
+        half_width = float(special.betaincinv(a, a, p)) - 0.5  # beta(a, a).ppf on [0, 1]
         return half_width * 2.0 * math.sqrt(2.0 * a + 1.0)  # σ = 1 / (2√(2a + 1))
     nu = 4.0 + 6.0 / e
-    return float(stats.t.ppf(p, nu)) * math.sqrt((nu - 2.0) / nu)
+    return float(special.stdtrit(nu, p)) * math.sqrt((nu - 2.0) / nu)  # t.ppf
 
 
 @lru_cache(maxsize=4096)
@@ -85,7 +85,7 @@ def rms_upper_factor(probability: float, dof: float) -> float:
     """K_hm: upper confidence factor of an RMS estimated with ν degrees of freedom,
     √(ν / χ²_{1−P}(ν))."""
     nu = max(dof, 1.0)
-    return math.sqrt(nu / float(stats.chi2.ppf(1.0 - probability, nu)))
+    return math.sqrt(nu / float(special.chdtri(nu, probability)))  # χ²_{1−P}(ν): survival P
 
 
 def effective_dof(n: int, interval: float, correlation_interval: float) -> float:
@@ -150,7 +150,7 @@ class MomentWindow:
         if self._dims == 2:
             self.sxy += values[0] * values[1]
         self._pushes += 1
-        if self._pushes >= RECOMPUTE_EVERY:
+        if self._pushes >= max(RECOMPUTE_EVERY, self.count):  # once per window turnover: O(1) amortised
             self.recompute()
 
     def expire(self, now: float) -> None:
