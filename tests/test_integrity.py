@@ -13,7 +13,7 @@ from trinav.estimator import radii
 from trinav.integrity import Integrity, deviations_from, exceedance
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, InsFix, Reading
-from trinav.sentences import ALR, TNVA
+from trinav.sentences import ALR, GGA, TNVA
 
 START = 1765620000.0
 LAT0, LON0 = 58.0, 9.5
@@ -132,3 +132,50 @@ def test_deviation_and_exceedance_by_hand() -> None:
     assert dev[2][1] == pytest.approx(10.0, abs=1e-3) and dev[2][2] is None
     assert dev[0][2] == pytest.approx(-1.0) and dev[1][2] == pytest.approx(1.0)  # across 0/360
     assert exceedance((15.0, -3.0, 1.0), (10.0, 10.0, None), 1.5) == pytest.approx(1.0)
+
+
+@pytest.mark.timeout(120)
+def test_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The same fault through the command line: logs in, PTNVA/GGA/ALR out on stdout."""
+    from conftest import run_trinav
+    from expected import gga, hdt, rmc
+
+    rng = np.random.default_rng(3)
+    first, last, seconds = 100, 140, 200
+    paths = []
+    for j, s in enumerate((3.0, 4.0, 3.5)):
+        path = tmp_path / f"ins{j + 1}.nmea"
+        with open(path, "w", newline="") as fh:
+            for k in range(seconds):
+                north, east = rng.normal(0.0, s, 2)
+                if j == 1 and first <= k <= last:
+                    north += 100.0
+                lat, lon = LAT0 + north * DEG_N, LON0 + east * DEG_E
+                fh.write(
+                    rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(250.0 + rng.normal(0, 0.02))
+                )
+        paths.append(str(path))
+    cfg = tmp_path / "trinav.toml"
+    cfg.write_text(
+        "[sampling]\ninterval = 1\nwindow = 60\nmax_age = 0.5\nmin_samples = 10\n"
+        "[estimator]\ncorrelation_interval = 1\n[alerts]\nrepeat_interval = 5\n"
+        + "".join('[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\n' for _ in range(3))
+        + '[[output]]\ndriver = "stdout"\nsentences = ["GGA", "TNVA", "ALR"]\n'
+    )
+    res = run_trinav("analyze", "--config", str(cfg), *paths)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    st2 = [TNVA.parse(x, "TNV")["status"] for x in lines if x.startswith("$PTNVA") and x.split(",")[2] == "2"]
+    # the first tick is START + 1; tick k is index k − 1
+    assert st2[first - 1 : first + 3] == ["D", "D", "V", "V"]
+
+    fused_north = {
+        GGA.parse(x)[1]["time"]: (GGA.parse(x)[1]["lat"] - LAT0) / DEG_N
+        for x in lines
+        if x.startswith("$INGGA")
+    }
+    during = [v for t, v in fused_north.items() if "100144" <= t[:6] <= "100220"]  # 10:01:44 … 10:02:20
+    assert during and max(abs(v) for v in during) < 10.0  # INS-2's 100 m is not in the fused fix
+    alr = [ALR.parse(x)[1] for x in lines if x.startswith("$INALR")]
+    ins2 = [a for a in alr if a["id"] == 12]
+    assert ins2[0]["condition"] == "A" and ins2[-1]["condition"] == "V"
