@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import reduce
 from operator import xor
 
@@ -62,16 +63,6 @@ def ddmmyy(t: float) -> str:
 
 
 # --- field kinds: (render, parse); None renders as an empty field -----------------------------
-
-
-def _fmt(decimals: int):  # type: ignore[no-untyped-def]
-    def render(v: float | None) -> str:
-        if v is None or not math.isfinite(v):
-            return ""
-        text = f"{v:.{decimals}f}"
-        return "0." + "0" * decimals if text == "-0." + "0" * decimals else text
-
-    return render
 
 
 def _parse_float(s: str) -> float | None:
@@ -163,14 +154,34 @@ class Field:
 def _text_or(render):  # type: ignore[no-untyped-def]
     """Parsed text renders back as it was; None as an empty field; numbers through ``render``."""
 
-    def field(value: object) -> str:
+    def one(value: object) -> str:
         if value is None:
             return ""
         if value.__class__ is str:
             return value  # type: ignore[return-value]
         return render(value)  # type: ignore[no-any-return]
 
-    return field
+    return one
+
+
+def _fixed(decimals: int) -> Callable[[object], str]:
+    """Fixed decimals, '-0.00' as '0.00', non-finite as empty; the hot path of every tick."""
+    fmt = f"{{:.{decimals}f}}".format
+    negative_zero = "-0." + "0" * decimals
+    zero = negative_zero[1:]
+    isfinite = math.isfinite
+
+    def one(value: object) -> str:
+        if value is None:
+            return ""
+        if value.__class__ is str:
+            return value  # type: ignore[return-value]
+        if not isfinite(value):  # type: ignore[arg-type]
+            return ""
+        text: str = fmt(value)
+        return zero if text == negative_zero else text
+
+    return one
 
 
 _RENDER = {
@@ -181,14 +192,26 @@ _RENDER = {
     "int": _text_or(lambda v: str(int(v))),
     "id3": _text_or(lambda v: f"{int(v):03d}"),
     "str": _text_or(str),
-    **{f"f{d}": _text_or(_fmt(d)) for d in range(1, 5)},
+    **{f"f{d}": _fixed(d) for d in range(1, 5)},
     **{f"a{d}": _text_or(lambda v, d=d: render_angle(float(v), d)) for d in range(1, 4)},
 }
 
 
-def _render_fields(address: str, fields: tuple[Field, ...], values: dict[str, object]) -> str:
+Plan = tuple[tuple[str, Callable[[object], str], object], ...]  # (name, renderer, default) per field
+
+
+def _plan(fields: tuple[Field, ...]) -> Plan:
+    return tuple((f.name, _RENDER[f.kind], f.default) for f in fields)
+
+
+def _render_fields(address: str, plan: Plan, values: dict[str, object]) -> str:
     get = values.get
-    line = frame(",".join([address, *[f.render(get(f.name)) for f in fields]]))
+    parts = [address]
+    append = parts.append
+    for name, render, default in plan:
+        value = get(name)
+        append(render(default if value is None else value))
+    line = frame(",".join(parts))
     if len(line) > MAX_SENTENCE:
         raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
     return line
@@ -211,9 +234,13 @@ class SentenceSpec:
 
     suffix: str  # e.g. "A" for $PTNVA
     fields: tuple[Field, ...]
+    plan: Plan = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "plan", _plan(self.fields))
 
     def render(self, manufacturer: str, values: dict[str, object]) -> str:
-        return _render_fields(f"P{manufacturer}{self.suffix}", self.fields, values)
+        return _render_fields(f"P{manufacturer}{self.suffix}", self.plan, values)
 
     def parse(self, line: str, manufacturer: str) -> dict[str, object]:
         parts = unframe(line).split(",")
@@ -228,9 +255,13 @@ class StandardSpec:
 
     formatter: str
     fields: tuple[Field, ...]
+    plan: Plan = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "plan", _plan(self.fields))
 
     def render(self, talker: str, values: dict[str, object]) -> str:
-        return _render_fields(f"{talker}{self.formatter}", self.fields, values)
+        return _render_fields(f"{talker}{self.formatter}", self.plan, values)
 
     def parse(self, line: str) -> tuple[str, dict[str, object]]:
         """(talker, values) of a line of this formatter; raises SentenceError."""
