@@ -79,3 +79,36 @@ def test_fused_position_across_the_antimeridian() -> None:
     fixes = [InsFix(10.0, 179.9999, 0.0), InsFix(10.0, -179.9999, 0.0), InsFix(10.0, 179.9999, 0.0)]
     fix = fuse(0.0, fixes, [VALID] * 3, [None] * 3, 10)
     assert fix is not None and fix.lon == pytest.approx(179.9999 + 0.0002 / 3, abs=1e-9)
+
+
+def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
+    from trinav.config import parse
+    from trinav.pipeline import EpochResult, Pipeline, TickResult
+    from trinav.records import Reading
+
+    cfg = parse(
+        {
+            "sampling": {"interval": 5.0, "window": 60.0, "max_age": 0.3, "min_samples": 3},
+            "fusion": {"position_rate": 2.0},
+            "ins": [{"driver": "nmea0183", "port": "/dev/null"} for _ in range(3)],
+            "output": [{"driver": "stdout", "sentences": ["GGA", "HDT", "TNVA"]}],
+        }
+    )
+    pipeline = Pipeline(cfg)
+    t0 = 1765620000.0
+    results = []
+    for k in range(80):  # 20 s of readings at 4 Hz
+        t = t0 + k * 0.25
+        for j in range(3):
+            pipeline.add(Reading(j, t, LAT0 + 1e-5 * j, LON0, 10.0 + j))
+        results.extend(pipeline.advance(t))
+    epochs = [r for r in results if isinstance(r, EpochResult)]
+    ticks = [r for r in results if isinstance(r, TickResult)]
+    assert [r.tick - t0 for r in epochs] == [0.5 * i for i in range(1, len(epochs) + 1)]
+    assert len(epochs) >= 38 and [r.tick - t0 for r in ticks] == [5.0, 10.0, 15.0]
+    assert [r.tick for r in results] == sorted(r.tick for r in results)  # one time order
+    at_tick = [i for i, r in enumerate(results) if isinstance(r, TickResult)]
+    assert all(results[i + 1].tick == results[i].tick for i in at_tick)  # the tick before its epoch
+    kinds = [s.kind for s in epochs[3].sentences]
+    assert kinds == ["GGA", "HDT"]  # what the outputs take, nothing else rendered
+    assert epochs[3].fused is not None and epochs[3].fused.lat == pytest.approx(LAT0 + 1e-5, abs=1e-12)
