@@ -62,10 +62,17 @@ def logs() -> list[Path]:
     return [*paths, combined]
 
 
-def config(path: Path, interval: float, window: float = DAY, output: str = "/dev/null", max_age: float = 0.5,
-           ports: list[str] | None = None, out_driver: str = "file") -> str:
+def config(
+    path: Path,
+    interval: float,
+    window: float = DAY,
+    output: str = "/dev/null",
+    max_age: float = 0.5,
+    ports: list[str] | None = None,
+    out_driver: str = "file",
+) -> str:
     ports = ports or ["/dev/null"] * 3
-    text = f"[sampling]\ninterval = {interval}\nwindow = {window}\nmax_age = {max_age}\n[state]\npath = \"\"\n"
+    text = f'[sampling]\ninterval = {interval}\nwindow = {window}\nmax_age = {max_age}\n[state]\npath = ""\n'
     for j, port in enumerate(ports, start=1):
         text += f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "{port}"\nbaudrate = 115200\n'
     if out_driver == "file":
@@ -142,12 +149,18 @@ def throughput(runs: int, tmp: Path) -> dict[str, float]:
     res["numpy columnar parse (prototype)"] = best_of(runs, lambda: columnar_parse(ins))
     empty = tmp / "empty.nmea"
     empty.write_text("")
-    startup = best_of(runs, lambda: timed(trinav("analyze", "--config", config(tmp / "s.toml", 3600), str(empty),
-                                                 str(empty), str(empty))))
+    startup = best_of(
+        runs,
+        lambda: timed(
+            trinav("analyze", "--config", config(tmp / "s.toml", 3600), str(empty), str(empty), str(empty))
+        ),
+    )
     res["trinav startup"] = startup
     for interval in (3600, 1):
         cfg = config(tmp / f"a{interval}.toml", interval)
-        res[f"trinav analyze, {interval} s ticks"] = best_of(runs, lambda c=cfg: timed(trinav("analyze", "--config", c, *ins)))
+        res[f"trinav analyze, {interval} s ticks"] = best_of(
+            runs, lambda c=cfg: timed(trinav("analyze", "--config", c, *ins))
+        )
     return res
 
 
@@ -268,7 +281,10 @@ def print_estimator(res: dict[str, float]) -> None:
         base = res["10 min" + variant]
         for label in ("10 min", "24 h", "72 h"):
             per = res[label + variant]
-            print(f"   window {label + variant:28s} {per * 1e6:8.1f} µs/tick   {per / base:5.2f}× the 10 min window")
+            print(
+                f"   window {label + variant:28s} {per * 1e6:8.1f} µs/tick"
+                f"   {per / base:5.2f}× the 10 min window"
+            )
         ok = res["24 h" + variant] <= 1.5 * base
         print(f"   required: 24 h ≤ 1.5× 10 min{variant} → {'met' if ok else 'NOT met'}")
 
@@ -297,7 +313,9 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
         tty.setraw(s)
         masters.append((m, s))
         paths.append(os.ttyname(s))
-    cfg = config(tmp / "live.toml", 1, DAY, output=paths[3], max_age=0.2, ports=paths[:3], out_driver="serial")
+    cfg = config(
+        tmp / "live.toml", 1, DAY, output=paths[3], max_age=0.2, ports=paths[:3], out_driver="serial"
+    )
     proc = subprocess.Popen(trinav("run", "--config", cfg), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     arrivals: list[tuple[float, str]] = []
     stop = threading.Event()
@@ -365,20 +383,25 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
 
 
 def print_live(res: dict[str, float]) -> None:
-    print(f"\n3. live: trinav run, three INS at 20 Hz × 3 sentences on ptys, 1 s ticks, {res['seconds']:.0f} s")
+    print(
+        f"\n3. live: trinav run, three INS at 20 Hz × 3 sentences on ptys, 1 s ticks, {res['seconds']:.0f} s"
+    )
     print(f"   CPU share {res['cpu share'] * 100:.1f}% of one core; {res['ticks']:.0f} ticks received")
-    print(f"   tick-to-emit latency p50 {res['latency p50'] * 1e3:.1f} ms, p90 {res['latency p90'] * 1e3:.1f} ms, "
-          f"p99 {res['latency p99'] * 1e3:.1f} ms, max {res['latency max'] * 1e3:.1f} ms"
-          "  (from the tick's UTC to the PTNVA on the output pty; includes waiting for the first"
-          " reading after the tick)")
+    print(
+        f"   tick-to-emit latency p50 {res['latency p50'] * 1e3:.1f} ms, "
+        f"p90 {res['latency p90'] * 1e3:.1f} ms, "
+        f"p99 {res['latency p99'] * 1e3:.1f} ms, max {res['latency max'] * 1e3:.1f} ms"
+        "  (from the tick's UTC to the PTNVA on the output pty; includes waiting for the first"
+        " reading after the tick)"
+    )
     print(f"   peak RSS of the daemon {res['rss peak MiB']:.1f} MiB")
 
 
 def rss_72h() -> dict[str, float]:
     """A child fills a 72 h window at 1 s ticks (three simulated days through the estimator)."""
     code = (
-        "import sys, json, resource, tempfile, pathlib; sys.path.insert(0, %r); import bench;"
-        "print(json.dumps(bench._rss_child()))" % str(HERE)
+        f"import sys, json; sys.path.insert(0, {str(HERE)!r}); import bench;"
+        "print(json.dumps(bench._rss_child()))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -404,15 +427,22 @@ def _rss_child() -> dict[str, float]:
             est.update(Sample(t, tuple(InsFix(lat[j][i], lon[j][i], hdg[j][i]) for j in range(3))))
         del voyage, lat, lon, hdg
     after = vm("VmRSS")
-    return {"baseline MiB": before, "full MiB": after, "peak MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "window samples": float(est.position[0].count)}
+    return {
+        "baseline MiB": before,
+        "full MiB": after,
+        "peak MiB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "window samples": float(est.position[0].count),
+    }
 
 
 def print_rss(res: dict[str, float]) -> None:
     print("\n   72 h window at 1 s ticks (259,200 samples per INS, estimator state only):")
-    print(f"   RSS {res['baseline MiB']:.0f} MiB after imports → {res['full MiB']:.0f} MiB with the window full "
-          f"(+{res['full MiB'] - res['baseline MiB']:.0f} MiB); peak {res['peak MiB']:.0f} MiB; "
-          f"{res['window samples']:.0f} samples in INS-1's window")
+    print(
+        f"   RSS {res['baseline MiB']:.0f} MiB after imports → "
+        f"{res['full MiB']:.0f} MiB with the window full "
+        f"(+{res['full MiB'] - res['baseline MiB']:.0f} MiB); peak {res['peak MiB']:.0f} MiB; "
+        f"{res['window samples']:.0f} samples in INS-1's window"
+    )
 
 
 # --- profile ----------------------------------------------------------------------------------
@@ -468,8 +498,11 @@ def machine() -> dict[str, str]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", default="throughput,estimator,live,rss",
-                        help="comma-separated: throughput, estimator, live, rss")
+    parser.add_argument(
+        "--only",
+        default="throughput,estimator,live,rss",
+        help="comma-separated: throughput, estimator, live, rss",
+    )
     parser.add_argument("--runs", type=int, default=3, help="runs per timed command (best is kept)")
     parser.add_argument("--live-seconds", type=float, default=30.0)
     parser.add_argument("--profile", action="store_true", help="profile analyze instead of benchmarking")

@@ -80,8 +80,11 @@ def parse_chunk(chunk: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     valid_pos = (is_gga & (col(5, is_gga) != b"0")) | (is_rmc & (col(7, is_rmc, b"V") == b"A"))
     heading = np.where(is_hdt, col(13, is_hdt).astype(np.float64), np.nan)
     # dates: one timegm per distinct RMC date of the chunk
-    dates = {d: float(calendar.timegm((2000 + int(d[4:6]), int(d[2:4]), int(d[0:2]), 0, 0, 0)))
-             for d in set(cols[12]) if d is not None}
+    dates = {
+        d: float(calendar.timegm((2000 + int(d[4:6]), int(d[2:4]), int(d[0:2]), 0, 0, 0)))
+        for d in set(cols[12])
+        if d is not None
+    }
     day = np.array([dates[d] if d is not None else np.nan for d in cols[12]])
     day = _ffill(day)
     t = day + _ffill(tod)  # HDT: the epoch's last timed sentence (the log rule)
@@ -119,8 +122,10 @@ if __name__ == "__main__":
     total = [parse_file(p) for p in paths]
     wall = time.perf_counter() - start
     lines = sum(x[0] for x in total)
-    print(f"columnar parse: {lines} lines, {sum(x[1] for x in total)} readings in {wall:.2f} s "
-          f"= {wall / max(lines, 1) * 1e6:.2f} µs/line")
+    print(
+        f"columnar parse: {lines} lines, {sum(x[1] for x in total)} readings in {wall:.2f} s "
+        f"= {wall / max(lines, 1) * 1e6:.2f} µs/line"
+    )
 
 
 # --- the all-numpy variant: no Python per line at all ------------------------------------------
@@ -133,7 +138,9 @@ _GGA, _RMC, _HDT = (int.from_bytes(k, "big") for k in (b"GGA", b"RMC", b"HDT"))
 _WIDTH = 16  # longest numeric field handled
 
 
-def _numbers(arr: np.ndarray, a: np.ndarray, b: np.ndarray, skip: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _numbers(
+    arr: np.ndarray, a: np.ndarray, b: np.ndarray, skip: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Decimal fields arr[a+skip:b] as float (integer mantissa / 10**k: bit-identical to
     float(text), both operands being exact), their leading ``skip`` digits as an int, and ok."""
     n = a.size
@@ -155,7 +162,7 @@ def _numbers(arr: np.ndarray, a: np.ndarray, b: np.ndarray, skip: int = 0) -> tu
     for k in range(skip, _WIDTH):
         use = part[:, k]
         mant = np.where(use, mant * 10 + (chars[:, k] - 48), mant)
-    value = mant / (10.0 ** frac_digits)
+    value = mant / (10.0**frac_digits)
     return value, head, ok
 
 
@@ -172,7 +179,7 @@ def parse_chunk_numpy(
     eol = nl - (arr[nl - 1] == 13)
     star = eol - 3
     ok = (arr[starts] == 36) & (star > starts + 6) & (arr[np.maximum(star, 0)] == 42)
-    s, st, e = starts[ok], star[ok], eol[ok]
+    s, st = starts[ok], star[ok]
     # checksums, all lines at once
     idx = np.empty(2 * s.size, np.int64)
     idx[0::2], idx[1::2] = s + 1, st
@@ -190,7 +197,7 @@ def parse_chunk_numpy(
         a = commas[i0] + 1
         b = np.where(i1 > i0, commas[i1], st[rows])
         b = np.minimum(b, st[rows])
-        present = (commas[i0] < st[rows])
+        present = commas[i0] < st[rows]
         return a, b, present
 
     n = s.size
@@ -226,8 +233,13 @@ def parse_chunk_numpy(
             a, b, _ = field(9, rows)
             _, ddmmyy, ok_d = _numbers(arr, a, b, skip=6)
             uniq, inv = np.unique(ddmmyy, return_inverse=True)
-            starts_of = np.array([calendar.timegm((2000 + int(u % 100), int(u // 100 % 100), int(u // 10000), 0, 0, 0))
-                                  for u in uniq], dtype=np.float64)
+            starts_of = np.array(
+                [
+                    calendar.timegm((2000 + int(u % 100), int(u // 100 % 100), int(u // 10000), 0, 0, 0))
+                    for u in uniq
+                ],
+                dtype=np.float64,
+            )
             day[rows] = np.where(ok_d, starts_of[inv], np.nan)
         t[rows] = tod
         lat[rows], lon[rows] = la, lo
@@ -246,7 +258,13 @@ def parse_chunk_numpy(
     carry["tod"], carry["day"] = float(tod[-1]), float(day[-1])
     when = (day + tod)[1:]  # HDT: the time of the epoch's last timed sentence
     keep = good & (valid | ~np.isnan(hdg))
-    return when[keep], np.where(valid, lat, np.nan)[keep], np.where(valid, lon, np.nan)[keep], hdg[keep], int(nl.size)
+    return (
+        when[keep],
+        np.where(valid, lat, np.nan)[keep],
+        np.where(valid, lon, np.nan)[keep],
+        hdg[keep],
+        int(nl.size),
+    )
 
 
 def parse_file_numpy(path: Path) -> tuple[int, int]:

@@ -27,6 +27,7 @@ sees what the ship would have sent.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import pty
@@ -158,7 +159,9 @@ def _day_full(year: int, month: int, dd: int) -> float | None:
     import calendar
 
     try:
-        return float(calendar.timegm((year, month, dd, 0, 0, 0))) if 1 <= month <= 12 and 1 <= dd <= 31 else None
+        return (
+            float(calendar.timegm((year, month, dd, 0, 0, 0))) if 1 <= month <= 12 and 1 <= dd <= 31 else None
+        )
     except (ValueError, OverflowError):
         return None
 
@@ -285,15 +288,11 @@ class PtyPort(Port):
         if self.master < 0:
             return
         if self.link is not None:
-            try:
+            with contextlib.suppress(OSError):  # someone else's link by now: leave it
                 if os.path.islink(self.link) and os.readlink(self.link) == self.path:
                     os.unlink(self.link)
-            except OSError:
-                pass
-        try:
+        with contextlib.suppress(OSError):
             os.close(self.master)
-        except OSError:
-            pass
         self.master = -1
 
 
@@ -337,8 +336,12 @@ class Player:
     stop: threading.Event = field(default_factory=threading.Event)
     lines: int = 0
 
-    def play(self, events: Iterable[tuple[float, int, bytes]], progress: Progress | None = None,
-             consumed: Consumed | None = None) -> int:
+    def play(
+        self,
+        events: Iterable[tuple[float, int, bytes]],
+        progress: Progress | None = None,
+        consumed: Consumed | None = None,
+    ) -> int:
         """Returns the number of lines written (or dropped for want of a reader)."""
         t0: float | None = None
         start = time.monotonic()
@@ -408,9 +411,13 @@ def replay_nmea(args: argparse.Namespace, stop: threading.Event) -> int:
     streams = plan_streams(args.logs)
     n = len(streams)
     if args.port and len(args.port) != n:
-        raise ConfigError(f"--port given {len(args.port)} times for {n} streams ({', '.join(s.name for s in streams)})")
+        raise ConfigError(
+            f"--port given {len(args.port)} times for {n} streams ({', '.join(s.name for s in streams)})"
+        )
     if args.link and len(args.link) != n:
-        raise ConfigError(f"--link given {len(args.link)} times for {n} streams ({', '.join(s.name for s in streams)})")
+        raise ConfigError(
+            f"--link given {len(args.link)} times for {n} streams ({', '.join(s.name for s in streams)})"
+        )
     ports: list[Port] = []
     try:
         for i, stream in enumerate(streams):
@@ -531,11 +538,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baudrate", type=int, default=4800, help="for --port (default 4800)")
     parser.add_argument("--link", action="append", help="symlink to make to each created pty, one per stream")
     parser.add_argument(
-        "--wait", type=float, default=None,
-        help="seconds to wait for a reader on every pty before playing (default: until there is one; 0: none)",
+        "--wait",
+        type=float,
+        default=None,
+        help="seconds to wait for a reader on every pty before playing (default: until one comes; 0: none)",
     )
     parser.add_argument("--linger", type=float, default=LINGER, help="seconds the ports stay open at the end")
-    parser.add_argument("--can-interface", help="python-can interface (socketcan, slcan, virtual…): replay CAN logs")
+    parser.add_argument(
+        "--can-interface", help="python-can interface (socketcan, slcan, virtual…): replay CAN logs"
+    )
     parser.add_argument("--can-channel", help="python-can channel (can0, /dev/ttyACM0…)")
     parser.add_argument("--can-bitrate", type=int, help="CAN bitrate, when the interface takes one")
 

@@ -40,8 +40,8 @@ import numpy.typing as npt
 from trinav.clock import DataClock
 from trinav.config import Config, InsConfig, load
 from trinav.drivers.base import RejectCounter, read_logs
-from trinav.estimator import DEG, radii, wrap180
 from trinav.errors import ConfigError
+from trinav.estimator import DEG, radii, wrap180
 from trinav.pipeline import Pipeline, TickResult, merged
 from trinav.progress import Progress, count_lines
 from trinav.records import CHANNELS, InsFix, Reading
@@ -166,9 +166,7 @@ def collect(
         events = _tagged(ins_stream, 0)
     ref_latest: float | None = None
     started = False
-    count = 0
-    for _, is_ref, reading in events:
-        count += 1
+    for count, (_, is_ref, reading) in enumerate(events, start=1):
         if progress is not None and count % PROGRESS_EVERY == 0:
             progress.update(count + sum(rejects.counts.values()))
         if is_ref:
@@ -238,7 +236,9 @@ class Row:
 def rms(values: Array, dof_correction: float) -> float:
     """(3,b): √(Σv² / (n − 1.45))."""
     n = values.size
-    return math.sqrt(float(np.sum(values * values)) / (n - dof_correction)) if n > dof_correction else math.nan
+    return (
+        math.sqrt(float(np.sum(values * values)) / (n - dof_correction)) if n > dof_correction else math.nan
+    )
 
 
 def kurtosis(values: Array) -> float:
@@ -291,8 +291,22 @@ def table(ticks: Ticks, config: Config, window: float = 86400.0) -> list[Row]:
                 exceeded = float(np.mean(np.abs(xe[ok]) > lim[ok])) if checked else math.nan
                 k_star = m_x / m_u if m_u > 0 else math.nan
                 per.append(
-                    Row(period_label(float(start), window), float(start), name, channel, int(u.size), m_x, m_u,
-                        k_star, k_mark(k_star, k), e_x, e_u, e_mark(e_u, e_x), checked, exceeded)
+                    Row(
+                        period_label(float(start), window),
+                        float(start),
+                        name,
+                        channel,
+                        int(u.size),
+                        m_x,
+                        m_u,
+                        k_star,
+                        k_mark(k_star, k),
+                        e_x,
+                        e_u,
+                        e_mark(e_u, e_x),
+                        checked,
+                        exceeded,
+                    )
                 )
             rows.extend(per)
             rows.append(weighted(per, k))
@@ -319,9 +333,20 @@ def weighted(rows: Sequence[Row], k: float) -> Row:
     k_star = m_x / m_u if m_u > 0 else math.nan
     first = rows[0] if rows else None
     return Row(
-        "weighted average", math.nan, first.ins if first else "", first.channel if first else "",
-        sum(r.n for r in rows), m_x, m_u, k_star, k_mark(k_star, k), e_x, e_u, e_mark(e_u, e_x),
-        checked, hits / checked if checked else math.nan,
+        "weighted average",
+        math.nan,
+        first.ins if first else "",
+        first.channel if first else "",
+        sum(r.n for r in rows),
+        m_x,
+        m_u,
+        k_star,
+        k_mark(k_star, k),
+        e_x,
+        e_u,
+        e_mark(e_u, e_x),
+        checked,
+        hits / checked if checked else math.nan,
     )
 
 
@@ -330,8 +355,21 @@ def _num(v: float, decimals: int) -> str:
     return f"{v:.{decimals}f}" if math.isfinite(v) else ""
 
 
-CSV_FIELDS = ("period", "ins", "channel", "n", "m_x", "m_u", "k_star", "k_mark", "e_x", "e_u", "e_mark",
-              "checked", "exceeded")
+CSV_FIELDS = (
+    "period",
+    "ins",
+    "channel",
+    "n",
+    "m_x",
+    "m_u",
+    "k_star",
+    "k_mark",
+    "e_x",
+    "e_u",
+    "e_mark",
+    "checked",
+    "exceeded",
+)
 
 
 def write_csv(rows: Sequence[Row], path: Path) -> None:
@@ -339,8 +377,23 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
         w = csv.writer(fh)
         w.writerow(CSV_FIELDS)
         for r in rows:
-            w.writerow([r.period, r.ins, r.channel, r.n, _num(r.m_x, 6), _num(r.m_u, 6), _num(r.k_star, 6), r.k_mark,
-                        _num(r.e_x, 6), _num(r.e_u, 6), r.e_mark, r.checked, _num(r.exceeded, 6)])
+            w.writerow(
+                [
+                    r.period,
+                    r.ins,
+                    r.channel,
+                    r.n,
+                    _num(r.m_x, 6),
+                    _num(r.m_u, 6),
+                    _num(r.k_star, 6),
+                    r.k_mark,
+                    _num(r.e_x, 6),
+                    _num(r.e_u, 6),
+                    r.e_mark,
+                    r.checked,
+                    _num(r.exceeded, 6),
+                ]
+            )
 
 
 def _slug(name: str) -> str:
@@ -366,8 +419,12 @@ def figures(ticks: Ticks, out: Path) -> dict[tuple[str, str], list[str]]:
             files: list[str] = []
             fig, ax = plt.subplots(figsize=(10, 3.6))
             if ticks.has_reference:
-                ax.plot(hours, ticks.error[j, c], "-", lw=0.9, color="black", label="error x = INS − reference")
-            ax.plot(hours, ticks.deviation[j, c], "--", lw=0.9, color="tab:blue", label="deviation u = INS − mean")
+                ax.plot(
+                    hours, ticks.error[j, c], "-", lw=0.9, color="black", label="error x = INS − reference"
+                )
+            ax.plot(
+                hours, ticks.deviation[j, c], "--", lw=0.9, color="tab:blue", label="deviation u = INS − mean"
+            )
             ax.axhline(0.0, color="grey", lw=0.5)
             ax.set_xlabel(f"hours since {origin}")
             ax.set_ylabel(f"{NAMES[channel]}, {unit}")
@@ -399,30 +456,41 @@ def figures(ticks: Ticks, out: Path) -> dict[tuple[str, str], list[str]]:
 
 
 def markdown(
-    rows: Sequence[Row], ticks: Ticks, config: Config, logs: Sequence[str], reference: str | None,
+    rows: Sequence[Row],
+    ticks: Ticks,
+    config: Config,
+    logs: Sequence[str],
+    reference: str | None,
     made: dict[tuple[str, str], list[str]],
 ) -> str:
     est = config.estimator
     lines = ["# trinav report", ""]
     lines.append(f"- configuration: `{config.path}`; logs: {', '.join(f'`{p}`' for p in logs)}")
-    lines.append(f"- reference track: `{reference}`" if reference else "- no reference track: deviations only")
+    lines.append(
+        f"- reference track: `{reference}`" if reference else "- no reference track: deviations only"
+    )
     if ticks.tick.size:
         first = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(ticks.tick[0])))
         last = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(ticks.tick[-1])))
-        lines.append(f"- ticks: {ticks.tick.size} from {first} to {last} UTC, every {config.sampling.interval:g} s; "
-                     f"window {config.sampling.window:g} s")
-    lines.append(f"- k = {est.k_lat:g} (lat), {est.k_lon:g} (lon), {est.k_hdg:g} (hdg); P = {est.probability:g}; "
-                 f"n − {est.dof_correction:g} degrees of freedom")
+        lines.append(
+            f"- ticks: {ticks.tick.size} from {first} to {last} UTC, every {config.sampling.interval:g} s; "
+            f"window {config.sampling.window:g} s"
+        )
+    lines.append(
+        f"- k = {est.k_lat:g} (lat), {est.k_lon:g} (lon), {est.k_hdg:g} (hdg); P = {est.probability:g}; "
+        f"n − {est.dof_correction:g} degrees of freedom"
+    )
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(ticks.rejects.items())) or "none"
     lines.append(f"- lines rejected or ignored: {rejected}")
     lines += [
         "",
-        "Columns as in the seed's Table 1: m_x RMSE of the error (INS − reference), m_u RMSE of the deviation "
-        "(INS − mean of the INS), k* = m_x/m_u with “+” when k* ≤ k (k·m_u does not understate the RMSE) and "
-        "“−” otherwise; E_x, E_u excess kurtosis of errors and deviations with “<” when E_u < E_x (the limiting "
-        "error from deviations is understated), “>” overstated, “=” equal to 0.1. *exceeded* is the share of "
-        f"ticks with status A whose |error| exceeded the limiting error L (expected about {1 - est.probability:.2f}). "
-        "The last row of each table is the weighted average over the periods (RMSEs: quadratic mean weighted by n).",
+        "Columns as in the seed's Table 1: m_x RMSE of the error (INS − reference), m_u RMSE of the "
+        "deviation (INS − mean of the INS), k* = m_x/m_u with “+” when k* ≤ k (k·m_u does not understate "
+        "the RMSE) and “−” otherwise; E_x, E_u excess kurtosis of errors and deviations with “<” when "
+        "E_u < E_x (the limiting error from deviations is understated), “>” overstated, “=” equal to 0.1. "
+        "*exceeded* is the share of ticks with status A whose |error| exceeded the limiting error L "
+        f"(expected about {1 - est.probability:.2f}). The last row of each table is the weighted average "
+        "over the periods (RMSEs: quadratic mean weighted by n).",
         "",
     ]
     for name in ticks.names:
@@ -439,8 +507,8 @@ def markdown(
                 period = f"**{r.period}**" if r.period == "weighted average" else r.period
                 exceeded = f"{r.exceeded:.3f} of {r.checked}" if math.isfinite(r.exceeded) else ""
                 lines.append(
-                    f"| {period} | {r.n} | {_num(r.m_x, d)} | {_num(r.m_u, d)} | {_num(r.k_star, 2)} | {r.k_mark} | "
-                    f"{_num(r.e_x, 1)} | {_num(r.e_u, 1)} | {r.e_mark} | {exceeded} |"
+                    f"| {period} | {r.n} | {_num(r.m_x, d)} | {_num(r.m_u, d)} | {_num(r.k_star, 2)} "
+                    f"| {r.k_mark} | {_num(r.e_x, 1)} | {_num(r.e_u, 1)} | {r.e_mark} | {exceeded} |"
                 )
             lines.append("")
             for fname in made.get((name, channel), []):
@@ -451,8 +519,14 @@ def markdown(
 
 
 def report(
-    config: Config, logs: Sequence[str], out: Path, reference: str | None = None, window: float = 86400.0,
-    default_date: str | None = None, progress: Progress | None = None, with_figures: bool = True,
+    config: Config,
+    logs: Sequence[str],
+    out: Path,
+    reference: str | None = None,
+    window: float = 86400.0,
+    default_date: str | None = None,
+    progress: Progress | None = None,
+    with_figures: bool = True,
 ) -> tuple[Ticks, list[Row]]:
     ticks = collect(config, logs, reference, default_date, progress)
     rows = table(ticks, config, window)
@@ -468,7 +542,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", "-c", required=True)
     parser.add_argument("--reference", help="NMEA 0183 log of a reference track (precise GNSS, GNSS compass)")
     parser.add_argument("--out", required=True, help="directory for report.md, table.csv and the figures")
-    parser.add_argument("--window", type=float, default=86400.0, help="seconds per table row (default: a UTC day)")
+    parser.add_argument(
+        "--window", type=float, default=86400.0, help="seconds per table row (default: a UTC day)"
+    )
     parser.add_argument("--date", help="YYYY-MM-DD for logs with no RMC/ZDA date")
     parser.add_argument("--no-figures", action="store_true", help="tables only")
     parser.add_argument("logs", nargs="+", help="one log per [[ins]] in order, or one combined log")
@@ -483,8 +559,18 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError(f"{path}: no such log")
     total = count_lines([*args.logs, *([args.reference] if args.reference else [])])
     with Progress(total, "report") as bar:
-        ticks, rows = report(config, args.logs, Path(args.out), args.reference, args.window, args.date, bar,
-                             not args.no_figures)
-    print(f"trinav report: {ticks.tick.size} ticks, {len(rows)} rows → {Path(args.out) / 'report.md'}",
-          file=sys.stderr)
+        ticks, rows = report(
+            config,
+            args.logs,
+            Path(args.out),
+            args.reference,
+            args.window,
+            args.date,
+            bar,
+            not args.no_figures,
+        )
+    print(
+        f"trinav report: {ticks.tick.size} ticks, {len(rows)} rows → {Path(args.out) / 'report.md'}",
+        file=sys.stderr,
+    )
     return 0

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import Reader, real_log, run_trinav, trinav_cmd, write_config
 from expected import cks, close, expected_indices, parse_tnv
 
@@ -34,7 +33,9 @@ START = float(calendar.timegm((2024, 3, 1, 10, 0, 0)))  # in the past: see the m
 
 
 def config_text(ports: list[str], out: Path | None, window: float = 30.0) -> str:
-    text = f"[sampling]\ninterval = 1\nwindow = {window}\nmax_age = 0.5\nmin_samples = 5\n[state]\npath = \"\"\n"
+    text = (
+        f'[sampling]\ninterval = 1\nwindow = {window}\nmax_age = 0.5\nmin_samples = 5\n[state]\npath = ""\n'
+    )
     for j, port in enumerate(ports, start=1):
         text += f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "{port}"\nbaudrate = 115200\n'
     if out is not None:
@@ -139,7 +140,10 @@ def test_combined_tag_log_fans_out_to_one_pty_per_source(tmp_path: Path) -> None
     assert analyze_stdout(tmp_path, [str(combined)]) == analyze_stdout(tmp_path, logs)
 
     proc = subprocess.Popen(
-        trinav_cmd("replay", "--speed", "10", str(combined)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        trinav_cmd("replay", "--speed", "10", str(combined)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         ports = [proc.stdout.readline().rstrip("\n").split("\t") for _ in range(3)]  # type: ignore[union-attr]
@@ -174,10 +178,12 @@ def test_timing_follows_the_sentences_and_comments_are_not_sent(tmp_path: Path) 
     log.write_text("\r\n".join(lines) + "\r\n")
     proc = subprocess.Popen(
         trinav_cmd("replay", "--speed", "2", "--date", "2024-02-28", str(log)),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
-        name, path = proc.stdout.readline().rstrip("\n").split("\t")  # type: ignore[union-attr]
+        _name, path = proc.stdout.readline().rstrip("\n").split("\t")  # type: ignore[union-attr]
         fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
         arrivals: list[tuple[float, bytes]] = []
         buf = b""
@@ -236,7 +242,9 @@ def _parse_ddmm(field: str, hemi: str, deg_digits: int) -> float:
     return -v if hemi in ("S", "W") else v
 
 
-def three_from_real(src: Path, out_dir: Path, seed: int) -> tuple[list[str], dict[int, list[tuple[float, float, float]]]]:
+def three_from_real(
+    src: Path, out_dir: Path, seed: int
+) -> tuple[list[str], dict[int, list[tuple[float, float, float]]]]:
     """Three copies of a real log with known offsets (m, m, deg) and noise; checksums redone.
 
     Returns the logs and, per epoch (seconds of day), what each INS says (lat, lon, hdg)."""
@@ -255,7 +263,11 @@ def three_from_real(src: Path, out_dir: Path, seed: int) -> tuple[list[str], dic
         if m:
             kind = m.group(1)
             i_lat, i_time = (1, 5) if kind == "GPGLL" else (3 if kind == "GPRMC" else 2, 1)
-            epoch = int(float(fields[i_time][:6][:2]) * 3600 + int(fields[i_time][2:4]) * 60 + int(fields[i_time][4:6]))
+            epoch = int(
+                float(fields[i_time][:6][:2]) * 3600
+                + int(fields[i_time][2:4]) * 60
+                + int(fields[i_time][4:6])
+            )
         for j in range(3):
             if m:
                 lat0 = _parse_ddmm(fields[i_lat], fields[i_lat + 1], 2)
@@ -298,8 +310,9 @@ def test_real_log_three_times_through_analyze_and_replay(tmp_path: Path, daemon)
     # every tick is an epoch of the log (1 s); the first tick is the second epoch
     ticks = sorted(epochs)[1:]
     values = np.array([[epochs[t][j] for t in ticks] for j in range(3)])
-    exp = expected_indices(values[:, :, 0], values[:, :, 1], values[:, :, 2], interval=1.0, window_ticks=30,
-                           min_samples=5)
+    exp = expected_indices(
+        values[:, :, 0], values[:, :, 1], values[:, :, 2], interval=1.0, window_ticks=30, min_samples=5
+    )
     rows = [r for r in parse_tnv(out) if r["kind"] == "PTNVA"]
     lims = [r for r in parse_tnv(out) if r["kind"] == "PTNVL"]
     assert len(rows) == 3 * len(ticks), (len(rows), len(ticks))
@@ -337,7 +350,9 @@ def test_can_log_replayed_onto_a_bus_with_its_timing() -> None:
     rx = can.Bus(interface="virtual", channel=channel, ignore_config=True, receive_own_messages=False)
     parser = argparse.ArgumentParser()
     replay.add_arguments(parser)
-    args = parser.parse_args(["--can-interface", "virtual", "--can-channel", channel, "--speed", "20", str(log)])
+    args = parser.parse_args(
+        ["--can-interface", "virtual", "--can-channel", channel, "--speed", "20", str(log)]
+    )
     done = threading.Event()
     thread = threading.Thread(target=lambda: (replay.main(args), done.set()), name="replay-can", daemon=True)
     try:

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import run_trinav, write_config
 from expected import parse_tnv, radii, wrap180
 
@@ -124,7 +123,9 @@ def test_report_cells_are_the_formulas_over_the_known_errors(voyage_logs) -> Non
 def test_report_without_reference_and_per_window(voyage_logs) -> None:  # type: ignore[no-untyped-def]
     tmp, _voyage, logs, _reference = voyage_logs
     out = tmp / "no-ref"
-    res = run_trinav("report", "--config", config(tmp), "--window", "43200", "--no-figures", "--out", str(out), *logs)
+    res = run_trinav(
+        "report", "--config", config(tmp), "--window", "43200", "--no-figures", "--out", str(out), *logs
+    )
     assert res.returncode == 0, res.stderr
     rows = read_table(out / "table.csv")
     periods = sorted({p for p, _, _ in rows} - {"weighted average"})
@@ -135,7 +136,9 @@ def test_report_without_reference_and_per_window(voyage_logs) -> None:  # type: 
 
 
 def test_report_bad_arguments(tmp_path: Path) -> None:
-    res = run_trinav("report", "--config", config(tmp_path), "--out", str(tmp_path / "o"), str(tmp_path / "x.nmea"))
+    res = run_trinav(
+        "report", "--config", config(tmp_path), "--out", str(tmp_path / "o"), str(tmp_path / "x.nmea")
+    )
     assert res.returncode == 2 and "no such log" in res.stderr
 
 
