@@ -132,6 +132,17 @@ def columnar_parse(ins: list[str]) -> float:
     return time.perf_counter() - t
 
 
+def columnar_sample(ins: list[str], interval: float) -> float:
+    """bench/columnar.py: parse and the samples of every tick (bit-identical to the Sampler's
+    on this day), the proposed offline front end of analyze."""
+    sys.path.insert(0, str(HERE))
+    import columnar
+
+    t = time.perf_counter()
+    columnar.analyze_columns([Path(p) for p in ins], interval, 0.5)
+    return time.perf_counter() - t
+
+
 def throughput(runs: int, tmp: Path) -> dict[str, float]:
     paths = logs()
     ins, combined = [str(p) for p in paths[:3]], paths[3]
@@ -147,6 +158,8 @@ def throughput(runs: int, tmp: Path) -> dict[str, float]:
     res["pynmea2 parse"] = best_of(1, lambda: pynmea2_floor(combined))
     res["trinav driver parse (read_logs)"] = best_of(1, lambda: driver_parse(ins))
     res["numpy columnar parse (prototype)"] = best_of(runs, lambda: columnar_parse(ins))
+    res["columnar parse + sampler, 3600 s"] = best_of(runs, lambda: columnar_sample(ins, 3600.0))
+    res["columnar parse + sampler, 1 s"] = best_of(runs, lambda: columnar_sample(ins, 1.0))
     empty = tmp / "empty.nmea"
     empty.write_text("")
     startup = best_of(

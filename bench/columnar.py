@@ -280,3 +280,80 @@ def parse_file_numpy(path: Path) -> tuple[int, int]:
             lines += n
             readings += t.size
     return lines, readings
+
+
+# --- a columnar offline sampler over those columns ---------------------------------------------
+def _wrap180(a: np.ndarray) -> np.ndarray:
+    """As trinav.estimator.wrap180, elementwise (fmod, then one correction)."""
+    r = np.fmod(a, 360.0)
+    r = np.where(r <= -180.0, r + 360.0, r)
+    return np.where(r > 180.0, r - 360.0, r)
+
+
+def _track_columns(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Readings of one kind in time order as _Track keeps them: a later reading of the same
+    time replaces the value, an older one is dropped."""
+    keep = np.isfinite(v[:, 0]) if v.ndim == 2 else np.isfinite(v)
+    t, v = t[keep], v[keep]
+    newest = np.maximum.accumulate(t) if t.size else t
+    forward = t >= newest  # not older than what came before
+    t, v = t[forward], v[forward]
+    last_of_time = np.append(t[1:] != t[:-1], True)  # the last of equal times wins
+    return t[last_of_time], v[last_of_time]
+
+
+def sample_at(
+    t: np.ndarray, v: np.ndarray, ticks: np.ndarray, max_age: float, angular: tuple[bool, ...]
+) -> np.ndarray:
+    """_Track.at for every tick at once: (ticks, dims), NaN where missing."""
+    v = v.reshape(v.shape[0], -1)
+    out = np.full((ticks.size, v.shape[1]), np.nan)
+    if t.size == 0:
+        return out
+    before = np.searchsorted(t, ticks, side="right") - 1
+    has = (before >= 0) & (ticks - t[np.maximum(before, 0)] <= max_age)
+    b = np.maximum(before, 0)
+    a_idx = np.minimum(b + 1, t.size - 1)
+    t0, t1 = t[b], t[a_idx]
+    interp = has & (t0 != ticks) & (before + 1 < t.size) & (t1 - ticks <= max_age)
+    w = np.where(interp, (ticks - t0) / np.where(t1 > t0, t1 - t0, 1.0), 0.0)
+    for k, wraps in enumerate(angular):
+        v0, v1 = v[b, k], v[a_idx, k]
+        d = _wrap180(v1 - v0) if wraps else v1 - v0
+        out[:, k] = np.where(interp, v0 + w * d, v0)
+    out[~has] = np.nan
+    return out
+
+
+def analyze_columns(paths: list[Path], interval: float, max_age: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every tick's fixes (ticks, n_ins, 3: lat, lon, heading) from the logs, as the sampler
+    would give them in analyze (no gaps handled: the prototype's data have none)."""
+    columns = []
+    for path in paths:
+        parts: list[list[np.ndarray]] = [[], [], [], []]
+        carry: dict[str, float] = {}
+        with path.open("rb") as fh:
+            rest = b""
+            while block := fh.read(CHUNK):
+                data = rest + block
+                cut = data.rfind(b"\n") + 1
+                rest, data = data[cut:], data[:cut]
+                for acc, col in zip(parts, parse_chunk_numpy(data, carry)[:4], strict=True):
+                    acc.append(col)
+        columns.append([np.concatenate(p) for p in parts])
+    first = min(float(c[0][0]) for c in columns)
+    latest = max(float(c[0].max()) for c in columns)
+    start = (np.floor(first / interval + 1e-9) + 1) * interval
+    ticks = np.arange(start, latest + max_age + 1e-9, interval)
+    fixes = np.full((ticks.size, len(paths), 3), np.nan)
+    for j, (t, lat, lon, hdg) in enumerate(columns):
+        pos = ~np.isnan(lat)
+        tp, vp = _track_columns(t[pos], np.stack([lat[pos], lon[pos]], axis=1))
+        th, vh = _track_columns(t[~pos], hdg[~pos])
+        p = sample_at(tp, vp, ticks, max_age, (False, True))
+        h = sample_at(th, vh, ticks, max_age, (True,))
+        fixes[:, j, 0] = p[:, 0]
+        fixes[:, j, 1] = _wrap180(p[:, 1])
+        hh = np.fmod(h[:, 0], 360.0)
+        fixes[:, j, 2] = np.where(hh < 0, hh + 360.0, hh)
+    return ticks, fixes
