@@ -65,7 +65,12 @@ class Emitter:
         out: list[Sentence] = []
         if fix.lat is not None:  # GGA before RMC: gpsd 3.22 loses the fix mode the other way round
             if "GGA" in kinds:
-                values = {"time": t, "lat": fix.lat, "lon": fix.lon, "quality": GGA_QUALITY}
+                values: dict[str, object] = {
+                    "time": t,
+                    "lat": fix.lat,
+                    "lon": fix.lon,
+                    "quality": GGA_QUALITY,
+                }
                 out.append(Sentence("GGA", GGA.render(talker, values), t))
             if "RMC" in kinds:
                 values = {

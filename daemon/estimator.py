@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
-from scipy import special  # the C inverse CDFs under scipy.stats' ppf: ~1 µs a call, exact
+from scipy import special  # type: ignore[import-untyped]  # no stubs; the C inverse CDFs under scipy.stats' ppf: ~1 µs a call, exact
 
 from trinav.config import EstimatorConfig, SamplingConfig
 from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
@@ -106,17 +106,17 @@ def deviations(
     ne: list[tuple[float, float] | None] = [None] * len(fixes)
     dh: list[float | None] = [None] * len(fixes)
     if len(pos) >= 2:
-        lat_mean = math.fsum(p[1] for p in pos) / len(pos)  # type: ignore[misc]
+        lat_mean = math.fsum(p[1] for p in pos) / len(pos)
         lon_ref = pos[0][2]
-        dlon = [wrap180(p[2] - lon_ref) for p in pos]  # type: ignore[operator]
+        dlon = [wrap180(p[2] - lon_ref) for p in pos]
         dlon_mean = math.fsum(dlon) / len(pos)
         m, n = radii(lat_mean)
         east_scale = n * math.cos(lat_mean * DEG) * DEG
         for (i, lat, _), dl in zip(pos, dlon, strict=True):
-            ne[i] = ((lat - lat_mean) * m * DEG, (dl - dlon_mean) * east_scale)  # type: ignore[operator]
+            ne[i] = ((lat - lat_mean) * m * DEG, (dl - dlon_mean) * east_scale)
     if len(hdg) >= 2:
         ref = hdg[0][1]
-        dhead = [wrap180(h - ref) for _, h in hdg]  # type: ignore[operator]
+        dhead = [wrap180(h - ref) for _, h in hdg]
         mean = math.fsum(dhead) / len(hdg)
         for (i, _), d in zip(hdg, dhead, strict=True):
             dh[i] = wrap180(d - mean)

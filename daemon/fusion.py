@@ -56,7 +56,7 @@ def fuse(
     lat = lon = heading = var_hdg = None
     cov: tuple[float, float, float] | None = None
     if len(pos) >= MIN_FUSED:
-        sigmas = []
+        sigmas: list[tuple[float, float, float]] = []
         for j in pos:
             ix = indices[j]
             if ix is None or not ix.valid or not ix.lat.rmse or not ix.lon.rmse:
@@ -79,7 +79,7 @@ def fuse(
     else:
         pos = []
     if len(hdg) >= MIN_FUSED:
-        s_h = []
+        s_h: list[float] = []
         for j in hdg:
             ix = indices[j]
             if ix is None or not ix.valid or ix.hdg.n < min_samples or not ix.hdg.rmse:

@@ -201,7 +201,7 @@ class SerialOutput(Output):
         self._port = None
 
     def _open(self) -> None:
-        import serial
+        import serial  # type: ignore[import-untyped]  # pyserial ships no stubs
 
         try:
             self._port = serial.serial_for_url(

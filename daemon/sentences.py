@@ -9,12 +9,14 @@ a bad field never becomes a number.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import reduce
 from operator import xor
+from typing import Any
 
 MAX_SENTENCE = 82  # characters including '$' and CRLF (IEC 61162-1)
 
@@ -135,7 +137,8 @@ class Field:
         return 2 if self.kind in ("lat", "lon") else 1
 
     def render(self, value: object) -> str:
-        return _RENDER[self.kind](self.default if value is None else value)
+        render: Callable[[object], str] = _RENDER[self.kind]
+        return render(self.default if value is None else value)
 
     def parse(self, parts: list[str]) -> object:
         text = parts[0]
@@ -151,15 +154,19 @@ class Field:
         return _parse_number(text, float)
 
 
-def _text_or(render):  # type: ignore[no-untyped-def]
+def _angle_text(value: Any, decimals: int) -> str:
+    return render_angle(float(value), decimals)
+
+
+def _text_or(render: Callable[[Any], str]) -> Callable[[object], str]:
     """Parsed text renders back as it was; None as an empty field; numbers through ``render``."""
 
     def one(value: object) -> str:
         if value is None:
             return ""
-        if value.__class__ is str:
-            return value  # type: ignore[return-value]
-        return render(value)  # type: ignore[no-any-return]
+        if isinstance(value, str):
+            return value
+        return render(value)
 
     return one
 
@@ -174,8 +181,8 @@ def _fixed(decimals: int) -> Callable[[object], str]:
     def one(value: object) -> str:
         if value is None:
             return ""
-        if value.__class__ is str:
-            return value  # type: ignore[return-value]
+        if isinstance(value, str):
+            return value
         if not isfinite(value):  # type: ignore[arg-type]
             return ""
         text: str = fmt(value)
@@ -184,16 +191,16 @@ def _fixed(decimals: int) -> Callable[[object], str]:
     return one
 
 
-_RENDER = {
-    "lat": lambda v: render_coordinate(v, 2),
-    "lon": lambda v: render_coordinate(v, 3),
+_RENDER: dict[str, Callable[[object], str]] = {
+    "lat": lambda v: render_coordinate(v, 2),  # type: ignore[arg-type]
+    "lon": lambda v: render_coordinate(v, 3),  # type: ignore[arg-type]
     "time": _text_or(lambda v: hhmmss(float(v))),
     "date": _text_or(lambda v: ddmmyy(float(v))),
     "int": _text_or(lambda v: str(int(v))),
     "id3": _text_or(lambda v: f"{int(v):03d}"),
     "str": _text_or(str),
     **{f"f{d}": _fixed(d) for d in range(1, 5)},
-    **{f"a{d}": _text_or(lambda v, d=d: render_angle(float(v), d)) for d in range(1, 4)},
+    **{f"a{d}": _text_or(functools.partial(_angle_text, decimals=d)) for d in range(1, 4)},
 }
 
 
@@ -204,7 +211,7 @@ def _plan(fields: tuple[Field, ...]) -> Plan:
     return tuple((f.name, _RENDER[f.kind], f.default) for f in fields)
 
 
-def _render_fields(address: str, plan: Plan, values: dict[str, object]) -> str:
+def _render_fields(address: str, plan: Plan, values: Mapping[str, object]) -> str:
     get = values.get
     parts = [address]
     append = parts.append
@@ -239,7 +246,7 @@ class SentenceSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "plan", _plan(self.fields))
 
-    def render(self, manufacturer: str, values: dict[str, object]) -> str:
+    def render(self, manufacturer: str, values: Mapping[str, object]) -> str:
         return _render_fields(f"P{manufacturer}{self.suffix}", self.plan, values)
 
     def parse(self, line: str, manufacturer: str) -> dict[str, object]:
@@ -260,7 +267,7 @@ class StandardSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "plan", _plan(self.fields))
 
-    def render(self, talker: str, values: dict[str, object]) -> str:
+    def render(self, talker: str, values: Mapping[str, object]) -> str:
         return _render_fields(f"{talker}{self.formatter}", self.plan, values)
 
     def parse(self, line: str) -> tuple[str, dict[str, object]]:
