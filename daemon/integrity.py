@@ -17,8 +17,9 @@ At each accuracy tick, for the INS that delivered a position:
   doubtful (which one is right cannot be told).
 * An INS doubtful ``fail_after`` ticks in a row, or not delivering a position (once it has
   delivered one: at start-up an INS not heard from yet is only not estimated), is invalid.
-  An invalid INS is compared with the mean of the final R; it is valid again after
-  ``recover_after`` consistent ticks in a row (q ≤ 1).
+  An invalid INS is compared with the mean of the final R (of the invalid INS themselves when R
+  is empty, e.g. all came back from a gap); it is valid again after ``recover_after``
+  consistent ticks in a row (q ≤ 1).
 
 The marks select the INS of the fused position (daemon/fusion.py) and the status letter of
 $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
@@ -113,8 +114,10 @@ class Integrity:
             doubtful.update(over)
             break
         candidates = [j for j in range(n) if delivering[j] and self.marks[j] == INVALID]
-        if candidates and trusted:
-            dev = deviations_from(fixes, trusted)
+        # nobody trusted (e.g. every INS came back from a gap): the candidates vouch for each other
+        reference = trusted or (candidates if len(candidates) >= 2 else [])
+        if candidates and reference:
+            dev = deviations_from(fixes, reference)
             for j in candidates:
                 q[j] = exceedance(dev[j], self.limits[j], cfg.doubtful_factor)
         for j in range(n):

@@ -179,3 +179,21 @@ def test_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-unty
     alr = [ALR.parse(x)[1] for x in lines if x.startswith("$INALR")]
     ins2 = [a for a in alr if a["id"] == 12]
     assert ins2[0]["condition"] == "A" and ins2[-1]["condition"] == "V"
+
+
+def test_all_back_from_a_gap_vouch_for_each_other() -> None:
+    integ = Integrity(3, parse(config()).integrity)
+    fix = InsFix(LAT0, LON0, 10.0)
+    none = InsFix(None, None, None)
+
+    class Ix:
+        class C:
+            limiting_error = 5.0
+
+        lat = lon = hdg = C()
+
+    integ.update([fix] * 3, [Ix()] * 3)
+    assert integ.update([none] * 3, [Ix()] * 3) == [INVALID] * 3
+    for _ in range(9):
+        assert integ.update([fix] * 3, [Ix()] * 3) == [INVALID] * 3
+    assert integ.update([fix] * 3, [Ix()] * 3) == [VALID] * 3  # recover_after = 10 consistent ticks
