@@ -29,6 +29,7 @@ ReadingSink = Callable[[Reading], None]
 
 BACKOFF_BASE = 0.1  # s; a port that comes back is reopened within ~2 s (BACKOFF_MAX)
 BACKOFF_MAX = 1.5
+PRESENCE_POLL = 0.1  # s between looks for an absent device's path during the backoff
 
 
 def backoff_delay(tries: int, base: float = BACKOFF_BASE, maximum: float = BACKOFF_MAX) -> float:
@@ -92,7 +93,7 @@ class Source(ABC):
                 log.log(level, "%s: cannot open (%s); retrying", self.name, err)
                 if lost_at is None:
                     lost_at = time.monotonic()
-                stop.wait(backoff_delay(tries))
+                self._wait_to_retry(stop, backoff_delay(tries))
                 tries += 1
                 continue
             if lost_at is not None:
@@ -117,6 +118,22 @@ class Source(ABC):
                 self.connected = False
                 self._safe_close()
             stop.wait(backoff_delay(0))
+
+    def _present(self) -> bool | None:
+        """Whether the device's path exists (None: cannot tell, e.g. a URL or a CAN bus)."""
+        return None
+
+    def _wait_to_retry(self, stop: threading.Event, delay: float) -> None:
+        """The backoff paces retries of a device that fails; one whose path was absent is
+        retried as soon as the path appears (a re-plugged adapter), checked every 0.1 s."""
+        absent = self._present() is False
+        deadline = time.monotonic() + delay
+        while not stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0 or stop.wait(min(left, PRESENCE_POLL)):
+                return
+            if absent and self._present():
+                return
 
     def _safe_close(self) -> None:
         try:

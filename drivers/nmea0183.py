@@ -425,9 +425,7 @@ class NmeaParser:
             utc = last[0]
         elif tag_time is not None:
             utc = tag_time
-        elif last is not None and (
-            self._wall_from_received is None or 0 <= received - last[1] <= TIMED_LATE
-        ):
+        elif last is not None and (self._wall_from_received is None or 0 <= received - last[1] <= TIMED_LATE):
             # the INS's own UTC carried on by the monotonic clock: a heading at 10 Hz between
             # 1 Hz positions stays on the INS's time even when the computer's clock is off
             utc = last[0] + (received - last[1])
@@ -510,6 +508,9 @@ class Nmea0183Source(Source):
             self._check_device()
             return ()
         return self.parser.feed(chunk, time.monotonic())
+
+    def _present(self) -> bool | None:
+        return None if "://" in self.port else os.path.exists(self.port)
 
     def _check_device(self) -> None:
         """A silent port whose path is gone or now names another device (a /dev/serial/by-id
