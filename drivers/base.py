@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -34,6 +35,18 @@ PRESENCE_POLL = 0.1  # s between looks for an absent device's path during the ba
 
 def backoff_delay(tries: int, base: float = BACKOFF_BASE, maximum: float = BACKOFF_MAX) -> float:
     return float(min(base * 1.8**tries, maximum))
+
+
+def device_identity(port: str) -> tuple[int, int, int] | None:
+    """(device, inode, rdev) a port's path leads to, symlinks followed; None for a URL or no
+    file.  A /dev/serial/by-id link re-pointed at a re-plugged adapter changes it."""
+    if "://" in port:
+        return None
+    try:
+        st = os.stat(port)
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino, st.st_rdev)
 
 
 class RejectCounter:

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from trinav.drivers.base import RejectCounter, Source
+from trinav.drivers.base import RejectCounter, Source, device_identity
 from trinav.errors import DriverError
 from trinav.records import Reading
 
@@ -455,17 +455,6 @@ class NmeaParser:
 IDENTITY_CHECK = 0.5  # s of silence between checks that the port's path still names our device
 
 
-def _device_identity(port: str) -> tuple[int, int, int] | None:
-    """(device, inode, rdev) the path leads to (symlinks followed); None for URLs or no file."""
-    if "://" in port:
-        return None
-    try:
-        st = os.stat(port)
-    except OSError:
-        return None
-    return (st.st_dev, st.st_ino, st.st_rdev)
-
-
 class Nmea0183Source(Source):
     """One serial port (device path or any pyserial URL) carrying one INS."""
 
@@ -491,7 +480,7 @@ class Nmea0183Source(Source):
         except (serial.SerialException, OSError, ValueError) as err:
             raise DriverError(f"{self.port}: {err}") from err
         self.parser.reset()
-        self._identity = _device_identity(self.port)
+        self._identity = device_identity(self.port)
         self._checked = time.monotonic()
 
     def _read(self) -> Iterable[Reading]:
@@ -521,7 +510,7 @@ class Nmea0183Source(Source):
         if now - self._checked < IDENTITY_CHECK:
             return
         self._checked = now
-        current = _device_identity(self.port)
+        current = device_identity(self.port)
         if current != self._identity:
             what = "is gone" if current is None else "now names another device"
             raise DriverError(f"{self.port} {what}")
