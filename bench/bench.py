@@ -195,43 +195,9 @@ def print_throughput(res: dict[str, float]) -> None:
 
 
 # --- 2. estimator cost per tick against the window --------------------------------------------
-def proposed_quantiles() -> tuple[Callable[[float, float], float], Callable[[float, float], float]]:
-    """The change proposed for daemon/estimator.py: K_P1E and K_hm from scipy.special's
-    inverse distribution functions (the C routines under scipy.stats' ppf, ~1 µs a call
-    instead of ~50-100 µs; the same values to the last bit on the checks in docs/bench.md).
-    The lru_cache of the originals misses on almost every tick once the window grows: E_h
-    and ν = n·interval/correlation_interval change every tick."""
-    import math
-    from functools import lru_cache
-
-    from scipy import special
-
-    from trinav.estimator import KURTOSIS_MIN
-
-    @lru_cache(maxsize=4096)
-    def pearson_quantile(probability: float, kurtosis: float) -> float:
-        p = (1.0 + probability) / 2.0
-        e = max(kurtosis, KURTOSIS_MIN)
-        if abs(e) < 1e-6:
-            return float(special.ndtri(p))
-        if e < 0:
-            a = (-6.0 / e - 3.0) / 2.0
-            return (float(special.betaincinv(a, a, p)) - 0.5) * 2.0 * math.sqrt(2.0 * a + 1.0)
-        nu = 4.0 + 6.0 / e
-        return float(special.stdtrit(nu, p)) * math.sqrt((nu - 2.0) / nu)
-
-    @lru_cache(maxsize=4096)
-    def rms_upper_factor(probability: float, dof: float) -> float:
-        nu = max(dof, 1.0)
-        return math.sqrt(nu / float(special.chdtri(nu, probability)))  # χ²_{1−P}(ν)
-
-    return pearson_quantile, rms_upper_factor
-
-
-def estimator_cost(tmp: Path) -> dict[str, float]:
-    """Estimator.update alone, 1 s ticks over the same day, for three window lengths; then
-    the same with the proposed quantile functions patched in (this process only)."""
-    from trinav import estimator as module
+def estimator_cost(tmp: Path, runs: int) -> dict[str, float]:
+    """Estimator.update alone, 1 s ticks over the same day, for three window lengths; the
+    windows interleaved and the best of ``runs`` kept (a shared machine's noise is ±30 %)."""
     from trinav.config import load
     from trinav.estimator import Estimator
     from trinav.records import InsFix, Sample
@@ -243,63 +209,30 @@ def estimator_cost(tmp: Path) -> dict[str, float]:
         Sample(t, tuple(InsFix(lat[j][i], lon[j][i], hdg[j][i]) for j in range(3)))
         for i, t in enumerate(voyage.t.tolist())
     ]
+    windows = (("10 min", 600.0), ("24 h", DAY), ("72 h", 3 * DAY))
     res: dict[str, float] = {}
-    original = module.pearson_quantile, module.rms_upper_factor, module.MomentWindow.push
-    for variant in VARIANTS:
-        if variant:
-            module.pearson_quantile, module.rms_upper_factor = proposed_quantiles()
-        if variant == VARIANTS[2]:
-            module.MomentWindow.push = proposed_push  # type: ignore[method-assign]
-        try:
-            for label, window in (("10 min", 600.0), ("24 h", DAY), ("72 h", 3 * DAY)):
-                cfg = load(config(tmp / "e.toml", 1, window))
-                est = Estimator(3, cfg.estimator, cfg.sampling)
-                update = est.update
-                t = time.perf_counter()
-                for s in samples:
-                    update(s)
-                res[label + variant] = (time.perf_counter() - t) / len(samples)
-        finally:
-            module.pearson_quantile, module.rms_upper_factor, module.MomentWindow.push = original  # type: ignore[method-assign]
+    for _ in range(runs):
+        for label, window in windows:
+            cfg = load(config(tmp / "e.toml", 1, window))
+            est = Estimator(3, cfg.estimator, cfg.sampling)
+            update = est.update
+            t = time.perf_counter()
+            for sample in samples:
+                update(sample)
+            per = (time.perf_counter() - t) / len(samples)
+            res[label] = min(res.get(label, per), per)
     return res
 
 
-VARIANTS = ("", ", proposed quantiles", ", + recompute per turnover")
-
-
-def proposed_push(self, tick: float, values: tuple[float, ...]) -> None:  # type: ignore[no-untyped-def]
-    """MomentWindow.push with the exact recomputation once per window turnover
-    (max(RECOMPUTE_EVERY, n) pushes) instead of every RECOMPUTE_EVERY pushes: recomputing is
-    O(n), so every 4096 pushes it costs O(n/4096) per tick — the term that grows with the
-    window; once per n pushes it is O(1) amortised, and the drift stays bounded by ~2n·ε of
-    the largest sum."""
-    from trinav.estimator import RECOMPUTE_EVERY
-
-    self.entries.append((tick, values))
-    self.count += 1
-    for i, x in enumerate(values):
-        x2 = x * x
-        self.s2[i] += x2
-        self.s4[i] += x2 * x2
-    if self._dims == 2:
-        self.sxy += values[0] * values[1]
-    self._pushes += 1
-    if self._pushes >= max(RECOMPUTE_EVERY, self.count):
-        self.recompute()
-
-
 def print_estimator(res: dict[str, float]) -> None:
-    print("\n2. estimator cost per tick (1 s ticks, one simulated day, Estimator.update alone)")
-    for variant in VARIANTS:
-        base = res["10 min" + variant]
-        for label in ("10 min", "24 h", "72 h"):
-            per = res[label + variant]
-            print(
-                f"   window {label + variant:28s} {per * 1e6:8.1f} µs/tick"
-                f"   {per / base:5.2f}× the 10 min window"
-            )
-        ok = res["24 h" + variant] <= 1.5 * base
-        print(f"   required: 24 h ≤ 1.5× 10 min{variant} → {'met' if ok else 'NOT met'}")
+    print(
+        "\n2. estimator cost per tick (1 s ticks, one simulated day, Estimator.update alone, best of runs)"
+    )
+    base = res["10 min"]
+    for label in ("10 min", "24 h", "72 h"):
+        per = res[label]
+        print(f"   window {label:7s} {per * 1e6:8.1f} µs/tick   {per / base:5.2f}× the 10 min window")
+    print(f"   required: 24 h ≤ 1.5× 10 min → {'met' if res['24 h'] <= 1.5 * base else 'NOT met'}")
 
 
 # --- 3. live ----------------------------------------------------------------------------------
@@ -536,7 +469,7 @@ def main() -> int:
             results["throughput"] = res = throughput(args.runs, tmp)
             print_throughput(res)
         if "estimator" in only:
-            results["estimator"] = res = estimator_cost(tmp)
+            results["estimator"] = res = estimator_cost(tmp, args.runs)
             print_estimator(res)
         if "live" in only:
             results["live"] = res = live(args.live_seconds, tmp)
