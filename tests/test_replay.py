@@ -374,3 +374,29 @@ def test_can_log_replayed_onto_a_bus_with_its_timing() -> None:
     assert [bytes(m.data) for _, m in frames] == [bytes(m.data) for m in want]
     span = want[-1].timestamp - want[0].timestamp  # 17.4 s of bus traffic at 20x: ~0.9 s
     assert span / 20 * 0.8 < elapsed < span / 20 + 3.0, elapsed
+
+
+@pytest.mark.timeout(60)
+def test_replay_onto_a_serial_port_as_fast_as_it_goes(tmp_path: Path, pty_pair) -> None:  # type: ignore[no-untyped-def]
+    voyage = simulate(START, 600.0, 1.0, seed=5)  # ten minutes of data
+    (log,) = write_logs(voyage, tmp_path / "logs", sentences=("GGA", "HDT"))[:1]
+    reader = Reader(pty_pair.master)
+    started = time.monotonic()
+    res = run_trinav(
+        "replay",
+        "--port",
+        pty_pair.path,
+        "--baudrate",
+        "115200",
+        "--speed",
+        "max",
+        "--linger",
+        "0.5",
+        str(log),
+    )
+    elapsed = time.monotonic() - started
+    assert res.returncode == 0, res.stderr
+    assert "1200 lines to 1 ports" in res.stderr
+    assert wait_for(lambda: len(b"".join(reader.chunks)) >= log.stat().st_size, 10)
+    assert b"".join(reader.chunks) == log.read_bytes()
+    assert elapsed < 10.0  # 600 s of data, not played in real time
