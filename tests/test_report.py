@@ -158,3 +158,38 @@ def test_progress_bar_only_on_a_terminal_after_the_delay() -> None:
     assert "\rreport [" in shown.getvalue() and " 50.0%" in shown.getvalue()
     bar.close()
     assert shown.getvalue().endswith("\r\x1b[K")  # erased at the end
+
+
+@pytest.mark.timeout(120)
+def test_report_on_a_real_log_made_three_ins_against_the_original(tmp_path: Path) -> None:
+    from conftest import real_log
+    from test_replay import three_from_real
+
+    src = real_log("gpsd-saab-r4.log")
+    logs, epochs = three_from_real(src, tmp_path / "logs", seed=11)
+    ins = "".join(f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "/dev/null"\n' for j in (1, 2, 3))
+    cfg = write_config(
+        tmp_path / "t.toml", "[sampling]\ninterval = 1\nwindow = 60\nmax_age = 0.5\nmin_samples = 5\n" + ins
+    )
+    out = tmp_path / "report"
+    res = run_trinav(
+        "report", "--config", cfg, "--reference", str(src), "--out", str(out), "--no-figures", *logs
+    )
+    assert res.returncode == 0, res.stderr
+    rows = read_table(out / "table.csv")
+    # the reference: the original log's GGA position at each epoch (the copies add offset + noise)
+    original: dict[int, tuple[float, float]] = {}
+    for line in src.read_text(errors="replace").splitlines():
+        if line.startswith("$GPGGA"):
+            f = line.split(",")
+            tod = int(f[1][:2]) * 3600 + int(f[1][2:4]) * 60 + int(f[1][4:6])
+            lat = int(f[2][:2]) + float(f[2][2:]) / 60.0
+            lon = -(int(f[4][:3]) + float(f[4][3:]) / 60.0)
+            original[tod] = (lat, lon)
+    ticks = sorted(epochs)[1:]  # the first tick is the second epoch
+    x = np.array([math.radians(epochs[t][1][0] - original[t][0]) * radii(original[t][0])[0] for t in ticks])
+    cell = rows[("2011-06-01", "INS-2", "lat")]
+    assert int(cell["n"]) == len(ticks)
+    assert float(cell["m_x"]) == pytest.approx(rms(x), rel=1e-6, abs=1e-6)
+    assert 9.0 < float(cell["m_x"]) < 16.0  # the 12 m offset north, plus 3 m of noise
+    assert float(cell["e_x"]) == pytest.approx(kurt(x), abs=1e-6)
