@@ -65,6 +65,7 @@ def demo(duration: float | None = None, interval: float = 60.0, rate: float = 5.
                 for j, port in enumerate(ports)
             ],
             "output": [{"driver": "stdout"}],
+            "state": {"path": ""},  # never persist the simulation into a real installation
         },
         "<demo>",
     )

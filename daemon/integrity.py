@@ -91,6 +91,7 @@ class Integrity:
         self.limits: list[Limits] = [(None, None, None)] * n_ins  # L of the last tick marked valid
         self.exceedance: list[float] = [0.0] * n_ins  # q_j of the last tick (for status)
         self.seen = [False] * n_ins  # has delivered a position since start
+        self.failed = [False] * n_ins  # invalid through doubtful marks (not merely silent)
 
     def update(self, fixes: Sequence[InsFix], indices: Sequence[InsIndices]) -> list[str]:
         cfg = self.cfg
@@ -140,7 +141,11 @@ class Integrity:
             return
         if self.marks[j] == INVALID:
             self.consistent_run[j] = self.consistent_run[j] + 1 if q <= 1.0 else 0
-            if self.consistent_run[j] >= cfg.recover_after:
+            # an INS that was only silent (unplugged, a gap) is back at its first consistent
+            # tick; one that failed through doubtful marks must stay consistent for a while
+            needed = cfg.recover_after if self.failed[j] else 1
+            if self.consistent_run[j] >= needed:
+                self.failed[j] = False
                 self.marks[j] = VALID
                 self.consistent_run[j] = 0
                 self.doubtful_run[j] = 0
@@ -149,6 +154,7 @@ class Integrity:
             self.doubtful_run[j] += 1
             self.marks[j] = INVALID if self.doubtful_run[j] >= cfg.fail_after else DOUBTFUL
             if self.marks[j] == INVALID:
+                self.failed[j] = True
                 self.doubtful_run[j] = 0
                 self.consistent_run[j] = 0
         else:

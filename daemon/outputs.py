@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from typing import IO
 
 from trinav.config import OutputConfig
-from trinav.drivers.base import backoff_delay
+from trinav.drivers.base import backoff_delay, device_identity
 from trinav.emitter import Sentence
 from trinav.errors import ConfigError, DriverError
 from trinav.sentences import checksum
@@ -199,6 +199,8 @@ class SerialOutput(Output):
     def __init__(self, name: str, config: OutputConfig) -> None:
         super().__init__(name, config)
         self._port = None
+        self._identity: tuple[int, int, int] | None = None
+        self._checked = 0.0
 
     def _open(self) -> None:
         import serial  # type: ignore[import-untyped]  # pyserial ships no stubs
@@ -209,11 +211,20 @@ class SerialOutput(Output):
             )
         except (serial.SerialException, ValueError) as err:
             raise DriverError(f"{self.config.port}: {err}") from err
+        self._identity = device_identity(self.config.port)
+        self._checked = time.monotonic()
 
     def _write(self, text: str) -> None:
         import serial
 
         assert self._port is not None
+        now = time.monotonic()
+        if self._identity is not None and now - self._checked >= 0.5:
+            # a /dev/serial/by-id link re-pointed at a re-plugged adapter: the old fd still
+            # "works" (writes time out), so only the path tells
+            self._checked = now
+            if device_identity(self.config.port) != self._identity:
+                raise DriverError(f"{self.config.port} now names another device")
         try:
             self._port.write(text.encode("ascii"))
         except serial.SerialTimeoutException as err:

@@ -24,7 +24,7 @@ from pathlib import Path
 from types import FrameType
 
 from trinav.clock import LiveClock
-from trinav.config import Config, load
+from trinav.config import SENTENCE_KINDS, Config, load
 from trinav.drivers.base import Source, open_sources
 from trinav.emitter import Sentence
 from trinav.errors import ConfigError, StateError
@@ -81,7 +81,7 @@ class LineLoad:
 def _pipeline_settings(config: Config) -> tuple[object, ...]:
     """What the pipeline is built from: equal settings keep the pipeline on reload."""
     ins = tuple((e.name, e.apriori) for e in config.ins)
-    return (config.sampling, config.estimator, config.emitter, ins)
+    return (config.sampling, config.estimator, config.emitter, config.fusion, config.integrity, config.alerts, ins)
 
 
 class Daemon:
@@ -299,6 +299,7 @@ class Daemon:
         self.status_file = _status_file(new)
         if keep_pipeline:
             pipeline.config = new
+            pipeline.select({k for o in new.outputs for k in o.sentences} or SENTENCE_KINDS)
         self._build(new, outputs, sources, pipeline)
         if keep_pipeline:
             how = "estimator and window kept"

@@ -194,6 +194,25 @@ def test_all_back_from_a_gap_vouch_for_each_other() -> None:
 
     integ.update([fix] * 3, [Ix()] * 3)
     assert integ.update([none] * 3, [Ix()] * 3) == [INVALID] * 3
+    # only silent, never doubtful: back at the first consistent tick (recover_after is for
+    # INS that failed through doubtful marks; at hourly ticks it would be 10 h of V otherwise)
+    assert integ.update([fix] * 3, [Ix()] * 3) == [VALID] * 3
+
+
+def test_a_failed_ins_needs_recover_after_consistent_ticks() -> None:
+    integ = Integrity(3, parse(config()).integrity)
+    good = InsFix(LAT0, LON0, 10.0)
+    off = InsFix(LAT0 + 0.001, LON0, 10.0)  # ~111 m north of the other two
+
+    class Ix:
+        class C:
+            limiting_error = 5.0
+
+        lat = lon = hdg = C()
+
+    integ.update([good] * 3, [Ix()] * 3)
+    marks = [integ.update([good, off, good], [Ix()] * 3)[1] for _ in range(3)]
+    assert marks == [DOUBTFUL, DOUBTFUL, INVALID]  # fail_after = 3
     for _ in range(9):
-        assert integ.update([fix] * 3, [Ix()] * 3) == [INVALID] * 3
-    assert integ.update([fix] * 3, [Ix()] * 3) == [VALID] * 3  # recover_after = 10 consistent ticks
+        assert integ.update([good] * 3, [Ix()] * 3)[1] == INVALID
+    assert integ.update([good] * 3, [Ix()] * 3)[1] == VALID  # recover_after = 10
