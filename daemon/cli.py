@@ -51,7 +51,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         from trinav.outputs import StdoutOutput
 
         kinds = sorted({k for o in config.outputs for k in o.sentences}) or None
-        stdout = OutputConfig(driver="stdout", queue=1) if kinds is None else OutputConfig("stdout", 1, tuple(kinds))
+        stdout = (
+            OutputConfig(driver="stdout", queue=1)
+            if kinds is None
+            else OutputConfig("stdout", 1, tuple(kinds))
+        )
         outputs = [StdoutOutput("stdout", stdout)]
     try:
         ticks, rejects = analyze(config, args.logs, outputs, default_date=args.date)
@@ -71,7 +75,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # Commands that live in their own module: each has add_arguments(parser) and main(args) -> int.
 MODULE_COMMANDS = {
-    "status": ("trinav.status", "what the running daemon (or its state database) says: ages, indices, rejects"),
+    "status": (
+        "trinav.status",
+        "what the running daemon (or its state database) says: ages, indices, rejects",
+    ),
     "replay": ("trinav.replay", "replay recorded logs into serial ports or ptys, like gpsfake"),
     "report": ("trinav.report", "the seed's Table 1 and Figure 1 for your own logs"),
 }
@@ -117,10 +124,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="three simulated INS on virtual serial ports, the daemon on them")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
-    p.add_argument("--interval", type=float, default=60.0, help="tick interval, s of voyage time (default 60)")
+    p.add_argument(
+        "--interval", type=float, default=60.0, help="tick interval, s of voyage time (default 60)"
+    )
     p.add_argument("--rate", type=float, default=5.0, help="epochs per INS per wall-clock second (default 5)")
     p.add_argument(
-        "--speed", type=float, default=60.0, help="voyage seconds per wall-clock second (default 60; 1 = real time)"
+        "--speed",
+        type=float,
+        default=60.0,
+        help="voyage seconds per wall-clock second (default 60; 1 = real time)",
     )
     p.set_defaults(func=cmd_demo)
     _module_commands(sub)

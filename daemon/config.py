@@ -47,6 +47,14 @@ def byte_range(lo: int, hi: int) -> Check:
     return check
 
 
+def talker(v: Any) -> str | None:
+    return (
+        None
+        if len(v) == 2 and v.isascii() and v.isalpha() and v.isupper()
+        else "must be two upper-case letters"
+    )
+
+
 def manufacturer(v: Any) -> str | None:
     ok = len(v) == 3 and v.isascii() and v.isalnum() and v.isupper()
     return None if ok else "must be three upper-case letters or digits"
@@ -95,7 +103,7 @@ STATE: dict[str, Key] = {
 
 FUSION: dict[str, Key] = {
     "position_rate": Key(NUMBER, 1.0, positive),  # Hz of the fused GGA/RMC/HDT/THS/GST
-    "talker": Key(str, "IN", lambda v: None if len(v) == 2 and v.isalpha() and v.isupper() else "must be two upper-case letters"),
+    "talker": Key(str, "IN", talker),
 }
 
 INTEGRITY: dict[str, Key] = {
@@ -225,32 +233,32 @@ class AlertsConfig:
     format: str
 
 
-@dataclass(frozen=True, slots=True)
-class InsConfig:
-    name: str
-    driver: str
-    apriori: tuple[float | None, float | None, float | None] = (None, None, None)
-    options: dict[str, Any] = field(default_factory=dict)
+class _DriverOptions:
+    """The driver-specific keys of an entry as attributes: entry.port, entry.source…"""
 
-    def __getattr__(self, key: str) -> Any:  # driver-specific keys: entry.port, entry.source…
-        try:
-            return object.__getattribute__(self, "options")[key]
-        except KeyError as err:
-            raise AttributeError(key) from err
-
-
-@dataclass(frozen=True, slots=True)
-class OutputConfig:
-    driver: str
-    queue: int
-    sentences: tuple[str, ...] = DEFAULT_SENTENCES
-    options: dict[str, Any] = field(default_factory=dict)
+    __slots__ = ()
 
     def __getattr__(self, key: str) -> Any:
         try:
             return object.__getattribute__(self, "options")[key]
         except KeyError as err:
             raise AttributeError(key) from err
+
+
+@dataclass(frozen=True, slots=True)
+class InsConfig(_DriverOptions):
+    name: str
+    driver: str
+    apriori: tuple[float | None, float | None, float | None] = (None, None, None)
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class OutputConfig(_DriverOptions):
+    driver: str
+    queue: int
+    sentences: tuple[str, ...] = DEFAULT_SENTENCES
+    options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)
@@ -280,9 +288,7 @@ class _Reader:
             raise self.fail(where, "must be a table")
         unknown = sorted(set(raw) - set(schema))
         if unknown:
-            raise self.fail(
-                f"{where}.{unknown[0]}", f"unknown key (known: {', '.join(sorted(schema))})"
-            )
+            raise self.fail(f"{where}.{unknown[0]}", f"unknown key (known: {', '.join(sorted(schema))})")
         out: dict[str, Any] = {}
         for key, spec in schema.items():
             name = f"{where}.{key}" if where else key
@@ -387,7 +393,10 @@ def parse(raw: dict[str, Any], path: str = "<config>") -> Config:
         base, options = r.by_driver(f"output[{i}]", entry, OUTPUT_COMMON, OUTPUT_BY_DRIVER)
         outputs.append(
             OutputConfig(
-                driver=base["driver"], queue=base["queue"], sentences=tuple(base["sentences"]), options=options
+                driver=base["driver"],
+                queue=base["queue"],
+                sentences=tuple(base["sentences"]),
+                options=options,
             )
         )
     return Config(

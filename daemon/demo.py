@@ -8,6 +8,7 @@ emitted sentences on stdout.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -43,7 +44,9 @@ def _feed(masters: list[int], rate: float, speed: float, stop: threading.Event) 
     stop.set()
 
 
-def demo(duration: float | None = None, interval: float = 60.0, rate: float = 5.0, speed: float = 60.0) -> int:
+def demo(
+    duration: float | None = None, interval: float = 60.0, rate: float = 5.0, speed: float = 60.0
+) -> int:
     ptys = [pty.openpty() for _ in range(3)]
     for master, slave in ptys:
         tty.setraw(master)
@@ -96,8 +99,6 @@ def demo(duration: float | None = None, interval: float = 60.0, rate: float = 5.
             timer.cancel()
         for master, slave in ptys:
             for fd in (master, slave):
-                try:
+                with contextlib.suppress(OSError):
                     os.close(fd)
-                except OSError:
-                    pass
     return 0

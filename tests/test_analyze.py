@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import run_trinav
 from expected import close, expected_indices, gga, hdt, parse_tnv, rmc, written
 
@@ -120,11 +119,17 @@ def test_analyze_across_antimeridian(tmp_path: Path) -> None:
 @pytest.mark.timeout(120)
 def test_garbage_changes_only_the_counts(tmp_path: Path) -> None:
     t, lat, lon, hdg = make_track(60, seed=3)
-    clean = run_trinav("analyze", "--config", config(tmp_path), "--stdout", *write_logs(tmp_path, t, lat, lon, hdg))
+    clean = run_trinav(
+        "analyze", "--config", config(tmp_path), "--stdout", *write_logs(tmp_path, t, lat, lon, hdg)
+    )
     dirty_dir = tmp_path / "dirty"
     dirty_dir.mkdir()
     dirty = run_trinav(
-        "analyze", "--config", config(tmp_path), "--stdout", *write_logs(dirty_dir, t, lat, lon, hdg, garbage=True)
+        "analyze",
+        "--config",
+        config(tmp_path),
+        "--stdout",
+        *write_logs(dirty_dir, t, lat, lon, hdg, garbage=True),
     )
     assert clean.returncode == dirty.returncode == 0, dirty.stderr
     assert dirty.stdout == clean.stdout

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from conftest import run_trinav
 
 GOOD = """
@@ -56,7 +55,11 @@ def test_example_config_is_valid() -> None:
 def test_bad_config_exit_2_with_one_message(tmp_path: Path, change, key, what) -> None:
     p = tmp_path / "bad.toml"
     p.write_text(GOOD.replace(*change, 1))
-    for cmd in (["check-config", str(p)], ["run", "--config", str(p)], ["analyze", "--config", str(p), "x.log"]):
+    for cmd in (
+        ["check-config", str(p)],
+        ["run", "--config", str(p)],
+        ["analyze", "--config", str(p), "x.log"],
+    ):
         res = run_trinav(*cmd)
         assert res.returncode == 2, (cmd, res.stdout, res.stderr)
         assert "Traceback" not in res.stderr

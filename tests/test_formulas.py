@@ -42,7 +42,9 @@ def test_pearson_quantile_matches_the_issue(kurtosis: float, expected: float) ->
 
 def test_pearson_quantile_closed_forms() -> None:
     # arcsine (E = −1.5): P(|X| ≤ x) = (2/π)·asin(x/R), σ = R/√2 → K = √2·sin(0.95·π/2)
-    assert pearson_quantile(0.95, -1.5) == pytest.approx(math.sqrt(2) * math.sin(0.95 * math.pi / 2), rel=1e-9)
+    assert pearson_quantile(0.95, -1.5) == pytest.approx(
+        math.sqrt(2) * math.sin(0.95 * math.pi / 2), rel=1e-9
+    )
     # uniform (E = −1.2): K = 0.95·√3
     assert pearson_quantile(0.95, -1.2) == pytest.approx(0.95 * math.sqrt(3), rel=1e-9)
     # semicircle (E = −1, beta(1.5, 1.5)): hand value 1.75668

@@ -20,7 +20,7 @@ import pytest
 from can.interfaces.slcan import slcanBus
 from can.interfaces.virtual import VirtualBus
 from conftest import run_trinav, write_config
-from expected import close, expected_indices, parse_tnv
+from expected import check_tnv_ticks, parse_tnv
 from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
 
 from trinav.config import InsConfig
@@ -695,37 +695,7 @@ def feed_bus(
 
 def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]], min_samples: int) -> int:
     """Every PTNVA/PTNVL of a tick we fed against the formulas over what we sent."""
-    rows = [r for r in parse_tnv(text) if r["kind"] == "PTNVA"]
-    limits = [r for r in parse_tnv(text) if r["kind"] == "PTNVL"]
-    day = math.floor(min(values) / 86400) * 86400
-
-    def tick_time(hhmmss: str) -> float:
-        return day + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
-
-    ticks = sorted({tick_time(r["time"]) for r in rows if int(r["n"]) > 0} & set(values))
-    assert ticks, text[-500:]
-    sent = np.array([[values[t][j] for t in ticks] for j in range(3)])  # (ins, tick, channel)
-    expected = expected_indices(
-        sent[:, :, 0], sent[:, :, 1], sent[:, :, 2], interval=TICK, window_ticks=WINDOW_TICKS,
-        min_samples=min_samples,
-    )  # fmt: skip
-    checked = 0
-    for a, lim in zip(rows, limits, strict=True):
-        t = tick_time(a["time"])
-        if t not in ticks:
-            continue
-        e = expected[ticks.index(t)][int(a["ins"]) - 1]
-        assert e is not None and int(a["n"]) == e.n, (a, e)
-        if e.n < min_samples:
-            assert a["status"] == "V", a
-            continue
-        assert a["status"] == "A" and lim["status"] == "A", (a, lim)
-        assert close(a["m_lat"], e.m["lat"], 2) and close(a["m_lon"], e.m["lon"], 2), (a, e)
-        assert close(a["m_hdg"], e.m["hdg"], 3) and close(a["r"], e.r, 3), (a, e)
-        assert close(a["E_lat"], e.e["lat"], 2) and close(a["E_hdg"], e.e["hdg"], 2), (a, e)
-        assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
-        checked += 1
-    return checked
+    return check_tnv_ticks(text, values, interval=TICK, window_ticks=WINDOW_TICKS, min_samples=min_samples)
 
 
 @pytest.mark.timeout(90)

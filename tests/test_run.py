@@ -4,16 +4,14 @@ tick is checked against the formulas computed here from what the test wrote."""
 from __future__ import annotations
 
 import math
-import os
 import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import PtyPair, Reader, ins_block, write_config
-from expected import close, expected_indices, gga, hdt, parse_tnv, rmc, written
+from expected import check_tnv_ticks, gga, hdt, rmc, written
 
 STEP = 0.25  # s between INS epochs (exact in binary, so tick times coincide with epochs)
 
@@ -49,43 +47,14 @@ def feed(pairs: list[PtyPair], seconds: float, seed: int, silent: int | None = N
 def run_config(tmp: Path, ports: list[str], out_port: str, window: float = 10.0) -> str:
     return write_config(
         tmp / "trinav.toml",
-        "[sampling]\ninterval = 0.5\nwindow = %s\nmax_age = 0.3\nmin_samples = 5\n" % window
+        f"[sampling]\ninterval = 0.5\nwindow = {window}\nmax_age = 0.3\nmin_samples = 5\n"
         + ins_block(ports)
         + f'[[output]]\ndriver = "serial"\nport = "{out_port}"\nbaudrate = 115200\n',
     )
 
 
 def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]], window_ticks: int) -> int:
-    rows = [r for r in parse_tnv(text) if r["kind"] == "PTNVA"]
-    lims = [r for r in parse_tnv(text) if r["kind"] == "PTNVL"]
-    day = math.floor(min(values) / 86400) * 86400
-
-    def tick_time(hhmmss: str) -> float:
-        return day + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
-
-    ticks = sorted({tick_time(r["time"]) for r in rows if int(r["n"]) > 0} & set(values))
-    assert ticks, text[-500:]
-    arr = np.array([[values[t][j] for t in ticks] for j in range(3)])  # (ins, tick, 3)
-    exp = expected_indices(arr[:, :, 0], arr[:, :, 1], arr[:, :, 2], interval=0.5, window_ticks=window_ticks,
-                           min_samples=5)
-    checked = 0
-    for a, lim in zip(rows, lims, strict=True):
-        t = tick_time(a["time"])
-        if t not in ticks:
-            continue
-        i, j = ticks.index(t), int(a["ins"]) - 1
-        e = exp[i][j]
-        assert int(a["n"]) == e.n, (a, e.n)
-        if e.n < 5:
-            assert a["status"] == "V"
-            continue
-        assert a["status"] == "A", a
-        assert close(a["m_lat"], e.m["lat"], 2) and close(a["m_lon"], e.m["lon"], 2), (a, e)
-        assert close(a["m_hdg"], e.m["hdg"], 3) and close(a["r"], e.r, 3), (a, e)
-        assert close(a["E_lat"], e.e["lat"], 2) and close(a["E_hdg"], e.e["hdg"], 2), (a, e)
-        assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
-        checked += 1
-    return checked
+    return check_tnv_ticks(text, values, interval=0.5, window_ticks=window_ticks, min_samples=5)
 
 
 @pytest.mark.timeout(90)
@@ -105,7 +74,9 @@ def test_run_emits_formulas_live(tmp_path: Path, three_ins: list[PtyPair], pty_p
 
 
 @pytest.mark.timeout(90)
-def test_run_with_garbage_on_the_lines(tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon) -> None:
+def test_run_with_garbage_on_the_lines(
+    tmp_path: Path, three_ins: list[PtyPair], pty_pair: PtyPair, daemon
+) -> None:
     reader = Reader(pty_pair.master)
     proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
     proc.wait_ready()
