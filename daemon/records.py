@@ -5,7 +5,11 @@ drivers → Reading → sampler → Sample → estimator → InsIndices → emit
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
 
 CHANNELS = ("lat", "lon", "hdg")
 
@@ -93,3 +97,76 @@ class FusedFix:
     used_heading: tuple[int, ...]
     cov_ne: tuple[float, float, float] | None = None
     var_hdg: float | None = None
+
+
+# A frozen dataclass of numpy columns rather than one Reading per line: building 777,600
+# Reading objects a day costs more than parsing them columnar (docs/bench.md, proposal 5).
+# The arrays are never written after construction, so the block is a value like Reading.
+@dataclass(frozen=True, slots=True)
+class ReadingBlock:
+    """Readings in time order of arrival, as columns: one row per reading, NaN where a
+    Reading has None (a position row has no heading, a heading row no position)."""
+
+    ins: np.ndarray  # int64, 0-based [[ins]] index
+    time: np.ndarray  # float64, UTC seconds
+    lat: np.ndarray  # float64, degrees north, NaN = none
+    lon: np.ndarray  # float64, degrees east, NaN = none
+    heading: np.ndarray  # float64, degrees true, NaN = none
+    received: np.ndarray  # float64, monotonic reception time
+
+    def __len__(self) -> int:
+        return int(self.time.size)
+
+    @staticmethod
+    def empty() -> ReadingBlock:
+        f = np.empty(0, np.float64)
+        return ReadingBlock(np.empty(0, np.int64), f, f, f, f, f)
+
+    @staticmethod
+    def of(readings: Sequence[Reading]) -> ReadingBlock:
+        """The block of these readings (a block of one for a single live reading)."""
+        if not readings:
+            return ReadingBlock.empty()
+        nan = math.nan
+        return ReadingBlock(
+            np.array([r.ins for r in readings], np.int64),
+            np.array([r.time for r in readings], np.float64),
+            np.array([nan if r.lat is None else r.lat for r in readings], np.float64),
+            np.array([nan if r.lon is None else r.lon for r in readings], np.float64),
+            np.array([nan if r.heading is None else r.heading for r in readings], np.float64),
+            np.array([r.received for r in readings], np.float64),
+        )
+
+    @staticmethod
+    def concat(blocks: Sequence[ReadingBlock]) -> ReadingBlock:
+        blocks = [b for b in blocks if len(b)]
+        if not blocks:
+            return ReadingBlock.empty()
+        if len(blocks) == 1:
+            return blocks[0]
+        return ReadingBlock(*(np.concatenate([getattr(b, f) for b in blocks]) for f in _BLOCK_FIELDS))
+
+    def take(self, rows: np.ndarray | slice) -> ReadingBlock:
+        return ReadingBlock(*(getattr(self, f)[rows] for f in _BLOCK_FIELDS))
+
+    def readings(self) -> list[Reading]:
+        """The same readings one by one (live outputs, tests, per-reading consumers)."""
+
+        def opt(values: np.ndarray) -> list[float | None]:
+            return [None if v != v else v for v in values.tolist()]  # NaN → None
+
+        return [
+            Reading(i, t, la, lo, h, rc)
+            for i, t, la, lo, h, rc in zip(
+                self.ins.tolist(),
+                self.time.tolist(),
+                opt(self.lat),
+                opt(self.lon),
+                opt(self.heading),
+                self.received.tolist(),
+                strict=True,
+            )
+        ]
+
+
+_BLOCK_FIELDS = ("ins", "time", "lat", "lon", "heading", "received")

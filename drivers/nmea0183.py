@@ -31,7 +31,7 @@ import numpy as np
 
 from trinav.drivers.base import RejectCounter, Source, device_identity
 from trinav.errors import DriverError
-from trinav.records import Reading
+from trinav.records import Reading, ReadingBlock
 
 if TYPE_CHECKING:
     from trinav.config import InsConfig
@@ -164,6 +164,103 @@ def checksums_ok(lines: Sequence[bytes], bodies: Sequence[tuple[int, int]]) -> n
     return np.bitwise_xor.reduceat(arr, idx)[0::2]
 
 
+# --- the columnar front: a whole chunk of lines at once ---------------------------------------
+# Lines of the common shape (GGA, RMC, HDT of any talker, no TAG block, fields within the
+# widths below) are framed, checked and converted for the whole chunk in numpy; every other
+# line (garbage, TAG blocks, GLL/GNS/THS/ZDA, overlong fields) and any run of lines whose
+# state rules are not the monotone common case (midnight without a date, time going
+# backwards, no date yet) goes through the per-line rules above, in order, so both give the
+# same readings and rejects (tests/test_columnar.py holds that).
+_HEX = np.full(256, 255, dtype=np.int64)
+for _i, _c in enumerate(b"0123456789ABCDEF"):
+    _HEX[_c] = _i
+for _i, _c in enumerate(b"abcdef"):
+    _HEX[_c] = 10 + _i
+_KIND_CODE = {name: int.from_bytes(name.encode(), "big") for name in ("GGA", "RMC", "HDT")}
+_POW10 = np.array([float(f"1e{k}") for k in range(23)])  # exact: mantissa / 10**k == float(text)
+_WIDTH = 16  # longest numeric field the columnar path converts (mantissa < 2**53)
+_NEUTRAL, _CLAIMED, _PER_LINE = 0, 1, 2
+
+
+@dataclass(slots=True)
+class _Field:
+    """Field k of some lines: [a, b) in the chunk."""
+
+    a: np.ndarray
+    b: np.ndarray
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.b - self.a
+
+
+def _decimal(
+    arr: np.ndarray, f: _Field, int_lo: int, int_hi: int, frac_max: int, skip: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Fields matching ``\d{int_lo,int_hi}(\.\d{1,frac_max})?``: (ok, the int of the first
+    ``skip`` digits, float(text[skip:]) as integer mantissa / 10**k, bit-identical)."""
+    n = f.a.size
+    size = f.size
+    width = max(1, min(_WIDTH, int(size.max(initial=0))))
+    j = np.arange(width)
+    inside = j[None, :] < size[:, None]
+    chars = arr[np.minimum(f.a[:, None] + j[None, :], arr.size - 1)]
+    value = chars - np.uint8(48)  # wraps below '0': a digit is 0..9
+    digit = (value <= 9) & inside
+    dot = (chars == 46) & inside
+    dots = dot.sum(axis=1)
+    dot_at = np.where(dots > 0, np.argmax(dot, axis=1), size)
+    frac = np.where(dots > 0, size - dot_at - 1, 0)
+    ok = (
+        (size <= _WIDTH)
+        & (dots <= 1)
+        & np.all(~inside | digit | dot, axis=1)
+        & (dot_at >= int_lo)
+        & (dot_at <= int_hi)
+        & ((dots == 0) | ((frac >= 1) & (frac <= frac_max)))
+    )
+    head = np.zeros(n, np.int64)
+    for k in range(min(skip, width)):
+        head = head * 10 + value[:, k]
+    mant = np.zeros(n, np.int64)
+    for k in range(skip, width):
+        mant = np.where(digit[:, k], mant * 10 + value[:, k], mant)
+    return ok, head, mant / _POW10[np.minimum(frac, 22)]
+
+
+def _one_of(arr: np.ndarray, f: _Field, allowed: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """(the field is empty or one of ``allowed``, its character or 0 when empty)."""
+    size = f.size
+    char = np.where(size > 0, arr[np.minimum(f.a, arr.size - 1)], 0)
+    ok = (size == 0) | ((size == 1) & np.isin(char, np.frombuffer(allowed, np.uint8)))
+    return ok, char
+
+
+def _date_starts(ddmmyy: np.ndarray) -> np.ndarray:
+    """00:00 UTC of each ddmmyy number (NaN for an impossible date), one timegm per distinct date."""
+    uniq, inverse = np.unique(ddmmyy, return_inverse=True)
+    starts = [_day_start(f"{int(u):06d}") for u in uniq.tolist()]
+    return np.array([math.nan if s is None else s for s in starts], np.float64)[inverse]
+
+
+@dataclass(slots=True)
+class _Lines:
+    """The claimed lines of a chunk, converted: one row per line, in line order."""
+
+    kind: np.ndarray  # 0 GGA, 1 RMC, 2 HDT
+    tod: np.ndarray  # seconds of day (positions)
+    lat: np.ndarray
+    lon: np.ndarray
+    fix: np.ndarray  # valid fix with every field given (else invalid_fix)
+    in_range: np.ndarray  # (else out_of_range)
+    day: np.ndarray  # RMC date: 00:00 UTC, NaN impossible date
+    has_date: np.ndarray
+    heading: np.ndarray  # NaN when empty
+
+    def take(self, rows: slice) -> _Lines:
+        return _Lines(*(getattr(self, f)[rows] for f in self.__slots__))  # type: ignore[attr-defined]
+
+
 class NmeaParser:
     """The line reader and parser of one input stream.
 
@@ -197,24 +294,26 @@ class NmeaParser:
     # --- framing ----------------------------------------------------------------------------
     def feed(self, chunk: bytes, received: float) -> list[Reading]:
         """Any bytes in any chunking give the same readings and the same reject counts."""
+        return self.feed_block(chunk, received).readings()
+
+    def feed_block(self, chunk: bytes, received: float) -> ReadingBlock:
+        """``feed`` as one column block: the form the sampler takes."""
         if self._dropping:  # inside an overlong line: nothing is kept until its end
             end = chunk.find(b"\n")
             if end < 0:
-                return []
+                return ReadingBlock.empty()
             chunk = chunk[end + 1 :]
             self._dropping = False
         data = self._pending + chunk if self._pending else chunk
-        lines = data.split(b"\n")
-        self._pending = lines.pop()
+        cut = data.rfind(b"\n") + 1
+        self._pending = data[cut:]
         if len(self._pending) > MAX_PENDING:
             self.rejects.add("too_long")
             self._pending = b""
             self._dropping = True
-        if any(len(line) > MAX_PENDING for line in lines):
-            # counted here, whatever it starts with, as when it arrives in pieces (above)
-            self.rejects.add("too_long", sum(1 for line in lines if len(line) > MAX_PENDING))
-            lines = [line for line in lines if len(line) <= MAX_PENDING]
-        return self.parse_lines(lines, received)
+        if not cut:
+            return ReadingBlock.empty()
+        return self._parse(data[:cut], received, overlong=True)
 
     def reset(self) -> None:
         """A reopened port: what was half-read before belongs to no line."""
@@ -223,11 +322,294 @@ class NmeaParser:
 
     def flush(self, received: float) -> list[Reading]:
         """End of stream: a last line without its end is still a line."""
-        rest, self._pending = self._pending, b""
-        return self.parse_lines([rest], received) if rest.strip() else []
+        return self.flush_block(received).readings()
 
-    # --- lines ------------------------------------------------------------------------------
+    def flush_block(self, received: float) -> ReadingBlock:
+        rest, self._pending = self._pending, b""
+        return self._parse(rest + b"\n", received, overlong=False) if rest.strip() else ReadingBlock.empty()
+
     def parse_lines(self, lines: Sequence[bytes], received: float) -> list[Reading]:
+        """Lines without their '\\n'."""
+        return self._parse(b"\n".join(lines) + b"\n", received, overlong=False).readings()
+
+    # --- a chunk of whole lines, columnar ----------------------------------------------------
+    def _parse(self, buf: bytes, received: float, *, overlong: bool) -> ReadingBlock:
+        """Every line of ``buf`` (each ending in '\\n'), in order."""
+        arr = np.frombuffer(buf, dtype=np.uint8)
+        ends = np.flatnonzero(arr == 10)
+        n = ends.size
+        if n == 0:
+            return ReadingBlock.empty()
+        starts = np.empty(n, np.int64)
+        starts[0] = 0
+        starts[1:] = ends[:-1] + 1
+        length = ends - starts
+        label = np.full(n, _PER_LINE, np.int8)
+        if overlong:
+            # counted here, whatever it starts with, as when it arrives in pieces (feed_block)
+            over = length > MAX_PENDING
+            if over.any():
+                self.rejects.add("too_long", int(over.sum()))
+                label[over] = _NEUTRAL
+        cr = (length > 0) & (arr[np.maximum(ends - 1, 0)] == 13)
+        stop = ends - cr  # one '\r' stripped; more are left to the per-line rules
+        size = stop - starts
+        label[size == 0] = _NEUTRAL
+        comment = (size > 0) & (arr[starts] == 35) & (label != _NEUTRAL)
+        if comment.any():  # gpsd-style log comments
+            self.rejects.add("comment", int(comment.sum()))
+            label[comment] = _NEUTRAL
+        rows = np.flatnonzero((size >= 10) & (size <= MAX_LINE - 2) & (label == _PER_LINE))
+        try:
+            lines = self._convert(arr, starts[rows], stop[rows]) if rows.size else None
+        except (ValueError, IndexError) as err:  # a bug, never a crash: the per-line rules take them
+            log.debug("columnar conversion failed: %s", err)
+            lines = None
+        if lines is not None:
+            claimed, lines = lines
+            label[rows[claimed]] = _CLAIMED
+        used = np.flatnonzero(label != _NEUTRAL)
+        if used.size == 0:
+            return ReadingBlock.empty()
+        kinds = label[used]
+        edges = np.flatnonzero(kinds[1:] != kinds[:-1]) + 1
+        blocks: list[ReadingBlock] = []
+        first_claimed = 0  # row of the claimed lines' columns where the next run starts
+        for run in np.split(used, edges):
+            if label[run[0]] == _CLAIMED:
+                assert lines is not None
+                part = lines.take(slice(first_claimed, first_claimed + run.size))
+                first_claimed += run.size
+                block = self._run(part, received)
+                if block is not None:
+                    blocks.append(block)
+                    continue
+            raw = [buf[s:e] for s, e in zip(starts[run].tolist(), ends[run].tolist(), strict=True)]
+            blocks.append(ReadingBlock.of(self._per_line(raw, received)))
+        return ReadingBlock.concat(blocks)
+
+    def _convert(self, arr: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, _Lines] | None:
+        """Which of these lines have the common shape (a bool per line), and their columns."""
+        star = e - 3
+        code = (arr[s + 3].astype(np.int64) << 16) | (arr[s + 4].astype(np.int64) << 8) | arr[s + 5]
+        high, low = _HEX[arr[e - 2]], _HEX[arr[e - 1]]
+        ok = (
+            (arr[s] == 36)
+            & (arr[star] == 42)
+            & (arr[s + 1] != 80)
+            & (arr[s + 6] == 44)
+            & (high < 16)
+            & (low < 16)
+            & np.isin(code, list(_KIND_CODE.values()))
+        )
+        if arr.max(initial=0) >= 128:
+            non_ascii = np.concatenate(([0], np.cumsum(arr >= 128)))
+            ok &= non_ascii[e] == non_ascii[s]
+        idx = np.empty(2 * s.size, np.int64)
+        idx[0::2], idx[1::2] = s + 1, star
+        xor = np.bitwise_xor.reduceat(np.append(arr, np.uint8(0)), idx)[0::2]
+        ok &= xor == (high << 4) | low
+        rows = np.flatnonzero(ok)
+        if rows.size == 0:
+            return None
+        s, star, code = s[rows], star[rows], code[rows]
+        commas = np.flatnonzero(arr == 44)
+        first = np.searchsorted(commas, s + 6)
+        count = np.searchsorted(commas, star) - first  # commas in the body: fields after the type
+        last_comma = commas.size - 1
+
+        def field(k: int) -> _Field:
+            i0 = np.minimum(first + k - 1, last_comma)
+            a = commas[i0] + 1
+            b = np.where(k < count, commas[np.minimum(i0 + 1, last_comma)], star)
+            return _Field(a, np.maximum(b, a))
+
+        n = rows.size
+        gga, rmc, hdt = (code == _KIND_CODE[k] for k in ("GGA", "RMC", "HDT"))
+        shape = (gga & (count >= 6)) | (rmc & (count >= 9)) | (hdt & (count >= 2))
+        pos = gga | rmc
+        # positions: GGA fields 1-6, RMC 1-6 and 9 (time, status, lat, N/S, lon, E/W … date)
+        f_time = field(1)
+
+        def shifted(k: int) -> _Field:  # field k of GGA, k + 1 of RMC
+            fg, fr = field(k), field(k + 1)
+            return _Field(np.where(rmc, fr.a, fg.a), np.where(rmc, fr.b, fg.b))
+
+        p = np.flatnonzero(pos)
+
+        def sub(f: _Field, rows: np.ndarray) -> _Field:
+            return _Field(f.a[rows], f.b[rows])
+
+        def spread(values: np.ndarray, rows: np.ndarray, fill: float | int | bool) -> np.ndarray:
+            out = np.full(n, fill, dtype=values.dtype)
+            out[rows] = values
+            return out
+
+        f_lat, f_ns, f_lon, f_ew = shifted(2), shifted(3), shifted(4), shifted(5)
+        ok_t, hhmm, secs = _decimal(arr, sub(f_time, p), 6, 6, 4, 4)
+        ok_la, la_deg, la_min = _decimal(arr, sub(f_lat, p), 4, 4, _WIDTH, 2)
+        ok_lo, lo_deg, lo_min = _decimal(arr, sub(f_lon, p), 5, 5, _WIDTH, 3)
+        ok_ns, ns = _one_of(arr, f_ns, b"NS")
+        ok_ew, ew = _one_of(arr, f_ew, b"EW")
+        f_q = field(6)
+        ok_q, quality = _one_of(arr, f_q, b"0123456789")
+        ok_st, status = _one_of(arr, field(2), b"AV")
+        f_date = field(9)
+        r = np.flatnonzero(rmc)
+        ok_d, ddmmyy, _ = _decimal(arr, sub(f_date, r), 6, 6, 0, 6)
+        ok_d, ddmmyy = spread(ok_d, r, False), spread(ddmmyy, r, 0)
+        lat_size, lon_size = f_lat.size, f_lon.size
+        shape &= ~pos | (
+            spread(ok_t, p, False)
+            & ((lat_size == 0) | spread(ok_la, p, False))
+            & ((lon_size == 0) | spread(ok_lo, p, False))
+            & ok_ns
+            & ok_ew
+            & (rmc | ok_q)
+            & (gga | (ok_st & ((f_date.size == 0) | ok_d)))
+        )
+        mode_n = rmc & (count >= 12)
+        if mode_n.any():
+            f_mode = field(12)
+            mode_n &= (f_mode.size == 1) & (arr[np.minimum(f_mode.a, arr.size - 1)] == 78)  # 'N'
+        given = (lat_size > 0) & (lon_size > 0) & (ns > 0) & (ew > 0)
+        fix = given & np.where(rmc, (status == 65) & ~mode_n, (quality > 0) & (quality != 48))
+        south, west = (ns == 83)[p], (ew == 87)[p]
+        la = la_deg + la_min / 60.0
+        lo = lo_deg + lo_min / 60.0
+        lat = spread(np.where(south, -la, la), p, math.nan)
+        lon = spread(np.where(west, -lo, lo), p, math.nan)
+        tod = spread((hhmm // 100) * 3600 + (hhmm % 100) * 60 + secs, p, math.nan)
+        in_range = spread(
+            (hhmm // 100 <= 23)
+            & (hhmm % 100 <= 59)
+            & (secs < 61.0)
+            & (la_min < 60.0)
+            & (lo_min < 60.0)
+            & (la <= 90.0)
+            & (lo <= 180.0),
+            p,
+            False,
+        )
+        has_date = rmc & (f_date.size > 0)
+        day = np.full(n, math.nan)
+        if has_date.any():
+            day[has_date] = _date_starts(ddmmyy[has_date])
+        # headings: HDT angle, T
+        h = np.flatnonzero(hdt)
+        f_angle = sub(field(1), h)
+        ok_a, _, angle = _decimal(arr, f_angle, 1, 3, _WIDTH, 0)
+        ok_T, _ = _one_of(arr, sub(field(2), h), b"T")
+        shape[h] &= ((f_angle.size == 0) | ok_a) & ok_T
+        heading = spread(np.where(f_angle.size > 0, angle, math.nan), h, math.nan)
+        claimed = np.zeros(ok.size, bool)
+        claimed[rows[shape]] = True
+        keep = shape
+        kind = np.where(gga, 0, np.where(rmc, 1, 2))
+        return claimed, _Lines(
+            kind[keep], tod[keep], lat[keep], lon[keep], fix[keep], in_range[keep], day[keep], has_date[keep],
+            heading[keep],
+        )
+
+    def _run(self, lines: _Lines, received: float) -> ReadingBlock | None:
+        """The state rules over a run of claimed lines of one INS, when they are the monotone
+        common case; None (nothing changed) sends the run through the per-line rules."""
+        rejects = self.rejects
+        n = lines.kind.size
+        ins = self.default_ins
+        if ins is None:
+            rejects.add("unsupported", n)  # no TAG block: a source that is none of ours
+            return ReadingBlock.empty()
+        pos = lines.kind != 2
+        hdg = ~pos
+        date_bad = lines.has_date & np.isnan(lines.day)
+        date_set = lines.has_date & ~date_bad
+        alive = pos & ~date_bad
+        invalid_fix = alive & ~lines.fix
+        out_of_range = alive & lines.fix & ~lines.in_range
+        cand = alive & lines.fix & lines.in_range
+        no_heading = hdg & np.isnan(lines.heading)
+        with np.errstate(invalid="ignore"):
+            heading_range = hdg & ~no_heading & ~((lines.heading >= 0.0) & (lines.heading < 360.0))
+        hcand = hdg & ~no_heading & ~heading_range
+        # the date of each timed line: the last RMC date before it (its own), else the state's
+        segment = np.cumsum(date_set)
+        set_days = lines.day[date_set]
+        day0 = self._day.get(ins)
+        last_tod = self._last_tod.get(ins)
+        ci = np.flatnonzero(cand)
+        utc = np.empty(0)
+        if ci.size:
+            cseg = segment[ci]
+            if day0 is None and cseg[0] == 0:
+                day0 = self._default_date()
+                if day0 is None:
+                    return None  # no_date
+            bases = np.concatenate(([math.nan if day0 is None else day0], set_days))
+            ctod = lines.tod[ci]
+            prev = np.empty(ci.size)
+            prev[0] = last_tod if (cseg[0] == 0 and last_tod is not None) else math.nan
+            prev[1:] = np.where(cseg[1:] == cseg[:-1], ctod[:-1], math.nan)
+            if np.any(ctod < prev - 43200.0):
+                return None  # past midnight without a new date
+            utc = bases[cseg] + ctod
+        hi = np.flatnonzero(hcand)
+        htime = np.empty(0)
+        if hi.size:
+            prior = np.searchsorted(ci, hi) - 1
+            lead = None
+            if prior[0] < 0:
+                lead = self._untimed_utc(ins, received, None, wall=False)
+                if lead is None:
+                    return None
+            htime = np.where(prior >= 0, utc[np.maximum(prior, 0)] if utc.size else 0.0, lead or 0.0)
+        events = np.flatnonzero(cand | hcand)
+        when = np.empty(n)
+        when[ci] = utc
+        when[hi] = htime
+        times = when[events]
+        if times.size:
+            last = self._last_time.get(ins)
+            before = np.empty(times.size)
+            before[0] = -math.inf if last is None else last
+            before[1:] = times[:-1]
+            forward = np.where(cand[events], times >= before - 1e-9, times >= before)
+            if not forward.all() or not np.isfinite(times).all():
+                return None  # time_backwards: the per-line rules
+        # the run is the common case: the state and the counts as the per-line rules leave them
+        for reason, mask in (
+            ("out_of_range", date_bad | out_of_range | heading_range),
+            ("invalid_fix", invalid_fix | no_heading),
+        ):
+            count = int(mask.sum())
+            if count:
+                rejects.add(reason, count)
+        if set_days.size:
+            self._day[ins] = float(set_days[-1])
+            if ci.size and segment[ci[-1]] == segment[-1]:
+                self._last_tod[ins] = float(lines.tod[ci[-1]])
+            else:
+                self._last_tod.pop(ins, None)
+        elif ci.size:
+            assert day0 is not None
+            self._day[ins] = day0
+            self._last_tod[ins] = float(lines.tod[ci[-1]])
+        if ci.size:
+            self._last_timed[ins] = (float(utc[-1]), received)
+        if times.size:
+            self._last_time[ins] = float(times[-1])
+        heading_rows = hcand[events]
+        return ReadingBlock(
+            np.full(events.size, ins, np.int64),
+            times,
+            np.where(heading_rows, math.nan, lines.lat[events]),
+            np.where(heading_rows, math.nan, lines.lon[events]),
+            np.where(heading_rows, lines.heading[events], math.nan),
+            np.full(events.size, float(received)),
+        )
+
+    # --- lines, one at a time: the rules the columnar path follows ---------------------------
+    def _per_line(self, lines: Sequence[bytes], received: float) -> list[Reading]:
         """Lines without their '\\n'; checksums of all of them computed in one pass."""
         rejects = self.rejects
         kept: list[bytes] = []
@@ -420,23 +802,29 @@ class NmeaParser:
         if not 0.0 <= heading < 360.0:
             self.rejects.add("out_of_range")
             return None
-        last = self._last_timed.get(ins)
-        if last is not None and abs(received - last[1]) <= EPOCH_GAP:
-            utc = last[0]
-        elif tag_time is not None:
-            utc = tag_time
-        elif last is not None and (self._wall_from_received is None or 0 <= received - last[1] <= TIMED_LATE):
-            # the INS's own UTC carried on by the monotonic clock: a heading at 10 Hz between
-            # 1 Hz positions stays on the INS's time even when the computer's clock is off
-            utc = last[0] + (received - last[1])
-        elif self._wall_from_received is not None:
-            utc = self._wall_from_received(received)
-        else:
+        utc = self._untimed_utc(ins, received, tag_time)
+        if utc is None:
             self.rejects.add("no_date")
             return None
         if not self._forward(ins, utc, strict=False):
             return None
         return Reading(ins, utc, None, None, heading, received)
+
+    def _untimed_utc(self, ins: int, received: float, tag_time: float | None, wall: bool = True) -> float | None:
+        """The time of an HDT/THS (the module's time rule); None when it has none (or, with
+        ``wall`` false, when it would be the system clock's: each line reads it anew)."""
+        last = self._last_timed.get(ins)
+        if last is not None and abs(received - last[1]) <= EPOCH_GAP:
+            return last[0]
+        if tag_time is not None:
+            return tag_time
+        if last is not None and (self._wall_from_received is None or 0 <= received - last[1] <= TIMED_LATE):
+            # the INS's own UTC carried on by the monotonic clock: a heading at 10 Hz between
+            # 1 Hz positions stays on the INS's time even when the computer's clock is off
+            return last[0] + (received - last[1])
+        if self._wall_from_received is not None and wall:
+            return self._wall_from_received(received)
+        return None
 
     def _forward(self, ins: int, utc: float, strict: bool = True) -> bool:
         """Readings whose time goes backwards are dropped and counted."""
@@ -551,10 +939,11 @@ def parse_date(text: str) -> float:
     return float(calendar.timegm(time.strptime(text, "%Y-%m-%d")))
 
 
-def read_logs(
+def read_log_blocks(
     entries: list[tuple[int, InsConfig]], path: str, rejects: RejectCounter, default_date: str | None
-) -> Iterator[Reading]:
-    """Readings of a raw NMEA 0183 log (gpsd-style '#' comment lines are skipped).
+) -> Iterator[ReadingBlock]:
+    """Readings of a raw NMEA 0183 log as column blocks, one per chunk read (gpsd-style '#'
+    comment lines are skipped).
 
     One INS per log, or several in one log told apart by TAG-block ``s:`` sources (each
     [[ins]] names its ``tag_source``, by default its ``name``)."""
@@ -567,5 +956,17 @@ def read_logs(
     # a log has no reception times: untimed sentences join the INS's last timed one
     with open(path, "rb") as fh:
         while chunk := fh.read(CHUNK):
-            yield from parser.feed(chunk, 0.0)
-    yield from parser.flush(0.0)
+            block = parser.feed_block(chunk, 0.0)
+            if len(block):
+                yield block
+    block = parser.flush_block(0.0)
+    if len(block):
+        yield block
+
+
+def read_logs(
+    entries: list[tuple[int, InsConfig]], path: str, rejects: RejectCounter, default_date: str | None
+) -> Iterator[Reading]:
+    """``read_log_blocks`` one reading at a time."""
+    for block in read_log_blocks(entries, path, rejects, default_date):
+        yield from block.readings()

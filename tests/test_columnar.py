@@ -1,0 +1,139 @@
+"""The columnar paths: the NMEA 0183 parser's chunk-at-once conversion against its own
+per-line rules and against pynmea2 (real logs and simulator output), block boundaries
+anywhere, and the block-capable sampler and analyze loop against the per-reading ones."""
+
+from __future__ import annotations
+
+import calendar
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import real_log
+from expected import gga, hdt, rmc
+
+from trinav.drivers.base import RejectCounter
+from trinav.drivers.nmea0183 import NmeaParser
+from trinav.records import Reading, ReadingBlock
+
+DAY = float(calendar.timegm((2024, 3, 1, 0, 0, 0)))
+FIELDS = ("ins", "time", "lat", "lon", "heading", "received")
+
+
+def simulated_log(tmp_path: Path, hours: float = 0.5, sentences: tuple[str, ...] = ("RMC", "GGA", "HDT")) -> Path:
+    from trinav.simulator import nmea_lines, simulate
+
+    voyage = simulate(DAY + 23.5 * 3600, hours * 3600, 1.0, seed=3)  # across midnight
+    path = tmp_path / "ins.nmea"
+    path.write_text("".join(line for _, line in nmea_lines(voyage, 0, sentences, skew=0.3)), newline="")
+    return path
+
+
+def columnar(data: bytes, cuts: list[int] = [], default=lambda: DAY) -> tuple[ReadingBlock, dict[str, int]]:  # noqa: B006
+    rejects = RejectCounter()
+    p = NmeaParser(0, rejects, default_date=default)
+    blocks = []
+    last = 0
+    for cut in [*sorted(set(c for c in cuts if 0 < c < len(data))), len(data)]:
+        blocks.append(p.feed_block(data[last:cut], 0.0))
+        last = cut
+    blocks.append(p.flush_block(0.0))
+    return ReadingBlock.concat(blocks), rejects.snapshot()
+
+
+def per_line(data: bytes, default=lambda: DAY) -> tuple[ReadingBlock, dict[str, int]]:
+    """The parser's per-line rules alone, line by line (the reference of the columnar path)."""
+    rejects = RejectCounter()
+    p = NmeaParser(0, rejects, default_date=default)
+    out: list[Reading] = []
+    for line in data.split(b"\n"):
+        out.extend(p._per_line([line], 0.0))
+    return ReadingBlock.of(out), rejects.snapshot()
+
+
+def same(a: ReadingBlock, b: ReadingBlock) -> bool:
+    return len(a) == len(b) and all(
+        np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True) for f in FIELDS
+    )
+
+
+def test_simulator_output_columnar_equals_per_line(tmp_path: Path) -> None:
+    data = simulated_log(tmp_path).read_bytes()
+    ours, ours_rej = columnar(data)
+    ref, ref_rej = per_line(data)
+    assert len(ours) == 3 * 1800 and same(ours, ref) and ours_rej == ref_rej
+    # bit-identical floats, not merely close
+    assert ours.readings() == ref.readings()
+
+
+@pytest.mark.parametrize("name", ["gpsd-rst39.log", "gpsd-saab-r4.log"])
+def test_real_logs_columnar_equals_per_line(name: str) -> None:
+    data = real_log(name).read_bytes()
+    ours, ours_rej = columnar(data)
+    ref, ref_rej = per_line(data)
+    assert len(ours) > 0 and same(ours, ref) and ours_rej == ref_rej
+
+
+def test_block_boundaries_anywhere_give_the_same_result(tmp_path: Path) -> None:
+    data = simulated_log(tmp_path, hours=0.1).read_bytes()
+    whole = columnar(data)
+    rng = random.Random(7)
+    for _ in range(20):
+        cuts = rng.sample(range(1, len(data)), rng.randint(1, 60))
+        got = columnar(data, cuts)
+        assert same(got[0], whole[0]) and got[1] == whole[1]
+    one_byte = columnar(data[:3000], list(range(1, 3000)))
+    assert same(one_byte[0], columnar(data[:3000])[0])
+
+
+def test_simulator_output_agrees_with_pynmea2(tmp_path: Path) -> None:
+    pynmea2 = pytest.importorskip("pynmea2")
+    data = simulated_log(tmp_path, hours=0.2).read_bytes()
+    ours, rejects = columnar(data)
+    assert rejects == {}
+    expected = []
+    for line in data.decode("ascii").splitlines():
+        msg = pynmea2.parse(line, check=True)
+        if type(msg).__name__ == "HDT":
+            expected.append((None, None, float(msg.heading)))
+        else:
+            expected.append((msg.latitude, msg.longitude, None))
+    assert len(expected) == len(ours)
+    for (lat, lon, heading), r in zip(expected, ours.readings(), strict=True):
+        if heading is None:
+            assert r.lat == pytest.approx(lat, abs=1e-12) and r.lon == pytest.approx(lon, abs=1e-12)
+        else:
+            assert r.heading == pytest.approx(heading, abs=1e-12)
+
+
+def test_mixed_lines_keep_their_order_and_state() -> None:
+    """Columnar runs and per-line lines (garbage, comments, bad checksums, GLL) interleaved:
+    the same readings and rejects as line by line."""
+    t = DAY + 3600.0
+    parts = [
+        rmc(t, 59.9, 10.7), gga(t, 59.9, 10.7), hdt(10.0),
+        "garbage\r\n", "$INGGA,bad*00\r\n", "# comment\r\n", "\r\n",
+        gga(t + 1, 59.9, 10.7), hdt(11.0),
+        gga(t + 0.5, 59.9, 10.7),  # backwards: the run goes per line
+        hdt(12.0), gga(t + 2, 59.9, 10.7),
+        rmc(t + 3, 59.9, 10.7, status="V"), hdt(400.0), hdt(13.0),
+        rmc(t + 4, 59.9, 10.7).replace("*", "0*"),  # bad checksum
+        "$INGLL,5954.000,N,01042.000,E," + gga(t + 5, 59.9, 10.7).split(",")[1] + ",A,A*00\r\n",
+        gga(t + 6, 59.9, 10.7), hdt(14.0),
+    ]
+    data = "".join(parts).encode()
+    ours, ours_rej = columnar(data)
+    ref, ref_rej = per_line(data)
+    assert same(ours, ref) and ours_rej == ref_rej
+    assert ours_rej["time_backwards"] == 1
+
+
+def test_midnight_without_a_date_and_no_date_yet() -> None:
+    day_end = DAY + 86400.0
+    data = (gga(day_end - 0.5, 59.9, 10.7) + hdt(1.0) + gga(day_end + 0.5, 59.9, 10.7) + hdt(2.0)).encode()
+    for default in (lambda: DAY, lambda: None):
+        ours, ours_rej = columnar(data, default=default)
+        ref, ref_rej = per_line(data, default=default)
+        assert same(ours, ref) and ours_rej == ref_rej
+    assert list(columnar(data)[0].time) == [day_end - 0.5, day_end - 0.5, day_end + 0.5, day_end + 0.5]
