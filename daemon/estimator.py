@@ -26,6 +26,7 @@ Until that window holds min_samples ticks, and with two INS, the seed's k·m_u s
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -125,28 +126,58 @@ def deviations(
 
 class MomentWindow:
     """Running Σx², Σx⁴ (and Σx·y for two components) over the samples with tick time in
-    (t − width, t]: O(1) per tick, with an exact recomputation every RECOMPUTE_EVERY pushes so
-    that subtracting expired samples never drifts."""
+    (t − width, t]: O(1) per tick, with an exact recomputation once per window turnover so
+    that subtracting expired samples never drifts.
 
-    __slots__ = ("_dims", "_pushes", "count", "entries", "s2", "s4", "sxy", "width")
+    The samples live in ring buffers of C doubles (``array('d')``), 8 bytes a value: a 72 h
+    window at 1 s ticks holds 259,200 samples per INS, which as deque entries of tuples took
+    ~400 bytes each (318 MiB for three INS, bench/README.md)."""
+
+    __slots__ = (
+        "_capacity", "_dims", "_head", "_pushes", "_times", "_values", "count", "s2", "s4", "sxy", "width",
+    )  # fmt: skip
 
     def __init__(self, width: float, dims: int) -> None:
         self.width = width
         self._dims = dims
-        self.entries: deque[tuple[float, tuple[float, ...]]] = deque()
+        self._capacity = 64
+        self._times = array("d", bytes(8 * self._capacity))
+        self._values = [array("d", bytes(8 * self._capacity)) for _ in range(dims)]
+        self._head = 0  # index of the oldest sample
         self.count = 0
         self.s2 = [0.0] * dims
         self.s4 = [0.0] * dims
         self.sxy = 0.0
         self._pushes = 0
 
+    @property
+    def entries(self) -> list[tuple[float, tuple[float, ...]]]:
+        """The samples, oldest first (for tests and the state store; not on the hot path)."""
+        out = []
+        for k in range(self.count):
+            i = (self._head + k) % self._capacity
+            out.append((self._times[i], tuple(v[i] for v in self._values)))
+        return out
+
+    def _grow(self) -> None:
+        order = [(self._head + k) % self._capacity for k in range(self.count)]
+        self._capacity *= 2
+        pad = bytes(8 * (self._capacity - self.count))
+        self._times = array("d", [self._times[i] for i in order]) + array("d", pad)
+        self._values = [array("d", [v[i] for i in order]) + array("d", pad) for v in self._values]
+        self._head = 0
+
     def push(self, tick: float, values: tuple[float, ...]) -> None:
-        self.entries.append((tick, values))
+        if self.count == self._capacity:
+            self._grow()
+        i = (self._head + self.count) % self._capacity
+        self._times[i] = tick
         self.count += 1
-        for i, x in enumerate(values):
+        for buf, s2, x in zip(self._values, range(self._dims), values, strict=True):
+            buf[i] = x
             x2 = x * x
-            self.s2[i] += x2
-            self.s4[i] += x2 * x2
+            self.s2[s2] += x2
+            self.s4[s2] += x2 * x2
         if self._dims == 2:
             self.sxy += values[0] * values[1]
         self._pushes += 1
@@ -155,28 +186,37 @@ class MomentWindow:
 
     def expire(self, now: float) -> None:
         oldest = now - self.width
-        entries = self.entries
-        while entries and entries[0][0] <= oldest:
-            _, values = entries.popleft()
-            self.count -= 1
-            for i, x in enumerate(values):
-                x2 = x * x
-                self.s2[i] -= x2
-                self.s4[i] -= x2 * x2
+        times, cap = self._times, self._capacity
+        while self.count and times[self._head] <= oldest:
+            i = self._head
+            for d, buf in enumerate(self._values):
+                x2 = buf[i] * buf[i]
+                self.s2[d] -= x2
+                self.s4[d] -= x2 * x2
             if self._dims == 2:
-                self.sxy -= values[0] * values[1]
+                self.sxy -= self._values[0][i] * self._values[1][i]
+            self._head = (i + 1) % cap
+            self.count -= 1
         if self.count == 0:
+            self._head = 0
             self.s2 = [0.0] * self._dims
             self.s4 = [0.0] * self._dims
             self.sxy = 0.0
 
+    def _live(self, buf: array[float]) -> list[float]:
+        end = self._head + self.count
+        if end <= self._capacity:
+            return buf[self._head : end].tolist()
+        return buf[self._head :].tolist() + buf[: end - self._capacity].tolist()
+
     def recompute(self) -> None:
         self._pushes = 0
-        for i in range(self._dims):
-            self.s2[i] = math.fsum(v[i] * v[i] for _, v in self.entries)
-            self.s4[i] = math.fsum((v[i] * v[i]) ** 2 for _, v in self.entries)
+        live = [self._live(buf) for buf in self._values]
+        for d, xs in enumerate(live):
+            self.s2[d] = math.fsum(x * x for x in xs)
+            self.s4[d] = math.fsum((x * x) ** 2 for x in xs)
         if self._dims == 2:
-            self.sxy = math.fsum(v[0] * v[1] for _, v in self.entries)
+            self.sxy = math.fsum(x * y for x, y in zip(live[0], live[1], strict=True))
 
 
 class MaxHistory:

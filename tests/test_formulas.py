@@ -185,3 +185,17 @@ def test_kurtosis_bound_is_the_max_over_the_horizon() -> None:
     assert h.maximum(11.0) == 3.0  # the 3.0 of t = 2 is still inside (1, 11]
     assert h.maximum(12.0) == 0.5  # t = 2 has left (2, 12]
     assert h.maximum(30.0) is None
+
+
+def test_ring_buffer_keeps_the_samples_in_order_across_growth_and_wrap() -> None:
+    w = MomentWindow(5.0, 2)
+    for k in range(200):  # capacity 64 at first: grows once the window is wider, wraps always
+        w.expire(float(k))
+        w.push(float(k), (float(k), -2.0 * k))
+    assert w.count == 5
+    assert w.entries == [(float(k), (float(k), -2.0 * k)) for k in range(195, 200)]
+    assert w.s2[1] == pytest.approx(math.fsum((2.0 * k) ** 2 for k in range(195, 200)), rel=1e-12)
+    big = MomentWindow(1e9, 1)
+    for k in range(1000):
+        big.push(float(k), (float(k),))
+    assert big.count == 1000 and [t for t, _ in big.entries] == [float(k) for k in range(1000)]
