@@ -13,6 +13,8 @@ import statistics
 import time
 from collections.abc import Callable
 
+import numpy as np
+
 from trinav.records import Reading
 
 STEP = 5.0  # s: a data time this far behind the clock is a step back, not jitter
@@ -24,8 +26,17 @@ class DataClock:
         self.latest: float | None = None
 
     def observe(self, reading: Reading) -> None:
-        if self.latest is None or reading.time > self.latest:
-            self.latest = reading.time
+        self.observe_until(reading.time)
+
+    def observe_until(self, t: float) -> None:
+        """A reading of time t has been seen."""
+        if self.latest is None or t > self.latest:
+            self.latest = float(t)
+
+    def running(self, times: np.ndarray) -> np.ndarray:
+        """What ``now`` would be after each of these readings (not observed yet)."""
+        now = np.maximum.accumulate(times)
+        return now if self.latest is None else np.maximum(now, self.latest)
 
     def now(self) -> float:
         return self.latest if self.latest is not None else 0.0

@@ -8,20 +8,23 @@ from __future__ import annotations
 
 import heapq
 import logging
-from collections.abc import Collection, Iterable, Sequence
+import math
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 from trinav import alerts as alert_kinds
 from trinav.alerts import AlertKind, Alerts
 from trinav.clock import DataClock
 from trinav.config import SENTENCE_KINDS, Config
-from trinav.drivers.base import RejectCounter, read_logs
+import numpy as np
+
+from trinav.drivers.base import RejectCounter, read_log_blocks
 from trinav.emitter import ALERT_KINDS, FUSED_KINDS, PROPRIETARY_KINDS, Emitter, Sentence
 from trinav.estimator import Estimator
 from trinav.fusion import fuse
 from trinav.integrity import Integrity
 from trinav.outputs import Output
-from trinav.records import INVALID, FusedFix, InsIndices, Reading, Sample
+from trinav.records import INVALID, FusedFix, InsIndices, Reading, ReadingBlock, Sample
 from trinav.sampler import Sampler
 
 log = logging.getLogger("trinav.pipeline")
@@ -101,10 +104,26 @@ class Pipeline:
             self.epochs = None
 
     def add(self, reading: Reading) -> None:
-        self.sampler.add(reading)
+        """One reading: a block of one."""
+        self.add_block(ReadingBlock.of([reading]))
+
+    def add_block(self, block: ReadingBlock) -> None:
+        if not len(block):
+            return
+        self.sampler.add_block(block)
         if self.epochs is not None:
-            self.epochs.add(reading)
-        self.last_reading[reading.ins] = reading
+            self.epochs.add_block(block)
+        for reading in block.last_of_each_ins():
+            self.last_reading[reading.ins] = reading
+
+    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
+        """The first row of ``block`` after whose addition ``advance(now[row])`` could give a
+        result; ``advance`` at the rows before it gives nothing and changes nothing (the data
+        clock never steps back, so the epochs' step-back reset does not arise)."""
+        bound = self.sampler.resolution_bound(block, now, start)
+        if self.epochs is not None:
+            bound = min(bound, self.epochs.resolution_bound(block, now, start))
+        return bound
 
     def advance(self, now: float) -> list[Result]:
         """Every tick and fusion epoch the clock ``now`` resolves, in time order (a tick before
@@ -211,34 +230,126 @@ def merged(streams: Sequence[Iterable[Reading]]) -> Iterable[Reading]:
     return heapq.merge(*streams, key=lambda r: r.time)
 
 
+MERGE_BATCH = 4096  # readings a block when the per-reading merge has to take over
+
+
+def merged_blocks(streams: Sequence[Iterable[ReadingBlock]]) -> Iterator[ReadingBlock]:
+    """``merged`` over column blocks: the readings in the order ``merged`` gives them.
+
+    Time-ordered streams are merged a block at a time (what no stream can still precede is
+    sorted out, ties in stream order as heapq.merge breaks them); a stream found out of
+    order hands the rest to ``merged`` itself, reading by reading."""
+    if len(streams) == 1:
+        yield from streams[0]
+        return
+    sources = [iter(s) for s in streams]
+    pending = [ReadingBlock.empty() for _ in streams]
+    live = [True] * len(streams)
+
+    def pull(j: int) -> bool:
+        """Append stream j's next block; False at its end or when it is out of order."""
+        for block in sources[j]:
+            if not len(block):
+                continue
+            t = block.time
+            ordered = bool(np.all(t[1:] >= t[:-1])) and (not len(pending[j]) or t[0] >= pending[j].time[-1])
+            pending[j] = ReadingBlock.concat([pending[j], block])
+            return ordered
+        live[j] = False
+        return True
+
+    for j in range(len(streams)):
+        if not pull(j):
+            yield from _merge_rest(sources, pending)
+            return
+    while True:
+        for j in range(len(streams)):
+            while live[j] and not len(pending[j]):
+                if not pull(j):
+                    yield from _merge_rest(sources, pending)
+                    return
+        heads = [p.time[-1] for j, p in enumerate(pending) if live[j] and len(p)]
+        if not any(len(p) for p in pending):
+            return
+        limit = min(heads) if heads else math.inf
+        parts, order = [], []
+        for j, p in enumerate(pending):
+            cut = int(np.searchsorted(p.time, limit, side="left")) if heads else len(p)
+            if cut:
+                parts.append(p.take(slice(0, cut)))
+                order.append(p.time[:cut])
+                pending[j] = p.take(slice(cut, None))
+        if parts:
+            block = ReadingBlock.concat(parts)
+            yield block.take(np.argsort(block.time, kind="stable"))  # ties: stream order
+        for j, p in enumerate(pending):  # the streams that hold the limit back read on
+            if live[j] and len(p) and p.time[-1] == limit:
+                if not pull(j):
+                    yield from _merge_rest(sources, pending)
+                    return
+
+
+def _merge_rest(sources: list[Iterator[ReadingBlock]], pending: list[ReadingBlock]) -> Iterator[ReadingBlock]:
+    def readings(j: int) -> Iterator[Reading]:
+        yield from pending[j].readings()
+        for block in sources[j]:
+            yield from block.readings()
+
+    batch: list[Reading] = []
+    for reading in merged([readings(j) for j in range(len(sources))]):
+        batch.append(reading)
+        if len(batch) >= MERGE_BATCH:
+            yield ReadingBlock.of(batch)
+            batch = []
+    if batch:
+        yield ReadingBlock.of(batch)
+
+
 def analyze(
     config: Config, paths: Sequence[str], outputs: Sequence[Output], default_date: str | None = None
 ) -> tuple[int, RejectCounter]:
     """The pipeline over recorded logs, clocked by the data's own time, as fast as it goes.
 
-    Returns the number of ticks and the counts of rejected lines."""
+    Reading by reading, this is: the clock observes it, the pipeline adds it (the first one
+    starts the schedules) and advances to the clock.  Here a block of readings is added at
+    once up to the first row at which ``advance`` could give a result (``resolution_bound``),
+    which gives the same ticks from the same data.  Returns the number of ticks and the
+    counts of rejected lines."""
     rejects = RejectCounter()
     pipeline = Pipeline(config, kinds={k for out in outputs for k in out.kinds})
     clock = DataClock()
     ticks = 0
-    first = True
-    for reading in merged(read_logs(config.ins, paths, rejects, default_date)):
-        clock.observe(reading)
-        pipeline.add(reading)
-        if first:
-            pipeline.sampler.start(reading.time)
+
+    def emit(results: list[Result]) -> None:
+        nonlocal ticks
+        for result in results:
+            ticks += isinstance(result, TickResult)
+            if result.sentences:
+                for out in outputs:
+                    out.write(result.sentences)
+
+    for block in merged_blocks(read_log_blocks(config.ins, paths, rejects, default_date)):
+        now = clock.running(block.time)
+        start = 0
+        if clock.latest is None:  # the first reading starts the schedules on its own time
+            clock.observe_until(now[0])
+            pipeline.add_block(block.take(slice(0, 1)))
+            pipeline.sampler.start(float(block.time[0]))
             if pipeline.epochs is not None:
-                pipeline.epochs.start(reading.time)
-            first = False
-        for result in pipeline.advance(clock.now()):
-            ticks += isinstance(result, TickResult)
-            if result.sentences:
-                for out in outputs:
-                    out.write(result.sentences)
+                pipeline.epochs.start(float(block.time[0]))
+            emit(pipeline.advance(clock.now()))
+            start = 1
+        n = len(block)
+        while start < n:
+            row = pipeline.resolution_bound(block, now, start)
+            if row >= n:
+                pipeline.add_block(block.take(slice(start, n)))
+                clock.observe_until(now[-1])
+                break
+            pipeline.add_block(block.take(slice(start, row + 1)))
+            clock.observe_until(now[row])
+            emit(pipeline.advance(clock.now()))
+            start = row + 1
     if clock.latest is not None:  # the end of the data resolves the ticks still waiting
-        for result in pipeline.advance(clock.latest + config.sampling.max_age):
-            ticks += isinstance(result, TickResult)
-            if result.sentences:
-                for out in outputs:
-                    out.write(result.sentences)
+        emit(pipeline.advance(clock.latest + config.sampling.max_age))
     return ticks, rejects

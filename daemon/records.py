@@ -149,6 +149,13 @@ class ReadingBlock:
     def take(self, rows: np.ndarray | slice) -> ReadingBlock:
         return ReadingBlock(*(getattr(self, f)[rows] for f in _BLOCK_FIELDS))
 
+    def last_of_each_ins(self) -> list[Reading]:
+        ins = self.ins
+        if ins[0] == ins[-1] and (ins.size < 3 or bool(np.all(ins == ins[0]))):
+            return self.take(slice(-1, None)).readings()
+        _, at = np.unique(ins[::-1], return_index=True)
+        return self.take(ins.size - 1 - at).readings()
+
     def readings(self) -> list[Reading]:
         """The same readings one by one (live outputs, tests, per-reading consumers)."""
 

@@ -17,9 +17,11 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
 from trinav.config import SamplingConfig
 from trinav.estimator import wrap180
-from trinav.records import InsFix, Reading, Sample
+from trinav.records import InsFix, Reading, ReadingBlock, Sample
 
 MAX_TRACK = 10_000  # readings kept per INS and kind, whatever the input rate
 CATCH_UP_TICKS = 10  # a clock this many intervals (and ≥ 60 s) ahead skips the ticks between
@@ -32,16 +34,45 @@ class _Track:
     times: deque[float]
     values: deque[tuple[float, ...]]
 
-    def add(self, t: float, value: tuple[float, ...]) -> None:
-        if self.times and t <= self.times[-1]:
-            if t == self.times[-1]:
-                self.values[-1] = value  # a second sentence of the same epoch
-            return  # older than what we have: the parser counts real backward jumps
-        self.times.append(t)
-        self.values.append(value)
-        if len(self.times) > MAX_TRACK:
+    def add_block(self, times: np.ndarray, columns: tuple[np.ndarray, ...], tick: float | None) -> None:
+        """Readings in arrival order (one value per row of ``columns``), as one at a time: a
+        time older than the newest kept is dropped (the parser counts real backward jumps),
+        the same time replaces the value (a second sentence of the same epoch); then only
+        the last reading at or before ``tick`` and those after it are kept."""
+        if not times.size:
+            return
+        newest = self.times[-1] if self.times else -math.inf
+        if times[0] > newest and (times.size == 1 or bool(np.all(times[1:] > times[:-1]))):
+            rows: np.ndarray | slice = slice(None)  # the common case: every reading is newer
+            kept_times = times
+        else:
+            before = np.maximum.accumulate(np.concatenate(([newest], times)))[:-1]  # newest kept before each
+            used = np.flatnonzero(times >= before)
+            if not used.size:
+                return
+            group = np.cumsum(times[used] > before[used])  # 0: the time of the newest already kept
+            rows = used[np.append(group[1:] != group[:-1], True)]
+            if group[0] == 0 and self.times:
+                self.values[-1] = tuple(c[rows[0]].item() for c in columns)
+                rows = rows[1:]
+            kept_times = times[rows]
+        first = 0
+        if tick is not None and kept_times.size and kept_times[0] <= tick:
+            # what the track held is older than the newest reading at or before the tick: gone
+            first = int(np.searchsorted(kept_times, tick, side="right")) - 1
+            self.times.clear()
+            self.values.clear()
+        if kept_times.size - first > MAX_TRACK:
+            first = kept_times.size - MAX_TRACK
+            self.times.clear()
+            self.values.clear()
+        self.times.extend(kept_times[first:].tolist())
+        self.values.extend(zip(*(c[rows][first:].tolist() for c in columns), strict=True))
+        while len(self.times) > MAX_TRACK:
             self.times.popleft()
             self.values.popleft()
+        if tick is not None:
+            self.prune(tick)
 
     def prune(self, tick: float) -> None:
         """Keep the last reading at or before ``tick`` and everything after it."""
@@ -109,17 +140,60 @@ class Sampler:
             self.next_tick = self.first_tick_after(now)
 
     def add(self, reading: Reading) -> None:
+        """One reading: a block of one."""
+        self.add_block(ReadingBlock.of([reading]))
+
+    def add_block(self, block: ReadingBlock) -> None:
+        n = len(block)
+        if not n:
+            return
+        tick = self.next_tick  # memory stays bounded between hourly ticks
+        position = np.flatnonzero(~(np.isnan(block.lat) | np.isnan(block.lon)))
+        heading = np.flatnonzero(~np.isnan(block.heading))
+        # one track per INS and kind (2·ins: position, 2·ins + 1: heading), arrival order kept
+        rows = np.concatenate((position, heading))
+        key = 2 * block.ins[rows]
+        key[position.size :] += 1
+        order = np.argsort(key, kind="stable")
+        rows = rows[order]
+        bounds = np.searchsorted(key[order], np.arange(2 * self.n_ins + 1))
+        times, lat, lon, hdg = block.time[rows], block.lat[rows], block.lon[rows], block.heading[rows]
+        for k, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True)):
+            if a == b:
+                continue
+            if k % 2 == 0:
+                self.positions[k // 2].add_block(times[a:b], (lat[a:b], lon[a:b]), tick)
+            else:
+                self.headings[k // 2].add_block(times[a:b], (hdg[a:b],), tick)
+
+    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
+        """The first row of ``block`` (from ``start``; ``now`` the clock after each row) at
+        which ``due`` could give a sample, the rows before it added: before it, ``due`` would
+        give nothing and change nothing.  ``len(block)`` when no row of it can."""
         tick = self.next_tick
-        if reading.lat is not None and reading.lon is not None:
-            track = self.positions[reading.ins]
-            track.add(reading.time, (reading.lat, reading.lon))
-            if tick is not None:
-                track.prune(tick)  # memory stays bounded between hourly ticks
-        if reading.heading is not None:
-            track = self.headings[reading.ins]
-            track.add(reading.time, (reading.heading,))
-            if tick is not None:
-                track.prune(tick)
+        if tick is None:
+            return start
+        n = now.size
+        first = start + int(np.searchsorted(now[start:], tick, side="left"))  # now >= tick
+        if first >= n:
+            return n
+        m = self.max_age
+        aged = first + int(np.searchsorted(now[first:], tick + m, side="left"))  # now >= tick + max_age
+        bound = first
+        window = slice(start, aged)
+        for j, tracks in enumerate(zip(self.positions, self.headings, strict=True)):
+            for kind, track in enumerate(tracks):
+                if not track.times or track.resolved(tick, -math.inf, m):
+                    continue  # it may turn unresolved, but it holds no tick back now
+                # waiting for its first reading after the tick
+                mine = (block.time[window] > tick) & (block.ins[window] == j)
+                if kind == 0:
+                    mine &= ~np.isnan(block.lat[window])
+                else:
+                    mine &= ~np.isnan(block.heading[window])
+                hit = np.flatnonzero(mine)
+                bound = max(bound, start + int(hit[0]) if hit.size else aged)
+        return min(bound, aged)
 
     def due(self, now: float) -> list[Sample]:
         """All ticks that ``now`` resolves, oldest first."""

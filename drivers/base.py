@@ -15,11 +15,11 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
 from trinav.errors import ConfigError
-from trinav.records import Reading
+from trinav.records import Reading, ReadingBlock
 
 if TYPE_CHECKING:
     from trinav.config import InsConfig
@@ -170,9 +170,11 @@ DRIVERS: dict[str, tuple[str, str]] = {
 }
 
 LOG_READERS: dict[str, tuple[str, str]] = {
-    "nmea0183": ("trinav.drivers.nmea0183", "read_logs"),
-    "nmea2000": ("trinav.drivers.nmea2000", "read_logs"),
+    "nmea0183": ("trinav.drivers.nmea0183", "read_log_blocks"),  # column blocks
+    "nmea2000": ("trinav.drivers.nmea2000", "read_logs"),  # readings, put in blocks here
 }
+BLOCK_LOG_READERS = {"nmea0183"}
+LOG_BLOCK = 4096  # readings a block from a reader that gives them one at a time
 
 
 def _lookup(table: dict[str, tuple[str, str]], driver: str) -> Any:
@@ -194,27 +196,54 @@ def open_sources(ins: Sequence[InsConfig]) -> list[Source]:
     return sources
 
 
-def read_logs(
+def read_log_blocks(
     ins: Sequence[InsConfig], paths: Sequence[str], rejects: RejectCounter, default_date: str | None
-) -> list[Iterable[Reading]]:
-    """Readings from recorded logs, one time-ordered stream per log.
+) -> list[Iterable[ReadingBlock]]:
+    """Readings from recorded logs as column blocks, one time-ordered stream per log.
 
     With one log per [[ins]], log i belongs to INS i; a single log may hold several INS
     (TAG-block ``s:`` sources for NMEA 0183, source addresses for NMEA 2000)."""
     if len(paths) not in (1, len(ins)):
         raise ConfigError(f"analyze takes one log per [[ins]] ({len(ins)}) or one combined log")
     drivers = {entry.driver for entry in ins}
-    streams: list[Iterable[Reading]] = []
     if len(paths) == 1 and len(ins) > 1:
         if len(drivers) != 1:
             raise ConfigError("a combined log needs all [[ins]] on the same driver")
-        reader = _lookup(LOG_READERS, drivers.pop())
-        streams.append(reader(list(enumerate(ins)), paths[0], rejects, default_date))
-        return streams
-    for index, (entry, path) in enumerate(zip(ins, paths, strict=True)):
-        reader = _lookup(LOG_READERS, entry.driver)
-        streams.append(reader([(index, entry)], path, rejects, default_date))
-    return streams
+        return [_log_reader(drivers.pop())(list(enumerate(ins)), paths[0], rejects, default_date)]
+    return [
+        _log_reader(entry.driver)([(index, entry)], path, rejects, default_date)
+        for index, (entry, path) in enumerate(zip(ins, paths, strict=True))
+    ]
+
+
+def read_logs(
+    ins: Sequence[InsConfig], paths: Sequence[str], rejects: RejectCounter, default_date: str | None
+) -> list[Iterable[Reading]]:
+    """``read_log_blocks`` one reading at a time."""
+    return [_one_by_one(stream) for stream in read_log_blocks(ins, paths, rejects, default_date)]
+
+
+def _log_reader(driver: str) -> Callable[..., Iterable[ReadingBlock]]:
+    reader = _lookup(LOG_READERS, driver)
+    if driver in BLOCK_LOG_READERS:
+        return reader  # type: ignore[no-any-return]
+    return lambda *args: _in_blocks(reader(*args))
+
+
+def _in_blocks(readings: Iterable[Reading]) -> Iterator[ReadingBlock]:
+    batch: list[Reading] = []
+    for reading in readings:
+        batch.append(reading)
+        if len(batch) >= LOG_BLOCK:
+            yield ReadingBlock.of(batch)
+            batch = []
+    if batch:
+        yield ReadingBlock.of(batch)
+
+
+def _one_by_one(blocks: Iterable[ReadingBlock]) -> Iterator[Reading]:
+    for block in blocks:
+        yield from block.readings()
 
 
 def monotonic() -> float:
