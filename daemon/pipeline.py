@@ -12,12 +12,12 @@ import math
 from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from trinav import alerts as alert_kinds
 from trinav.alerts import AlertKind, Alerts
 from trinav.clock import DataClock
 from trinav.config import SENTENCE_KINDS, Config
-import numpy as np
-
 from trinav.drivers.base import RejectCounter, read_log_blocks
 from trinav.emitter import ALERT_KINDS, FUSED_KINDS, PROPRIETARY_KINDS, Emitter, Sentence
 from trinav.estimator import Estimator
@@ -272,21 +272,19 @@ def merged_blocks(streams: Sequence[Iterable[ReadingBlock]]) -> Iterator[Reading
         if not any(len(p) for p in pending):
             return
         limit = min(heads) if heads else math.inf
-        parts, order = [], []
+        parts = []
         for j, p in enumerate(pending):
             cut = int(np.searchsorted(p.time, limit, side="left")) if heads else len(p)
             if cut:
                 parts.append(p.take(slice(0, cut)))
-                order.append(p.time[:cut])
                 pending[j] = p.take(slice(cut, None))
         if parts:
             block = ReadingBlock.concat(parts)
             yield block.take(np.argsort(block.time, kind="stable"))  # ties: stream order
         for j, p in enumerate(pending):  # the streams that hold the limit back read on
-            if live[j] and len(p) and p.time[-1] == limit:
-                if not pull(j):
-                    yield from _merge_rest(sources, pending)
-                    return
+            if live[j] and len(p) and p.time[-1] == limit and not pull(j):
+                yield from _merge_rest(sources, pending)
+                return
 
 
 def _merge_rest(sources: list[Iterator[ReadingBlock]], pending: list[ReadingBlock]) -> Iterator[ReadingBlock]:

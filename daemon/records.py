@@ -150,11 +150,15 @@ class ReadingBlock:
         return ReadingBlock(*(getattr(self, f)[rows] for f in _BLOCK_FIELDS))
 
     def last_of_each_ins(self) -> list[Reading]:
-        ins = self.ins
-        if ins[0] == ins[-1] and (ins.size < 3 or bool(np.all(ins == ins[0]))):
-            return self.take(slice(-1, None)).readings()
-        _, at = np.unique(ins[::-1], return_index=True)
-        return self.take(ins.size - 1 - at).readings()
+        """The last reading of each INS in the block."""
+        ins = self.ins.tolist() if self.ins.size <= 64 else None
+        if ins is None:  # a long block: each INS's last row, found in numpy
+            _, at = np.unique(self.ins[::-1], return_index=True)
+            return self.take(self.ins.size - 1 - at).readings()
+        rows: dict[int, int] = {}
+        for row in range(len(ins) - 1, -1, -1):
+            rows.setdefault(ins[row], row)
+        return self.take(np.array(sorted(rows.values()))).readings()
 
     def readings(self) -> list[Reading]:
         """The same readings one by one (live outputs, tests, per-reading consumers)."""

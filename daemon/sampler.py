@@ -1,6 +1,11 @@
 """The scheduler: ticks every ``interval`` seconds on UTC multiples of it, and the sample of
 each INS *at the tick time*.
 
+Readings come in column blocks (``add_block``: a log's chunk in ``analyze``, what arrived
+since the last loop in ``run``; ``add`` is a block of one), each block taken as its readings
+one after the other; ``resolution_bound`` tells ``analyze`` how far it can add before a tick
+could be due, so that a day at hourly ticks is a few dozen blocks, not 777,600 calls.
+
 For each INS and each of position and heading: interpolate between the INS's last reading at
 or before the tick and its first after it (waiting for the latter at most ``max_age``);
 else take the latest reading not older than ``max_age``; else the INS is missing at this
@@ -42,32 +47,37 @@ class _Track:
         if not times.size:
             return
         newest = self.times[-1] if self.times else -math.inf
-        if times[0] > newest and (times.size == 1 or bool(np.all(times[1:] > times[:-1]))):
-            rows: np.ndarray | slice = slice(None)  # the common case: every reading is newer
-            kept_times = times
-        else:
-            before = np.maximum.accumulate(np.concatenate(([newest], times)))[:-1]  # newest kept before each
-            used = np.flatnonzero(times >= before)
-            if not used.size:
-                return
-            group = np.cumsum(times[used] > before[used])  # 0: the time of the newest already kept
-            rows = used[np.append(group[1:] != group[:-1], True)]
-            if group[0] == 0 and self.times:
-                self.values[-1] = tuple(c[rows[0]].item() for c in columns)
-                rows = rows[1:]
-            kept_times = times[rows]
-        first = 0
-        if tick is not None and kept_times.size and kept_times[0] <= tick:
+        before = np.maximum.accumulate(np.concatenate(([newest], times)))[:-1]  # newest kept before each
+        used = np.flatnonzero(times >= before)
+        if not used.size:
+            return
+        group = np.cumsum(times[used] > before[used])  # 0: the time of the newest already kept
+        rows = used[np.append(group[1:] != group[:-1], True)]
+        if group[0] == 0 and self.times:
+            self.values[-1] = tuple(c[rows[0]].item() for c in columns)
+            rows = rows[1:]
+        kept = times[rows]
+        at_or_before = int(np.searchsorted(kept, tick, side="right")) if tick is not None else 0
+        self.extend_newer(
+            kept.tolist(), list(zip(*(c[rows].tolist() for c in columns), strict=True)), at_or_before, tick
+        )
+
+    def extend_newer(
+        self, times: list[float], values: list[tuple[float, ...]], at_or_before: int, tick: float | None
+    ) -> None:
+        """Append readings all newer than the track's newest and increasing, the first
+        ``at_or_before`` of them at or before ``tick``."""
+        if at_or_before:
             # what the track held is older than the newest reading at or before the tick: gone
-            first = int(np.searchsorted(kept_times, tick, side="right")) - 1
             self.times.clear()
             self.values.clear()
-        if kept_times.size - first > MAX_TRACK:
-            first = kept_times.size - MAX_TRACK
+            times, values = times[at_or_before - 1 :], values[at_or_before - 1 :]
+        if len(times) > MAX_TRACK:
             self.times.clear()
             self.values.clear()
-        self.times.extend(kept_times[first:].tolist())
-        self.values.extend(zip(*(c[rows][first:].tolist() for c in columns), strict=True))
+            times, values = times[-MAX_TRACK:], values[-MAX_TRACK:]
+        self.times.extend(times)
+        self.values.extend(values)
         while len(self.times) > MAX_TRACK:
             self.times.popleft()
             self.values.popleft()
@@ -155,16 +165,42 @@ class Sampler:
         key = 2 * block.ins[rows]
         key[position.size :] += 1
         order = np.argsort(key, kind="stable")
-        rows = rows[order]
-        bounds = np.searchsorted(key[order], np.arange(2 * self.n_ins + 1))
-        times, lat, lon, hdg = block.time[rows], block.lat[rows], block.lon[rows], block.heading[rows]
+        rows, key = rows[order], key[order]
+        times = block.time[rows]
+        # of consecutive readings of one time in a track, the last one's value is kept
+        same = (times[1:] == times[:-1]) & (key[1:] == key[:-1])
+        if same.any():
+            last = np.flatnonzero(np.append(~same, True))
+            rows, key, times = rows[last], key[last], times[last]
+        bounds = np.searchsorted(key, np.arange(2 * self.n_ins + 1))
+        # the common case, for every track at once: each track's readings increase
+        increasing = bool(np.all((times[1:] > times[:-1]) | (key[1:] != key[:-1])))
+        if tick is not None:
+            at_or_before = np.concatenate(([0], np.cumsum(times <= tick)))[bounds]
+            counts = (at_or_before[1:] - at_or_before[:-1]).tolist()
+        else:
+            counts = [0] * (2 * self.n_ins)
+        lat, lon, hdg = block.lat[rows], block.lon[rows], block.heading[rows]
+        listed = times.tolist()
         for k, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True)):
             if a == b:
                 continue
-            if k % 2 == 0:
-                self.positions[k // 2].add_block(times[a:b], (lat[a:b], lon[a:b]), tick)
-            else:
-                self.headings[k // 2].add_block(times[a:b], (hdg[a:b],), tick)
+            track = self.headings[k // 2] if k % 2 else self.positions[k // 2]
+            columns = (hdg[a:b],) if k % 2 else (lat[a:b], lon[a:b])
+            newest = track.times[-1] if track.times else -math.inf
+            if not increasing or listed[a] < newest:
+                track.add_block(times[a:b], columns, tick)
+                continue
+            count, skip = counts[k], 0
+            if listed[a] == newest:  # a second sentence of the track's newest epoch
+                track.values[-1] = tuple(c[0].item() for c in columns)
+                skip, count = 1, max(count - 1, 0)
+            skip += max(count - 1, 0)  # older than the last at or before the tick: pruned anyway
+            if a + skip < b:
+                values = list(zip(*(c[skip:].tolist() for c in columns), strict=True))
+                track.extend_newer(listed[a + skip : b], values, min(count, 1), tick)
+            elif tick is not None:
+                track.prune(tick)
 
     def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
         """The first row of ``block`` (from ``start``; ``now`` the clock after each row) at

@@ -31,7 +31,7 @@ from trinav.errors import ConfigError, StateError
 from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
 from trinav.pipeline import Pipeline, Result, TickResult
-from trinav.records import INVALID, Reading
+from trinav.records import INVALID, Reading, ReadingBlock
 from trinav.state import StateStore, keep_seconds, open_state, state_path, status_path, writable_dir
 
 log = logging.getLogger("trinav.service")
@@ -209,13 +209,16 @@ class Daemon:
                 reading = readings.get(timeout=LOOP_PERIOD)
             except queue.Empty:
                 reading = None
-            while reading is not None:
+            batch: list[Reading] = []
+            while reading is not None:  # what arrived meanwhile, as one block for the pipeline
                 clock.observe(reading)
-                pipeline.add(reading)
+                batch.append(reading)
                 try:
                     reading = readings.get_nowait()
                 except queue.Empty:
                     reading = None
+            if batch:
+                pipeline.add_block(ReadingBlock.of(batch))
             now = clock.now()
             if clock.stepped_back():
                 log.warning("the INS clock stepped back; restarting the tick schedule")

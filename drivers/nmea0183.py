@@ -1,8 +1,9 @@
 """NMEA 0183 input: the one line reader and parser, a serial Source, and a log reader.
 
-Bytes → lines (bounded buffer) → checksum (numpy, a whole chunk at once) → sentence
-parsed by a declared pattern → Reading.  Every line that gives no reading is counted by
-reason; nothing here raises on bad input.
+Bytes → lines (bounded buffer) → a chunk's lines checked and converted at once in numpy
+(the common GGA/RMC/HDT lines), every other line parsed by its declared pattern → a
+ReadingBlock of columns (``feed`` gives the same readings one by one).  Every line that
+gives no reading is counted by reason; nothing here raises on bad input.
 
 Time rule (README, "Time of a reading"): a reading carries the UTC time of its own
 sentence (hhmmss.ss) on the INS's current date (from RMC or ZDA; a time of day more than
@@ -507,7 +508,14 @@ class NmeaParser:
         keep = shape
         kind = np.where(gga, 0, np.where(rmc, 1, 2))
         return claimed, _Lines(
-            kind[keep], tod[keep], lat[keep], lon[keep], fix[keep], in_range[keep], day[keep], has_date[keep],
+            kind[keep],
+            tod[keep],
+            lat[keep],
+            lon[keep],
+            fix[keep],
+            in_range[keep],
+            day[keep],
+            has_date[keep],
             heading[keep],
         )
 
@@ -810,7 +818,9 @@ class NmeaParser:
             return None
         return Reading(ins, utc, None, None, heading, received)
 
-    def _untimed_utc(self, ins: int, received: float, tag_time: float | None, wall: bool = True) -> float | None:
+    def _untimed_utc(
+        self, ins: int, received: float, tag_time: float | None, wall: bool = True
+    ) -> float | None:
         """The time of an HDT/THS (the module's time rule); None when it has none (or, with
         ``wall`` false, when it would be the system clock's: each line reads it anew)."""
         last = self._last_timed.get(ins)

@@ -21,7 +21,9 @@ DAY = float(calendar.timegm((2024, 3, 1, 0, 0, 0)))
 FIELDS = ("ins", "time", "lat", "lon", "heading", "received")
 
 
-def simulated_log(tmp_path: Path, hours: float = 0.5, sentences: tuple[str, ...] = ("RMC", "GGA", "HDT")) -> Path:
+def simulated_log(
+    tmp_path: Path, hours: float = 0.5, sentences: tuple[str, ...] = ("RMC", "GGA", "HDT")
+) -> Path:
     from trinav.simulator import nmea_lines, simulate
 
     voyage = simulate(DAY + 23.5 * 3600, hours * 3600, 1.0, seed=3)  # across midnight
@@ -112,15 +114,25 @@ def test_mixed_lines_keep_their_order_and_state() -> None:
     the same readings and rejects as line by line."""
     t = DAY + 3600.0
     parts = [
-        rmc(t, 59.9, 10.7), gga(t, 59.9, 10.7), hdt(10.0),
-        "garbage\r\n", "$INGGA,bad*00\r\n", "# comment\r\n", "\r\n",
-        gga(t + 1, 59.9, 10.7), hdt(11.0),
+        rmc(t, 59.9, 10.7),
+        gga(t, 59.9, 10.7),
+        hdt(10.0),
+        "garbage\r\n",
+        "$INGGA,bad*00\r\n",
+        "# comment\r\n",
+        "\r\n",
+        gga(t + 1, 59.9, 10.7),
+        hdt(11.0),
         gga(t + 0.5, 59.9, 10.7),  # backwards: the run goes per line
-        hdt(12.0), gga(t + 2, 59.9, 10.7),
-        rmc(t + 3, 59.9, 10.7, status="V"), hdt(400.0), hdt(13.0),
+        hdt(12.0),
+        gga(t + 2, 59.9, 10.7),
+        rmc(t + 3, 59.9, 10.7, status="V"),
+        hdt(400.0),
+        hdt(13.0),
         rmc(t + 4, 59.9, 10.7).replace("*", "0*"),  # bad checksum
         "$INGLL,5954.000,N,01042.000,E," + gga(t + 5, 59.9, 10.7).split(",")[1] + ",A,A*00\r\n",
-        gga(t + 6, 59.9, 10.7), hdt(14.0),
+        gga(t + 6, 59.9, 10.7),
+        hdt(14.0),
     ]
     data = "".join(parts).encode()
     ours, ours_rej = columnar(data)
@@ -137,3 +149,117 @@ def test_midnight_without_a_date_and_no_date_yet() -> None:
         ref, ref_rej = per_line(data, default=default)
         assert same(ours, ref) and ours_rej == ref_rej
     assert list(columnar(data)[0].time) == [day_end - 0.5, day_end - 0.5, day_end + 0.5, day_end + 0.5]
+
+
+# --- the block-capable sampler and analyze loop --------------------------------------------------
+def random_readings(rng: random.Random, n: int, n_ins: int = 3) -> list[Reading]:
+    """Readings with repeats of a time, steps back, gaps, position and heading mixed."""
+    out = []
+    t = [1000.0] * n_ins
+    for _ in range(n):
+        j = rng.randrange(n_ins)
+        t[j] += rng.choice([0.0, 0.0, 0.25, 0.5, 1.0, 1.0, -0.5, 3.0, 70.0 if rng.random() < 0.02 else 1.0])
+        if rng.random() < 0.5:
+            out.append(Reading(j, t[j], 59.0 + rng.random(), rng.uniform(-180, 180), None))
+        else:
+            out.append(Reading(j, t[j], None, None, rng.uniform(0, 360)))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sampler_blocks_of_any_size_equal_reading_by_reading(seed: int) -> None:
+    from trinav.config import SamplingConfig
+    from trinav.sampler import Sampler
+
+    rng = random.Random(seed)
+    readings = random_readings(rng, 600)
+    sampling = SamplingConfig(interval=rng.choice([1.0, 2.0, 10.0]), window=60.0, max_age=0.75, min_samples=2)
+
+    def run(sizes: list[int], one_by_one: bool) -> list:
+        """The samples and the tracks' contents at each block boundary."""
+        s = Sampler(3, sampling)
+        s.start(readings[0].time)
+        out, i, k = [], 0, 0
+        while i < len(readings):
+            size = sizes[k % len(sizes)]
+            part = readings[i : i + size]
+            i, k = i + size, k + 1
+            if one_by_one:
+                for r in part:
+                    s.add_block(ReadingBlock.of([r]))
+            else:
+                s.add_block(ReadingBlock.of(part))
+            out.append([(list(tr.times), list(tr.values)) for tr in (*s.positions, *s.headings)])
+            out.extend(s.due(max(r.time for r in part)))
+        out.extend(s.due(max(r.time for r in readings) + 1.0))
+        return out
+
+    for sizes in ([1], [7], [1, 50, 3], [200]):
+        got = run(sizes, one_by_one=False)
+        assert got == run(sizes, one_by_one=True)
+        assert any(isinstance(x, type(got[-1])) for x in got)
+
+
+def per_reading_analyze(config, paths: list[str]) -> list[str]:
+    """analyze as it was, reading by reading (the reference of the block loop)."""
+    from trinav.clock import DataClock
+    from trinav.drivers.base import read_logs
+    from trinav.pipeline import Pipeline, merged
+
+    pipeline = Pipeline(config)
+    clock = DataClock()
+    out: list[str] = []
+    first = True
+    for reading in merged(read_logs(config.ins, paths, RejectCounter(), None)):
+        clock.observe(reading)
+        pipeline.add(reading)
+        if first:
+            pipeline.sampler.start(reading.time)
+            if pipeline.epochs is not None:
+                pipeline.epochs.start(reading.time)
+            first = False
+        out.extend(s.text for r in pipeline.advance(clock.now()) for s in r.sentences)
+    out.extend(s.text for r in pipeline.advance(clock.latest + config.sampling.max_age) for s in r.sentences)
+    return out
+
+
+@pytest.mark.parametrize(("interval", "max_age"), [(1.0, 0.5), (7.0, 2.0), (600.0, 0.5)])
+def test_analyze_blocks_give_the_sentences_of_the_per_reading_loop(
+    tmp_path: Path, interval: float, max_age: float
+) -> None:
+    from trinav.config import load
+    from trinav.pipeline import analyze
+    from trinav.simulator import nmea_lines, simulate
+
+    voyage = simulate(DAY, 2400.0, 1.0, seed=5)
+    paths = []
+    for j, skew in enumerate((0.0, 0.3, 0.7)):
+        lines = [  # INS-1 is silent for 100 s, all three for 200 s (the sampler's catch-up)
+            line
+            for t, line in nmea_lines(voyage, j, skew=skew)
+            if (not 900 <= t - DAY < 1000 or j) and not 1500 <= t - DAY < 1700
+        ]
+        path = tmp_path / f"ins{j}.nmea"
+        path.write_text("".join(lines), newline="")
+        paths.append(str(path))
+    cfg = tmp_path / "c.toml"
+    text = f'[sampling]\ninterval = {interval}\nwindow = 600\nmax_age = {max_age}\n[state]\npath = ""\n'
+    for j in range(3):
+        text += f'[[ins]]\nname = "INS-{j + 1}"\ndriver = "nmea0183"\nport = "/dev/null"\n'
+    cfg.write_text(text)
+    config = load(str(cfg))
+
+    class Collect:
+        def __init__(self) -> None:
+            self.lines: list[str] = []
+            self.kinds = SENTENCE_KINDS
+
+        def write(self, sentences) -> None:  # type: ignore[no-untyped-def]
+            self.lines.extend(s.text for s in sentences)
+
+    from trinav.config import SENTENCE_KINDS
+
+    out = Collect()
+    analyze(config, paths, [out])  # type: ignore[list-item]
+    expected = per_reading_analyze(config, paths)
+    assert len(expected) > 10 and out.lines == expected
