@@ -104,8 +104,11 @@ class Pipeline:
             self.epochs = None
 
     def add(self, reading: Reading) -> None:
-        """One reading: a block of one."""
-        self.add_block(ReadingBlock.of([reading]))
+        """One reading (the samplers put what is added one by one in as blocks)."""
+        self.sampler.add(reading)
+        if self.epochs is not None:
+            self.epochs.add(reading)
+        self.last_reading[reading.ins] = reading
 
     def add_block(self, block: ReadingBlock) -> None:
         if not len(block):

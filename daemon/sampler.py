@@ -139,6 +139,7 @@ class Sampler:
         self.headings = [_Track(deque(), deque()) for _ in range(n_ins)]
         self.next_tick: float | None = None
         self.skipped_ticks = 0
+        self._waiting: list[Reading] = []  # added one by one, not yet in the tracks
 
     def first_tick_after(self, t: float) -> float:
         """The first UTC multiple of ``interval`` strictly after t."""
@@ -150,10 +151,18 @@ class Sampler:
             self.next_tick = self.first_tick_after(now)
 
     def add(self, reading: Reading) -> None:
-        """One reading: a block of one."""
-        self.add_block(ReadingBlock.of([reading]))
+        """One reading: it waits with the others added since the tracks were last looked at,
+        and they go in as one block (the same as one at a time: a block is its readings in
+        order) when the tracks are next needed."""
+        self._waiting.append(reading)
+
+    def _take_waiting(self) -> None:
+        if self._waiting:
+            block, self._waiting = ReadingBlock.of(self._waiting), []
+            self.add_block(block)
 
     def add_block(self, block: ReadingBlock) -> None:
+        self._take_waiting()
         n = len(block)
         if not n:
             return
@@ -206,6 +215,7 @@ class Sampler:
         """The first row of ``block`` (from ``start``; ``now`` the clock after each row) at
         which ``due`` could give a sample, the rows before it added: before it, ``due`` would
         give nothing and change nothing.  ``len(block)`` when no row of it can."""
+        self._take_waiting()
         tick = self.next_tick
         if tick is None:
             return start
@@ -255,12 +265,14 @@ class Sampler:
     def _resolved(self, tick: float, now: float) -> bool:
         if now < tick:
             return False
+        self._take_waiting()
         m = self.max_age
         return all(tr.resolved(tick, now, m) for tr in self.positions) and all(
             tr.resolved(tick, now, m) for tr in self.headings
         )
 
     def _sample(self, tick: float) -> Sample:
+        self._take_waiting()
         fixes = []
         for pos, hdg in zip(self.positions, self.headings, strict=True):
             p = pos.at(tick, self.max_age, (False, True))
