@@ -311,10 +311,12 @@ def test_sighup_reload_changed_then_broken_config(
             mark = len(notify_listener.messages)
             svc.signal(signal.SIGHUP)
             wait_for(lambda: tnva(reader_b), 20, "output on the new port after SIGHUP")
-            # the datagram and the pty output race each other into this process: await READY
+            # the datagram and the pty output race each other into this process: await READY;
+            # a tick's STATUS= may come between the mark and RELOADING=1
             wait_for(lambda: "READY=1" in notify_listener.texts()[mark:], 10, "READY=1 after RELOADING=1")
-            texts = notify_listener.texts()[mark:]
+            texts = [t for t in notify_listener.texts()[mark:] if not t.startswith("STATUS=")]
             assert texts[0].startswith("RELOADING=1\nMONOTONIC_USEC="), texts[:3]
+            assert texts.index("READY=1") > 0
             assert "reloaded in-process" in svc.stderr()
             assert "estimator and window kept" in svc.stderr()
             assert int(tnva(reader_b)[0]["n"]) >= n_before  # the window carried on
