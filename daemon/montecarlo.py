@@ -10,7 +10,7 @@ ticks and an estimation method (the seed's "paper" k, or "grubbs"), ``trial`` si
 * the limiting error L with the true error at every tick once n ≥ min_samples: coverage =
   the fraction of |error| ≤ L, which should be at least P.
 
-``python -m trinav.montecarlo`` prints the table of docs/ecdis.md.
+``python -m trinav.montecarlo`` prints the Monte-Carlo table of the README.
 """
 
 from __future__ import annotations

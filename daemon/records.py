@@ -100,7 +100,7 @@ class FusedFix:
 
 
 # A frozen dataclass of numpy columns rather than one Reading per line: building 777,600
-# Reading objects a day costs more than parsing them columnar (docs/bench.md, proposal 5).
+# Reading objects a day costs more than parsing them columnar (README, Performance).
 # The arrays are never written after construction, so the block is a value like Reading.
 @dataclass(frozen=True, slots=True)
 class ReadingBlock:

@@ -10,7 +10,7 @@ Decoded PGNs: 129025 Position Rapid Update and 129029 GNSS Position Data give la
 counted and dropped).  129026 COG/SOG is not read: a course over ground is not a heading,
 and a Reading has no field for it.
 
-Time rule (docs/nmea2000.md): 129029 carries its own date and time (days since 1970,
+Time rule (README, "Input: NMEA 2000"): 129029 carries its own date and time (days since 1970,
 seconds since midnight to 0.1 ms) and a reading of it is stamped with them; 129025 and
 127250 carry none and take the CAN frame's timestamp (UNIX time: the host clock at
 reception on a live bus, the recorded time in a log).

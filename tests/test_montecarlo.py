@@ -1,6 +1,6 @@
 """Monte-Carlo validation on the simulator (known errors): the coverage of the limiting error
 is at least P within its statistical margin, and the RMSE estimates' bias is what
-docs/ecdis.md reports.  Kept to a few seconds: 40-60 voyages of 24-96 hourly ticks."""
+the README reports.  Kept to a few seconds: 40-60 voyages of 24-96 hourly ticks."""
 
 from __future__ import annotations
 
