@@ -57,8 +57,13 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             else OutputConfig("stdout", 1, tuple(kinds))
         )
         outputs = [StdoutOutput("stdout", stdout)]
+    from trinav.progress import Progress, count_lines
+
     try:
-        ticks, rejects = analyze(config, args.logs, outputs, default_date=args.date)
+        # a bar on stderr only when it is a terminal and the run takes more than ~2 s
+        total = count_lines(args.logs) if sys.stderr.isatty() else None
+        with Progress(total, "analyze") as bar:
+            ticks, rejects = analyze(config, args.logs, outputs, default_date=args.date, progress=bar.update)
     finally:
         for out in outputs:
             out.shutdown()

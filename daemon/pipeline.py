@@ -9,7 +9,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from collections.abc import Collection, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -307,14 +307,19 @@ def _merge_rest(sources: list[Iterator[ReadingBlock]], pending: list[ReadingBloc
 
 
 def analyze(
-    config: Config, paths: Sequence[str], outputs: Sequence[Output], default_date: str | None = None
+    config: Config,
+    paths: Sequence[str],
+    outputs: Sequence[Output],
+    default_date: str | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[int, RejectCounter]:
     """The pipeline over recorded logs, clocked by the data's own time, as fast as it goes.
 
     Reading by reading, this is: the clock observes it, the pipeline adds it (the first one
     starts the schedules) and advances to the clock.  Here a block of readings is added at
     once up to the first row at which ``advance`` could give a result (``resolution_bound``),
-    which gives the same ticks from the same data.  Returns the number of ticks and the
+    which gives the same ticks from the same data.  ``progress`` is told the lines consumed
+    so far (readings and rejects) after every block.  Returns the number of ticks and the
     counts of rejected lines."""
     rejects = RejectCounter()
     pipeline = Pipeline(config, kinds={k for out in outputs for k in out.kinds})
@@ -329,7 +334,11 @@ def analyze(
                 for out in outputs:
                     out.write(result.sentences)
 
+    consumed = 0
     for block in merged_blocks(read_log_blocks(config.ins, paths, rejects, default_date)):
+        if progress is not None:
+            consumed += len(block)
+            progress(consumed + sum(rejects.counts.values()))
         now = clock.running(block.time)
         start = 0
         if clock.latest is None:  # the first reading starts the schedules on its own time
