@@ -121,25 +121,17 @@ def driver_parse(ins: list[str]) -> float:
     return time.perf_counter() - t
 
 
-def columnar_parse(ins: list[str]) -> float:
-    """bench/columnar.py: the proposed all-numpy parse (same readings, bit for bit, on this day)."""
-    sys.path.insert(0, str(HERE))
-    import columnar
+def driver_block_parse(ins: list[str]) -> float:
+    """drivers/nmea0183.py's log reader as analyze uses it: column blocks, no pipeline."""
+    from trinav.config import InsConfig
+    from trinav.drivers.base import RejectCounter
+    from trinav.drivers.nmea0183 import read_log_blocks
 
     t = time.perf_counter()
-    for path in ins:
-        columnar.parse_file_numpy(Path(path))
-    return time.perf_counter() - t
-
-
-def columnar_sample(ins: list[str], interval: float) -> float:
-    """bench/columnar.py: parse and the samples of every tick (bit-identical to the Sampler's
-    on this day), the proposed offline front end of analyze."""
-    sys.path.insert(0, str(HERE))
-    import columnar
-
-    t = time.perf_counter()
-    columnar.analyze_columns([Path(p) for p in ins], interval, 0.5)
+    for j, path in enumerate(ins):
+        entry = InsConfig(name=f"INS-{j + 1}", driver="nmea0183", options={"port": path})
+        for _ in read_log_blocks([(j, entry)], path, RejectCounter(), None):
+            pass
     return time.perf_counter() - t
 
 
@@ -157,9 +149,7 @@ def throughput(runs: int, tmp: Path) -> dict[str, float]:
         print("gpsdecode not found: apt-get install -y gpsd-clients", file=sys.stderr)
     res["pynmea2 parse"] = best_of(1, lambda: pynmea2_floor(combined))
     res["trinav driver parse (read_logs)"] = best_of(1, lambda: driver_parse(ins))
-    res["numpy columnar parse (prototype)"] = best_of(runs, lambda: columnar_parse(ins))
-    res["columnar parse + sampler, 3600 s"] = best_of(runs, lambda: columnar_sample(ins, 3600.0))
-    res["columnar parse + sampler, 1 s"] = best_of(runs, lambda: columnar_sample(ins, 1.0))
+    res["trinav driver parse (read_log_blocks)"] = best_of(runs, lambda: driver_block_parse(ins))
     empty = tmp / "empty.nmea"
     empty.write_text("")
     startup = best_of(

@@ -316,15 +316,17 @@ def table(ticks: Ticks, config: Config, window: float = 86400.0) -> list[Row]:
 def weighted(rows: Sequence[Row], k: float) -> Row:
     """The table's last row: quadratic means of the RMSEs and means of E, weighted by n."""
 
-    def mean_sq(attr: str) -> float:
+    def weighted_mean(attr: str, power: int) -> float:
+        """Σ n·v^power / Σ n over the rows where the value is known."""
         pairs = [(r.n, getattr(r, attr)) for r in rows if r.n > 0 and math.isfinite(getattr(r, attr))]
         total = sum(n for n, _ in pairs)
-        return math.sqrt(sum(n * v * v for n, v in pairs) / total) if total else math.nan
+        return sum(n * v**power for n, v in pairs) / total if total else math.nan
+
+    def mean_sq(attr: str) -> float:
+        return math.sqrt(weighted_mean(attr, 2))
 
     def mean(attr: str) -> float:
-        pairs = [(r.n, getattr(r, attr)) for r in rows if r.n > 0 and math.isfinite(getattr(r, attr))]
-        total = sum(n for n, _ in pairs)
-        return sum(n * v for n, v in pairs) / total if total else math.nan
+        return weighted_mean(attr, 1)
 
     m_x, m_u = mean_sq("m_x"), mean_sq("m_u")
     e_x, e_u = mean("e_x"), mean("e_u")
