@@ -71,6 +71,20 @@ def real_log(name: str) -> Path:
     return path
 
 
+def stop_process(proc: subprocess.Popen[str], timeout: float = 10.0) -> int:
+    """SIGTERM, wait up to ``timeout``, else SIGKILL; the exit status (safe when it has exited)."""
+    import signal
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
 def run_trinav(*args: str, timeout: float = 60.0, **kw: object) -> subprocess.CompletedProcess[str]:
     return subprocess.run(trinav_cmd(*args), capture_output=True, text=True, timeout=timeout, **kw)  # type: ignore[call-overload]
 
@@ -122,7 +136,6 @@ def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
 
     The process gets a NOTIFY_SOCKET bound here, so ``proc.wait_ready(timeout)`` waits for
     the daemon's READY=1 (inputs open, first tick scheduled) instead of sleeping."""
-    import signal
     import socket
     import time as _time
 
@@ -162,12 +175,6 @@ def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
 
     yield start
     for proc in procs:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(proc)
     for sock in sockets:
         sock.close()

@@ -21,7 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import PtyPair, ins_block, write_config
+from conftest import PtyPair, ins_block, stop_process, write_config
 from test_run import feed
 
 from trinav.sentences import GGA, GST, HDT, RMC, unframe
@@ -123,12 +123,7 @@ def gpsd_on_pty(tmp_path: Path) -> Iterator[tuple[str, Watcher]]:
         if watcher is not None:
             watcher.close()
         for proc in reversed(procs):
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc, timeout=5)
 
 
 def gateway_epochs(path: Path) -> dict[str, dict[str, dict]]:

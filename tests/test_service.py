@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PtyPair, Reader, ins_block, trinav_cmd, write_config
+from conftest import PtyPair, Reader, ins_block, stop_process, trinav_cmd, write_config
 from expected import gga, hdt, parse_tnv, rmc
 
 STEP = 0.25  # s between INS epochs (ticks at 0.5 s fall on epochs)
@@ -153,15 +153,9 @@ class Service:
         self.proc.send_signal(signum)
 
     def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        code = stop_process(self.proc)
         self._log_fh.close()
-        return self.proc.returncode
+        return code
 
 
 @pytest.fixture
