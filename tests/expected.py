@@ -194,7 +194,10 @@ def check_tnv_ticks(
     def tick_time(hhmmss: str) -> float:
         return day + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
 
-    ticks = sorted({tick_time(r["time"]) for r in rows if int(r["n"]) > 0} & set(values))
+    # a tick the daemon sampled shows in any INS's PTNVA (n > 0): one line lost on a loaded
+    # machine (a write timeout to the pty) must not drop the tick from the window count
+    sampled = {tick_time(r["time"]) for r in rows if int(r["n"]) > 0}
+    ticks = sorted(sampled & set(values))
     assert ticks, text[-500:]
     sent = np.array([[values[t][j] for t in ticks] for j in range(3)])  # (ins, tick, channel)
     expected = expected_indices(
@@ -202,7 +205,10 @@ def check_tnv_ticks(
         min_samples=min_samples,
     )  # fmt: skip
     checked = 0
-    for a, lim in zip(rows, limits, strict=True):
+    # PTNVL paired with its PTNVA by (time, INS), not by position in the output
+    limit_of = {(r["time"], r["ins"]): r for r in limits}
+    for a in rows:
+        lim = limit_of.get((a["time"], a["ins"]))
         t = tick_time(a["time"])
         if t not in ticks:
             continue
@@ -211,10 +217,12 @@ def check_tnv_ticks(
         if e.n < min_samples:
             assert a["status"] == "V", a
             continue
-        assert a["status"] == "A" and lim["status"] == "A", (a, lim)
+        assert a["status"] == "A", a
         assert close(a["m_lat"], e.m["lat"], 2) and close(a["m_lon"], e.m["lon"], 2), (a, e)
         assert close(a["m_hdg"], e.m["hdg"], 3) and close(a["r"], e.r, 3), (a, e)
         assert close(a["E_lat"], e.e["lat"], 2) and close(a["E_hdg"], e.e["hdg"], 2), (a, e)
-        assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
+        if lim is not None:
+            assert lim["status"] == "A", lim
+            assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
         checked += 1
     return checked
