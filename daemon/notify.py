@@ -76,8 +76,9 @@ class Notifier:
         try:
             if self._sock is None:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
-                # A full queue means systemd is not reading: blocking the daemon would not help.
-                self._sock.setblocking(False)
+                # wait at most 0.1 s for room: a full queue (the unix default is 10 datagrams)
+                # must not stall the loop, nor silently lose READY=1 or RELOADING=1 at once
+                self._sock.settimeout(0.1)
             self._sock.sendto(message.encode(), self._address)
         except OSError as err:
             log.debug("sd_notify %r to %r failed: %s", message, self._address, err)
