@@ -87,7 +87,8 @@ ESTIMATOR: dict[str, Key] = {
     "dof_correction": Key(NUMBER, 1.45, non_negative),
     "probability": Key(NUMBER, 0.95, probability),
     "kurtosis_horizon": Key(NUMBER, 259200.0, positive),
-    "correlation_interval": Key(NUMBER, 18000.0, positive),
+    # s; unset: the effective number of samples comes from the deviations' autocorrelation
+    "correlation_interval": Key(NUMBER, None, positive),
     # "paper": m_y = k·m_u (the seed); "grubbs": the three-cornered hat (issue 6)
     "method": Key(str, "paper", one_of("paper", "grubbs")),
 }
@@ -107,7 +108,10 @@ FUSION: dict[str, Key] = {
 }
 
 INTEGRITY: dict[str, Key] = {
-    "doubtful_factor": Key(NUMBER, 1.0, positive),  # deviation > factor·L → doubtful
+    # probability per tick that healthy INS get a doubtful mark (daemon/integrity.py)
+    "false_alarm": Key(NUMBER, 1e-3, lambda v: None if 0 < v < 0.5 else "must be in (0, 0.5)"),
+    # σ from the pairwise spreads above this × apriori_* → doubtful (standing offsets)
+    "apriori_factor": Key(NUMBER, 3.0, lambda v: None if v > 1 else "must be > 1"),
     "fail_after": Key(int, 3, byte_range(1, 10**6)),  # doubtful ticks in a row → invalid
     "recover_after": Key(int, 10, byte_range(1, 10**6)),  # consistent ticks before re-admission
 }
@@ -191,7 +195,7 @@ class EstimatorConfig:
     dof_correction: float
     probability: float
     kurtosis_horizon: float
-    correlation_interval: float
+    correlation_interval: float | None
     method: str = "paper"
 
     def k(self, channel: str, valid_ins: int) -> float:
@@ -221,9 +225,10 @@ class FusionConfig:
 
 @dataclass(frozen=True, slots=True)
 class IntegrityConfig:
-    doubtful_factor: float
+    false_alarm: float
     fail_after: int
     recover_after: int
+    apriori_factor: float = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,7 +276,7 @@ class Config:
     outputs: tuple[OutputConfig, ...]
     state: StateConfig = StateConfig(None)
     fusion: FusionConfig = FusionConfig(1.0, "IN")
-    integrity: IntegrityConfig = IntegrityConfig(1.0, 3, 10)
+    integrity: IntegrityConfig = IntegrityConfig(1e-3, 3, 10, 3.0)
     alerts: AlertsConfig = AlertsConfig(100.0, 30.0, "ALR")
 
 

@@ -94,6 +94,17 @@ def effective_dof(n: int, interval: float, correlation_interval: float) -> float
     return max(1.0, min(float(n), n * interval / correlation_interval))
 
 
+def effective_samples(window: MomentWindow, dim: int = 0) -> float:
+    """n_eff = n·(1 − ρ₁)/(1 + ρ₁), ρ₁ the lag-one autocorrelation of the window's values
+    about zero (an AR(1) reading of n / (1 + 2 Σ ρ_k)); between 1 and n."""
+    n = window.count
+    if n < 3 or window.s2[dim] <= 0.0:
+        return float(max(n, 1))
+    rho = (window.lag[dim] / (n - 1)) / (window.s2[dim] / n)
+    rho = min(max(rho, 0.0), 0.999)
+    return max(1.0, n * (1.0 - rho) / (1.0 + rho))
+
+
 def deviations(
     fixes: Sequence[InsFix],
 ) -> tuple[list[tuple[float, float] | None], list[float | None], int, int]:
@@ -134,10 +145,11 @@ class MomentWindow:
     ~400 bytes each (318 MiB for three INS, bench/README.md)."""
 
     __slots__ = (
-        "_capacity", "_dims", "_head", "_pushes", "_times", "_values", "count", "s2", "s4", "sxy", "width",
+        "_capacity", "_dims", "_head", "_pushes", "_times", "_values", "count", "lag", "lagged", "s2", "s4",
+        "sxy", "width",
     )  # fmt: skip
 
-    def __init__(self, width: float, dims: int) -> None:
+    def __init__(self, width: float, dims: int, lagged: bool = False) -> None:
         self.width = width
         self._dims = dims
         self._capacity = 64
@@ -148,6 +160,9 @@ class MomentWindow:
         self.s2 = [0.0] * dims
         self.s4 = [0.0] * dims
         self.sxy = 0.0
+        # Σ x_i·x_{i+1} over consecutive samples (lag-one autocorrelation, effective_samples)
+        self.lagged = lagged
+        self.lag = [0.0] * dims
         self._pushes = 0
 
     @property
@@ -171,6 +186,10 @@ class MomentWindow:
         if self.count == self._capacity:
             self._grow()
         i = (self._head + self.count) % self._capacity
+        if self.lagged and self.count:
+            prev = (i - 1) % self._capacity
+            for d, buf in enumerate(self._values):
+                self.lag[d] += buf[prev] * values[d]
         self._times[i] = tick
         self.count += 1
         for buf, s2, x in zip(self._values, range(self._dims), values, strict=True):
@@ -195,6 +214,10 @@ class MomentWindow:
                 self.s4[d] -= x2 * x2
             if self._dims == 2:
                 self.sxy -= self._values[0][i] * self._values[1][i]
+            if self.lagged and self.count >= 2:
+                nxt = (i + 1) % cap
+                for d, buf in enumerate(self._values):
+                    self.lag[d] -= buf[i] * buf[nxt]
             self._head = (i + 1) % cap
             self.count -= 1
         if self.count == 0:
@@ -202,6 +225,7 @@ class MomentWindow:
             self.s2 = [0.0] * self._dims
             self.s4 = [0.0] * self._dims
             self.sxy = 0.0
+            self.lag = [0.0] * self._dims
 
     def _live(self, buf: array[float]) -> list[float]:
         end = self._head + self.count
@@ -217,6 +241,9 @@ class MomentWindow:
             self.s4[d] = math.fsum((x * x) ** 2 for x in xs)
         if self._dims == 2:
             self.sxy = math.fsum(x * y for x, y in zip(live[0], live[1], strict=True))
+        if self.lagged:
+            for d, xs in enumerate(live):
+                self.lag[d] = math.fsum(a * b for a, b in zip(xs, xs[1:]))
 
 
 class MaxHistory:
@@ -258,8 +285,8 @@ class Estimator:
         self.cfg = estimator
         self.sampling = sampling
         self.n_ins = n_ins
-        self.position = [MomentWindow(sampling.window, 2) for _ in range(n_ins)]
-        self.heading = [MomentWindow(sampling.window, 1) for _ in range(n_ins)]
+        self.position = [MomentWindow(sampling.window, 2, lagged=True) for _ in range(n_ins)]
+        self.heading = [MomentWindow(sampling.window, 1, lagged=True) for _ in range(n_ins)]
         self.kurtosis_history = {
             (j, c): MaxHistory(estimator.kurtosis_horizon)
             for j in range(n_ins)
@@ -342,9 +369,9 @@ class Estimator:
         pw, hw = self.position[j], self.heading[j]
         min_n = self.sampling.min_samples
         h = hat or (None, None, None)
-        lat = self._channel(j, "lat", t, pw.count, pw.s2[0], pw.s4[0], has_position, h[0])
-        lon = self._channel(j, "lon", t, pw.count, pw.s2[1], pw.s4[1], has_position, h[1])
-        hdg = self._channel(j, "hdg", t, hw.count, hw.s2[0], hw.s4[0], has_heading, h[2])
+        lat = self._channel(j, "lat", t, pw, 0, has_position, h[0])
+        lon = self._channel(j, "lon", t, pw, 1, has_position, h[1])
+        hdg = self._channel(j, "hdg", t, hw, 0, has_heading, h[2])
         r = None
         if pw.count >= min_n and pw.s2[0] > 0 and pw.s2[1] > 0:
             r = max(-1.0, min(1.0, pw.sxy / math.sqrt(pw.s2[0] * pw.s2[1])))
@@ -366,13 +393,13 @@ class Estimator:
         j: int,
         channel: str,
         t: float,
-        n: int,
-        s2: float,
-        s4: float,
+        window: MomentWindow,
+        dim: int,
         present: bool,
         hat: tuple[float, bool] | None = None,
     ) -> ChannelIndices:
         cfg = self.cfg
+        n, s2, s4 = window.count, window.s2[dim], window.s4[dim]
         history = self.kurtosis_history[(j, channel)]
         dof = n - cfg.dof_correction
         rmse = math.sqrt(max(s2, 0.0) / dof) if dof > 0 else None
@@ -385,7 +412,10 @@ class Estimator:
         bound = history.maximum(t)
         limiting = None
         if rmse is not None and bound is not None:
-            nu = effective_dof(n, self.sampling.interval, cfg.correlation_interval)
+            if cfg.correlation_interval is not None:
+                nu = effective_dof(n, self.sampling.interval, cfg.correlation_interval)
+            else:
+                nu = effective_samples(window, dim)
             limiting = pearson_quantile(cfg.probability, bound) * rms_upper_factor(cfg.probability, nu) * rmse
         return ChannelIndices(
             n=n, rmse=rmse, kurtosis=kurtosis, kurtosis_bound=bound, limiting_error=limiting, clamped=clamped

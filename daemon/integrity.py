@@ -1,25 +1,38 @@
 """Integrity marks of each INS: valid, doubtful, invalid (IEC 61924-2's marking).
 
-Pure: one tick's sample and indices in, one mark per INS out; no I/O, no clock.
+Pure: one tick's indices in, one mark per INS out; no I/O, no clock.
 
-At each accuracy tick, for the INS that delivered a position:
+Fault detection and isolation on statistics whose no-fault distribution is observed, not
+assumed, and which are the same whatever ``[estimator] method`` is:
 
-* The trusted set R is the delivering INS not marked invalid.  Their deviations are taken
-  from the mean of R, and each INS's exceedance is q_j = max over lat, lon, hdg of
-  |deviation| / (doubtful_factor · L), with L the limiting error of the last tick at which
-  the INS was valid: a deviation must not widen its own limit first, and a persistent fault,
-  which the window's L slowly absorbs, is held against the accuracy the INS had before it.
-  While L is unknown, q = 0.
-* Isolation: while R holds three or more INS and its worst q exceeds 1, that INS is
-  doubtful and leaves R, and the mean is taken again without it.  Three INS can isolate one
-  fault: a fault D on one INS moves the mean of three by D/3, which would otherwise make
-  the two good INS look doubtful too.  When two INS are left and disagree, both are
-  doubtful (which one is right cannot be told).
-* An INS doubtful ``fail_after`` ticks in a row, or not delivering a position (once it has
-  delivered one: at start-up an INS not heard from yet is only not estimated), is invalid.
-  An invalid INS is compared with the mean of the final R (of the invalid INS themselves when R
-  is empty, e.g. all came back from a gap); it is valid again after ``recover_after``
-  consistent ticks in a row (q ≤ 1).
+* **Leave-one-out.**  With every INS delivering, INS j's deviation from the mean of all,
+  u_j = y_j − ȳ, is (N − 1)/N times its residual from the mean of the others.  Its
+  spread s_j is learnt per channel (north, east, heading) from the ticks at which no INS
+  was suspect; z_j = |u_j| / s_j.  A fault f on INS i moves u_i by (1 − 1/N)·f and every
+  other u_k by f/N, and for any accuracies E[z_i²] > E[z_k²]: the faulty INS is the one
+  with the largest z (the isolation), whichever INS is the least precise.
+* **Pairs.**  d_jk = y_j − y_k, with its spread learnt the same way, tests what is left
+  once the worst INS is set aside (a second fault), and is the only test with two INS
+  (a pair that disagrees marks both: which one is wrong cannot be told).
+* **Threshold** from ``false_alarm``, the probability per tick that healthy INS get a
+  doubtful mark: each of the T statistics of the tick gets α = false_alarm / T, two-sided,
+  at the Student-t quantile for the effective number of samples behind s (n_eff from the
+  lag-one autocorrelation of the statistic, so slowly varying errors count as fewer
+  samples), widened for heavy tails (the Pearson quantile of the window's kurtosis, never
+  narrowed below the normal law).
+* **Learning only from consistent ticks.**  A tick at which an INS is suspect or invalid
+  adds nothing to the statistics it enters, so a fault never widens its own threshold; the
+  windows keep expiring, so an INS excluded for longer than a window is judged afresh,
+  like one never seen.
+* **A priori.**  Where ``apriori_*`` is configured, an INS whose σ from the pairwise
+  spreads (σ_j² = (V_jk + V_jl − V_kl)/2, second moments about zero, so a standing offset
+  counts) exceeds ``apriori_factor`` × its a priori RMSE is doubtful.  Without a priori
+  RMSE a fault present from the start, or one that grows slower than the windows learn,
+  cannot be told from the INS's own error.
+* Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
+  delivering a position (once it has delivered one), invalid.  Invalid INS are still
+  tested; one that failed is valid again after ``recover_after`` consistent ticks in a
+  row, one that was only silent at its first consistent tick.
 
 The marks select the INS of the fused position (daemon/fusion.py) and the status letter of
 $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
@@ -29,107 +42,265 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import lru_cache
+from itertools import combinations
+
+from scipy import special  # type: ignore[import-untyped]  # no stubs
 
 from trinav.config import IntegrityConfig
-from trinav.estimator import DEG, radii, wrap180
-from trinav.records import DOUBTFUL, INVALID, VALID, InsFix, InsIndices
+from trinav.estimator import MomentWindow, effective_samples, pearson_quantile
+from trinav.records import DOUBTFUL, INVALID, VALID, InsIndices
 
-Limits = tuple[float | None, float | None, float | None]  # L_lat m, L_lon m, L_hdg deg
-
-
-def deviations_from(
-    fixes: Sequence[InsFix], reference: Sequence[int]
-) -> list[tuple[float | None, float | None, float | None]]:
-    """(north m, east m, heading deg) of every INS from the mean of the ``reference`` INS;
-    None where the INS or the reference lacks the channel."""
-    out: list[tuple[float | None, float | None, float | None]] = [(None, None, None)] * len(fixes)
-    pos = [i for i in reference if fixes[i].lat is not None and fixes[i].lon is not None]
-    hdg = [i for i in reference if fixes[i].heading is not None]
-    lat_mean = lon_mean = hdg_mean = None
-    if pos:
-        lat_mean = math.fsum(fixes[i].lat for i in pos) / len(pos)  # type: ignore[misc]
-        lon_ref = fixes[pos[0]].lon
-        lon_mean = lon_ref + math.fsum(wrap180(fixes[i].lon - lon_ref) for i in pos) / len(pos)  # type: ignore[operator]
-    if hdg:
-        h_ref = fixes[hdg[0]].heading
-        hdg_mean = h_ref + math.fsum(wrap180(fixes[i].heading - h_ref) for i in hdg) / len(hdg)  # type: ignore[operator]
-    m_radius = east_scale = 0.0
-    if lat_mean is not None:
-        m_radius, n_radius = radii(lat_mean)
-        m_radius *= DEG
-        east_scale = n_radius * math.cos(lat_mean * DEG) * DEG
-    for i, f in enumerate(fixes):
-        north = east = head = None
-        if lat_mean is not None and f.lat is not None and f.lon is not None:
-            north = (f.lat - lat_mean) * m_radius
-            east = wrap180(f.lon - lon_mean) * east_scale  # type: ignore[operator]
-        if hdg_mean is not None and f.heading is not None:
-            head = wrap180(f.heading - hdg_mean)
-        out[i] = (north, east, head)
-    return out
+Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg deg
+Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
+N_CHANNELS = 3
+WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
 
 
-def exceedance(
-    deviation: tuple[float | None, float | None, float | None], limits: Limits, factor: float
-) -> float:
-    """max over channels of |deviation| / (factor · L); 0 where either is unknown."""
-    q = 0.0
-    for d, lim in zip(deviation, limits, strict=True):
-        if d is not None and lim is not None and lim > 0.0:
-            q = max(q, abs(d) / (factor * lim))
-    return q
+@lru_cache(maxsize=4096)
+def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
+    """|x|/s above which a statistic is suspect at two-sided probability ``alpha``: the
+    Student-t quantile with n_eff degrees of freedom (s estimated from n_eff samples),
+    times the heavy-tail widening of the Pearson law of the window's kurtosis."""
+    p = 1.0 - alpha / 2.0
+    t = float(special.stdtrit(max(n_eff, 1.0), p))
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(p))
+    return t * max(tails, 1.0)
+
+
+class Statistic:
+    """The no-fault spread of one statistic (u_j or d_jk) per channel, learnt from
+    consistent ticks over ``width`` seconds."""
+
+    __slots__ = ("windows",)
+
+    def __init__(self, width: float) -> None:
+        self.windows = [MomentWindow(width, 1, lagged=True) for _ in range(N_CHANNELS)]
+
+    def expire(self, t: float) -> None:
+        for w in self.windows:
+            w.expire(t)
+
+    def learn(self, t: float, values: Values) -> None:
+        for w, x in zip(self.windows, values, strict=True):
+            if x is not None:
+                w.push(t, (x,))
+
+    def second_moment(self, c: int, min_samples: int) -> float | None:
+        w = self.windows[c]
+        return w.s2[0] / w.count if w.count >= min_samples and w.s2[0] > 0.0 else None
+
+    def exceedance(self, values: Values, alpha: float, min_samples: int) -> float | None:
+        """max over channels of |x| / (threshold · s); None when no channel is ready."""
+        q: float | None = None
+        for w, x in zip(self.windows, values, strict=True):
+            if x is None or w.count < min_samples or w.s2[0] <= 0.0:
+                continue
+            s = math.sqrt(w.s2[0] / w.count)
+            kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0
+            k = threshold(alpha, round(effective_samples(w), 1), round(kurt, 1))
+            q = max(q or 0.0, abs(x) / (k * s))
+        return q
+
+
+def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values]) -> Values:
+    """INS j less the weighted mean of ``others`` (weights 1/σ², equal where unknown), per
+    channel: Σ_k w_k·(y_j − y_k) / Σ_k w_k."""
+    out: list[float | None] = []
+    for c in range(N_CHANNELS):
+        x = dev[j][c]
+        terms = [(weights[k][c], dev[k][c]) for k in others if dev[k][c] is not None]
+        if x is None or not terms:
+            out.append(None)
+            continue
+        if any(w is None for w, _ in terms):
+            terms = [(1.0, y) for _, y in terms]
+        total = math.fsum(w for w, _ in terms)  # type: ignore[misc]
+        out.append(math.fsum(w * (x - y) for w, y in terms) / total)  # type: ignore[operator]
+    return tuple(out)  # type: ignore[return-value]
+
+
+def _difference(a: Values, b: Values) -> Values:
+    return tuple(  # type: ignore[return-value]
+        None if x is None or y is None else x - y for x, y in zip(a, b, strict=True)
+    )
 
 
 class Integrity:
     """The marks of N INS, updated once per accuracy tick."""
 
-    def __init__(self, n_ins: int, config: IntegrityConfig) -> None:
+    def __init__(
+        self,
+        n_ins: int,
+        config: IntegrityConfig,
+        width: float = 86400.0,
+        min_samples: int = 10,
+        apriori: Sequence[Apriori] | None = None,
+    ) -> None:
         self.cfg = config
+        self.n_ins = n_ins
+        self.min_samples = min_samples
+        self.apriori: list[Apriori] = list(apriori) if apriori is not None else [(None, None, None)] * n_ins
         self.marks: list[str] = [VALID] * n_ins
         self.doubtful_run = [0] * n_ins  # doubtful ticks in a row
         self.consistent_run = [0] * n_ins  # consistent ticks in a row while invalid
-        self.limits: list[Limits] = [(None, None, None)] * n_ins  # L of the last tick marked valid
-        self.exceedance: list[float] = [0.0] * n_ins  # q_j of the last tick (for status)
+        self.exceedance: list[float] = [0.0] * n_ins  # the largest q of the tick's tests on INS j
         self.seen = [False] * n_ins  # has delivered a position since start
         self.failed = [False] * n_ins  # invalid through doubtful marks (not merely silent)
+        self.suspect: list[bool] = [False] * n_ins  # suspect at the last tick (for status)
+        self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
+        self.leave_one_out = [Statistic(width) for _ in range(n_ins)]
+        self.pairs = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
 
-    def update(self, fixes: Sequence[InsFix], indices: Sequence[InsIndices]) -> list[str]:
-        cfg = self.cfg
-        n = len(fixes)
-        delivering = [f.lat is not None and f.lon is not None for f in fixes]
+    def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
+        """The marks at this tick from every INS's deviation from the mean of the delivering
+        INS (``InsIndices.deviation``); ``fixes`` is accepted for the callers' symmetry."""
+        n = self.n_ins
+        t = indices[0].tick if indices else 0.0
+        for stat in self.leave_one_out:
+            stat.expire(t)
+        for stat in self.pairs.values():
+            stat.expire(t)
+        dev: list[Values] = [ix.deviation for ix in indices]
+        delivering = [d[0] is not None and d[1] is not None for d in dev]
+        weights = self._weights()
         trusted = [j for j in range(n) if delivering[j] and self.marks[j] != INVALID]
-        doubtful: set[int] = set()
-        q = [0.0] * n
-        while len(trusted) >= 2:
-            dev = deviations_from(fixes, trusted)
-            for j in trusted:
-                q[j] = exceedance(dev[j], self.limits[j], cfg.doubtful_factor)
-            over = [j for j in trusted if q[j] > 1.0]
-            if not over:
-                break
-            if len(trusted) >= 3:
-                worst = max(over, key=lambda j: q[j])
-                doubtful.add(worst)
-                trusted.remove(worst)
-                continue
-            doubtful.update(over)
-            break
         candidates = [j for j in range(n) if delivering[j] and self.marks[j] == INVALID]
-        # nobody trusted (e.g. every INS came back from a gap): the candidates vouch for each other
-        reference = trusted or (candidates if len(candidates) >= 2 else [])
-        if candidates and reference:
-            dev = deviations_from(fixes, reference)
-            for j in candidates:
-                q[j] = exceedance(dev[j], self.limits[j], cfg.doubtful_factor)
+        q = [0.0] * n
+        suspects = self._isolate(dev, trusted, weights, q)
+        reference = [j for j in trusted if j not in suspects]
+        if candidates and len(reference) >= 2:
+            alpha = self.cfg.false_alarm / (n * N_CHANNELS)
+            for c in candidates:
+                v = self.leave_one_out[c].exceedance(
+                    _residual(dev, c, reference, weights), alpha, self.min_samples
+                )
+                q[c] = v or 0.0
+                if v is not None and v > 1.0:
+                    suspects.add(c)
+        elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
+            suspects |= self._isolate(dev, candidates + reference, weights, q) - set(reference)
+        for j in trusted:
+            if j not in suspects and self._beyond_apriori(j):
+                suspects.add(j)
         for j in range(n):
-            self._step(j, delivering[j], j in doubtful, q[j])
+            self._step(j, delivering[j], j in suspects)
         self.exceedance = q
-        for j, ix in enumerate(indices):  # what the next tick's deviations are held against
-            if self.marks[j] == VALID and delivering[j]:
-                self.limits[j] = (ix.lat.limiting_error, ix.lon.limiting_error, ix.hdg.limiting_error)
+        self.suspect = [j in suspects for j in range(n)]
+        self._learn(t, dev, [j for j in range(n) if delivering[j]], weights)
         return list(self.marks)
 
-    def _step(self, j: int, delivering: bool, doubtful: bool, q: float) -> None:
+    def _isolate(self, dev: list[Values], members: list[int], weights: list[Values], q: list[float]) -> set[int]:
+        """The suspect INS among ``members``: the worst leave-one-out statistic when it is too
+        large, then pairs among the rest (a second fault); pairs alone when the leave-one-out
+        cannot be used (fewer than three, or not yet learnt).  Fills each INS's exceedance."""
+        n, min_n, pfa = self.n_ins, self.min_samples, self.cfg.false_alarm
+        suspects: set[int] = set()
+        rest = list(members)
+        tested = False
+        if len(members) >= 3:
+            alpha = pfa / (n * N_CHANNELS)
+            loo = {
+                j: self.leave_one_out[j].exceedance(
+                    _residual(dev, j, [k for k in members if k != j], weights), alpha, min_n
+                )
+                for j in members
+            }
+            if all(v is not None for v in loo.values()):
+                tested = True
+                for j, v in loo.items():
+                    q[j] = max(q[j], v or 0.0)
+                if max(v or 0.0 for v in loo.values()) > 1.0:
+                    # a fault persists and noise does not: over the ticks of one episode the
+                    # squared statistics add up, which separates an INS from a neighbour whose
+                    # statistic is correlated with its own (three INS of unequal accuracy)
+                    for j, v in loo.items():
+                        self.evidence[j] += (v or 0.0) ** 2
+                    ranked = sorted(members, key=lambda j: -self.evidence[j])
+                    # exclusion: the most likely INS whose removal leaves the others consistent
+                    worst = next((j for j in ranked if self._consistent(dev, [k for k in members if k != j])), ranked[0])
+                    suspects.add(worst)
+                    rest.remove(worst)
+                else:
+                    self.evidence = [0.0] * n
+        pairs = list(combinations(rest, 2))
+        if not pairs or (tested and not suspects):
+            return suspects
+        alpha = pfa / (len(pairs) * N_CHANNELS)
+        pq: dict[tuple[int, int], float] = {}
+        for a, b in pairs:
+            v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, min_n)
+            if v is not None:
+                pq[(a, b)] = v
+                q[a], q[b] = max(q[a], v), max(q[b], v)
+        while True:
+            failing = [p for p, v in pq.items() if v > 1.0 and p[0] in rest and p[1] in rest]
+            if not failing:
+                break
+            if len(rest) <= 2:  # two that disagree: which one is wrong cannot be told
+                suspects.update(failing[0])
+                break
+
+            def score(j: int) -> tuple[int, float]:  # in the most failing pairs, then the worst
+                return sum(j in p for p in failing), sum(v for p, v in pq.items() if j in p and p in failing)
+
+            worst = max(rest, key=score)
+            suspects.add(worst)
+            rest.remove(worst)
+        return suspects
+
+    def _consistent(self, dev: list[Values], members: list[int]) -> bool:
+        """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
+        pairs = list(combinations(members, 2))
+        alpha = self.cfg.false_alarm / (max(len(pairs), 1) * N_CHANNELS)
+        for a, b in pairs:
+            v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, self.min_samples)
+            if v is not None and v > 1.0:
+                return False
+        return True
+
+    def _pair_moment(self, a: int, b: int, c: int) -> float | None:
+        return self.pairs[(min(a, b), max(a, b))].second_moment(c, self.min_samples)
+
+    def _sigma2(self, j: int, c: int) -> float | None:
+        """σ_j² of channel c from the pairwise spreads, V_jk = σ_j² + σ_k² (three INS)."""
+        if self.n_ins != 3:
+            return None
+        k, l = (x for x in range(3) if x != j)
+        v_jk, v_jl, v_kl = self._pair_moment(j, k, c), self._pair_moment(j, l, c), self._pair_moment(k, l, c)
+        if v_jk is None or v_jl is None or v_kl is None:
+            return None
+        # a negative estimate (a much better INS beside two worse) is floored: it still weighs most
+        return max((v_jk + v_jl - v_kl) / 2.0, WEIGHT_FLOOR * min(v_jk, v_jl))
+
+    def _weights(self) -> list[Values]:
+        """1/σ_j² per INS and channel for the leave-one-out means; None (equal) until known."""
+        out: list[Values] = []
+        for j in range(self.n_ins):
+            w = [self._sigma2(j, c) for c in range(N_CHANNELS)]
+            out.append(tuple(None if v is None or v <= 0.0 else 1.0 / v for v in w))  # type: ignore[arg-type]
+        return out
+
+    def _beyond_apriori(self, j: int) -> bool:
+        """σ of INS j from the pairwise spreads above apriori_factor × its a priori RMSE."""
+        for c, prior in enumerate(self.apriori[j]):
+            if prior is None:
+                continue
+            var = self._sigma2(j, c)
+            if var is not None and var > (self.cfg.apriori_factor * prior) ** 2:
+                return True
+        return False
+
+    def _learn(self, t: float, dev: list[Values], present: list[int], weights: list[Values]) -> None:
+        """Statistics learn from the ticks at which none of their INS is suspect or invalid."""
+        clean = [j for j in present if not self.suspect[j] and self.marks[j] != INVALID]
+        if len(clean) == self.n_ins >= 3:
+            for j in clean:
+                self.leave_one_out[j].learn(t, _residual(dev, j, [k for k in clean if k != j], weights))
+        for a, b in combinations(clean, 2):
+            self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
+
+    def _step(self, j: int, delivering: bool, suspect: bool) -> None:
         cfg = self.cfg
         self.seen[j] = self.seen[j] or delivering
         if not delivering:
@@ -140,7 +311,7 @@ class Integrity:
             self.consistent_run[j] = 0
             return
         if self.marks[j] == INVALID:
-            self.consistent_run[j] = self.consistent_run[j] + 1 if q <= 1.0 else 0
+            self.consistent_run[j] = 0 if suspect else self.consistent_run[j] + 1
             # an INS that was only silent (unplugged, a gap) is back at its first consistent
             # tick; one that failed through doubtful marks must stay consistent for a while
             needed = cfg.recover_after if self.failed[j] else 1
@@ -150,7 +321,7 @@ class Integrity:
                 self.consistent_run[j] = 0
                 self.doubtful_run[j] = 0
             return
-        if doubtful:
+        if suspect:
             self.doubtful_run[j] += 1
             self.marks[j] = INVALID if self.doubtful_run[j] >= cfg.fail_after else DOUBTFUL
             if self.marks[j] == INVALID:

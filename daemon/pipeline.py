@@ -69,7 +69,13 @@ class Pipeline:
             config.sampling.min_samples,
             config.fusion.talker,
         )
-        self.integrity = Integrity(n, config.integrity)
+        self.integrity = Integrity(
+            n,
+            config.integrity,
+            config.sampling.window,
+            config.sampling.min_samples,
+            [entry.apriori for entry in config.ins],
+        )
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
         self.last: TickResult | None = None
         self.last_reading: list[Reading | None] = [None] * n

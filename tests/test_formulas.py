@@ -13,6 +13,7 @@ from trinav.estimator import (
     MomentWindow,
     deviations,
     effective_dof,
+    effective_samples,
     pearson_quantile,
     radii,
     rms_upper_factor,
@@ -126,10 +127,38 @@ def test_estimator_heading_by_hand() -> None:
     # Σu⁴ = 18: E = 4·18/36 − 3 = −1
     assert ix.hdg.kurtosis == pytest.approx(-1.0, abs=1e-12)
     assert ix.hdg.kurtosis_bound == pytest.approx(-1.0, abs=1e-12)
-    # ν = min(4, 4·3600/18000) → 1: L = 1.756679 · 15.947239 · 2.285556 = 64.02797
-    assert ix.hdg.limiting_error == pytest.approx(64.02797, abs=1e-4)
+    # x = 1.49·(1, 0, 2, −1): Σx·x_next < 0, ρ₁ clamped to 0, ν = n_eff = 4:
+    # L = 1.756679 · √(4 / χ²_0.05(4) = 0.710723) · 2.285556 = 1.756679 · 2.372330 · 2.285556
+    assert ix.hdg.limiting_error == pytest.approx(9.524978, abs=1e-5)
     assert ix.valid is True and ix.lat.rmse == 0.0  # equal positions: zero deviations, still valid
     assert ix.n == 4
+
+
+def test_correlation_interval_overrides_the_effective_samples() -> None:
+    raw = {
+        "sampling": {"interval": 3600.0, "window": 4 * 3600.0, "max_age": 2.0, "min_samples": 4},
+        "estimator": {"correlation_interval": 18000.0},
+        "ins": [{"driver": "nmea0183", "port": f"/dev/ttyUSB{i}"} for i in range(3)],
+    }
+    cfg = parse(raw)
+    ix = _run(Estimator(3, cfg.estimator, cfg.sampling), HAND)[0]
+    # ν = min(4, 4·3600/18000) → 1: L = 1.756679 · 15.947239 · 2.285556 = 64.02797
+    assert ix.hdg.limiting_error == pytest.approx(64.02797, abs=1e-4)
+
+
+def test_effective_samples_by_hand() -> None:
+    w = MomentWindow(100.0, 1, lagged=True)
+    for t, x in enumerate((2.0, 1.0, 1.0, 2.0, -1.0)):
+        w.push(float(t), (x,))
+    # Σx² = 11, Σx·x_next = 2 + 1 + 2 − 2 = 3: ρ₁ = (3/4)/(11/5) = 0.340909
+    # n_eff = 5·(1 − ρ₁)/(1 + ρ₁) = 2.457627
+    assert effective_samples(w) == pytest.approx(2.457627, abs=1e-6)
+    w.expire(100.5)  # the first sample leaves: 1, 1, 2, −1: Σx² = 7, lag 1 + 2 − 2 = 1
+    assert w.lag[0] == pytest.approx(1.0) and w.count == 4
+    rho = (1.0 / 3) / (7.0 / 4)
+    assert effective_samples(w) == pytest.approx(4 * (1 - rho) / (1 + rho), abs=1e-9)
+    w.recompute()
+    assert w.lag[0] == pytest.approx(1.0)
 
 
 def test_window_expires_old_samples() -> None:

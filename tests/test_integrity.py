@@ -10,7 +10,7 @@ import pytest
 
 from trinav.config import parse
 from trinav.estimator import radii
-from trinav.integrity import Integrity, deviations_from, exceedance
+from trinav.integrity import Integrity, threshold
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, InsFix, Reading
 from trinav.sentences import ALR, GGA, TNVA
@@ -27,7 +27,7 @@ def config(**integrity: int) -> dict:
         "sampling": {"interval": 1.0, "window": 60.0, "max_age": 0.5, "min_samples": 10},
         # ν = n (independent 1 s samples here): K_hm near 1, so the limits are tight
         "estimator": {"correlation_interval": 1.0},
-        "integrity": {"doubtful_factor": 1.0, "fail_after": 3, "recover_after": 10, **integrity},
+        "integrity": {"false_alarm": 1e-3, "fail_after": 3, "recover_after": 10, **integrity},
         "alerts": {"repeat_interval": 5.0},
         "ins": [{"driver": "nmea0183", "port": "/dev/null"} for _ in range(3)],
         "output": [{"driver": "stdout", "sentences": ["GGA", "TNVA", "ALR"]}],
@@ -104,34 +104,101 @@ def test_healthy_ins_stay_valid_mostly() -> None:
         assert sum(v == "D" for v in st.values()) <= 0.05 * len(st)
 
 
+class Ix:
+    """What Integrity reads of an InsIndices: the tick and the deviation from the mean."""
+
+    def __init__(self, tick: float, deviation) -> None:  # type: ignore[no-untyped-def]
+        self.tick = tick
+        self.deviation = deviation
+
+
+def ticks(integ: Integrity, rows, t0: float = 0.0):  # type: ignore[no-untyped-def]
+    """Feed rows of (north, east, heading) per INS (None = not delivering) as deviations from
+    the mean of the delivering INS; the marks of the last row."""
+    marks = None
+    for i, row in enumerate(rows):
+        ys = [r for r in row if r is not None]
+        mean = [sum(r[c] for r in ys) / len(ys) for c in range(3)] if ys else None
+        dev = [(None, None, None) if r is None else tuple(r[c] - mean[c] for c in range(3)) for r in row]
+        marks = integ.update([], [Ix(t0 + i, d) for d in dev])
+    return marks
+
+
+def healthy(rng, n: int, sigma=(1.0, 2.0, 4.0)):  # type: ignore[no-untyped-def]
+    return [[tuple(rng.normal(0.0, s, 3)) for s in sigma] for _ in range(n)]
+
+
+def integrity(**keys: float) -> Integrity:
+    cfg = parse(config(**keys))  # type: ignore[arg-type]
+    return Integrity(3, cfg.integrity, width=1e9, min_samples=10)
+
+
+def test_threshold_by_hand() -> None:
+    # many samples, normal tails: the two-sided normal quantile, 1 − 1e-4/2 → 3.890592
+    assert threshold(1e-4, 1e6, 0.0) == pytest.approx(3.890592, abs=1e-3)
+    # 10 effective samples: Student t, ν = 10, 1 − 1e-4/2 → 6.211050
+    assert threshold(1e-4, 10.0, 0.0) == pytest.approx(6.211050, abs=1e-5)
+    # a bounded law (negative kurtosis) never narrows the threshold below the normal one
+    assert threshold(1e-4, 1e6, -1.2) == pytest.approx(threshold(1e-4, 1e6, 0.0))
+    assert threshold(1e-4, 1e6, 3.0) > threshold(1e-4, 1e6, 0.0)  # heavy tails widen it
+
+
+@pytest.mark.parametrize(("faulty", "size"), [(0, 16.0), (1, 8.0), (2, 8.0)])
+def test_a_step_is_blamed_on_its_own_ins_whichever_the_precision(faulty: int, size: float) -> None:
+    """σ 1 : 2 : 4.  A step on one INS moves the mean of three by a third of it, which for
+    the most precise INS is several times its own spread; the weighted leave-one-out still
+    blames the INS that stepped, and only that one.  The step is 8 × the spread of that INS's
+    residual from the weighted mean of the others, √(σ_j² + 1/Σ_k σ_k⁻²): a step smaller
+    than the others' own noise cannot be seen at one tick.  On the most precise INS it is
+    16 ×: its statistic and the next precise INS's are correlated (0.87 at 1 : 2 : 4, the
+    geometry of three observations), and only a larger step separates them."""
+    sigma = (1.0, 2.0, 4.0)
+    spread = math.sqrt(sigma[faulty] ** 2 + 1.0 / sum(s**-2 for k, s in enumerate(sigma) if k != faulty))
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        integ = integrity()
+        rows = healthy(rng, 400, sigma)
+        assert ticks(integ, rows) == [VALID] * 3
+        step = [list(r) for r in healthy(rng, 3, sigma)]
+        for row in step:
+            row[faulty] = (row[faulty][0] + size * spread, row[faulty][1], row[faulty][2])
+        seen = [ticks(integ, [row], t0=400 + i) for i, row in enumerate(step)]
+        assert [m[faulty] for m in seen] == [DOUBTFUL, DOUBTFUL, INVALID], seed
+        assert all(m[k] == VALID for m in seen for k in range(3) if k != faulty), seed
+
+
+def test_healthy_unequal_ins_are_not_marked() -> None:
+    rng = np.random.default_rng(11)
+    integ = integrity()
+    marks = []
+    for i, row in enumerate(healthy(rng, 3000)):
+        marks.append(ticks(integ, [row], t0=i))
+    after = [m for m in marks[10:]]
+    false = sum(m != VALID for row in after for m in row)
+    assert false <= 0.001 * 3 * len(after)  # false_alarm = 1e-3 per tick
+
+
+def test_a_standing_offset_is_caught_by_the_apriori_rmse() -> None:
+    rng = np.random.default_rng(5)
+    cfg = parse(config())
+    rows = healthy(rng, 200, (1.0, 1.0, 1.0))
+    for row in rows:
+        row[1] = (row[1][0] + 20.0, row[1][1], row[1][2])  # 20 σ north on INS-2 from the start
+    blind = Integrity(3, cfg.integrity, width=1e9, min_samples=10)
+    assert ticks(blind, rows) == [VALID] * 3  # without a priori RMSE it is the INS's own error
+    told = Integrity(3, cfg.integrity, width=1e9, min_samples=10, apriori=[(1.0, 1.0, 1.0)] * 3)
+    marks = ticks(told, rows)
+    assert marks[1] == INVALID and marks[0] == marks[2] == VALID
+
+
 def test_not_delivering_is_invalid_only_after_start() -> None:
-    integ = Integrity(3, parse(config()).integrity)
-    none = InsFix(None, None, None)
-    fix = InsFix(LAT0, LON0, 10.0)
-
-    class Ix:  # only the limits are read
-        class C:
-            limiting_error = None
-
-        lat = lon = hdg = C()
-
-    assert integ.update([none, none, none], [Ix()] * 3) == [VALID] * 3  # never heard: not estimated
-    assert integ.update([fix, fix, fix], [Ix()] * 3) == [VALID] * 3
-    assert integ.update([fix, none, fix], [Ix()] * 3) == [VALID, INVALID, VALID]
+    integ = integrity()
+    none = (None, None, None)
+    integ.update([], [Ix(0.0, none)] * 3)
+    assert integ.marks == [VALID] * 3  # never heard: not estimated
+    assert ticks(integ, [[(0.0, 0.0, 0.0)] * 3], t0=1) == [VALID] * 3
+    assert ticks(integ, [[(0.0, 0.0, 0.0), None, (0.0, 0.0, 0.0)]], t0=2) == [VALID, INVALID, VALID]
     assert DOUBTFUL not in integ.marks
-
-
-def test_deviation_and_exceedance_by_hand() -> None:
-    fixes = [
-        InsFix(LAT0, LON0, 359.0),
-        InsFix(LAT0 + 30 * DEG_N, LON0, 1.0),
-        InsFix(LAT0, LON0 + 10 * DEG_E, None),
-    ]
-    dev = deviations_from(fixes, [0, 1])
-    assert dev[0][0] == pytest.approx(-15.0, abs=1e-6) and dev[1][0] == pytest.approx(15.0, abs=1e-6)
-    assert dev[2][1] == pytest.approx(10.0, abs=1e-3) and dev[2][2] is None
-    assert dev[0][2] == pytest.approx(-1.0) and dev[1][2] == pytest.approx(1.0)  # across 0/360
-    assert exceedance((15.0, -3.0, 1.0), (10.0, 10.0, None), 1.5) == pytest.approx(1.0)
 
 
 @pytest.mark.timeout(120)
@@ -182,37 +249,24 @@ def test_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-unty
 
 
 def test_all_back_from_a_gap_vouch_for_each_other() -> None:
-    integ = Integrity(3, parse(config()).integrity)
-    fix = InsFix(LAT0, LON0, 10.0)
-    none = InsFix(None, None, None)
-
-    class Ix:
-        class C:
-            limiting_error = 5.0
-
-        lat = lon = hdg = C()
-
-    integ.update([fix] * 3, [Ix()] * 3)
-    assert integ.update([none] * 3, [Ix()] * 3) == [INVALID] * 3
+    rng = np.random.default_rng(2)
+    integ = integrity()
+    ticks(integ, healthy(rng, 50))
+    assert ticks(integ, [[None] * 3], t0=50) == [INVALID] * 3
     # only silent, never doubtful: back at the first consistent tick (recover_after is for
     # INS that failed through doubtful marks; at hourly ticks it would be 10 h of V otherwise)
-    assert integ.update([fix] * 3, [Ix()] * 3) == [VALID] * 3
+    assert ticks(integ, healthy(rng, 1), t0=51) == [VALID] * 3
 
 
 def test_a_failed_ins_needs_recover_after_consistent_ticks() -> None:
-    integ = Integrity(3, parse(config()).integrity)
-    good = InsFix(LAT0, LON0, 10.0)
-    off = InsFix(LAT0 + 0.001, LON0, 10.0)  # ~111 m north of the other two
-
-    class Ix:
-        class C:
-            limiting_error = 5.0
-
-        lat = lon = hdg = C()
-
-    integ.update([good] * 3, [Ix()] * 3)
-    marks = [integ.update([good, off, good], [Ix()] * 3)[1] for _ in range(3)]
+    rng = np.random.default_rng(3)
+    integ = integrity()
+    ticks(integ, healthy(rng, 200))
+    marks = []
+    for i, row in enumerate(healthy(rng, 3)):
+        row[1] = (row[1][0] + 40.0, row[1][1], row[1][2])
+        marks.append(ticks(integ, [row], t0=200 + i)[1])
     assert marks == [DOUBTFUL, DOUBTFUL, INVALID]  # fail_after = 3
-    for _ in range(9):
-        assert integ.update([good] * 3, [Ix()] * 3)[1] == INVALID
-    assert integ.update([good] * 3, [Ix()] * 3)[1] == VALID  # recover_after = 10
+    for i, row in enumerate(healthy(rng, 9)):
+        assert ticks(integ, [row], t0=203 + i)[1] == INVALID
+    assert ticks(integ, healthy(rng, 1), t0=212)[1] == VALID  # recover_after = 10

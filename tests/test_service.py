@@ -108,7 +108,7 @@ def service_config(
     state: str | None = None,
     extra: str = "",
     name: str = "trinav.toml",
-    integrity: str = "doubtful_factor = 100.0\nrecover_after = 1\n",
+    integrity: str = "false_alarm = 1e-12\nrecover_after = 1\n",
 ) -> str:
     """A config for these tests.  The integrity marks (issue 6) are made permissive by
     default: a test of a fault in the service must not see a random D from the noise, nor
