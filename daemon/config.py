@@ -105,6 +105,8 @@ STATE: dict[str, Key] = {
 FUSION: dict[str, Key] = {
     "position_rate": Key(NUMBER, 1.0, positive),  # Hz of the fused GGA/RMC/HDT/THS/GST
     "talker": Key(str, "IN", talker),
+    # s over which a fusion weight moves to its new value (0: at once); exclusions are at once
+    "blend_time": Key(NUMBER, 600.0, non_negative),
 }
 
 INTEGRITY: dict[str, Key] = {
@@ -221,6 +223,7 @@ class StateConfig:
 class FusionConfig:
     position_rate: float
     talker: str
+    blend_time: float = 600.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,13 +1,14 @@
 """The fused position and heading: the inverse-variance weighted mean of the INS valid at
-one epoch, with its covariance.  Pure: fixes, marks and the current indices in, a FusedFix out.
+one epoch, with its covariance.  Pure: fixes, marks and the current indices in, a FusedFix out
+(the Fusion object keeps only the weights it blends).
 
-Per channel c (north, east, heading) and INS j used (delivering and not marked invalid):
-    w_j = 1 / m_y,jc²                       (m_y the current RMSE estimate of INS j)
-    ŷ   = Σ w_j·y_j / Σ w_j                 (longitude and heading as wrapped differences)
-    σ²  = 1 / Σ w_j                         (independent INS errors, as the method assumes)
-    cov_NE = Σ r_j / (m_N,j·m_E,j) / (Σ w_N · Σ w_E)   (r_j the INS's lat/lon correlation)
-Until every INS used has valid estimates, the weights are equal and the covariance unknown.
-Fewer than two INS usable: no fused fix (the alerts say why).
+Per channel c (north, east, heading) and INS j used (delivering and marked valid):
+    target w_j ∝ 1 / m_y,jc²                (m_y the current RMSE estimate of INS j), Σ w = 1
+    ŷ   = Σ w_j·y_j                         (longitude and heading as wrapped differences)
+    σ²  = Σ w_j²·m_y,jc²                    (independent INS errors, as the method assumes;
+                                             1 / Σ m⁻² at the target weights)
+Until every INS used has valid estimates, the target weights are equal and the covariance
+unknown.  Fewer than two INS usable: no fused fix (the alerts say why).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import math
 from collections.abc import Sequence
 
 from trinav.estimator import wrap180
-from trinav.records import INVALID, FusedFix, InsFix, InsIndices
+from trinav.records import VALID, FusedFix, InsFix, InsIndices
 
 MIN_FUSED = 2  # INS needed for a fused fix: one INS alone is not a cross-checked position
 
@@ -41,6 +42,123 @@ def ellipse(cov_ne: tuple[float, float, float]) -> tuple[float, float, float]:
     return major, minor, theta
 
 
+def _targets(
+    used: Sequence[int], indices: Sequence[InsIndices | None], channels: Sequence[str], min_samples: int
+) -> tuple[list[list[float]], list[list[float]] | None]:
+    """Normalised inverse-variance weights per channel over ``used`` and the σ they come
+    from; equal weights and no σ until every INS used has a valid estimate."""
+    sigmas: list[list[float]] = [[] for _ in channels]
+    for j in used:
+        ix = indices[j]
+        if ix is None or not ix.valid:
+            break
+        chans = [getattr(ix, c) for c in channels]
+        if any(not ch.rmse or ch.n < min_samples for ch in chans):
+            break
+        for c, ch in enumerate(chans):
+            sigmas[c].append(float(ch.rmse))
+    else:
+        weights = []
+        for sig in sigmas:
+            inv = [1.0 / (x * x) for x in sig]
+            total = math.fsum(inv)
+            weights.append([w / total for w in inv])
+        return weights, sigmas
+    equal = [1.0 / len(used)] * len(used)
+    return [list(equal) for _ in channels], None
+
+
+class Fusion:
+    """The fused fix at each epoch, with its weights blended over ``blend_time`` seconds.
+
+    A weight moves toward its target (normalised 1/m_y²) by dt/blend_time of the way each
+    epoch, so the fused fix moves as the ship does when estimates turn valid, windows update
+    or an INS returns (it starts at weight 0).  The one step allowed is an exclusion: an
+    INS marked doubtful or invalid, or not delivering, leaves at once and the others'
+    weights are renormalised.  The covariance is that of the weights actually used:
+    σ² = Σ w_j²·σ_j² (weights summing to 1), cov_NE = Σ w_N,j·w_E,j·r_j·σ_N,j·σ_E,j."""
+
+    def __init__(self, n_ins: int, blend_time: float, min_samples: int) -> None:
+        self.n_ins = n_ins
+        self.blend_time = blend_time
+        self.min_samples = min_samples
+        self.position: dict[int, list[float]] = {}  # INS → (w_N, w_E), normalised
+        self.heading: dict[int, list[float]] = {}
+        self.last: float | None = None
+
+    def _blend(self, current: dict[int, list[float]], used: list[int], targets: list[list[float]], step: float) -> list[list[float]]:
+        channels = len(targets)
+        kept = {j: current[j] for j in used if j in current}
+        if not kept:  # nothing to blend from: the targets at once
+            out = [list(t) for t in targets]
+        else:
+            out = []
+            for c in range(channels):
+                prev = [kept[j][c] if j in kept else 0.0 for j in used]
+                total = math.fsum(prev)
+                prev = [p / total for p in prev] if total > 0 else [1.0 / len(used)] * len(used)
+                out.append([p + (t - p) * step for p, t in zip(prev, targets[c], strict=True)])
+        current.clear()
+        for k, j in enumerate(used):
+            current[j] = [out[c][k] for c in range(channels)]
+        return out
+
+    def update(
+        self, t: float, fixes: Sequence[InsFix], marks: Sequence[str], indices: Sequence[InsIndices | None]
+    ) -> FusedFix | None:
+        """The fused fix at epoch ``t``, or None when fewer than two INS can be used."""
+        pos = [j for j, f in enumerate(fixes) if f.lat is not None and f.lon is not None and marks[j] == VALID]
+        hdg = [j for j, f in enumerate(fixes) if f.heading is not None and marks[j] == VALID]
+        dt = t - self.last if self.last is not None else math.inf
+        self.last = t
+        step = 1.0 if self.blend_time <= 0.0 else min(1.0, max(dt, 0.0) / self.blend_time)
+        if len(pos) < MIN_FUSED:
+            self.position.clear()
+        if len(hdg) < MIN_FUSED:
+            self.heading.clear()
+        if len(pos) < MIN_FUSED and len(hdg) < MIN_FUSED:
+            return None
+        lat = lon = heading = var_hdg = None
+        cov: tuple[float, float, float] | None = None
+        if len(pos) >= MIN_FUSED:
+            targets, sigmas = _targets(pos, indices, ("lat", "lon"), self.min_samples)
+            w_n, w_e = self._blend(self.position, pos, targets, step)
+            lat = math.fsum(w * fixes[j].lat for w, j in zip(w_n, pos, strict=True))  # type: ignore[operator]
+            lon = wrap180(_weighted_angle([fixes[j].lon for j in pos], w_e))  # type: ignore[misc]
+            if lon == 180.0:
+                lon = -180.0
+            if sigmas is not None:
+                s_n, s_e = sigmas
+                r = [indices[j].correlation or 0.0 for j in pos]  # type: ignore[union-attr]
+                cov = (
+                    math.fsum((w * s) ** 2 for w, s in zip(w_n, s_n, strict=True)),
+                    math.fsum((w * s) ** 2 for w, s in zip(w_e, s_e, strict=True)),
+                    math.fsum(a * b * rj * x * y for a, b, rj, x, y in zip(w_n, w_e, r, s_n, s_e, strict=True)),
+                )
+        else:
+            pos = []
+        if len(hdg) >= MIN_FUSED:
+            targets, sigmas = _targets(hdg, indices, ("hdg",), self.min_samples)
+            (w_h,) = self._blend(self.heading, hdg, targets, step)
+            heading = _weighted_angle([fixes[j].heading for j in hdg], w_h) % 360.0  # type: ignore[misc]
+            if heading >= 360.0:
+                heading = 0.0
+            if sigmas is not None:
+                var_hdg = math.fsum((w * s) ** 2 for w, s in zip(w_h, sigmas[0], strict=True))
+        else:
+            hdg = []
+        return FusedFix(
+            time=t,
+            lat=lat,
+            lon=lon,
+            heading=heading,
+            used_position=tuple(pos),
+            used_heading=tuple(hdg),
+            cov_ne=cov,
+            var_hdg=var_hdg,
+        )
+
+
 def fuse(
     t: float,
     fixes: Sequence[InsFix],
@@ -48,59 +166,5 @@ def fuse(
     indices: Sequence[InsIndices | None],
     min_samples: int,
 ) -> FusedFix | None:
-    """The fused fix at epoch ``t``, or None when fewer than two INS can be used."""
-    pos = [j for j, f in enumerate(fixes) if f.lat is not None and f.lon is not None and marks[j] != INVALID]
-    hdg = [j for j, f in enumerate(fixes) if f.heading is not None and marks[j] != INVALID]
-    if len(pos) < MIN_FUSED and len(hdg) < MIN_FUSED:
-        return None
-    lat = lon = heading = var_hdg = None
-    cov: tuple[float, float, float] | None = None
-    if len(pos) >= MIN_FUSED:
-        sigmas: list[tuple[float, float, float]] = []
-        for j in pos:
-            ix = indices[j]
-            if ix is None or not ix.valid or not ix.lat.rmse or not ix.lon.rmse:
-                sigmas = []
-                break
-            sigmas.append((ix.lat.rmse, ix.lon.rmse, ix.correlation or 0.0))
-        if sigmas:
-            w_n = [1.0 / (s[0] * s[0]) for s in sigmas]
-            w_e = [1.0 / (s[1] * s[1]) for s in sigmas]
-        else:
-            w_n = w_e = [1.0] * len(pos)
-        total_n, total_e = math.fsum(w_n), math.fsum(w_e)
-        lat = math.fsum(w * fixes[j].lat for w, j in zip(w_n, pos, strict=True)) / total_n  # type: ignore[operator]
-        lon = wrap180(_weighted_angle([fixes[j].lon for j in pos], w_e))  # type: ignore[misc]
-        if lon == 180.0:
-            lon = -180.0
-        if sigmas:
-            c_ne = math.fsum(r / (sn * se) for sn, se, r in sigmas) / (total_n * total_e)
-            cov = (1.0 / total_n, 1.0 / total_e, c_ne)
-    else:
-        pos = []
-    if len(hdg) >= MIN_FUSED:
-        s_h: list[float] = []
-        for j in hdg:
-            ix = indices[j]
-            if ix is None or not ix.valid or ix.hdg.n < min_samples or not ix.hdg.rmse:
-                s_h = []
-                break
-            s_h.append(ix.hdg.rmse)
-        w_h = [1.0 / (s * s) for s in s_h] if s_h else [1.0] * len(hdg)
-        heading = _weighted_angle([fixes[j].heading for j in hdg], w_h) % 360.0  # type: ignore[misc]
-        if heading >= 360.0:
-            heading = 0.0
-        if s_h:
-            var_hdg = 1.0 / math.fsum(w_h)
-    else:
-        hdg = []
-    return FusedFix(
-        time=t,
-        lat=lat,
-        lon=lon,
-        heading=heading,
-        used_position=tuple(pos),
-        used_heading=tuple(hdg),
-        cov_ne=cov,
-        var_hdg=var_hdg,
-    )
+    """One epoch with nothing to blend from: the target weights at once."""
+    return Fusion(len(fixes), 0.0, min_samples).update(t, fixes, marks, indices)

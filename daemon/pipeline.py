@@ -21,7 +21,7 @@ from trinav.config import SENTENCE_KINDS, Config
 from trinav.drivers.base import RejectCounter, read_log_blocks
 from trinav.emitter import ALERT_KINDS, FUSED_KINDS, PROPRIETARY_KINDS, Emitter, Sentence
 from trinav.estimator import Estimator
-from trinav.fusion import fuse
+from trinav.fusion import Fusion
 from trinav.integrity import Integrity
 from trinav.outputs import Output
 from trinav.records import INVALID, FusedFix, InsIndices, Reading, ReadingBlock, Sample
@@ -76,6 +76,7 @@ class Pipeline:
             config.sampling.min_samples,
             [entry.apriori for entry in config.ins],
         )
+        self.fusion = Fusion(n, config.fusion.blend_time, config.sampling.min_samples)
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
         self.last: TickResult | None = None
         self.last_reading: list[Reading | None] = [None] * n
@@ -184,9 +185,7 @@ class Pipeline:
         return result
 
     def _epoch(self, sample: Sample) -> EpochResult:
-        fix = fuse(
-            sample.tick, sample.fixes, self.integrity.marks, self.indices, self.config.sampling.min_samples
-        )
+        fix = self.fusion.update(sample.tick, sample.fixes, self.integrity.marks, self.indices)
         self.fused = fix
         kinds = self.kinds
         sentences = self.emitter.render_fused(fix, kinds) if fix is not None and kinds & FUSED_KINDS else []

@@ -112,3 +112,67 @@ def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
     kinds = [s.kind for s in epochs[3].sentences]
     assert kinds == ["GGA", "HDT"]  # what the outputs take, nothing else rendered
     assert epochs[3].fused is not None and epochs[3].fused.lat == pytest.approx(LAT0 + 1e-5, abs=1e-12)
+
+
+def _logs(tmp_path, seconds: int, offsets, noise, seed: int = 7):  # type: ignore[no-untyped-def]
+    """Three logs of a ship at rest at LAT0, LON0: INS j reads ``offsets[j]`` m north plus white
+    noise of ``noise[j]`` m; returns the paths and each INS's north error per second."""
+    import numpy as np
+    from expected import gga, hdt, rmc, written
+
+    from trinav.estimator import radii
+
+    m_radius, _ = radii(LAT0)
+    deg_n = math.degrees(1.0 / m_radius)
+    rng = np.random.default_rng(seed)
+    paths, errors = [], []
+    for j, (off, sd) in enumerate(zip(offsets, noise, strict=True)):
+        path = tmp_path / f"ins{j + 1}.nmea"
+        err = []
+        with open(path, "w", newline="") as fh:
+            for k in range(seconds):
+                north, east = off + rng.normal(0.0, sd), rng.normal(0.0, sd)
+                lat, lon = LAT0 + north * deg_n, LON0 + east * deg_n / math.cos(math.radians(LAT0))
+                err.append((written(lat, lon)[0] - LAT0) / deg_n)
+                fh.write(rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(90.0))
+        paths.append(str(path))
+        errors.append(err)
+    return paths, errors, deg_n
+
+
+START = 1765620000.0
+
+
+def _analyze(tmp_path, paths, blend: float):  # type: ignore[no-untyped-def]
+    from conftest import run_trinav
+
+    cfg = tmp_path / "trinav.toml"
+    cfg.write_text(
+        "[sampling]\ninterval = 1\nwindow = 600\nmax_age = 0.5\nmin_samples = 10\n"
+        f"[fusion]\nblend_time = {blend}\n"
+        + "".join('[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\n' for _ in range(3))
+        + '[[output]]\ndriver = "stdout"\nsentences = ["GGA"]\n'
+    )
+    res = run_trinav("analyze", "--config", str(cfg), *paths)
+    assert res.returncode == 0, res.stderr
+    from trinav.sentences import GGA
+
+    return [GGA.parse(x)[1] for x in res.stdout.splitlines() if x.startswith("$INGGA")]
+
+
+@pytest.mark.timeout(120)
+def test_fused_fix_does_not_step_when_the_estimates_turn_valid(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Standing offsets of +10, −40, +20 m: with equal weights the fused fix is at −3.3 m, with
+    1/m² weights near the two that agree.  The change is blended in: no 1-s step of the fused
+    fix exceeds the INS's own largest 1-s change, whereas without blending it steps by metres
+    at the tick where the indices turn valid."""
+    paths, errors, deg_n = _logs(tmp_path, 240, (10.0, -40.0, 20.0), (0.3, 0.3, 0.3))
+    own = max(abs(e[k + 1] - e[k]) for e in errors for k in range(len(e) - 1))
+
+    def steps(blend: float) -> list[float]:
+        north = [(g["lat"] - LAT0) / deg_n for g in _analyze(tmp_path, paths, blend)]
+        assert len(north) >= 200
+        return [abs(b - a) for a, b in zip(north, north[1:])]
+
+    assert max(steps(0.0)) > 3.0 * own  # the jump that blending removes (the test can fail)
+    assert max(steps(600.0)) <= own
