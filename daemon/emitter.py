@@ -1,10 +1,11 @@
 """Indices → sentences: $PTNVA, $PTNVL and $PTNVP per INS per tick (issue 2's interface),
 and the fused fix → GGA, RMC, GST, HDT, THS (issue 6).
 
-Status letter of $PTNVA/$PTNVL: A valid, D doubtful (the integrity mark: its deviation
-exceeded doubtful_factor × its limiting error at this tick, daemon/integrity.py),
-V not valid (not delivering, fewer than min_samples in the window, or marked invalid by
-the integrity check).  Numeric fields are shown for A and D, empty for V.
+Status letter of $PTNVA/$PTNVL: A valid, P valid but only two INS at this tick (the pair's
+difference apportioned by the last three-INS ratio, daemon/estimator.py), D doubtful (the
+integrity mark, daemon/integrity.py), V not valid (not delivering, fewer than min_samples in
+the window, or marked invalid by the integrity check).  Numeric fields are shown for A, P
+and D, empty for V.
 """
 
 from __future__ import annotations
@@ -120,7 +121,7 @@ class Emitter:
         def pick(value: float | None, show: bool) -> float | None:
             return value if show else None
 
-        status = ("D" if mark == DOUBTFUL else "A") if ok else "V"
+        status = ("D" if mark == DOUBTFUL else "P" if ix.pair else "A") if ok else "V"
         a = TNVA.render(
             self.manufacturer,
             {

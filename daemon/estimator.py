@@ -281,8 +281,17 @@ class Estimator:
     """Per INS: a position window (x_north, x_east) and a heading window (x_hdg), and the
     kurtosis history of each channel over ``kurtosis_horizon``."""
 
-    def __init__(self, n_ins: int, estimator: EstimatorConfig, sampling: SamplingConfig) -> None:
+    def __init__(
+        self,
+        n_ins: int,
+        estimator: EstimatorConfig,
+        sampling: SamplingConfig,
+        apriori: Sequence[tuple[float | None, float | None, float | None]] | None = None,
+    ) -> None:
         self.cfg = estimator
+        self.apriori = list(apriori) if apriori is not None else [(None, None, None)] * n_ins
+        # m_y of each INS (lat, lon, hdg) at the last tick all INS delivered (two-INS shares)
+        self.three_ins_sigma: list[list[float | None]] = [[None, None, None] for _ in range(n_ins)]
         self.sampling = sampling
         self.n_ins = n_ins
         self.position = [MomentWindow(sampling.window, 2, lagged=True) for _ in range(n_ins)]
@@ -303,23 +312,58 @@ class Estimator:
         ne, dh, n_pos, n_hdg = deviations(sample.fixes)
         cfg = self.cfg
         k_lat, k_lon, k_hdg = cfg.k("lat", n_pos), cfg.k("lon", n_pos), cfg.k("hdg", n_hdg)
+        pair = self.n_ins >= 3 and (n_pos == 2 or n_hdg == 2)
+        share = self._pair_shares(ne, dh, n_pos, n_hdg) if pair else None
         for j in range(self.n_ins):
             pw, hw = self.position[j], self.heading[j]
             pw.expire(t)
             hw.expire(t)
+            f = share[j] if share is not None else (1.0, 1.0, 1.0)
             d = ne[j]
             if d is not None:
-                pw.push(t, (k_lat * d[0], k_lon * d[1]))
+                pw.push(t, (k_lat * f[0] * d[0], k_lon * f[1] * d[1]))
             h = dh[j]
             if h is not None:
-                hw.push(t, (k_hdg * h,))
+                hw.push(t, (k_hdg * f[2] * h,))
         hat: list[list[tuple[float, bool] | None]] | None = None
         if self.grubbs:
             hat = self._grubbs_update(t, ne, dh, n_pos, n_hdg)
-        return [
-            self._indices(j, t, ne[j] is not None, dh[j] is not None, ne[j], dh[j], hat[j] if hat else None)
+        out = [
+            self._indices(j, t, ne[j] is not None, dh[j] is not None, ne[j], dh[j], hat[j] if hat else None, pair)
             for j in range(self.n_ins)
         ]
+        if n_pos == self.n_ins >= 3:  # the ratio a later two-INS stretch is apportioned by
+            for ix in out:
+                if ix.valid:
+                    self.three_ins_sigma[ix.ins] = [ix.lat.rmse, ix.lon.rmse, self.three_ins_sigma[ix.ins][2]]
+        if n_hdg == self.n_ins >= 3:
+            for ix in out:
+                if ix.valid and ix.hdg.rmse is not None and ix.hdg.n >= self.sampling.min_samples:
+                    self.three_ins_sigma[ix.ins][2] = ix.hdg.rmse
+        return out
+
+    def _pair_shares(
+        self, ne: list[tuple[float, float] | None], dh: list[float | None], n_pos: int, n_hdg: int
+    ) -> list[tuple[float, float, float]]:
+        """Two INS left: u = ±d/2 for both, whatever their accuracies.  Each INS's deviation is
+        scaled by √(2·σ_j²/(σ_j² + σ_k²)), σ from the last three-INS estimates (else the a
+        priori RMSE), so that its x² estimates its own σ_j² and not the pair's mean; equal
+        σ (or none known) leaves the two-INS rule k2·u unchanged."""
+        out = [[1.0, 1.0, 1.0] for _ in range(self.n_ins)]
+        for c, members in (
+            (0, [j for j in range(self.n_ins) if ne[j] is not None] if n_pos == 2 else []),
+            (1, [j for j in range(self.n_ins) if ne[j] is not None] if n_pos == 2 else []),
+            (2, [j for j in range(self.n_ins) if dh[j] is not None] if n_hdg == 2 else []),
+        ):
+            if len(members) != 2:
+                continue
+            sig = [self.three_ins_sigma[j][c] or self.apriori[j][c] for j in members]
+            if any(x is None or x <= 0.0 for x in sig):
+                continue
+            total = sig[0] ** 2 + sig[1] ** 2  # type: ignore[operator]
+            for j, x in zip(members, sig, strict=True):
+                out[j][c] = math.sqrt(2.0 * x * x / total)  # type: ignore[operator]
+        return [tuple(f) for f in out]  # type: ignore[misc]
 
     def _grubbs_update(
         self,
@@ -365,6 +409,7 @@ class Estimator:
         ne: tuple[float, float] | None,
         dh: float | None,
         hat: list[tuple[float, bool] | None] | None = None,
+        pair: bool = False,
     ) -> InsIndices:
         pw, hw = self.position[j], self.heading[j]
         min_n = self.sampling.min_samples
@@ -386,6 +431,7 @@ class Estimator:
             hdg=hdg,
             correlation=r,
             deviation=(ne[0] if ne else None, ne[1] if ne else None, dh),
+            pair=pair and (ne is not None or dh is not None),
         )
 
     def _channel(

@@ -74,6 +74,8 @@ class InsIndices:
     hdg: ChannelIndices
     correlation: float | None  # r of lat/lon deviations
     deviation: tuple[float | None, float | None, float | None] = field(default=(None, None, None))
+    # only two INS at this tick: their difference apportioned by the last three-INS ratio
+    pair: bool = False
 
 
 # Integrity marks (IEC 61924-2 asks an INS for valid / doubtful / invalid marking)

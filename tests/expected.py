@@ -83,8 +83,17 @@ def k_pearson(p: float, e: float) -> float:
     return float(stats.t.ppf(q, nu) / math.sqrt(nu / (nu - 2)))
 
 
-def k_hm(p: float, n: int, interval: float, corr: float) -> float:
-    nu = max(1.0, min(n, n * interval / corr))
+def k_hm(p: float, n: int, interval: float, corr: float | None, window: np.ndarray | None = None) -> float:
+    """K_hm with ν from correlation_interval, or (unset) from the window's lag-one
+    autocorrelation about zero: n_eff = n(1 − ρ₁)/(1 + ρ₁), ρ₁ clamped to [0, 0.999]."""
+    if corr is not None:
+        nu = max(1.0, min(n, n * interval / corr))
+    elif window is None or n < 3 or float(np.sum(window**2)) <= 0.0:
+        nu = float(max(n, 1))
+    else:
+        rho = (float(np.sum(window[:-1] * window[1:])) / (n - 1)) / (float(np.sum(window**2)) / n)
+        rho = min(max(rho, 0.0), 0.999)
+        nu = max(1.0, n * (1.0 - rho) / (1.0 + rho))
     return math.sqrt(nu / stats.chi2.ppf(1 - p, nu))
 
 
@@ -105,7 +114,7 @@ def expected_indices(
     interval: float,
     window_ticks: int,
     p: float = 0.95,
-    corr_interval: float = 18000.0,
+    corr_interval: float | None = None,
     horizon_ticks: int = 10**9,
     min_samples: int = 10,
 ) -> list[list[Expected | None]]:
@@ -142,7 +151,7 @@ def expected_indices(
                     hist.append((i, e[c]))
                 recent = [v for (k, v) in hist if k > i - horizon_ticks]
                 lim[c] = (
-                    k_pearson(p, max(recent)) * k_hm(p, n, interval, corr_interval) * m[c]
+                    k_pearson(p, max(recent)) * k_hm(p, n, interval, corr_interval, w) * m[c]
                     if recent
                     else float("nan")
                 )
@@ -217,12 +226,14 @@ def check_tnv_ticks(
         if e.n < min_samples:
             assert a["status"] == "V", a
             continue
-        assert a["status"] == "A", a
+        # A, or D: the integrity layer marks healthy INS doubtful at its false_alarm rate; the
+        # numbers are the formulas' either way (three INS at every tick here, so never P)
+        assert a["status"] in ("A", "D"), a
         assert close(a["m_lat"], e.m["lat"], 2) and close(a["m_lon"], e.m["lon"], 2), (a, e)
         assert close(a["m_hdg"], e.m["hdg"], 3) and close(a["r"], e.r, 3), (a, e)
         assert close(a["E_lat"], e.e["lat"], 2) and close(a["E_hdg"], e.e["hdg"], 2), (a, e)
         if lim is not None:
-            assert lim["status"] == "A", lim
+            assert lim["status"] == a["status"], lim
             assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
         checked += 1
     return checked

@@ -4,6 +4,7 @@ formulas computed here from what was written."""
 from __future__ import annotations
 
 import calendar
+import time
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +83,9 @@ def check_against_formulas(out: str, t, lat, lon, hdg, window_ticks: int, interv
         if e.n < 10:
             assert a["status"] == "V" and a["m_lat"] == ""
             continue
-        assert a["status"] == "A" and lim["status"] == "A"
+        # D: a healthy INS marked doubtful at the integrity's false_alarm rate (Student t
+        # tails here); the formulas' numbers are shown all the same
+        assert a["status"] in ("A", "D") and lim["status"] == a["status"]
         assert close(a["m_lat"], e.m["lat"], 2), (a, e)
         assert close(a["m_lon"], e.m["lon"], 2), (a, e)
         assert close(a["m_hdg"], e.m["hdg"], 3), (a, e)
@@ -134,3 +137,34 @@ def test_garbage_changes_only_the_counts(tmp_path: Path) -> None:
     assert clean.returncode == dirty.returncode == 0, dirty.stderr
     assert dirty.stdout == clean.stdout
     assert "bad_checksum" in dirty.stderr and "bad_checksum" not in clean.stderr
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(("method", "low", "high"), [("paper", 1.15, 1.6), ("grubbs", 1.6, 2.5)])
+def test_two_ins_stretch_is_apportioned_and_marked_p(tmp_path: Path, method: str, low: float, high: float) -> None:
+    """σ 2, 4, 3 m; INS-3 stops after 300 s.  With two INS only their difference is
+    observable: each gets its share by the last three-INS ratio, with status P, instead of
+    the same number for both.  That ratio is the method's: Grubbs' is the true 2; the
+    paper's k·m_u of three unequal INS is (4·16 + 4 + 9)^½ / (4·4 + 16 + 9)^½ = 1.37."""
+    t, lat, lon, hdg = make_track(700, seed=5, sigma_m=(2.0, 4.0, 3.0))
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    lines = Path(logs[2]).read_text().splitlines(keepends=True)
+    Path(logs[2]).write_text("".join(lines[: 3 * 300]))  # RMC, GGA, HDT a second
+    cfg = config(tmp_path, window=120.0)
+    Path(cfg).write_text(Path(cfg).read_text() + f'[estimator]\nmethod = "{method}"\n')
+    res = run_trinav("analyze", "--config", cfg, "--stdout", *logs)
+    assert res.returncode == 0, res.stderr
+    rows = [r for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"]
+    late = [r for r in rows if r["time"] >= "%02d%02d%02d" % time.gmtime(BASE + 450)[3:6]]
+    assert late
+    by_time: dict[str, dict[str, dict[str, str]]] = {}
+    for r in late:
+        by_time.setdefault(r["time"], {})[r["ins"]] = r
+    ratios = []
+    for tick in by_time.values():
+        assert tick["3"]["status"] == "V"
+        assert tick["1"]["status"] in ("P", "D") and tick["2"]["status"] in ("P", "D")
+        ratios.append(float(tick["2"]["m_lat"]) / float(tick["1"]["m_lat"]))
+    marks = [r["status"] for r in late if r["ins"] in ("1", "2")]
+    assert marks.count("P") >= 0.95 * len(marks)
+    assert low < float(np.median(ratios)) < high  # the old two-INS rule gave exactly 1

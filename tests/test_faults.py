@@ -70,7 +70,10 @@ def test_unplugged_behind_a_symlink_comes_back(
             mark = len(reader.chunks)
             wait_for(lambda: is_invalid(reader, 1, mark), 5, "INS-1 V while unplugged")
             time.sleep(3.0)  # the scenario: 3 s without the device
-            assert all(r["status"] == "A" for r in tnva(reader, mark) if int(r["ins"]) in (2, 3)), [
+            # two INS left: valid, their values apportioned from the pair (P; A before the unplug)
+            others = [r for r in tnva(reader, mark) if int(r["ins"]) in (2, 3)]
+            assert any(r["status"] == "P" for r in others), others
+            assert others and all(r["status"] in ("A", "P") for r in others), [
                 (r["time"], r["ins"], r["status"], r["n"]) for r in tnva(reader, mark)
             ]
             if old_pty == "closed":
@@ -106,7 +109,7 @@ def test_one_ins_silent_the_others_go_on(
         wait_for(lambda: len(tnva(reader, silent_mark)) >= 3 * 8, 15, "eight ticks with INS-2 silent")
         during = tnva(reader, silent_mark)
         assert all(r["status"] == "V" for r in during if r["ins"] == "2")
-        assert all(r["status"] == "A" for r in during if r["ins"] in ("1", "3")), during
+        assert all(r["status"] == "P" for r in during if r["ins"] in ("1", "3")), during  # a pair
         # the two-INS ticks still grow the others' windows (their n goes on counting)
         n1 = [int(r["n"]) for r in during if r["ins"] == "1"]
         assert n1 == sorted(n1)
