@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -132,6 +132,27 @@ def deviations(
         mean = math.fsum(dhead) / len(hdg)
         for (i, _), d in zip(hdg, dhead, strict=True):
             dh[i] = wrap180(d - mean)
+    return ne, dh, len(pos), len(hdg)
+
+
+def _excluding(
+    ne: list[tuple[float, float] | None], dh: list[float | None], excluded: Collection[int]
+) -> tuple[list[tuple[float, float] | None], list[float | None], int, int]:
+    """The deviations from the mean of the INS not ``excluded`` (None for the excluded), and
+    how many are left per kind; unchanged when fewer than two would be left."""
+    pos = [j for j, d in enumerate(ne) if d is not None]
+    hdg = [j for j, h in enumerate(dh) if h is not None]
+    keep_pos = [j for j in pos if j not in excluded]
+    keep_hdg = [j for j in hdg if j not in excluded]
+    if excluded and len(keep_pos) >= 2 and len(keep_pos) < len(pos):
+        sn = math.fsum(ne[j][0] for j in keep_pos) / len(keep_pos)  # type: ignore[index]
+        se = math.fsum(ne[j][1] for j in keep_pos) / len(keep_pos)  # type: ignore[index]
+        ne = [(ne[j][0] - sn, ne[j][1] - se) if j in keep_pos else None for j in range(len(ne))]  # type: ignore[index]
+        pos = keep_pos
+    if excluded and len(keep_hdg) >= 2 and len(keep_hdg) < len(hdg):
+        sh = math.fsum(dh[j] for j in keep_hdg) / len(keep_hdg)  # type: ignore[misc]
+        dh = [dh[j] - sh if j in keep_hdg else None for j in range(len(dh))]  # type: ignore[operator]
+        hdg = keep_hdg
     return ne, dh, len(pos), len(hdg)
 
 
@@ -306,10 +327,16 @@ class Estimator:
         self.raw_position = [MomentWindow(sampling.window, 2) for _ in range(n_ins)] if self.grubbs else []
         self.raw_heading = [MomentWindow(sampling.window, 1) for _ in range(n_ins)] if self.grubbs else []
 
-    def update(self, sample: Sample) -> list[InsIndices]:
-        """Add one tick's sample to the windows and return every INS's indices at that tick."""
+    def update(self, sample: Sample, excluded: Collection[int] = ()) -> list[InsIndices]:
+        """Add one tick's sample to the windows and return every INS's indices at that tick.
+
+        ``excluded`` INS (marked invalid) leave the mean the windows are taken from, so that a
+        faulty INS does not enter the others' windows by a share of its fault; their own
+        windows take nothing meanwhile.  ``InsIndices.deviation`` stays the deviation from
+        the mean of all delivering INS (what the integrity test learns)."""
         t = sample.tick
-        ne, dh, n_pos, n_hdg = deviations(sample.fixes)
+        all_ne, all_dh, _, _ = deviations(sample.fixes)
+        ne, dh, n_pos, n_hdg = _excluding(all_ne, all_dh, excluded)
         cfg = self.cfg
         k_lat, k_lon, k_hdg = cfg.k("lat", n_pos), cfg.k("lon", n_pos), cfg.k("hdg", n_hdg)
         pair = self.n_ins >= 3 and (n_pos == 2 or n_hdg == 2)
@@ -329,7 +356,9 @@ class Estimator:
         if self.grubbs:
             hat = self._grubbs_update(t, ne, dh, n_pos, n_hdg)
         out = [
-            self._indices(j, t, ne[j] is not None, dh[j] is not None, ne[j], dh[j], hat[j] if hat else None, pair)
+            self._indices(
+                j, t, all_ne[j] is not None, all_dh[j] is not None, all_ne[j], all_dh[j], hat[j] if hat else None, pair
+            )
             for j in range(self.n_ins)
         ]
         if n_pos == self.n_ins >= 3:  # the ratio a later two-INS stretch is apportioned by

@@ -25,10 +25,13 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   windows keep expiring, so an INS excluded for longer than a window is judged afresh,
   like one never seen.
 * **A priori.**  Where ``apriori_*`` is configured, an INS whose σ from the pairwise
-  spreads (σ_j² = (V_jk + V_jl − V_kl)/2, second moments about zero, so a standing offset
-  counts) exceeds ``apriori_factor`` × its a priori RMSE is doubtful.  Without a priori
-  RMSE a fault present from the start, or one that grows slower than the windows learn,
-  cannot be told from the INS's own error.
+  spreads (σ_j² = (V_jk + V_jl − V_kl)/2, second moments about zero over every tick the
+  pair delivered, so a standing offset counts, also while the INS is excluded) exceeds
+  ``apriori_factor`` × its a priori RMSE is doubtful.  Without a priori RMSE a fault
+  present from the start, one that grows slower than the windows learn, or one that lasts
+  longer than a window (it is judged afresh then) cannot be told from the INS's own error.
+* The INS that failed are left out of the mean the estimator's windows learn from
+  (daemon/pipeline.py ``assess``), so a fault does not enter the others' accuracy.
 * Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
   delivering a position (once it has delivered one), invalid.  Invalid INS are still
   tested; one that failed is valid again after ``recover_after`` consistent ticks in a
@@ -151,6 +154,9 @@ class Integrity:
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.leave_one_out = [Statistic(width) for _ in range(n_ins)]
         self.pairs = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
+        # must include what the INS does while excluded (a standing offset stays out)
+        self.spreads = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
         """The marks at this tick from every INS's deviation from the mean of the delivering
@@ -159,7 +165,7 @@ class Integrity:
         t = indices[0].tick if indices else 0.0
         for stat in self.leave_one_out:
             stat.expire(t)
-        for stat in self.pairs.values():
+        for stat in (*self.pairs.values(), *self.spreads.values()):
             stat.expire(t)
         dev: list[Values] = [ix.deviation for ix in indices]
         delivering = [d[0] is not None and d[1] is not None for d in dev]
@@ -180,7 +186,7 @@ class Integrity:
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, candidates + reference, weights, q) - set(reference)
-        for j in trusted:
+        for j in trusted + candidates:
             if j not in suspects and self._beyond_apriori(j):
                 suspects.add(j)
         for j in range(n):
@@ -259,15 +265,18 @@ class Integrity:
                 return False
         return True
 
-    def _pair_moment(self, a: int, b: int, c: int) -> float | None:
-        return self.pairs[(min(a, b), max(a, b))].second_moment(c, self.min_samples)
-
-    def _sigma2(self, j: int, c: int) -> float | None:
-        """σ_j² of channel c from the pairwise spreads, V_jk = σ_j² + σ_k² (three INS)."""
+    def _sigma2(self, j: int, c: int, pairs: dict[tuple[int, int], Statistic] | None = None) -> float | None:
+        """σ_j² of channel c from the pairwise spreads, V_jk = σ_j² + σ_k² (three INS); of
+        the consistent ticks unless other ``pairs`` are given."""
         if self.n_ins != 3:
             return None
+        stats = self.pairs if pairs is None else pairs
+
+        def moment(a: int, b: int) -> float | None:
+            return stats[(min(a, b), max(a, b))].second_moment(c, self.min_samples)
+
         k, l = (x for x in range(3) if x != j)
-        v_jk, v_jl, v_kl = self._pair_moment(j, k, c), self._pair_moment(j, l, c), self._pair_moment(k, l, c)
+        v_jk, v_jl, v_kl = moment(j, k), moment(j, l), moment(k, l)
         if v_jk is None or v_jl is None or v_kl is None:
             return None
         # a negative estimate (a much better INS beside two worse) is floored: it still weighs most
@@ -286,7 +295,7 @@ class Integrity:
         for c, prior in enumerate(self.apriori[j]):
             if prior is None:
                 continue
-            var = self._sigma2(j, c)
+            var = self._sigma2(j, c, self.spreads)
             if var is not None and var > (self.cfg.apriori_factor * prior) ** 2:
                 return True
         return False
@@ -299,6 +308,8 @@ class Integrity:
                 self.leave_one_out[j].learn(t, _residual(dev, j, [k for k in clean if k != j], weights))
         for a, b in combinations(clean, 2):
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
+        for a, b in combinations(present, 2):
+            self.spreads[(a, b)].learn(t, _difference(dev[a], dev[b]))
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:
         cfg = self.cfg

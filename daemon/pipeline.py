@@ -167,11 +167,20 @@ class Pipeline:
         for sample in self.sampler.due(now):
             yield self._tick(sample)
 
-    def _tick(self, sample: Sample) -> TickResult:
-        indices = self.estimator.update(sample)
-        self.update_apriori(indices)
+    def assess(self, sample: Sample) -> tuple[list[InsIndices], list[str]]:
+        """One tick through the estimator and the integrity marks: the INS that failed the
+        integrity test (invalid through doubtful marks, not merely silent) at the previous
+        tick are left out of the mean the windows learn from."""
+        integrity = self.integrity
+        excluded = {j for j, mark in enumerate(integrity.marks) if mark == INVALID and integrity.failed[j]}
+        indices = self.estimator.update(sample, excluded)
         marks = self.integrity.update(sample.fixes, indices)
         self.indices = list(indices)
+        return indices, marks
+
+    def _tick(self, sample: Sample) -> TickResult:
+        indices, marks = self.assess(sample)
+        self.update_apriori(indices)
         kinds = self.kinds
         sentences: list[Sentence] = []
         if kinds & PROPRIETARY_KINDS:

@@ -202,9 +202,7 @@ class StateStore:
         for sample in samples:
             # the estimator and the integrity marks are pure: replaying rebuilds both (an INS
             # isolated as faulty before the restart is still invalid after it)
-            indices = pipeline.estimator.update(sample)
-            pipeline.integrity.update(sample.fixes, indices)
-            pipeline.indices = list(indices)
+            pipeline.assess(sample)
         stored = self.apriori()
         for j, name in enumerate(self.names):
             prior = stored.get(name)

@@ -72,10 +72,12 @@ def test_fault_marks_doubtful_then_invalid_excludes_and_alerts() -> None:
     # doubtful at the first faulty tick, invalid (V) after fail_after = 3 in a row
     assert [st2[t] for t in fault_ticks[:4]] == ["D", "D", "V", "V"]
     assert all(st2[t] == "V" for t in fault_ticks[2:])  # held against its pre-fault limits
-    # the two good INS are not dragged into doubt by the fault's third in the mean
+    # the two good INS are not dragged into doubt by the fault's third in the mean; once
+    # INS-2 is invalid they are a pair (P), the estimator's mean taken without it
     for ins in (1, 3):
         st = statuses(results, ins)
-        assert all(st[t] == "A" for t in fault_ticks), ins
+        assert [st[t] for t in fault_ticks[:3]] == ["A", "A", "A"], ins
+        assert all(st[t] == "P" for t in fault_ticks[3:]), ins
     # excluded from the fused position while invalid
     epochs = {r.tick: r for r in results if isinstance(r, EpochResult)}
     for t in fault_ticks[3:]:
@@ -270,3 +272,44 @@ def test_a_failed_ins_needs_recover_after_consistent_ticks() -> None:
     for i, row in enumerate(healthy(rng, 9)):
         assert ticks(integ, [row], t0=203 + i)[1] == INVALID
     assert ticks(integ, healthy(rng, 1), t0=212)[1] == VALID  # recover_after = 10
+
+
+@pytest.mark.timeout(120)
+def test_standing_offset_with_apriori_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """INS-2 60 m north of the truth from the first second (15 × its 4 m noise).  Without a
+    priori RMSE it is its own error and inflates the others' m; with apriori_* = 4 m it is
+    marked invalid once the windows hold min_samples, and left out of the mean the others'
+    windows learn from, so their m stays near their own noise."""
+    from conftest import run_trinav
+    from expected import gga, hdt, rmc
+
+    rng = np.random.default_rng(8)
+    paths = []
+    for j, s in enumerate((3.0, 4.0, 3.5)):
+        path = tmp_path / f"ins{j + 1}.nmea"
+        with open(path, "w", newline="") as fh:
+            for k in range(300):
+                north, east = rng.normal(0.0, s, 2)
+                north += 60.0 if j == 1 else 0.0
+                lat, lon = LAT0 + north * DEG_N, LON0 + east * DEG_E
+                fh.write(rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(250.0 + rng.normal(0, 0.02)))
+        paths.append(str(path))
+
+    def m_lat(apriori: bool) -> tuple[list[float], list[str]]:
+        cfg = tmp_path / "trinav.toml"
+        prior = "apriori_lat = 4.0\napriori_lon = 4.0\n" if apriori else ""
+        cfg.write_text(
+            "[sampling]\ninterval = 1\nwindow = 120\nmax_age = 0.5\nmin_samples = 10\n"
+            + "".join(f'[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\n{prior}' for _ in range(3))
+            + '[[output]]\ndriver = "stdout"\nsentences = ["TNVA"]\n'
+        )
+        res = run_trinav("analyze", "--config", str(cfg), *paths)
+        assert res.returncode == 0, res.stderr
+        rows = [TNVA.parse(x, "TNV") for x in res.stdout.splitlines() if x.startswith("$PTNVA")]
+        last = rows[-3:]
+        return [r["m_lat"] for r in last if r["ins"] == 1], [r["status"] for r in last]
+
+    blind, blind_status = m_lat(False)
+    told, told_status = m_lat(True)
+    assert blind_status == ["A", "A", "A"] and blind[0] > 15.0  # 60 m / 3 · 1.32 in INS-1's m
+    assert told_status == ["P", "V", "P"] and told[0] < 6.0  # INS-1's own 3 m, k-scaled
