@@ -21,15 +21,17 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   samples), widened for heavy tails (the Pearson quantile of the window's kurtosis, never
   narrowed below the normal law).
 * **Learning only from consistent ticks.**  A tick at which an INS is suspect or invalid
-  adds nothing to the statistics it enters, so a fault never widens its own threshold; the
-  windows keep expiring, so an INS excluded for longer than a window is judged afresh,
-  like one never seen.
+  adds nothing to the statistics it enters, so a fault never widens its own threshold.
+  The statistics of an INS that failed do not expire until it is consistent again: it is
+  judged against the spread its residual had while healthy (not against its own limiting
+  error), so a fault that outlasts a window is not re-admitted, and a healthy INS comes
+  back after ``recover_after`` consistent ticks.
 * **A priori.**  Where ``apriori_*`` is configured, an INS whose σ from the pairwise
   spreads (σ_j² = (V_jk + V_jl − V_kl)/2, second moments about zero over every tick the
   pair delivered, so a standing offset counts, also while the INS is excluded) exceeds
   ``apriori_factor`` × its a priori RMSE is doubtful.  Without a priori RMSE a fault
-  present from the start, one that grows slower than the windows learn, or one that lasts
-  longer than a window (it is judged afresh then) cannot be told from the INS's own error.
+  present from the start, or one that grows slower than the windows learn, cannot be told
+  from the INS's own error.
 * The INS that failed are left out of the mean the estimator's windows learn from
   (daemon/pipeline.py ``assess``), so a fault does not enter the others' accuracy.
 * Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
@@ -163,9 +165,16 @@ class Integrity:
         INS (``InsIndices.deviation``); ``fixes`` is accepted for the callers' symmetry."""
         n = self.n_ins
         t = indices[0].tick if indices else 0.0
-        for stat in self.leave_one_out:
-            stat.expire(t)
-        for stat in (*self.pairs.values(), *self.spreads.values()):
+        # a failed INS is judged against what it was like while consistent until it is so
+        # again: its statistics do not expire meanwhile (else a fault that outlasts one
+        # window would be re-admitted, judged afresh)
+        for j, stat in enumerate(self.leave_one_out):
+            if not self.failed[j]:
+                stat.expire(t)
+        for (a, b), stat in self.pairs.items():
+            if not (self.failed[a] or self.failed[b]):
+                stat.expire(t)
+        for stat in self.spreads.values():
             stat.expire(t)
         dev: list[Values] = [ix.deviation for ix in indices]
         delivering = [d[0] is not None and d[1] is not None for d in dev]
