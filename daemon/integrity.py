@@ -20,8 +20,11 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   lag-one autocorrelation of the statistic, so slowly varying errors count as fewer
   samples), widened for heavy tails (the Pearson quantile of the window's kurtosis, never
   narrowed below the normal law).
-* **Learning only from consistent ticks.**  A tick at which an INS is suspect or invalid
-  adds nothing to the statistics it enters, so a fault never widens its own threshold.
+* **Learning only from consistent ticks.**  A tick at which an INS is suspect, was suspect
+  within the last ``recover_after`` ticks (quarantine) or is invalid adds nothing to the
+  statistics it enters, so a fault never widens its own threshold nor its kurtosis.  A
+  doubtful INS stays suspect while its statistic is above ``HOLD`` of the threshold
+  (hysteresis: a fault near the threshold does not flicker D, A, D and never reach V).
   The statistics of an INS that failed do not expire until it is consistent again: it is
   judged against the spread its residual had while healthy (not against its own limiting
   error), so a fault that outlasts a window is not re-admitted, and a healthy INS comes
@@ -59,6 +62,7 @@ from trinav.records import DOUBTFUL, INVALID, VALID, InsIndices
 Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg deg
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
 N_CHANNELS = 3
+HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above this
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
 
 
@@ -154,6 +158,7 @@ class Integrity:
         self.failed = [False] * n_ins  # invalid through doubtful marks (not merely silent)
         self.suspect: list[bool] = [False] * n_ins  # suspect at the last tick (for status)
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
+        self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.leave_one_out = [Statistic(width) for _ in range(n_ins)]
         self.pairs = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
@@ -202,6 +207,9 @@ class Integrity:
             self._step(j, delivering[j], j in suspects)
         self.exceedance = q
         self.suspect = [j in suspects for j in range(n)]
+        self.quiet = [0 if self.suspect[j] else self.quiet[j] + 1 for j in range(n)]
+        if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
+            self.evidence = [0.0] * n
         self._learn(t, dev, [j for j in range(n) if delivering[j]], weights)
         return list(self.marks)
 
@@ -225,7 +233,10 @@ class Integrity:
                 tested = True
                 for j, v in loo.items():
                     q[j] = max(q[j], v or 0.0)
-                if max(v or 0.0 for v in loo.values()) > 1.0:
+                # hysteresis: a doubtful INS stays suspect while its statistic is above HOLD
+                # of the threshold, so a fault near the threshold does not flicker D, A, D
+                holding = any(self.marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members)
+                if holding or max(v or 0.0 for v in loo.values()) > 1.0:
                     # a fault persists and noise does not: over the ticks of one episode the
                     # squared statistics add up, which separates an INS from a neighbour whose
                     # statistic is correlated with its own (three INS of unequal accuracy)
@@ -236,8 +247,7 @@ class Integrity:
                     worst = next((j for j in ranked if self._consistent(dev, [k for k in members if k != j])), ranked[0])
                     suspects.add(worst)
                     rest.remove(worst)
-                else:
-                    self.evidence = [0.0] * n
+
         pairs = list(combinations(rest, 2))
         if not pairs or (tested and not suspects):
             return suspects
@@ -310,8 +320,12 @@ class Integrity:
         return False
 
     def _learn(self, t: float, dev: list[Values], present: list[int], weights: list[Values]) -> None:
-        """Statistics learn from the ticks at which none of their INS is suspect or invalid."""
-        clean = [j for j in present if not self.suspect[j] and self.marks[j] != INVALID]
+        """Statistics learn from the ticks at which none of their INS is suspect, recently
+        suspect or invalid."""
+        # an INS suspect within the last recover_after ticks is in quarantine: a fault that
+        # flickers below the threshold must not teach its own spread (nor its kurtosis) in
+        quiet = self.cfg.recover_after
+        clean = [j for j in present if self.quiet[j] >= quiet and self.marks[j] != INVALID]
         if len(clean) == self.n_ins >= 3:
             for j in clean:
                 self.leave_one_out[j].learn(t, _residual(dev, j, [k for k in clean if k != j], weights))
