@@ -199,7 +199,7 @@ class Integrity:
                 if v is not None and v > 1.0:
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
-            suspects |= self._isolate(dev, candidates + reference, weights, q) - set(reference)
+            suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
         for j in trusted + candidates:
             if j not in suspects and self._beyond_apriori(j):
                 suspects.add(j)
@@ -248,7 +248,7 @@ class Integrity:
                     suspects.add(worst)
                     rest.remove(worst)
 
-        pairs = list(combinations(rest, 2))
+        pairs = list(combinations(sorted(rest), 2))
         if not pairs or (tested and not suspects):
             return suspects
         alpha = pfa / (len(pairs) * N_CHANNELS)
@@ -276,7 +276,7 @@ class Integrity:
 
     def _consistent(self, dev: list[Values], members: list[int]) -> bool:
         """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
-        pairs = list(combinations(members, 2))
+        pairs = list(combinations(sorted(members), 2))
         alpha = self.cfg.false_alarm / (max(len(pairs), 1) * N_CHANNELS)
         for a, b in pairs:
             v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, self.min_samples)
@@ -329,9 +329,9 @@ class Integrity:
         if len(clean) == self.n_ins >= 3:
             for j in clean:
                 self.leave_one_out[j].learn(t, _residual(dev, j, [k for k in clean if k != j], weights))
-        for a, b in combinations(clean, 2):
+        for a, b in combinations(sorted(clean), 2):
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
-        for a, b in combinations(present, 2):
+        for a, b in combinations(sorted(present), 2):
             self.spreads[(a, b)].learn(t, _difference(dev[a], dev[b]))
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:

@@ -313,3 +313,23 @@ def test_standing_offset_with_apriori_through_trinav_analyze(tmp_path) -> None: 
     told, told_status = m_lat(True)
     assert blind_status == ["A", "A", "A"] and blind[0] > 15.0  # 60 m / 3 · 1.32 in INS-1's m
     assert told_status == ["P", "V", "P"] and told[0] < 6.0  # INS-1's own 3 m, k-scaled
+
+
+def test_two_invalid_ins_and_one_valid() -> None:
+    """INS-3 failed; INS-1 is silent for a tick, so it is invalid too; when INS-1 returns only
+    INS-2 is trusted and the two candidates are tested with it (this crashed: an unsorted
+    pair).  INS-1 is back at once (it was only silent), INS-3 stays out while it is off."""
+    rng = np.random.default_rng(4)
+    integ = integrity()
+    ticks(integ, healthy(rng, 300, (1.0, 1.0, 1.0)))
+    for i, row in enumerate(healthy(rng, 4, (1.0, 1.0, 1.0))):
+        row[2] = (row[2][0] + 30.0, row[2][1], row[2][2])
+        ticks(integ, [row], t0=300 + i)
+    assert integ.marks[2] == INVALID
+    silent = healthy(rng, 1, (1.0, 1.0, 1.0))[0]
+    silent[0] = None
+    silent[2] = (silent[2][0] + 30.0, silent[2][1], silent[2][2])
+    assert ticks(integ, [silent], t0=304) == [INVALID, VALID, INVALID]
+    back = healthy(rng, 1, (1.0, 1.0, 1.0))[0]
+    back[2] = (back[2][0] + 30.0, back[2][1], back[2][2])
+    assert ticks(integ, [back], t0=305) == [VALID, VALID, INVALID]
