@@ -7,12 +7,17 @@ Each INS's error in north and east (metres) and heading (degrees) is the sum of
 * a Schuler oscillation (period 84.4 min, random phase),
 * an Earth-rate ("24 h") oscillation (random phase),
 * a first-order Gauss-Markov drift (sigma, tau),
-* white noise (Gaussian, or Student-t for the ``heavy`` law),
+* white noise (Gaussian; Student-t for the ``heavy`` and ``student`` laws; uniform for the
+  ``uniform`` law),
 
 as in the seed's Figure 1 (errors of three INS of one type over a day, INS-2 the least
 precise).  North and east oscillations of one INS are in quadrature, as in a real INS where
 the horizontal error circles (Foucault-modulated Schuler loop); their drift and noise can be
-correlated (``ne_corr``).  The three INS are independent of each other, as the method assumes.
+correlated (``ne_corr``).  The three INS are independent of each other, as the method assumes,
+unless ``simulate(common=ρ)`` gives them a common-mode part: each INS's error is then
+√(1-ρ)·(its own error) + √ρ·(an error of the same model drawn once for all INS), so any two
+INS's errors correlate with ρ and each keeps its RMS.  ``simulate(faults=…)`` adds a step,
+ramp or standing offset (:class:`Fault`) to one INS's position error.
 
 Everything is vectorised with numpy; one day at 1 Hz for three INS takes well under a second
 to simulate.  Rendering NMEA lines is the slow part (a few microseconds a line).
@@ -51,7 +56,9 @@ WGS84_A: Final = 6_378_137.0
 WGS84_F: Final = 1.0 / 298.257223563
 WGS84_E2: Final = WGS84_F * (2.0 - WGS84_F)
 
-LAWS: Final = ("mixed", "gaussian", "schuler", "heavy")
+LAWS: Final = ("mixed", "gaussian", "schuler", "heavy", "white", "gauss_markov", "student", "uniform")
+_T_NOISE: Final = ("heavy", "student")  # laws whose white noise is Student-t
+COMMON_STREAM: Final = 1_000  # the stream index of the common-mode error (no INS has it)
 SENTENCES: Final = ("RMC", "GGA", "HDT", "GLL", "ZDA", "THS")
 
 _CHUNK = 4096  # epochs rendered at a time: bounds memory for multi-day voyages
@@ -95,7 +102,10 @@ class ErrorModel:
     ``law`` reshapes the same total variance per channel (see :meth:`under`):
     ``mixed`` as configured; ``gaussian`` GM + Gaussian noise only; ``schuler`` a pure Schuler
     sinusoid + noise (arcsine-like, excess kurtosis ≈ -1.5); ``heavy`` GM + Student-t noise
-    with ``df`` degrees of freedom.
+    with ``df`` degrees of freedom.  The pure laws put the whole variance into one component:
+    ``white`` Gaussian white noise, ``gauss_markov`` the GM drift (time constants ``gm_tau_s``,
+    ``gm_tau_hdg_s``), ``student`` Student-t white noise (``df``, scaled to the same σ),
+    ``uniform`` uniform white noise (±σ√3).
     """
 
     schuler_m: float = 50.0
@@ -161,6 +171,16 @@ class ErrorModel:
             return replace(self, law=law, daily_m=0.0, daily_deg=0.0, gm_sigma_m=0.0, gm_sigma_deg=0.0,
                            schuler_m=math.sqrt(2.0 * (vm + self.gm_sigma_m**2)),
                            schuler_deg=math.sqrt(2.0 * (vh + self.gm_sigma_deg**2)))
+        # the pure laws: the whole variance in one component
+        total_m = math.sqrt(vm + self.gm_sigma_m**2 + self.noise_m**2)
+        total_deg = math.sqrt(vh + self.gm_sigma_deg**2 + self.noise_deg**2)
+        no_sinusoids = {"schuler_m": 0.0, "daily_m": 0.0, "schuler_deg": 0.0, "daily_deg": 0.0}
+        if law == "gauss_markov":
+            return replace(self, law=law, **no_sinusoids, noise_m=0.0, noise_deg=0.0,
+                           gm_sigma_m=total_m, gm_sigma_deg=total_deg)
+        if law in ("white", "student", "uniform"):
+            return replace(self, law=law, **no_sinusoids, gm_sigma_m=0.0, gm_sigma_deg=0.0,
+                           noise_m=total_m, noise_deg=total_deg)
         return replace(self, law=law, schuler_m=0.0, daily_m=0.0, schuler_deg=0.0, daily_deg=0.0,
                        noise_m=math.sqrt(self.noise_m**2 + vm), noise_deg=math.sqrt(self.noise_deg**2 + vh))
 
@@ -185,14 +205,17 @@ class ErrorModel:
         """Ensemble excess kurtosis E of the error in ``channel``: fourth cumulants add.
 
         A sinusoid of random phase has E = -1.5, Gaussian parts 0, Student-t noise 6/(df-4)
-        (infinite for df <= 4; its sample kurtosis converges slowly for df <= 8).
+        (infinite for df <= 4; its sample kurtosis converges slowly for df <= 8), uniform
+        noise -1.2.
         """
         s, d, _g, w = self._components(channel)
         var = s * s / 2.0 + d * d / 2.0 + _g * _g + w * w
         if var == 0.0:
             return math.nan
         k4 = -1.5 * ((s * s / 2.0) ** 2 + (d * d / 2.0) ** 2)
-        if self.law == "heavy" and w > 0.0:
+        if self.law == "uniform":
+            k4 += -1.2 * w**4  # north and east noise mixed by ne_corr: exact only for ne_corr = 0
+        if self.law in _T_NOISE and w > 0.0:
             t_kurt = 6.0 / (self.df - 4.0) if self.df > 4.0 else math.inf
             mix = 1.0
             if channel in ("east", "lon"):  # east noise = rho·(north t) + √(1-rho²)·(own t)
@@ -214,6 +237,36 @@ DEFAULT_MODELS: tuple[ErrorModel, ErrorModel, ErrorModel] = (
     _BASE.scaled(1.8),  # INS-2, the least precise device (the seed's Table 1)
     _BASE.scaled(1.1),
 )
+
+
+# --- faults -------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """A fault of one INS's position: from ``start`` seconds after the voyage's first epoch on,
+    ``north_m + north_m_per_s·(elapsed − start)`` is added to its north error, and likewise
+    east.  A step has rates 0, a ramp offsets 0, a standing offset starts at 0."""
+
+    ins: int  # 0-based
+    start: float = 0.0  # s after the first epoch
+    north_m: float = 0.0
+    east_m: float = 0.0
+    north_m_per_s: float = 0.0
+    east_m_per_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        values = (self.start, self.north_m, self.east_m, self.north_m_per_s, self.east_m_per_s)
+        if self.ins < 0 or not all(math.isfinite(v) for v in values) or self.start < 0.0:
+            raise ValueError(f"a fault needs ins >= 0, start >= 0 and finite figures: {self}")
+
+    def offset(self, elapsed: Array) -> tuple[Array, Array]:
+        """(north m, east m) added at ``elapsed`` seconds after the first epoch."""
+        since = elapsed - self.start
+        on = since >= -1e-9 * max(1.0, self.start)  # the epoch at ``start`` itself is faulty
+        since = np.where(on, np.maximum(since, 0.0), 0.0)
+        north = np.where(on, self.north_m + self.north_m_per_s * since, 0.0)
+        east = np.where(on, self.east_m + self.east_m_per_s * since, 0.0)
+        return north, east
 
 
 # --- the voyage -------------------------------------------------------------------------------
@@ -240,6 +293,8 @@ class Voyage:
     speed_kn: float = 12.0
     rate: float = 1.0  # epochs per second
     models: tuple[ErrorModel, ...] = DEFAULT_MODELS  # as applied (law already reshaped)
+    common: float = 0.0  # ρ, the correlation of any two INS's errors through their common mode
+    faults: tuple[Fault, ...] = ()  # included in the errors above
 
     @property
     def n_ins(self) -> int:
@@ -265,13 +320,15 @@ def _errors(model: ErrorModel, elapsed: Array, dt: float, seed: int, ins: int) -
     """(north m, east m, heading deg) errors of one INS at ``elapsed`` seconds since the start."""
     n = int(elapsed.shape[0])
     rho = model.ne_corr
-    heavy = model.law == "heavy"
+    law = model.law
     w_schuler = 2.0 * math.pi / SCHULER_PERIOD_S * elapsed
     w_daily = 2.0 * math.pi / EARTH_RATE_PERIOD_S * elapsed
 
     def unit_noise(rng: np.random.Generator) -> Array:
-        if heavy:
+        if law in _T_NOISE:
             return np.asarray(rng.standard_t(model.df, n) * math.sqrt((model.df - 2.0) / model.df))
+        if law == "uniform":
+            return rng.uniform(-math.sqrt(3.0), math.sqrt(3.0), n)
         return rng.standard_normal(n)
 
     # channel 0 north, 1 east, 2 heading; component 0 phases, 1 GM drive, 2 noise
@@ -336,12 +393,17 @@ def simulate(
     turn_deg: float = 0.0,
     turn_period_s: float = 6 * 3600.0,
     law: str | None = None,
+    common: float = 0.0,
+    faults: Sequence[Fault] = (),
 ) -> Voyage:
     """Simulate ``duration`` seconds from ``start`` (UTC epoch seconds) at ``rate`` epochs/s.
 
     The epochs are ``start + i/rate`` for ``i < floor(duration·rate)``.  The ship steers
     ``course_deg + turn_deg·sin(2π·elapsed/turn_period_s)`` (gentle weaving when
     ``turn_deg`` > 0).  ``law``, when given, reshapes every model (see ``ErrorModel.under``).
+    ``common`` = ρ in [0, 1) mixes a common-mode error into every INS (module docstring);
+    ``faults`` are added to the position errors.  With ρ = 0 and no faults the errors are
+    exactly those of the same seed without these arguments.
     """
     if not (rate > 0.0 and math.isfinite(rate)):
         raise ValueError(f"rate must be > 0, got {rate}")
@@ -353,6 +415,10 @@ def simulate(
         raise ValueError(f"lat0 must be within 89° of the equator, got {lat0}")
     if speed_kn < 0.0 or turn_period_s <= 0.0:
         raise ValueError("speed_kn must be >= 0 and turn_period_s > 0")
+    if not 0.0 <= common < 1.0:
+        raise ValueError(f"common must be in [0, 1), got {common}")
+    if any(f.ins >= len(models) for f in faults):
+        raise ValueError(f"a fault names an INS beyond the {len(models)} simulated")
     applied = tuple(m.under(law if law is not None else m.law) for m in models)
 
     n = max(1, math.floor(duration * rate + 1e-9))
@@ -364,9 +430,21 @@ def simulate(
     true_hdg = wrap_hdg(course)
 
     errs = [_errors(m, elapsed, dt, seed, j) for j, m in enumerate(applied)]
+    if common > 0.0:
+        # one draw for all INS (the same streams), scaled by each INS's own model
+        shared = [_errors(m, elapsed, dt, seed, COMMON_STREAM) for m in applied]
+        own, mode = math.sqrt(1.0 - common), math.sqrt(common)
+        errs = [
+            (own * n + mode * cn, own * e + mode * ce, own * h + mode * ch)
+            for (n, e, h), (cn, ce, ch) in zip(errs, shared, strict=True)
+        ]
     err_n = np.stack([e[0] for e in errs])
     err_e = np.stack([e[1] for e in errs])
     err_h = np.stack([e[2] for e in errs])
+    for fault in faults:
+        north, east = fault.offset(elapsed)
+        err_n[fault.ins] += north
+        err_e[fault.ins] += east
     rad_m, rad_n = meridian_radius(true_lat), prime_vertical_radius(true_lat)
     lat = true_lat + np.degrees(err_n / rad_m)
     lon = wrap_lon(true_lon + np.degrees(err_e / (rad_n * np.cos(np.radians(true_lat)))))
@@ -375,7 +453,8 @@ def simulate(
     arrays = (t, true_lat, true_lon, true_hdg, lat, lon, hdg, err_n, err_e, err_h)
     for a in arrays:
         a.flags.writeable = False
-    return Voyage(*arrays, speed_kn=float(speed_kn), rate=float(rate), models=applied)
+    return Voyage(*arrays, speed_kn=float(speed_kn), rate=float(rate), models=applied,
+                  common=float(common), faults=tuple(faults))
 
 
 # --- NMEA rendering ---------------------------------------------------------------------------

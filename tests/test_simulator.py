@@ -16,6 +16,7 @@ from trinav.simulator import (
     DEFAULT_MODELS,
     SCHULER_PERIOD_S,
     ErrorModel,
+    Fault,
     Voyage,
     all_lines,
     meridian_radius,
@@ -207,6 +208,63 @@ def test_laws_have_their_kurtosis() -> None:
     assert _excess_kurtosis(heavy5.err_north_m[0]) > 1.0
 
 
+def test_pure_laws_put_the_whole_variance_in_one_component() -> None:
+    base = ErrorModel(gm_tau_hdg_s=4 * 3600.0)
+    for law, kurt in (("white", 0.0), ("gauss_markov", 0.0), ("student", 6.0), ("uniform", -1.2)):
+        m = base.under(law)
+        for ch in ("north", "east", "hdg"):
+            assert m.rms(ch) == pytest.approx(base.rms(ch))
+            assert m.kurtosis(ch) == pytest.approx(kurt)
+        assert m.under(law) == m  # idempotent
+    white = simulate(START, DAY, 1 / 60, seed=21, models=(base,), law="white")
+    e = white.err_north_m[0]
+    assert abs(np.corrcoef(e[1:], e[:-1])[0, 1]) < 0.1  # white: no memory from epoch to epoch
+    uniform = simulate(START, DAY, 1 / 60, seed=21, models=(base,), law="uniform")
+    u = uniform.err_east_m[0]
+    assert np.max(np.abs(u)) <= base.rms("east") * math.sqrt(3.0)  # bounded at ±σ√3
+    assert _excess_kurtosis(u) == pytest.approx(-1.2, abs=0.15)
+    gm = simulate(START, 10 * DAY, 1 / 600, seed=21, models=(base,), law="gauss_markov")
+    g = gm.err_north_m[0]
+    # lag-1 correlation of a GM process sampled every 600 s with τ = 4 h: exp(-600/14400) = 0.959
+    assert np.corrcoef(g[1:], g[:-1])[0, 1] == pytest.approx(math.exp(-600 / 14400), abs=0.02)
+
+
+def test_common_mode_correlates_the_ins_and_keeps_their_rms() -> None:
+    models = tuple(replace(m, gm_tau_s=60.0, gm_tau_hdg_s=60.0) for m in DEFAULT_MODELS)
+    v = simulate(START, DAY, 1.0, seed=31, models=models, law="white", common=0.3)
+    alone = simulate(START, DAY, 1.0, seed=31, models=models, law="white")
+    pairs = np.triu_indices(3, 1)
+    for err, ch in ((v.err_north_m, "north"), (v.err_east_m, "east"), (v.err_hdg_deg, "hdg")):
+        np.testing.assert_allclose(np.asarray(np.corrcoef(err))[pairs], 0.3, atol=0.02)
+        for j, m in enumerate(v.models):
+            assert _rms(err[j]) == pytest.approx(m.rms(ch), rel=0.02)
+    # the INS's own part is the error it has without the common mode, scaled by √(1-ρ)
+    resid = v.err_north_m - math.sqrt(0.7) * alone.err_north_m
+    np.testing.assert_allclose(resid / resid[0:1] * models[0].rms("north"),
+                               np.array([[m.rms("north")] for m in models]) * np.ones_like(resid), rtol=1e-9)
+    assert v.common == 0.3 and alone.common == 0.0
+
+
+def test_faults_add_a_step_a_ramp_and_an_offset() -> None:
+    step = Fault(ins=1, start=600.0, north_m=300.0, east_m=-400.0)
+    ramp = Fault(ins=2, start=1200.0, north_m_per_s=0.5)
+    offset = Fault(ins=0, east_m=50.0)
+    clean = simulate(START, 3600.0, 1 / 60, seed=41)
+    v = simulate(START, 3600.0, 1 / 60, seed=41, faults=(step, ramp, offset))
+    dn, de = v.err_north_m - clean.err_north_m, v.err_east_m - clean.err_east_m
+    elapsed = v.t - START
+    np.testing.assert_allclose(dn[1], np.where(elapsed >= 600.0, 300.0, 0.0), atol=1e-9)
+    np.testing.assert_allclose(de[1], np.where(elapsed >= 600.0, -400.0, 0.0), atol=1e-9)
+    np.testing.assert_allclose(dn[2], np.maximum(elapsed - 1200.0, 0.0) * 0.5, atol=1e-9)
+    np.testing.assert_allclose(de[0], 50.0, atol=1e-9)
+    assert np.all(dn[0] == 0.0) and np.all(de[2] == 0.0)
+    np.testing.assert_array_equal(v.err_hdg_deg, clean.err_hdg_deg)  # position faults only
+    # the positions carry the faulty errors
+    north = np.radians(v.lat - v.true_lat) * meridian_radius(v.true_lat)
+    np.testing.assert_allclose(north, v.err_north_m, atol=1e-6)
+    assert v.faults == (step, ramp, offset)
+
+
 def test_north_east_correlation_as_configured() -> None:
     m = ErrorModel(gm_tau_s=60.0, ne_corr=0.8, law="gaussian")
     v = simulate(START, DAY, 1.0, seed=9, models=(m,))
@@ -225,7 +283,13 @@ def test_bad_models_and_arguments_are_refused() -> None:
     with pytest.raises(ValueError):
         simulate(START, DAY, 0.0)
     with pytest.raises(ValueError):
-        simulate(START, DAY, law="uniform")
+        simulate(START, DAY, law="cauchy")
+    with pytest.raises(ValueError):
+        simulate(START, DAY, common=1.0)
+    with pytest.raises(ValueError):
+        simulate(START, DAY, faults=(Fault(ins=3, north_m=1.0),))
+    with pytest.raises(ValueError):
+        Fault(ins=0, start=-1.0)
     with pytest.raises(ValueError):
         nmea_lines(simulate(START, 10.0), 0, sentences=("VTG",))
     with pytest.raises(ValueError):
