@@ -206,6 +206,10 @@ def drive(pipeline: Pipeline, voyage: Voyage, first: int, stop: int, trace: Trac
 
 
 def _record_fused(trace: Trace, k: int, fused: FusedFix | None) -> None:
+    """Tick ``k``'s fused fix, every field written (a copied trace holds another run's)."""
+    trace.fused[k] = math.nan
+    trace.cov[k] = math.nan
+    trace.used[k] = False
     if fused is None or fused.lat is None or fused.lon is None:
         return
     trace.fused[k] = (fused.lat, fused.lon)
