@@ -79,7 +79,8 @@ def test_figures_of_a_hand_made_trace() -> None:
     assert f["misattributed_ticks"] == pytest.approx(1 / 23)  # tick 25: INS 2 marked, INS 3 not
     assert f["misattributed_run"] == 1.0
     assert (f["delay"], f["detected"], f["within_3"]) == (2.0, 1.0, 1.0)
-    own = np.hypot(np.diff(voyage.err_north_m[:2], axis=1), np.diff(voyage.err_east_m[:2], axis=1)).max(axis=0)
+    dn, de = np.diff(voyage.err_north_m[:2], axis=1), np.diff(voyage.err_east_m[:2], axis=1)
+    own = np.hypot(dn, de).max(axis=0)  # the healthy INS 1 and 2
     assert f["fused_step_m"] == pytest.approx(50.0, abs=1e-6)
     assert f["fused_step_ratio"] == pytest.approx(50.0 / own[29], rel=1e-6)
     # GST: inside while |north| ≤ √(5.991·100) m: ticks 11-18 and 20-29 of the 29 with a covariance
@@ -96,7 +97,8 @@ def test_fault_cases_equal_separate_runs() -> None:
     # the step and ramp cases continue a copy of the no-fault pipeline from the onset
     geometry = Geometry(days=1.5, window=43_200.0)
     setting = Setting("gauss_markov", (1.0, 2.0, 1.3), 0.3, "paper")
-    cases = (FaultCase("none"), FaultCase("step", 1, 5.0), FaultCase("ramp", 0, 1.0), FaultCase("offset", 2, 5.0))
+    cases = (FaultCase("none"), FaultCase("step", 1, 5.0), FaultCase("ramp", 0, 1.0),
+             FaultCase("offset", 2, 5.0))
     shortcut = run_voyage(setting, cases, run=2, seed=80, geometry=geometry)
     config = parse(config_dict("paper", geometry))
     models = setting.models()
