@@ -65,6 +65,13 @@ class Geometry:
     interval: float = 600.0  # s between ticks
     window: float = 86_400.0  # s of the estimator's window
     days: float = 3.0  # voyage length
+    epochs_per_tick: int = 1  # fusion epochs (``_epoch``) per tick, the first at the tick itself
+
+    def __post_init__(self) -> None:
+        if not (self.interval > 0 and self.window >= self.interval and self.days > 0):
+            raise ValueError(f"a geometry needs interval > 0, window >= interval, days > 0: {self}")
+        if self.epochs_per_tick < 1:
+            raise ValueError(f"epochs_per_tick must be >= 1, got {self.epochs_per_tick}")
 
     @property
     def ticks(self) -> int:
@@ -166,47 +173,54 @@ class Trace:
     marks: npt.NDArray[np.int8]  # (ticks, n_ins): 0 valid, 1 doubtful, 2 invalid
     rmse: Array  # (ticks, n_ins, 3): m_y per channel
     limit: Array  # (ticks, n_ins, 3): L per channel
-    fused: Array  # (ticks, 2): fused lat, lon in degrees
-    cov: Array  # (ticks, 3): σ²_N, σ²_E, cov_NE of the fused fix, m²
-    used: npt.NDArray[np.bool_]  # (ticks, n_ins): INS in the fused position
+    fused: Array  # (epochs, 2): fused lat, lon in degrees
+    cov: Array  # (epochs, 3): σ²_N, σ²_E, cov_NE of the fused fix, m²
+    used: npt.NDArray[np.bool_]  # (epochs, n_ins): INS in the fused position
 
     @staticmethod
-    def empty(ticks: int, n_ins: int) -> Trace:
+    def empty(ticks: int, n_ins: int, epochs_per_tick: int = 1) -> Trace:
         nan = np.nan
+        epochs = ticks * epochs_per_tick
         return Trace(
             np.zeros((ticks, n_ins), np.int8),
             np.full((ticks, n_ins, 3), nan),
             np.full((ticks, n_ins, 3), nan),
-            np.full((ticks, 2), nan),
-            np.full((ticks, 3), nan),
-            np.zeros((ticks, n_ins), bool),
+            np.full((epochs, 2), nan),
+            np.full((epochs, 3), nan),
+            np.zeros((epochs, n_ins), bool),
         )
 
     def copy(self) -> Trace:
         return Trace(*(getattr(self, f).copy() for f in ("marks", "rmse", "limit", "fused", "cov", "used")))
 
 
-def drive(pipeline: Pipeline, voyage: Voyage, first: int, stop: int, trace: Trace) -> None:
-    """Ticks ``first`` … ``stop`` − 1 of ``voyage`` through the pipeline, recorded in ``trace``."""
-    n = voyage.n_ins
-    t = voyage.t.tolist()
-    lat = voyage.lat[:, first:stop].T.tolist()
-    lon = voyage.lon[:, first:stop].T.tolist()
-    hdg = voyage.hdg[:, first:stop].T.tolist()
-    for i, k in enumerate(range(first, stop)):
-        sample = Sample(t[k], tuple(InsFix(lat[i][j], lon[i][j], hdg[i][j]) for j in range(n)))
-        tick = pipeline._tick(sample)
-        fused = pipeline._epoch(sample).fused
-        for j, (mark, ix) in enumerate(zip(tick.marks, tick.indices, strict=True)):
-            trace.marks[k, j] = MARK_CODE[mark]
-            for c, ch in enumerate((ix.lat, ix.lon, ix.hdg)):
-                trace.rmse[k, j, c] = math.nan if ch.rmse is None else ch.rmse
-                trace.limit[k, j, c] = math.nan if ch.limiting_error is None else ch.limiting_error
-        _record_fused(trace, k, fused)
+def drive(
+    pipeline: Pipeline, voyage: Voyage, first: int, stop: int, trace: Trace, epochs_per_tick: int = 1
+) -> None:
+    """Ticks ``first`` … ``stop`` − 1 of ``voyage`` (simulated at ``epochs_per_tick`` epochs
+    a tick) through the pipeline: at a tick ``_tick`` and then ``_epoch`` at the same time,
+    between ticks ``_epoch`` alone; recorded in ``trace``."""
+    n, per = voyage.n_ins, epochs_per_tick
+    e0, e1 = first * per, stop * per
+    t = voyage.t[e0:e1].tolist()
+    lat = voyage.lat[:, e0:e1].T.tolist()
+    lon = voyage.lon[:, e0:e1].T.tolist()
+    hdg = voyage.hdg[:, e0:e1].T.tolist()
+    for i in range(e1 - e0):
+        sample = Sample(t[i], tuple(InsFix(lat[i][j], lon[i][j], hdg[i][j]) for j in range(n)))
+        if i % per == 0:
+            k = first + i // per
+            tick = pipeline._tick(sample)
+            for j, (mark, ix) in enumerate(zip(tick.marks, tick.indices, strict=True)):
+                trace.marks[k, j] = MARK_CODE[mark]
+                for c, ch in enumerate((ix.lat, ix.lon, ix.hdg)):
+                    trace.rmse[k, j, c] = math.nan if ch.rmse is None else ch.rmse
+                    trace.limit[k, j, c] = math.nan if ch.limiting_error is None else ch.limiting_error
+        _record_fused(trace, e0 + i, pipeline._epoch(sample).fused)
 
 
 def _record_fused(trace: Trace, k: int, fused: FusedFix | None) -> None:
-    """Tick ``k``'s fused fix, every field written (a copied trace holds another run's)."""
+    """Epoch ``k``'s fused fix, every field written (a copied trace holds another run's)."""
     trace.fused[k] = math.nan
     trace.cov[k] = math.nan
     trace.used[k] = False
@@ -221,7 +235,7 @@ def _record_fused(trace: Trace, k: int, fused: FusedFix | None) -> None:
 # --- the figures of one run -------------------------------------------------------------------
 
 def fused_error(trace: Trace, voyage: Voyage) -> Array:
-    """(ticks, 2): the fused fix's true error north and east in metres (NaN without a fix)."""
+    """(epochs, 2): the fused fix's true error north and east in metres (NaN without a fix)."""
     lat = voyage.true_lat
     north = (trace.fused[:, 0] - lat) * DEG * meridian_radius(lat)
     dlon = (trace.fused[:, 1] - voyage.true_lon + 180.0) % 360.0 - 180.0
@@ -234,14 +248,16 @@ def run_figures(
 ) -> dict[str, float]:
     """The figures of one voyage (docs/validation.md defines each); NaN where not defined."""
     ticks, n = trace.marks.shape
+    per = geometry.epochs_per_tick
     w = geometry.warmup
     scored = np.arange(ticks) >= w
     faulty = case.ins if case.kind != "none" else None
     onset = case.onset(geometry)
     healthy_ins = np.array([j != faulty for j in range(n)])
     truth = np.array([[m.rms(c) for c in CHANNELS] for m in voyage.models])  # (n, 3)
-    errors = np.stack([voyage.err_north_m, voyage.err_east_m, voyage.err_hdg_deg], axis=-1)  # (n, ticks, 3)
-    errors = errors.transpose(1, 0, 2)  # (ticks, n, 3)
+    at_epochs = np.stack([voyage.err_north_m, voyage.err_east_m, voyage.err_hdg_deg], axis=-1)
+    at_epochs = at_epochs.transpose(1, 0, 2)  # (epochs, n, 3)
+    errors = at_epochs[::per]  # (ticks, n, 3)
     out: dict[str, float] = {}
 
     with np.errstate(invalid="ignore"):
@@ -290,19 +306,22 @@ def run_figures(
         out["delay"] = float(hits[0]) if hits.size else math.nan
         out["within_3"] = float(hits.size > 0 and hits[0] <= 3)
 
-    # fused steps not at an exclusion, against the healthy INS's own error change
+    # fused steps between epochs not at an exclusion, against the healthy INS's own error change
     fe = fused_error(trace, voyage)
     step = np.hypot(*(fe[1:] - fe[:-1]).T)
-    own = np.hypot(errors[1:, :, 0] - errors[:-1, :, 0], errors[1:, :, 1] - errors[:-1, :, 1])
+    own = np.hypot(*(at_epochs[1:, :, :2] - at_epochs[:-1, :, :2]).transpose(2, 0, 1))
     own = own[:, healthy_ins].max(axis=1)
-    excluded = (trace.used[:-1] & ~trace.used[1:]).any(axis=1) | ((~marked[:-1]) & marked[1:]).any(axis=1)
+    marked_at = np.repeat(marked, per, axis=0)  # the marks of the last tick at or before each epoch
+    left = (trace.used[:-1] & ~trace.used[1:]).any(axis=1)  # an INS left the fused position
+    excluded = left | ((~marked_at[:-1]) & marked_at[1:]).any(axis=1)
     ok = np.isfinite(step) & ~excluded
     out["fused_step_ratio"] = float(np.max(step[ok] / np.maximum(own[ok], 1e-9))) if ok.any() else math.nan
     out["fused_step_m"] = float(np.max(step[ok])) if ok.any() else math.nan
 
-    # the GST 95 % ellipse: e' C⁻¹ e ≤ χ²₂(0.95) at scored ticks with a covariance
+    # the GST 95 % ellipse: e' C⁻¹ e ≤ χ²₂(0.95) at scored epochs with a covariance
     cov = trace.cov
-    with_cov = scored & np.isfinite(cov).all(axis=1) & np.isfinite(fe).all(axis=1)
+    scored_epochs = np.repeat(scored, per)
+    with_cov = scored_epochs & np.isfinite(cov).all(axis=1) & np.isfinite(fe).all(axis=1)
     a, b, c = cov[with_cov].T
     en, ee = fe[with_cov].T
     det = a * b - c * c
@@ -310,7 +329,7 @@ def run_figures(
         d2 = (b * en * en - 2.0 * c * en * ee + a * ee * ee) / det
     inside_gst = (det > 0.0) & (d2 <= CHI2_2DOF_95)
     out["gst_coverage"] = float(inside_gst.mean()) if with_cov.any() else math.nan
-    out["gst_available"] = float(with_cov.sum() / scored.sum()) if scored.any() else math.nan
+    out["gst_available"] = float(with_cov.sum() / scored_epochs.sum()) if scored.any() else math.nan
     return out
 
 
@@ -335,7 +354,8 @@ def run_voyage(
 
     def voyage(case: FaultCase) -> Voyage:
         fault = case.fault(rmse, signs, geometry)
-        return simulate(START, duration, 1.0 / geometry.interval, seed=seed + run, models=models,
+        rate = geometry.epochs_per_tick / geometry.interval
+        return simulate(START, duration, rate, seed=seed + run, models=models,
                         common=setting.rho, faults=() if fault is None else (fault,))
 
     def pipeline() -> Pipeline:
@@ -345,20 +365,21 @@ def run_voyage(
     clean = voyage(FaultCase("none"))
     forked = [c for c in cases if c.kind in ("step", "ramp")]
     onset = geometry.onset
-    base, trace = pipeline(), Trace.empty(geometry.ticks, n)
-    drive(base, clean, 0, onset, trace)
+    per = geometry.epochs_per_tick
+    base, trace = pipeline(), Trace.empty(geometry.ticks, n, per)
+    drive(base, clean, 0, onset, trace, per)
     at_onset = copy.deepcopy(base) if forked else None
-    drive(base, clean, onset, geometry.ticks, trace)
+    drive(base, clean, onset, geometry.ticks, trace, per)
     for case in cases:
         if case.kind == "none":
             out[case] = run_figures(trace, clean, case, geometry, probability)
         elif case.kind in ("step", "ramp"):
             v, tr = voyage(case), trace.copy()
-            drive(copy.deepcopy(at_onset), v, onset, geometry.ticks, tr)  # type: ignore[arg-type]
+            drive(copy.deepcopy(at_onset), v, onset, geometry.ticks, tr, per)  # type: ignore[arg-type]
             out[case] = run_figures(tr, v, case, geometry, probability)
         else:
-            v, tr = voyage(case), Trace.empty(geometry.ticks, n)
-            drive(pipeline(), v, 0, geometry.ticks, tr)
+            v, tr = voyage(case), Trace.empty(geometry.ticks, n, per)
+            drive(pipeline(), v, 0, geometry.ticks, tr, per)
             out[case] = run_figures(tr, v, case, geometry, probability)
     return out
 

@@ -88,6 +88,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE",
                    help="take [estimator], [integrity], [fusion], [alerts] from FILE "
                         "(the matrix sets sampling interval/window, method and the INS)")
+    p.add_argument("--epochs-per-tick", type=int, default=1, metavar="N",
+                   help="fusion epochs per 600 s tick (default 1: the fused fix at the ticks only; "
+                        "N > 1 shows a blend shorter than a tick, at N times the fusion cost)")
     p.add_argument("--csv", metavar="FILE", help="also write the CSV table to FILE")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
 
@@ -141,7 +144,9 @@ def main(args: argparse.Namespace) -> int:
 
     settings = [mc.Setting(law, ratio, rho, method)
                 for law in laws for ratio in ratios for rho in rhos for method in methods]
-    geometry = mc.Geometry()
+    if args.epochs_per_tick < 1:
+        raise ConfigError("--epochs-per-tick must be >= 1")
+    geometry = mc.Geometry(epochs_per_tick=args.epochs_per_tick)
     # the configuration is checked once here, so that a bad --config is one clear line
     from trinav.config import parse
 
@@ -163,7 +168,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"trinav {__version__} validate{' --quick' if quick else ''}: {stamp}, {runs} runs per row, "
           f"seed {args.seed}, ticks {geometry.interval:g} s, window {geometry.window / 3600:g} h, "
           f"voyages {geometry.days:g} d ({geometry.ticks} ticks), warm-up {geometry.warmup} ticks, "
-          f"faults from tick {geometry.onset} (offsets from tick 0)"
+          f"faults from tick {geometry.onset} (offsets from tick 0), "
+          f"{geometry.epochs_per_tick} fusion epoch{'s' if geometry.epochs_per_tick > 1 else ''} a tick"
           f"{', a priori RMSE configured' if args.apriori else ''}"
           f"{', config ' + args.config if args.config else ''}; {time.time() - started:.0f} s")
     print()
