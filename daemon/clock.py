@@ -5,6 +5,13 @@ readings.  ``LiveClock`` (run): anchored on the readings' own times and advanced
 monotonic clock between them, so ticks follow the INS's UTC (a replayed old log ticks in its
 own time), a stepped system clock changes nothing, and with no input at all it falls back
 to the system's UTC.
+
+Each INS anchors its own clock (its last reading's time, carried on by the monotonic clock
+since it was read).  The live clock is the slowest of those that agree with the median INS
+(within ``STEP``): the sampler gives up on a reading when the clock is past tick + max_age,
+and an INS whose reader runs late (its own thread, a loaded machine) must not be given up
+on because the others have read further; an INS whose clock is far off does not hold the
+clock back.
 """
 
 from __future__ import annotations
@@ -63,8 +70,13 @@ class LiveClock:
     def now(self) -> float:
         mono = self._monotonic()
         fresh = [off for off, received in self._offsets.values() if mono - received < STALE]
-        # the median INS anchors the clock: one INS with a wrong clock does not move it
-        now = mono + statistics.median(fresh) if fresh else self._wall()
+        if fresh:
+            # the median INS says what time it is: one INS with a wrong clock does not move it;
+            # the slowest INS that agrees with it says how far every INS has got
+            median = statistics.median(fresh)
+            now = mono + min(off for off in fresh if off >= median - STEP)
+        else:
+            now = self._wall()
         if self._last is not None and now < self._last:
             if now < self._last - STEP:
                 self._stepped = True  # a real step back: the sampler restarts its schedule

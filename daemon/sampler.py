@@ -9,8 +9,10 @@ could be due, so that a day at hourly ticks is a few dozen blocks, not 777,600 c
 For each INS and each of position and heading: interpolate between the INS's last reading at
 or before the tick and its first after it (waiting for the latter at most ``max_age``);
 else take the latest reading not older than ``max_age``; else the INS is missing at this
-tick.  A tick is resolved when every INS has either a reading after it or no hope of one
-(nothing within ``max_age`` before it, or the clock is past tick + ``max_age``).
+tick.  A tick is resolved when every INS has a reading after it or the clock is past
+tick + ``max_age``.  An INS with nothing recent before the tick is waited for too: live,
+its reading of the tick may still be on its way (each INS has its own line and thread), and
+only the clock says when it is too late.
 
 The clock is passed in (``due(now)``): the data's own time in ``analyze``, the data-anchored
 wall clock in ``run`` (daemon/clock.py).  Nothing here reads the system time.
@@ -93,9 +95,7 @@ class _Track:
 
     def resolved(self, tick: float, now: float, max_age: float) -> bool:
         times = self.times
-        if not times or times[-1] > tick or now >= tick + max_age:
-            return True
-        return times[-1] < tick - max_age  # nothing recent before the tick: missing anyway
+        return bool(times and times[-1] > tick) or now >= tick + max_age
 
     def at(self, tick: float, max_age: float, angular: tuple[bool, ...]) -> tuple[float, ...] | None:
         times, values = self.times, self.values
@@ -229,8 +229,8 @@ class Sampler:
         window = slice(start, aged)
         for j, tracks in enumerate(zip(self.positions, self.headings, strict=True)):
             for kind, track in enumerate(tracks):
-                if not track.times or track.resolved(tick, -math.inf, m):
-                    continue  # it may turn unresolved, but it holds no tick back now
+                if track.resolved(tick, -math.inf, m):
+                    continue  # it holds no tick back
                 # waiting for its first reading after the tick
                 mine = (block.time[window] > tick) & (block.ins[window] == j)
                 if kind == 0:

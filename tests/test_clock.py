@@ -90,6 +90,39 @@ def test_stale_anchors_fall_back_to_the_system_clock() -> None:
     assert clock.now() == pytest.approx(ft.wall)  # silent for STALE: the system's UTC
 
 
+def test_a_late_reader_is_not_given_up_on_because_the_others_read_further() -> None:
+    """A log replayed at 5x (epochs every 0.2 s): INS-3's reader stalls 0.5 s at epoch 10 and
+    then reads what it missed at once.  INS-1 and INS-2 have read epoch 12 by then, which
+    moved the median clock 2 s past tick 10; INS-3's own clock (its last reading carried on
+    by the monotonic clock) had not reached tick 10 + max_age, and the clock follows it: every
+    tick has all three INS, as analyze of the same log has."""
+    ft = FakeTime()
+    clock = LiveClock(lambda: ft.mono, lambda: ft.wall)
+    s = make_sampler()
+    arrivals = []  # (wall offset, ins, epoch)
+    for k in range(20):
+        for j in range(3):
+            at = k * 0.2 + 0.001 * j
+            if j == 2 and k >= 10:
+                at = max(at, 2.0 + 0.5)  # the stalled reader: epochs 10-12 read in one go
+            arrivals.append((at, j, k))
+    arrivals.sort()
+    s.start(T0 + 0.5)
+    start, samples, i = ft.mono, [], 0
+    while i < len(arrivals):
+        while i < len(arrivals) and arrivals[i][0] <= ft.mono - start:
+            _, j, k = arrivals[i]
+            r = Reading(j, T0 + k, 59.9 + j * 1e-4, 10.7, None, ft.mono)
+            clock.observe(r)
+            s.add(r)
+            i += 1
+        samples += s.due(clock.now())
+        ft.advance(0.01)
+    assert [x.tick - T0 for x in samples] == [float(k) for k in range(1, 19)]
+    missing = [(x.tick - T0, j) for x in samples for j, f in enumerate(x.fixes) if f.lat is None]
+    assert missing == []
+
+
 def make_sampler(interval: float = 1.0) -> Sampler:
     return Sampler(3, SamplingConfig(interval=interval, window=60.0, max_age=0.5, min_samples=5))
 

@@ -66,6 +66,8 @@ def test_too_old_is_missing() -> None:
     s.add(Reading(1, 9.9, 2.0, 2.0, None))
     s.add(Reading(1, 10.1, 2.0, 2.0, None))
     samples = s.due(10.1)
+    assert [x.tick for x in samples] == [9.0]  # INS-1 may still deliver for tick 10
+    samples += s.due(10.5)
     assert [x.tick for x in samples] == [9.0, 10.0]
     assert samples[0].fixes[0].lat == 1.0  # 0.1 s old at tick 9
     assert samples[1].fixes[0].lat is None  # 1.1 s old at tick 10: missing
@@ -74,7 +76,35 @@ def test_too_old_is_missing() -> None:
 def test_a_clock_jump_does_not_flood_ticks() -> None:
     s = sampler(interval=1.0)
     s.start(0.0)
-    assert len(s.due(3.0)) == 3
+    assert len(s.due(3.5)) == 3  # nothing from any INS: each tick waited max_age for them
     samples = s.due(100_000.0)
     assert len(samples) <= 2
     assert s.skipped_ticks > 99_000
+
+
+def test_an_ins_late_with_its_reading_of_the_tick_is_waited_for() -> None:
+    """Live, each INS has its own line and thread: INS-2's reading of the tick can come after
+    INS-1 has read past the tick.  Nothing of INS-2 within max_age before the tick is no
+    reason to give up on it before the clock is past tick + max_age."""
+    s = sampler(n=2)
+    s.start(9.5)
+    for t in (9.0, 10.0, 11.0):
+        s.add(Reading(0, t, 1.0, 2.0, 45.0))
+    s.add(Reading(1, 9.0, 1.5, 2.5, 45.0))
+    assert s.due(10.4) == []  # INS-2's reading of 10.0 is still on its way
+    s.add(Reading(1, 10.0, 1.25, 2.25, 45.0))
+    assert s.due(10.4) == []  # and it may still send a later one to interpolate with
+    s.add(Reading(1, 11.0, 1.5, 2.5, 45.0))
+    (sample,) = s.due(10.4)
+    assert sample.tick == 10.0
+    assert [(f.lat, f.lon) for f in sample.fixes] == [(1.0, 2.0), (1.25, 2.25)]
+
+
+def test_an_ins_that_never_comes_is_missing_once_the_clock_is_past_max_age() -> None:
+    s = sampler(n=2)
+    s.start(9.5)
+    for t in (9.0, 10.0, 11.0):
+        s.add(Reading(0, t, 1.0, 2.0, None))
+    assert s.due(10.49) == []  # INS-2 (never heard) may still deliver
+    (sample,) = s.due(10.5)
+    assert sample.fixes[0].lat == 1.0 and sample.fixes[1].lat is None
