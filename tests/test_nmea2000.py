@@ -655,16 +655,21 @@ def feed_bus(
     """Send what three INS and other devices would, at 10 Hz in real time, and return the
     decoded values of each INS at each tick.
 
-    Each INS holds its value over [tick - 0.25, tick + 0.25) and changes it halfway between
-    ticks: the frame timestamps are the host's reception times, and whatever their jitter,
-    the daemon interpolates at a tick between two readings of that tick's value."""
+    129025 and 127250 carry no time: a reading's time is the frame's timestamp, taken when
+    the daemon parses the frame (python-can's slcan), so it can only be later than the
+    frame was sent, by however late the sender or the daemon's reader runs.  Each INS
+    therefore sends a tick's value in the frames of (tick - 0.5, tick] and changes it just
+    after the tick, where lateness cannot carry it across: the readings on both sides of
+    the tick are of the tick's value unless frames come more than 0.4 s late (the frame
+    sent at the tick itself is stamped after it)."""
     rng = np.random.default_rng(seed)
     first_tick = math.ceil(time.time() / TICK) * TICK + 2 * TICK
     values: dict[float, list[tuple[float, float, float]]] = {}
     steps = round(seconds / FRAME_STEP)
-    for k in range(-2, steps + 3):  # from first_tick - 0.2 to the last tick + 0.2
+    per_tick = round(TICK / FRAME_STEP)
+    for k in range(1 - per_tick, steps + 3):  # from first_tick - 0.4 to the last tick + 0.2
         t = first_tick + k * FRAME_STEP
-        tick = first_tick + round(k * FRAME_STEP / TICK) * TICK
+        tick = first_tick + -(-k // per_tick) * TICK  # the next tick at or after t
         if tick not in values:
             i = round((tick - first_tick) / TICK)
             values[tick] = [
