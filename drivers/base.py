@@ -77,6 +77,9 @@ class Source(ABC):
         self.ins = tuple(ins)
         self.rejects = RejectCounter()
         self.connected = False
+        # set once the first open has been tried (device there or not): what the INS sends
+        # before that is not read (pyserial's open flushes the port's input)
+        self.first_open_tried = threading.Event()
         self._closed = False
 
     # --- what a driver implements --------------------------------------------------------
@@ -104,6 +107,7 @@ class Source(ABC):
             except (OSError, ValueError) as err:
                 level = logging.WARNING if tries == 0 else logging.DEBUG
                 log.log(level, "%s: cannot open (%s); retrying", self.name, err)
+                self.first_open_tried.set()
                 if lost_at is None:
                     lost_at = time.monotonic()
                 self._wait_to_retry(stop, backoff_delay(tries))
@@ -119,6 +123,7 @@ class Source(ABC):
             tries = 0
             lost_at = None
             self.connected = True
+            self.first_open_tried.set()
             try:
                 while not stop.is_set():
                     for reading in self._read():
@@ -161,6 +166,14 @@ class Source(ABC):
             if self.connected:
                 self._safe_close()
                 self.connected = False
+
+
+def wait_first_opens(sources: Iterable[Source], timeout: float) -> bool:
+    """Wait until every source's thread has tried its first open (or ``timeout`` passed):
+    the daemon says READY only then, so that an INS is read from its first sentence after
+    READY, not from whenever its thread got round to opening the port.  False on timeout."""
+    deadline = time.monotonic() + timeout
+    return all(src.first_open_tried.wait(max(0.0, deadline - time.monotonic())) for src in sources)
 
 
 # --- the registry: config name → (module, factory), imported lazily --------------------------

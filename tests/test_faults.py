@@ -187,3 +187,47 @@ def test_slow_consumer_never_stalls_the_daemon(tmp_path: Path, three_ins: list[P
         assert svc.stop() == 0
     finally:
         stuck.close()
+
+
+def test_first_open_is_awaitable_whether_the_device_is_there_or_not() -> None:
+    """What READY=1 waits for (daemon/service.py): each input's first open tried.  A slow open
+    (an import, a USB adapter) is waited for; an absent device does not hold READY back."""
+    import threading
+
+    from trinav.drivers.base import Source, wait_first_opens
+
+    class Slow(Source):
+        def __init__(self, name: str, delay: float, present: bool) -> None:
+            super().__init__(name, (0,))
+            self.delay, self.present = delay, present
+            self.go = threading.Event()
+            self.idle = threading.Event()  # never set: a read that blocks for its timeout
+
+        def _open(self) -> None:
+            self.go.wait(self.delay)
+            if not self.present:
+                raise OSError("no such device")
+
+        def _read(self):  # type: ignore[no-untyped-def]
+            self.idle.wait(0.05)
+            return ()
+
+        def _close(self) -> None:
+            pass
+
+    stop = threading.Event()
+    sources = [Slow("there", 30.0, True), Slow("absent", 30.0, False)]
+    threads = [threading.Thread(target=s.run, args=(lambda r: None, stop), daemon=True) for s in sources]
+    for t in threads:
+        t.start()
+    try:
+        assert not wait_first_opens(sources, 0.2)  # both still opening
+        sources[0].go.set()
+        assert not wait_first_opens(sources, 0.2)  # the absent one still trying its first open
+        sources[1].go.set()
+        assert wait_first_opens(sources, 10.0)
+        assert sources[0].connected and not sources[1].connected
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(5.0)
