@@ -47,6 +47,19 @@ def byte_range(lo: int, hi: int) -> Check:
     return check
 
 
+def local_address(v: Any) -> str | None:
+    """An IPv4 address of this host to send from, or "" (the route's own source address)."""
+    import ipaddress
+
+    if v == "":
+        return None
+    try:
+        ipaddress.IPv4Address(v)
+    except ValueError:
+        return 'must be an IPv4 address of this host, or "" for the route\'s source address'
+    return None
+
+
 def talker(v: Any) -> str | None:
     return (
         None
@@ -168,6 +181,9 @@ OUTPUT_BY_DRIVER: dict[str, dict[str, Key]] = {
         "format": Key(str, "plain", one_of("plain", "iec61162-450")),
         "source": Key(str, "IN0001"),  # the TAG block's s: (IEC 61162-450 SFI)
         "ttl": Key(int, 1, byte_range(1, 255)),
+        # the local address the socket is bound to; "": the source address of the route to host
+        # (127.0.0.1 for a loopback host), never the wildcard 0.0.0.0
+        "bind": Key(str, "", local_address),
     },
 }
 
