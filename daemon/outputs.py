@@ -11,7 +11,9 @@ from __future__ import annotations
 import contextlib
 import ipaddress
 import logging
+import os
 import queue
+import select
 import socket
 import sys
 import threading
@@ -30,30 +32,50 @@ from trinav.sentences import checksum
 log = logging.getLogger("trinav.outputs")
 
 
+DROP_LOG_INTERVAL = 30.0  # s between two warnings of one output's drops (the first is at once)
+
+
 class Output(ABC):
+    """One destination of sentences.  The policy lives here: a bounded queue, a named
+    writer thread, reopening with backoff, and counting what is sent and what is dropped
+    (``counts["dropped"]`` in all, ``drops`` by reason).  A sentence is written whole or
+    not at all: an output drops the sentence it cannot start, never the end of one."""
+
     def __init__(self, name: str, config: OutputConfig) -> None:
         self.name = name
         self.config = config
         self.kinds = frozenset(config.sentences)  # the sentences this output takes
         self.counts: Counter[str] = Counter()
+        self.drops: Counter[str] = Counter()  # dropped sentences by reason
         self._queue: queue.Queue[str | None] = queue.Queue(maxsize=config.queue)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._open_now = False
         self._closed = False
+        self._drop_logged_at: float | None = None
+        self._drops_logged = 0
 
     # --- what an output implements ---------------------------------------------------------
     @abstractmethod
     def _open(self) -> None: ...
 
     @abstractmethod
-    def _write(self, text: str) -> None:
-        """Write one sentence; raise OSError/DriverError when the device is gone."""
+    def _write(self, text: str) -> bool:
+        """Write one sentence whole; False if it was dropped (counted by ``_drop``) rather than
+        started.  Raise OSError/DriverError when the device is gone."""
 
     @abstractmethod
     def _close(self) -> None: ...
 
+    def _idle(self) -> None:  # noqa: B027 - an optional hook: most outputs have nothing to do
+        """Called by the writer thread when it has nothing to write (at least every 0.2 s)."""
+
     # --- policy ----------------------------------------------------------------------------
+    @property
+    def live(self) -> bool:
+        """Live (a writer thread, drop rather than wait) or offline (write through, wait)."""
+        return self._thread is not None
+
     def accepts(self, sentence: Sentence) -> bool:
         return sentence.kind in self.kinds
 
@@ -74,12 +96,24 @@ class Output(ABC):
             try:
                 self._queue.put_nowait(self.encode(s))
             except queue.Full:
-                self.counts["dropped"] += 1
-                log.warning(
-                    "%s: output too slow for the configured sentences and rate; dropping (%d so far)",
-                    self.name,
-                    self.counts["dropped"],
-                )
+                self._drop("queue_full", "output too slow for the configured sentences and rate")
+
+    def _drop(self, reason: str, why: str) -> None:
+        """Count one dropped sentence; a warning at the first, then one per DROP_LOG_INTERVAL."""
+        self.drops[reason] += 1
+        self.counts["dropped"] += 1
+        now = time.monotonic()
+        if self._drop_logged_at is None or now - self._drop_logged_at >= DROP_LOG_INTERVAL:
+            log.warning(
+                "%s: %s; dropping whole sentences (%d dropped, %d since the last warning; by reason: %s)",
+                self.name,
+                why,
+                self.counts["dropped"],
+                self.counts["dropped"] - self._drops_logged,
+                ", ".join(f"{k} {v}" for k, v in sorted(self.drops.items())),
+            )
+            self._drop_logged_at = now
+            self._drops_logged = self.counts["dropped"]
 
     def write(self, sentences: Sequence[Sentence]) -> None:
         """Offline mode: write through, in order, nothing dropped."""
@@ -87,8 +121,7 @@ class Output(ABC):
             self._open()
             self._open_now = True
         for s in sentences:
-            if self.accepts(s):
-                self._write(self.encode(s))
+            if self.accepts(s) and self._write(self.encode(s)):
                 self.counts["sent"] += 1
 
     def _run(self) -> None:
@@ -117,17 +150,25 @@ class Output(ABC):
                 try:
                     pending = self._queue.get(timeout=0.2)
                 except queue.Empty:
+                    self._idle_safely()
                     continue
                 if pending is None:
                     break
             try:
-                self._write(pending)
-                self.counts["sent"] += 1
-                pending = None
+                if self._write(pending):
+                    self.counts["sent"] += 1
+                pending = None  # written whole, or dropped whole: a lost device keeps it for the next
+                self._idle()
             except OSError as err:
                 log.warning("%s: write failed (%s); reopening", self.name, err)
                 self._safe_close()
                 self._open_now = False
+
+    def _idle_safely(self) -> None:
+        try:
+            self._idle()
+        except OSError as err:
+            log.debug("%s: %s", self.name, err)
 
     def _drain_while_closed(self) -> None:
         """While the device is absent, what is queued is dropped (and counted), not hoarded."""
@@ -137,7 +178,7 @@ class Output(ABC):
             except queue.Empty:
                 return
             if item is not None:
-                self.counts["dropped"] += 1
+                self._drop("not_open", "the device is not open")
 
     def _safe_close(self) -> None:
         try:
@@ -162,15 +203,24 @@ class Output(ABC):
 
 
 class StdoutOutput(Output):
+    """The sentences as they are, CRLF-terminated, on the process's standard output."""
+
     def _open(self) -> None:
         pass
 
-    def _write(self, text: str) -> None:
+    def _write(self, text: str) -> bool:
         try:
-            sys.stdout.write(text.rstrip("\r\n") + "\n")
-            sys.stdout.flush()
+            sys.stdout.flush()  # anything printed before goes first
+            binary = getattr(sys.stdout, "buffer", None)  # the bytes as they are: no newline translation
+            if binary is None:
+                sys.stdout.write(text)
+                sys.stdout.flush()
+            else:
+                binary.write(text.encode("ascii"))
+                binary.flush()
         except BrokenPipeError as err:
             raise DriverError("stdout closed") from err
+        return True
 
     def _close(self) -> None:
         pass
@@ -184,10 +234,11 @@ class FileOutput(Output):
     def _open(self) -> None:
         self._fh = open(self.config.path, "a", encoding="ascii", newline="")  # noqa: SIM115
 
-    def _write(self, text: str) -> None:
+    def _write(self, text: str) -> bool:
         assert self._fh is not None
         self._fh.write(text)
         self._fh.flush()
+        return True
 
     def _close(self) -> None:
         if self._fh is not None:
@@ -195,10 +246,27 @@ class FileOutput(Output):
             fh.close()
 
 
+LINE_SPAN = 1.0  # s: a sentence is started only if the line carries what is queued before it within this
+FINISH_POLL = 0.5  # s between looks at the device (gone, replaced) while a started sentence waits for room
+
+
 class SerialOutput(Output):
+    """A serial port (a device path or any pyserial URL).
+
+    Whole sentences or none: pyserial's ``write`` on a write timeout may have sent part of a
+    line and says not how much, so the bytes go out through the port's own descriptor,
+    non-blocking.  Live, a sentence is started only when the port has room (``poll`` says
+    writable: a UART or USB serial driver then has fewer than 256 characters waiting in its
+    buffer of some kilobytes) and the characters already queued in the driver go out within
+    ``LINE_SPAN`` at the baud rate; otherwise it is dropped whole (``line_busy``).  A sentence
+    once started is finished, however long the consumer takes (a pty's room cannot be
+    known in advance); meanwhile the queue takes the drops.  Only a device that is gone or
+    replaced ends it, and then the fragment went to a device that is no longer the line."""
+
     def __init__(self, name: str, config: OutputConfig) -> None:
         super().__init__(name, config)
         self._port = None
+        self._fd: int | None = None
         self._identity: tuple[int, int, int] | None = None
         self._checked = 0.0
 
@@ -207,33 +275,82 @@ class SerialOutput(Output):
 
         try:
             self._port = serial.serial_for_url(
-                self.config.port, baudrate=self.config.baudrate, timeout=0, write_timeout=1.0
+                self.config.port, baudrate=self.config.baudrate, timeout=0, write_timeout=None
             )
         except (serial.SerialException, ValueError) as err:
             raise DriverError(f"{self.config.port}: {err}") from err
+        try:
+            self._fd = int(self._port.fileno())
+            os.set_blocking(self._fd, False)
+        except (AttributeError, OSError, TypeError, ValueError):
+            self._fd = None  # e.g. loop://: pyserial's own write, which blocks until all is sent
         self._identity = device_identity(self.config.port)
         self._checked = time.monotonic()
 
-    def _write(self, text: str) -> None:
-        import serial
-
-        assert self._port is not None
+    def _check_identity(self) -> None:
         now = time.monotonic()
-        if self._identity is not None and now - self._checked >= 0.5:
+        if self._identity is not None and now - self._checked >= FINISH_POLL:
             # a /dev/serial/by-id link re-pointed at a re-plugged adapter: the old fd still
-            # "works" (writes time out), so only the path tells
+            # "works" (it takes nothing), so only the path tells
             self._checked = now
             if device_identity(self.config.port) != self._identity:
                 raise DriverError(f"{self.config.port} now names another device")
+
+    def _room(self, length: int) -> bool:
+        """Whether a sentence of ``length`` characters can be started now."""
+        assert self._port is not None and self._fd is not None
+        poller = select.poll()
+        poller.register(self._fd, select.POLLOUT)
+        if not any(mask & select.POLLOUT for _, mask in poller.poll(0)):
+            return False
         try:
-            self._port.write(text.encode("ascii"))
-        except serial.SerialTimeoutException as err:
-            self.counts["dropped"] += 1  # the consumer is not reading: drop, keep the port
-            log.debug("%s: write timeout: %s", self.name, err)
-        except (serial.SerialException, TypeError) as err:
-            raise DriverError(f"{self.config.port}: {err}") from err
+            queued = int(self._port.out_waiting)  # TIOCOUTQ: 0 on a pty, the driver's queue on a UART
+        except (OSError, AttributeError, TypeError, ValueError):
+            return True
+        return queued + length <= self.config.baudrate / 10.0 * LINE_SPAN  # 8N1: ten bits a character
+
+    def _write(self, text: str) -> bool:
+        import serial
+
+        assert self._port is not None
+        self._check_identity()
+        data = text.encode("ascii")
+        if self._fd is None:
+            try:
+                self._port.write(data)
+            except (serial.SerialException, TypeError) as err:
+                raise DriverError(f"{self.config.port}: {err}") from err
+            return True
+        if self.live and not self._room(len(data)):
+            self._drop("line_busy", "the line is not taking the sentences")
+            return False
+        self._write_whole(memoryview(data))
+        return True
+
+    def _write_whole(self, view: memoryview) -> None:
+        assert self._fd is not None
+        poller = select.poll()
+        poller.register(self._fd, select.POLLOUT)
+        while view:
+            try:
+                view = view[os.write(self._fd, view) :]
+            except BlockingIOError:
+                pass
+            except OSError as err:
+                raise DriverError(f"{self.config.port}: {err}") from err
+            if not view:
+                return
+            # started: finish it when the consumer takes more, unless the device goes away
+            for _, mask in poller.poll(FINISH_POLL * 1000):
+                if mask & (select.POLLERR | select.POLLHUP | select.POLLNVAL):
+                    raise DriverError(f"{self.config.port}: gone in the middle of a sentence")
+            self._check_identity()
+            if self._stop.is_set():
+                log.warning("%s: stopped in the middle of a sentence (%d bytes unsent)", self.name, len(view))
+                return
 
     def _close(self) -> None:
+        self._fd = None
         if self._port is not None:
             port, self._port = self._port, None
             port.close()
@@ -254,14 +371,20 @@ class UdpOutput(Output):
 
     ``format = "iec61162-450"``: ``UdPbC\0`` + TAG block (s: source, c: the sentence's data
     time in UNIX seconds or else the wall clock, n: line count) + the sentence.
-    ``format = "plain"``: the bare sentence (OpenCPN, kplex, Signal K)."""
+    ``format = "plain"``: the bare sentence (OpenCPN, kplex, Signal K).
+
+    The socket is bound to ``bind`` (a local address; by default the one the route to
+    ``host`` goes out of, which is loopback for a loopback destination), never to the
+    wildcard address, and connected to the destination, so the kernel delivers it nothing
+    but the destination's own datagrams; those are read and discarded at every wake of the
+    writer, in a receive buffer of the smallest size: nothing received accumulates."""
 
     def __init__(self, name: str, config: OutputConfig) -> None:
         super().__init__(name, config)
         self._sock: socket.socket | None = None
-        self._address: tuple[str, int] | None = None
         self._line_count = 0
         self._framed = config.format == "iec61162-450"
+        self.discarded = 0  # datagrams received on the output socket and thrown away
 
     def encode(self, sentence: Sentence) -> str:
         if not self._framed:
@@ -272,22 +395,58 @@ class UdpOutput(Output):
 
     def _open(self) -> None:
         host, port = self.config.host, self.config.port
+        bind = str(self.config.options.get("bind") or "")
         try:
             family, _, _, _, address = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0]
             sock = socket.socket(family, socket.SOCK_DGRAM)
         except OSError as err:
             raise DriverError(f"udp {host}:{port}: {err}") from err
-        sock.setblocking(False)  # a full socket buffer drops the datagram, never blocks
-        if ipaddress.ip_address(address[0]).is_multicast:
-            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, self.config.ttl)
-        self._sock, self._address = sock, (str(address[0]), int(address[1]))
-
-    def _write(self, text: str) -> None:
-        assert self._sock is not None and self._address is not None
         try:
-            self._sock.sendto(text.encode("ascii"), self._address)
-        except (BlockingIOError, ConnectionRefusedError):
-            self.counts["dropped"] += 1  # no room, or nobody listening on unicast: drop, keep going
+            sock.setblocking(False)  # a full socket buffer drops the datagram, never blocks
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1)  # the kernel's minimum
+            multicast = ipaddress.ip_address(address[0]).is_multicast
+            if multicast:
+                sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, self.config.ttl)
+                if bind:  # the group is sent to out of the interface that has this address
+                    sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(bind))
+            if bind:
+                sock.bind((bind, 0))
+            sock.connect(address)  # without bind: the route's source address and a free port
+        except OSError as err:
+            sock.close()
+            raise DriverError(f"udp {host}:{port} from {bind or 'the route'}: {err}") from err
+        self._sock = sock
+
+    def _write(self, text: str) -> bool:
+        assert self._sock is not None
+        try:
+            self._sock.send(text.encode("ascii"))
+        except BlockingIOError:
+            self._drop("no_room", "the socket's send buffer is full")
+            return False
+        except ConnectionRefusedError:  # unicast, nobody listening (the ICMP of an earlier datagram)
+            self._drop("refused", "nobody listens at the destination")
+            return False
+        return True
+
+    def _idle(self) -> None:
+        """Read and discard what the destination sent back (the socket is for sending)."""
+        sock = self._sock
+        while sock is not None:
+            try:
+                sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:
+                continue  # an ICMP error reported on the receive side: nothing to read
+            self.discarded += 1
+
+    def local_address(self) -> tuple[str, int] | None:
+        """The address the socket is bound to (for the status and the log)."""
+        if self._sock is None:
+            return None
+        host, port = self._sock.getsockname()[:2]
+        return str(host), int(port)
 
     def _close(self) -> None:
         if self._sock is not None:
