@@ -21,6 +21,7 @@ import tty
 from trinav.config import parse
 from trinav.service import Daemon
 from trinav.simulator import all_lines, simulate
+from trinav.status import demo_status_path
 
 log = logging.getLogger("trinav.demo")
 
@@ -79,6 +80,8 @@ def demo(
     )
     print("trinav demo: status A (valid) once 10 ticks are in the window; Ctrl-C stops", file=sys.stderr)
     daemon = Daemon(config)
+    daemon.status_file = demo_status_path()  # `trinav status` finds the demo there
+    print(f"trinav demo: `trinav status` reads {daemon.status_file}", file=sys.stderr)
     daemon.install_signal_handlers()
     feeder = threading.Thread(
         target=_feed, args=([m for m, _ in ptys], rate, speed, daemon.stop), name="demo-feeder", daemon=True

@@ -5,6 +5,11 @@ sends the sentences to the outputs, persists the sample (daemon/state.py), rewri
 status file (daemon/status.py) and the one-line STATUS= for systemd.  It pings the systemd
 watchdog itself, so a hung loop (not only a dead process) gets the service restarted.
 
+State problems never stop it (daemon/state.py's StateKeeper): it runs without persistence
+and tries again.  Between the input threads and the loop, readings wait in a bounded queue
+(INPUT_QUEUE): a loop that falls behind drops the newest readings, counted per INS, rather
+than let memory grow without bound.
+
 Signals: SIGTERM/SIGINT stop (exit 0, STOPPING=1); SIGHUP reloads the configuration
 in-process (RELOADING=1 … READY=1): the new file is validated first and a broken one is
 logged and ignored; a valid one rebuilds the inputs and outputs, and the pipeline too if
@@ -19,25 +24,29 @@ import signal
 import sqlite3
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
 from trinav.clock import LiveClock
 from trinav.config import SENTENCE_KINDS, Config, load
-from trinav.drivers.base import Source, open_sources
+from trinav.drivers.base import ReadingSink, Source, open_sources
 from trinav.emitter import Sentence
-from trinav.errors import ConfigError, StateError
+from trinav.errors import ConfigError
 from trinav.notify import Notifier
 from trinav.outputs import Output, make_outputs
 from trinav.pipeline import Pipeline, Result, TickResult
 from trinav.records import INVALID, Reading, ReadingBlock
-from trinav.state import StateStore, keep_seconds, open_state, state_path, status_path, writable_dir
+from trinav.state import StateKeeper, StateStore, keep_seconds, state_path, status_path, writable_dir
 
 log = logging.getLogger("trinav.service")
 
 LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock again
-EXIT_STATE = 2  # a state database this trinav must not touch: like a bad config, not restartable
+# Readings waiting for the loop: the loop takes all that wait every LOOP_PERIOD, so this holds
+# tens of seconds of the busiest inputs (three INS at 50 Hz, three sentences each) when the loop stalls
+INPUT_QUEUE = 8192
+DROP_LOG_INTERVAL = 30.0  # s between two warnings of dropped readings (the first is at once)
 
 LOAD_SPAN_TICKS = 5  # ticks of emitted text measured before a line is judged too slow
 
@@ -81,12 +90,24 @@ class LineLoad:
 def _pipeline_settings(config: Config) -> tuple[object, ...]:
     """What the pipeline is built from: equal settings keep the pipeline on reload."""
     ins = tuple((e.name, e.apriori) for e in config.ins)
-    return (config.sampling, config.estimator, config.emitter, config.fusion, config.integrity, config.alerts, ins)
+    return (
+        config.sampling,
+        config.estimator,
+        config.emitter,
+        config.fusion,
+        config.integrity,
+        config.alerts,
+        ins,
+    )
 
 
 class Daemon:
     def __init__(
-        self, config: Config, outputs: list[Output] | None = None, notifier: Notifier | None = None
+        self,
+        config: Config,
+        outputs: list[Output] | None = None,
+        notifier: Notifier | None = None,
+        input_queue: int = INPUT_QUEUE,
     ) -> None:
         self.config = config
         self.clock = LiveClock()
@@ -94,10 +115,15 @@ class Daemon:
         self.stop = threading.Event()
         self.on_tick: list[Callable[[TickResult], None]] = []
         self.on_loop: list[Callable[[], None]] = []
-        self.state: StateStore | None = None
+        self.keeper = StateKeeper(config)
         self.status_file = _status_file(config)
-        self.state_failures = 0
+        self.phase = "starting"  # "running" from the first tick, "stopped" at the end (the status file)
         self.restored = 0  # samples restored from the state database at the last (re)start
+        self.first_tick: float | None = None  # the tick scheduled at the last (re)start
+        self.input_queue = input_queue
+        self.input_drops: Counter[int] = Counter()  # readings dropped on a full input queue, by INS
+        self._drops_lock = threading.Lock()
+        self._drop_logged_at: float | None = None
         self._reload_requested = False
         self._started = False
         self._loads: list[LineLoad] = []
@@ -114,20 +140,41 @@ class Daemon:
         self.pipeline = pipeline if pipeline is not None else Pipeline(config)
         self.sources: list[Source] = sources if sources is not None else open_sources(config.ins)
         self.outputs = outputs if outputs is not None else make_outputs(config.outputs)
-        self.readings: queue.SimpleQueue[Reading] = queue.SimpleQueue()
+        self.readings: queue.Queue[Reading] = queue.Queue(maxsize=self.input_queue)
         self._io_stop = threading.Event()  # stops this generation's input threads (reload)
         self._threads: list[threading.Thread] = []
+
+    @property
+    def state(self) -> StateStore | None:
+        """The open state store, or None (disabled, or not usable now: see ``keeper.problem``)."""
+        return self.keeper.store
+
+    @property
+    def state_failures(self) -> int:
+        return self.keeper.failures
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
         """Open the state store (and restore the window), start outputs and inputs, schedule the
-        first tick.  Raises StateError for a database from a newer trinav."""
-        if self.state is None:
-            self.state = open_state(self.config)
-        self._restore(self.pipeline)
+        first tick, and say so in the status file.  A state store that cannot be opened is
+        tried again from the loop; nothing here stops the service for it."""
+        if self.keeper.open():
+            self._restore(self.pipeline)
         self._start_io()
         self._schedule()
         self._started = True
+        self._write_status()
+
+    def _write_status(self) -> None:
+        from trinav.status import write_status  # the status file's format lives with its reader
+
+        write_status(self)
+
+    def _state_retry(self) -> None:
+        """The loop's turn to retry the state store; before the first tick the window is
+        restored from it, after that the ticks since wait in the keeper's backlog."""
+        if self.keeper.open() and self.pipeline.last is None and not self.keeper.backlog:
+            self._restore(self.pipeline)
 
     def _restore(self, pipeline: Pipeline) -> None:
         if self.state is None:
@@ -140,22 +187,22 @@ class Daemon:
             self.restored = 0
             return
         if self.restored:
-            log.info(
-                "state: %d samples restored from %s (last tick %s)",
-                self.restored,
-                self.state.path,
-                _utc(self.state.last_tick()),
-            )
+            log.info("state: %d samples restored from %s", self.restored, self.state.path)
 
     def _schedule(self) -> None:
         # The first tick leaves the inputs max_age to deliver a reading before it (ports are
         # opened as this runs), so that a restart's first tick is not V for want of data; and
         # it never repeats a stored tick (a restart within one interval).
         start = self.clock.now() + self.config.sampling.max_age
-        last = self.state.last_tick() if self.state is not None else None
+        try:
+            last = self.state.last_tick() if self.state is not None else None
+        except sqlite3.Error as err:
+            log.warning("state: cannot read the last tick (%s)", err)
+            last = None
         if last is not None and start < last <= start + self.config.sampling.interval:
             start = last
         self.pipeline.sampler.start(start)
+        self.first_tick = self.pipeline.sampler.next_tick
         if self.pipeline.epochs is not None:
             self.pipeline.epochs.start(start)
 
@@ -168,12 +215,35 @@ class Daemon:
         ]
         for out in self.outputs:
             out.start()
+        sink = self._sink(self.readings)
         for src in self.sources:
             t = threading.Thread(
-                target=src.run, args=(self.readings.put, self._io_stop), name=f"input:{src.name}", daemon=True
+                target=src.run, args=(sink, self._io_stop), name=f"input:{src.name}", daemon=True
             )
             t.start()
             self._threads.append(t)
+
+    def _sink(self, readings: queue.Queue[Reading]) -> ReadingSink:
+        """What the input threads hand readings to: never blocks; a full queue drops the reading."""
+
+        def put(reading: Reading) -> None:
+            try:
+                readings.put_nowait(reading)
+            except queue.Full:
+                with self._drops_lock:
+                    self.input_drops[reading.ins] += 1
+                    now = time.monotonic()
+                    if self._drop_logged_at is not None and now - self._drop_logged_at < DROP_LOG_INTERVAL:
+                        return
+                    self._drop_logged_at = now
+                    total = sum(self.input_drops.values())
+                log.warning(
+                    "the loop is behind the inputs: %d readings wait; dropping new ones (%d so far)",
+                    readings.qsize(),
+                    total,
+                )
+
+        return put
 
     def _stop_io(self) -> None:
         self._io_stop.set()
@@ -225,6 +295,8 @@ class Daemon:
                 pipeline.sampler.reset_schedule(now)
             for result in pipeline.advance(now):
                 self._tick(result)
+            if self.keeper.due(time.monotonic()):
+                self._state_retry()
             if watchdog is not None and time.monotonic() - last_ping >= watchdog:
                 self.notifier.watchdog()
                 last_ping = time.monotonic()
@@ -244,17 +316,9 @@ class Daemon:
                 log.warning("%s", warning)
         if not isinstance(result, TickResult):
             return  # a fusion epoch: sentences only, no sample to persist
-        if self.state is not None:
-            try:
-                self.state.save(result.sample, self.pipeline.apriori)
-            except Exception as err:  # a full or failing disk must not stop the navigation data
-                self.state_failures += 1
-                log.warning(
-                    "state: cannot persist the tick (%s); %d ticks lost so far", err, self.state_failures
-                )
-        from trinav.status import write_status  # the status file's format lives with its reader
-
-        write_status(self)
+        self.keeper.save(result.sample, self.pipeline.apriori)  # never raises: state never stops the data
+        self.phase = "running"
+        self._write_status()
         self.notifier.status(self.status_line())
         for hook in self.on_tick:
             hook(result)
@@ -287,17 +351,16 @@ class Daemon:
             )
             return False
         self._stop_io()
-        if state_path(new) != (self.state.path if self.state is not None else state_path(self.config)):
+        if state_path(new) != self.keeper.path:
+            self.keeper.close()
+            self.keeper = StateKeeper(new)
+            self.keeper.open()
+        else:
+            self.keeper.names = [e.name for e in new.ins]
+            self.keeper.keep = keep_seconds(new)
             if self.state is not None:
-                self.state.close()
-            self.state = None
-            try:
-                self.state = open_state(new)
-            except StateError as err:
-                log.error("reload: %s; running without persistence", err)
-        elif self.state is not None:
-            self.state.names = [e.name for e in new.ins]
-            self.state.keep = keep_seconds(new)
+                self.state.names = list(self.keeper.names)
+                self.state.keep = self.keeper.keep
         self.config = new
         self.status_file = _status_file(new)
         if keep_pipeline:
@@ -312,7 +375,7 @@ class Daemon:
             how = (
                 f"pipeline settings changed: estimator rebuilt from {self.restored} stored samples"
                 if self.state is not None
-                else "pipeline settings changed: estimator restarted empty (no state persistence)"
+                else "pipeline settings changed: estimator restarted empty (no state persistence now)"
             )
         self._start_io()
         log.warning(
@@ -325,12 +388,13 @@ class Daemon:
         return True
 
     def shutdown(self) -> None:
-        """Safe to call twice."""
+        """Safe to call twice.  The status file's last word is "stopped", with the final counts."""
         self.stop.set()
         self._stop_io()
-        if self.state is not None:
-            self.state.close()
-            self.state = None
+        if self._started:
+            self.phase = "stopped"
+            self._write_status()
+        self.keeper.close()
         self.notifier.close()
 
     # --- what the status shows ------------------------------------------------------------------
@@ -360,13 +424,19 @@ class Daemon:
         dropped = sum(out.counts.get("dropped", 0) for out in self.outputs)
         if dropped:
             text += f", {dropped} sentences dropped"
+        readings_dropped = sum(self.input_drops.values())
+        if readings_dropped:
+            text += f", {readings_dropped} readings dropped (loop behind)"
+        if self.keeper.enabled and self.state is None:
+            text += ", state not persisted"
         return text
 
 
 def _status_file(config: Config) -> Path | None:
-    """The status file, or None (quietly) where it cannot be: the state's warning says it."""
+    """The status file; None (quietly) with persistence disabled and no default directory to
+    write.  A directory that cannot be written now is tried at every tick (one warning)."""
     path = status_path(config)
-    if writable_dir(path.parent):
+    if state_path(config) is not None or writable_dir(path.parent):
         return path
     log.info("no status file (%s is not a writable directory)", path.parent)
     return None
@@ -382,12 +452,7 @@ def _utc(t: float | None) -> str:
 def run(config: Config) -> int:
     daemon = Daemon(config)
     daemon.install_signal_handlers()
-    try:
-        daemon.start()
-    except StateError as err:
-        log.error("%s", err)
-        daemon.shutdown()
-        return EXIT_STATE
+    daemon.start()
     daemon.notifier.ready()
     log.info(
         "running: %d INS, interval %g s, window %g s, %d outputs, state %s",
@@ -395,7 +460,9 @@ def run(config: Config) -> int:
         config.sampling.interval,
         config.sampling.window,
         len(daemon.outputs),
-        daemon.state.path if daemon.state is not None else "not persisted",
+        daemon.state.path
+        if daemon.state is not None
+        else ("not persisted now, tried again" if daemon.keeper.enabled else "not persisted"),
     )
     try:
         daemon.run_forever()

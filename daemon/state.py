@@ -23,6 +23,7 @@ import math
 import os
 import sqlite3
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -40,6 +41,7 @@ SCHEMA_VERSION = 1  # PRAGMA user_version; bump with a migration in _migrate
 DEFAULT_DIR = "/var/lib/trinav"
 DB_NAME = "trinav.sqlite"
 STATUS_NAME = "trinav.status.json"
+BUSY_TIMEOUT = 0.25  # s SQLite waits for another process's lock before the tick gives up
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -105,8 +107,11 @@ class StateStore:
         self.ticks_written = 0
         self.write_seconds = 0.0  # total time spent in save(), for the status and the docs
         try:
-            self._db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
-        except sqlite3.Error as err:
+            _create_private(path)
+            self._db = sqlite3.connect(
+                str(path), isolation_level=None, check_same_thread=False, timeout=BUSY_TIMEOUT
+            )
+        except (OSError, sqlite3.Error) as err:
             raise StateError(f"{path}: cannot open the state database: {err}") from err
         try:
             self._setup()
@@ -138,6 +143,11 @@ class StateStore:
                 f" (this one reads version {SCHEMA_VERSION}); upgrade trinav, or move the file away"
                 " to start with an empty state"
             )
+        # junk anywhere in the file (not only a bad header) shows here, not at the first query
+        # of the running daemon; the cost is one read of the file at start
+        check = [row[0] for row in db.execute("PRAGMA quick_check(5)")]
+        if check != ["ok"]:
+            raise sqlite3.DatabaseError("; ".join(map(str, check)))
         mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         if str(mode).lower() != "wal":
             log.warning("%s: journal mode is %s, not WAL", self.path, mode)
@@ -148,6 +158,8 @@ class StateStore:
         if version < SCHEMA_VERSION:
             db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         db.execute("COMMIT")
+        for suffix in ("-wal", "-shm"):  # SQLite gives them the database's mode; older ones may be wider
+            _make_private(Path(str(self.path) + suffix))
 
     # --- restore --------------------------------------------------------------------------
     def stored_names(self) -> list[str] | None:
@@ -239,13 +251,20 @@ class StateStore:
     # --- one tick -------------------------------------------------------------------------
     def save(self, sample: Sample, apriori: Sequence[Sequence[float | None]]) -> None:
         """Persist one tick in one transaction, and prune what no window needs any more."""
+        self.save_many([sample], apriori)
+
+    def save_many(self, samples: Sequence[Sample], apriori: Sequence[Sequence[float | None]]) -> None:
+        """Persist ticks (the one just made, or those a failing database missed) in one
+        transaction, with the a priori RMSE, and prune what no window needs any more."""
+        if not samples:
+            return
         started = time.perf_counter()
         db = self._db
         db.execute("BEGIN IMMEDIATE")
         try:
-            db.execute(
+            db.executemany(
                 "INSERT OR REPLACE INTO sample (tick, fixes) VALUES (?, ?)",
-                (sample.tick, json.dumps([_fix_row(f) for f in sample.fixes])),
+                [(s.tick, json.dumps([_fix_row(f) for f in s.fixes])) for s in samples],
             )
             db.executemany(
                 "INSERT OR REPLACE INTO apriori (ins, lat, lon, hdg) VALUES (?, ?, ?, ?)",
@@ -255,13 +274,13 @@ class StateStore:
                 db.execute(
                     "INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),)
                 )
-            db.execute("DELETE FROM sample WHERE tick <= ?", (sample.tick - self.keep,))
+            db.execute("DELETE FROM sample WHERE tick <= ?", (samples[-1].tick - self.keep,))
             db.execute("COMMIT")
         except BaseException:
             if db.in_transaction:
                 db.execute("ROLLBACK")
             raise
-        self.ticks_written += 1
+        self.ticks_written += len(samples)
         self.write_seconds += time.perf_counter() - started
 
     def integrity(self) -> str:
@@ -285,10 +304,43 @@ def keep_seconds(config: Config) -> float:
     return config.sampling.window + config.estimator.kurtosis_horizon
 
 
-def open_state(config: Config, environ: dict[str, str] | None = None) -> StateStore | None:
-    """The daemon's state store, or None (disabled, or a directory it cannot write: one warning).
+def _create_private(path: Path) -> None:
+    """Create the database file 0600 whatever the umask (SQLite gives its -wal and -shm the
+    database's mode), or narrow an existing one: it holds the ship's track."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    try:
+        if os.fstat(fd).st_mode & 0o077:
+            os.fchmod(fd, 0o600)
+    finally:
+        os.close(fd)
 
-    Raises StateError for a database it must not touch (a newer schema)."""
+
+def _make_private(path: Path) -> None:
+    try:
+        if path.stat().st_mode & 0o077:
+            path.chmod(0o600)
+    except FileNotFoundError:
+        pass
+    except OSError as err:
+        log.warning("%s: cannot make it private (%s)", path, err)
+
+
+def move_aside(path: Path) -> Path:
+    """Rename an unusable database (and its -wal and -shm) for inspection; the new name."""
+    aside = path.with_name(f"{path.name}.unusable-{time.strftime('%Y%m%dT%H%M%S')}")
+    for suffix in ("", "-wal", "-shm"):
+        src = Path(str(path) + suffix)
+        if src.exists():
+            src.rename(Path(str(aside) + suffix))
+    return aside
+
+
+def open_state(config: Config, environ: dict[str, str] | None = None) -> StateStore | None:
+    """The state store, once: None when disabled or its directory cannot be written (one
+    warning); a corrupt file is moved aside and an empty store made.
+
+    Raises StateError when the database cannot be used now (locked, a directory at the path,
+    a newer schema): ``StateKeeper`` retries those."""
     path = state_path(config, environ)
     if path is None:
         log.info('state persistence disabled ([state] path = "")')
@@ -300,17 +352,112 @@ def open_state(config: Config, environ: dict[str, str] | None = None) -> StateSt
             path.parent,
         )
         return None
-    keep = keep_seconds(config)
-    names = [entry.name for entry in config.ins]
+    return _open_or_replace(path, [entry.name for entry in config.ins], keep_seconds(config))
+
+
+def _open_or_replace(path: Path, names: Sequence[str], keep: float) -> StateStore:
     try:
         return StateStore(path, names, keep)
     except UnusableState as err:
-        # a file that is not a database (truncated by a broken disk, or not ours): keep it for
+        # not a database, or junk in it (a broken disk, a file not ours): keep it for
         # inspection and start afresh rather than leave the ship without indices
-        aside = path.with_name(f"{path.name}.unusable-{time.strftime('%Y%m%dT%H%M%S')}")
+        aside = move_aside(path)
         log.error("%s; moved to %s, starting with an empty state", err, aside)
-        for suffix in ("", "-wal", "-shm"):
-            src = Path(str(path) + suffix)
-            if src.exists():
-                src.rename(Path(str(aside) + suffix))
         return StateStore(path, names, keep)
+
+
+RETRY_BASE = 1.0  # s: a state database that cannot be used is tried again after
+RETRY_MAX = 300.0  # min(RETRY_BASE · 1.8^tries, RETRY_MAX)
+BACKLOG_MAX = 10_000  # ticks kept in memory while the database cannot be written
+
+
+class StateKeeper:
+    """The daemon's persistence: the one owner of its state store.
+
+    Whatever the database does at run time, the service goes on: a corrupt file is moved
+    aside and an empty one made; a database that cannot be used now (locked by another
+    process, a directory at its path, a directory that cannot be written or is missing, a
+    newer schema, a full or failing disk) is closed and tried again with backoff while the
+    daemon runs without persistence.  The ticks of that time wait in memory (at most
+    BACKLOG_MAX) and are written with the next tick that can be.  First failure at WARNING
+    (ERROR for a newer schema), the retries at DEBUG."""
+
+    def __init__(self, config: Config, environ: dict[str, str] | None = None) -> None:
+        self.path = state_path(config, environ)
+        self.names = [entry.name for entry in config.ins]
+        self.keep = keep_seconds(config)
+        self.store: StateStore | None = None
+        self.problem: str | None = None  # why there is no store now (None: there is one, or disabled)
+        self.failures = 0  # ticks that could not be written when they were made
+        self.backlog: deque[Sample] = deque(maxlen=BACKLOG_MAX)
+        self._tries = 0
+        self._retry_at: float | None = None
+        if self.path is None:
+            log.info('state persistence disabled ([state] path = "")')
+
+    @property
+    def enabled(self) -> bool:
+        return self.path is not None
+
+    def open(self) -> bool:
+        """Try to open the store now; True if it is open."""
+        if self.path is None or self.store is not None:
+            return self.store is not None
+        try:
+            if not writable_dir(self.path.parent):
+                raise StateError(f"{self.path.parent} is not a writable directory")
+            self.store = _open_or_replace(self.path, self.names, self.keep)
+        except (StateError, OSError, sqlite3.Error) as err:
+            self._failed(str(err))
+            return False
+        if self._tries:
+            log.warning("state: %s usable again after %d tries; persisting", self.path, self._tries)
+        self.problem, self._tries, self._retry_at = None, 0, None
+        return True
+
+    def due(self, monotonic: float) -> bool:
+        """Whether a retry is due (the loop calls ``open`` then)."""
+        return self.store is None and self._retry_at is not None and monotonic >= self._retry_at
+
+    def _failed(self, problem: str) -> None:
+        delay = min(RETRY_BASE * 1.8**self._tries, RETRY_MAX)
+        level = logging.DEBUG
+        if self._tries == 0:
+            level = logging.ERROR if "newer trinav" in problem else logging.WARNING
+        log.log(level, "state: %s; running without persistence, trying again in %.0f s", problem, delay)
+        self.problem = problem
+        self._tries += 1
+        self._retry_at = time.monotonic() + delay
+
+    def save(self, sample: Sample, apriori: Sequence[Sequence[float | None]]) -> None:
+        """Persist a tick (with what waited), or keep it for later; never raises."""
+        if self.path is None:
+            return
+        self.backlog.append(sample)
+        if self.store is None:
+            self.failures += 1
+            return
+        try:
+            self.store.save_many(list(self.backlog), apriori)
+        except sqlite3.OperationalError as err:  # locked, read-only, full, I/O: the file may be fine
+            self.failures += 1
+            self.close()
+            self._failed(f"{self.path}: cannot persist the tick ({err})")
+            return
+        except sqlite3.DatabaseError as err:  # corrupt while running
+            self.failures += 1
+            self.close()
+            aside = move_aside(self.path)
+            log.error(
+                "state: %s became unusable (%s); moved to %s, starting an empty one", self.path, err, aside
+            )
+            if self.open():
+                self.save(self.backlog.pop(), apriori)
+            return
+        self.backlog.clear()
+
+    def close(self) -> None:
+        """Safe to call twice."""
+        if self.store is not None:
+            store, self.store = self.store, None
+            store.close()

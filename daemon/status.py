@@ -12,8 +12,13 @@ Without a status file (the daemon never ran here with a writable state directory
 ``[state] path`` moved), the state database answers: the samples stored, the last tick,
 the a priori RMSE, and with ``--config`` the indices recomputed at the last stored tick.
 
-Exit status: 0 the daemon is running and its status is fresh; 1 it is not running or its
-status is stale (what is printed is the last known state); 2 nothing to read.
+The daemon writes the file first when it starts (``"phase": "starting"`` and the time of
+its first tick), then at every tick, and last when it stops (``"stopped"``).  ``trinav
+demo`` writes its own (``demo_status_path``), which ``trinav status`` reads when there is no
+daemon's status file to read.
+
+Exit status: 0 the daemon is running (or starting) and its status is fresh; 1 it is not
+running or its status is stale (what is printed is the last known state); 2 nothing to read.
 """
 
 from __future__ import annotations
@@ -103,13 +108,21 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
         "format": FORMAT,
         "written": time.time(),
         "pid": os.getpid(),
+        "phase": daemon.phase,  # starting (no tick yet), running, stopped
         "config": config.path,
         "interval": config.sampling.interval,
         "probability": config.estimator.probability,
+        "first_tick": daemon.first_tick,
         "last_tick": last.tick if last is not None else None,
         "skipped_ticks": pipeline.sampler.skipped_ticks,
+        "input": {
+            "queue": daemon.input_queue,
+            "waiting": daemon.readings.qsize(),
+            "dropped": {config.ins[j].name: n for j, n in sorted(daemon.input_drops.items())},
+        },
         "state": {
             "path": str(state.path) if state is not None else None,
+            "problem": daemon.keeper.problem,  # why it is not persisting now (retried with backoff)
             "restored_samples": daemon.restored,
             "ticks_written": state.ticks_written if state is not None else 0,
             "mean_write_ms": (
@@ -122,7 +135,12 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
         "ins": ins,
         "rejects": daemon.rejects(),
         "outputs": [
-            {"name": out.name, "sent": out.counts.get("sent", 0), "dropped": out.counts.get("dropped", 0)}
+            {
+                "name": out.name,
+                "sent": out.counts.get("sent", 0),
+                "dropped": out.counts.get("dropped", 0),  # whole sentences, never part of one
+                "dropped_by_reason": dict(out.drops),
+            }
             for out in daemon.outputs
         ],
         "status_line": daemon.status_line(),
@@ -292,10 +310,21 @@ def gather(args: argparse.Namespace) -> tuple[dict[str, Any] | None, bool, str]:
         db = default_state_dir() / DB_NAME
         status_file = db.with_name(STATUS_NAME)
     data = read_status_file(status_file)
+    if data is None and not (args.state or args.config):
+        demo = read_status_file(demo_status_path())
+        if demo is not None and _pid_alive(demo.get("pid")):
+            data, status_file = demo, demo_status_path()
     if data is not None:
-        age = time.time() - float(data.get("written") or 0.0)
-        fresh = age < max(3.0 * float(data.get("interval") or 1.0), 10.0)  # every tick rewrites it
-        running = _pid_alive(data.get("pid")) and fresh
+        written = float(data.get("written") or 0.0)
+        age = time.time() - written
+        # every tick rewrites it; before the first, nothing does until that tick
+        wait = (
+            max(0.0, float(data.get("first_tick") or 0.0) - written)
+            if data.get("phase") == "starting"
+            else 0.0
+        )
+        fresh = age < max(3.0 * float(data.get("interval") or 1.0), 10.0) + wait
+        running = _pid_alive(data.get("pid")) and fresh and data.get("phase") != "stopped"
         data["age_s"] = age
         data["running"] = running
         data["source"] = "daemon"
@@ -322,10 +351,16 @@ def render(data: dict[str, Any], where: str) -> str:
     if data.get("error"):
         return f"trinav status: {data['error']}"
     if data.get("source") == "daemon":
-        running = "running" if data.get("running") else "NOT RUNNING (last known state)"
+        starting = data.get("phase") == "starting"
+        if data.get("running"):
+            running = "started, no tick yet" if starting else "running"
+        else:
+            running = "NOT RUNNING (last known state)"
         lines.append(
             f"trinav {running}, pid {data.get('pid')}; status written {data['age_s']:.1f} s ago ({where})"
         )
+        if starting and data.get("running"):
+            lines.append(f"started, first tick at {_clock(data.get('first_tick'))}")
     else:
         lines.append(f"trinav is not running here; from the state database {where}")
     lines.append(f"config {data.get('config') or '-'}; last tick {_clock(data.get('last_tick'))}")
@@ -338,6 +373,8 @@ def render(data: dict[str, Any], where: str) -> str:
             + (f" ({state['mean_write_ms']:.2f} ms each)" if state.get("mean_write_ms") is not None else "")
             + (f", {state['failures']} FAILED" if state.get("failures") else "")
         )
+        if state.get("problem"):
+            lines.append(f"state not persisted now: {state['problem']} (tried again with backoff)")
     else:
         lines.append(f"{state.get('samples', 0)} samples stored")
     p = data.get("probability")
@@ -380,10 +417,25 @@ def render(data: dict[str, Any], where: str) -> str:
             if r:
                 lines.append(f"  {row['name']}: " + ", ".join(f"{k} {v}" for k, v in sorted(r.items())))
     for out in data.get("outputs", []):
-        lines.append(f"output {out['name']}: {out['sent']} sent, {out['dropped']} dropped")
+        reasons = {k: v for k, v in (out.get("dropped_by_reason") or {}).items() if v}
+        why = f" ({', '.join(f'{k} {v}' for k, v in sorted(reasons.items()))})" if reasons else ""
+        lines.append(f"output {out['name']}: {out['sent']} sent, {out['dropped']} dropped{why}")
+    dropped_readings = (data.get("input") or {}).get("dropped") or {}
+    if dropped_readings:
+        text = ", ".join(f"{k} {v}" for k, v in dropped_readings.items())
+        lines.append(f"readings dropped, the loop behind the inputs: {text}")
     if data.get("skipped_ticks"):
         lines.append(f"ticks skipped after clock jumps: {data['skipped_ticks']}")
     return "\n".join(lines)
+
+
+def demo_status_path() -> Path:
+    """Where ``trinav demo`` writes its status file: the user's runtime directory, never a
+    real installation's state directory."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    if runtime and os.path.isdir(runtime):
+        return Path(runtime) / "trinav-demo.status.json"
+    return Path(tempfile.gettempdir()) / f"trinav-demo-{os.getuid()}.status.json"
 
 
 def main(args: argparse.Namespace) -> int:
@@ -393,7 +445,13 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if args.json:
         data.setdefault("where", where)
-        print(json.dumps(data, indent=2, sort_keys=True))
+        text = json.dumps(data, indent=2, sort_keys=True)
     else:
-        print(render(data, where))
+        text = render(data, where)
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # the reader had what it wanted (`| head -1`): no traceback, and none at exit either
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0 if running else 1

@@ -1,5 +1,6 @@
 """The state store: the window survives a restart and a SIGKILL, exactly; the database
-stays intact; a newer schema is refused with one clear message (exit 2)."""
+stays intact; a newer schema is refused (and the daemon runs on without it: see
+test_state_runtime)."""
 
 # ruff: noqa: F401, F811 - `service` is a fixture imported from test_service and used as an argument
 
@@ -150,25 +151,6 @@ def test_newer_schema_is_refused(tmp_path: Path) -> None:
     db = sqlite3.connect(path)
     assert db.execute("PRAGMA user_version").fetchone()[0] == 99  # not touched
     db.close()
-
-
-@pytest.mark.timeout(60)
-def test_run_exits_2_with_one_message_on_newer_schema(tmp_path: Path) -> None:
-    path = tmp_path / "s.sqlite"
-    db = sqlite3.connect(path)
-    db.execute("PRAGMA user_version = 7")
-    db.close()
-    pairs = [PtyPair() for _ in range(3)]
-    try:
-        config = service_config(tmp_path, [p.path for p in pairs], None, state=str(path))
-        result = run_trinav("run", "--config", config, timeout=30)
-    finally:
-        for p in pairs:
-            p.close()
-    assert result.returncode == 2
-    lines = [x for x in result.stderr.splitlines() if x.strip()]
-    assert len(lines) == 1 and "schema version 7" in lines[0] and "newer trinav" in lines[0], result.stderr
-    assert "Traceback" not in result.stderr
 
 
 def test_not_a_database_is_moved_aside(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
