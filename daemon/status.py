@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trinav.outputs import UdpOutput
 from trinav.records import DOUBTFUL, INVALID
 from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
 
@@ -140,6 +141,7 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
                 "sent": out.counts.get("sent", 0),
                 "dropped": out.counts.get("dropped", 0),  # whole sentences, never part of one
                 "dropped_by_reason": dict(out.drops),
+                **({"discarded_received": out.discarded} if isinstance(out, UdpOutput) else {}),
             }
             for out in daemon.outputs
         ],

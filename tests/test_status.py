@@ -5,10 +5,14 @@
 from __future__ import annotations
 
 import json
+import math
+import os
+import subprocess
+import time
 from pathlib import Path
 
 import pytest
-from conftest import PtyPair, Reader, run_trinav
+from conftest import PtyPair, Reader, run_trinav, stop_process, trinav_cmd
 from test_service import Feeder, all_valid, service, service_config, tnva, wait_for
 
 
@@ -73,3 +77,87 @@ def test_nothing_to_read(tmp_path: Path) -> None:
     result = run_trinav("status", "--state", str(tmp_path / "none.sqlite"), timeout=30)
     assert result.returncode == 2
     assert "no status file and no state database" in result.stderr
+
+
+def first_tick_after(t: float, interval: float) -> float:
+    return (math.floor(t / interval) + 1) * interval
+
+
+@pytest.mark.timeout(60)
+def test_status_of_a_starting_daemon(tmp_path: Path, three_ins: list[PtyPair], daemon) -> None:
+    """Hourly ticks: from READY=1 to the first tick the daemon is "started", not "not running"."""
+    config = service_config(tmp_path, [p.path for p in three_ins], None, interval=3600.0, window=7200.0)
+    before = time.time()
+    proc = daemon(config)
+    proc.wait_ready()
+    after = time.time()
+    result = run_trinav("status", "--config", config, "--json", timeout=30)
+    assert result.returncode == 0, (result.stdout, result.stderr)
+    data = json.loads(result.stdout)
+    assert data["phase"] == "starting" and data["running"] is True and data["last_tick"] is None
+    max_age = 0.3  # service_config's
+    assert data["first_tick"] in {first_tick_after(t + max_age, 3600.0) for t in (before, after)}
+    human = run_trinav("status", "--config", config, timeout=30)
+    assert human.returncode == 0, human.stdout
+    clock = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(data["first_tick"]))
+    assert "trinav started, no tick yet" in human.stdout
+    assert f"started, first tick at {clock}.00Z" in human.stdout, human.stdout
+    assert stop_process(proc) == 0
+    stopped = run_trinav("status", "--config", config, "--json", timeout=30)
+    assert stopped.returncode == 1 and json.loads(stopped.stdout)["phase"] == "stopped"
+
+
+@pytest.mark.timeout(60)
+def test_status_of_the_demo(tmp_path: Path) -> None:
+    env = {
+        **os.environ,
+        "XDG_RUNTIME_DIR": str(tmp_path),  # where the demo writes its status file
+        "STATE_DIRECTORY": str(tmp_path / "no-daemon-here"),  # no installed daemon's status
+    }
+    demo = subprocess.Popen(
+        trinav_cmd("demo", "--duration", "50"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
+    try:
+        status_file = tmp_path / "trinav-demo.status.json"
+        wait_for(status_file.exists, 30, "the demo's status file")
+        result = run_trinav("status", "--json", timeout=30, env=env)
+        assert result.returncode == 0, (result.stdout, result.stderr)
+        data = json.loads(result.stdout)
+        assert data["running"] is True and data["pid"] == demo.pid and data["config"] == "<demo>"
+        assert [row["name"] for row in data["ins"]] == ["SIM-1", "SIM-2", "SIM-3"]
+        human = run_trinav("status", timeout=30, env=env)
+        assert human.returncode == 0 and "trinav-demo.status.json" in human.stdout, human.stdout
+    finally:
+        assert stop_process(demo) == 0
+    gone = run_trinav("status", timeout=30, env=env)
+    assert gone.returncode == 2  # the demo is over: nothing of a daemon to show
+
+
+@pytest.mark.timeout(30)
+def test_status_into_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
+    """`trinav status --json | head -1`: the reader goes away before the JSON is written."""
+    from trinav.records import InsFix, Sample
+    from trinav.state import StateStore
+
+    db = tmp_path / "state.sqlite"
+    store = StateStore(db, ["A", "B", "C"], 1e9)
+    for i in range(3):
+        store.save(Sample(1.6e9 + i, (InsFix(59.9, 10.7, 1.0),) * 3), [[1.0, 2.0, 0.1]] * 3)
+    store.close()
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # closed before the first byte: a write must fail with EPIPE
+    try:
+        result = subprocess.run(
+            trinav_cmd("status", "--state", str(db), "--json"),
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=30,
+        )
+    finally:
+        os.close(write_end)
+    assert result.stderr == "", result.stderr
+    assert result.returncode == 1  # what the status says (not running), not a crash

@@ -113,3 +113,68 @@ def test_analyze_sends_fused_sentences_over_udp(tmp_path: Path, receiver: socket
     kinds = [s[3:6] for _, s in got]
     assert kinds.count("GGA") >= 25 and kinds.count("HDT") >= 25 and set(kinds) == {"GGA", "HDT"}
     assert [int(p["n"]) for p, _ in got] == list(range(1, len(got) + 1))
+
+
+# --- the live daemon's socket: its local address, nothing received kept ---------------------
+def udp_socket_queue(port: int) -> tuple[str, int] | None:
+    """(local address, bytes waiting to be read) of the UDP socket on ``port``, from /proc/net/udp."""
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        address, local_port = fields[1].split(":")
+        if int(local_port, 16) == port:
+            host = socket.inet_ntoa(bytes.fromhex(address)[::-1])
+            return host, int(fields[4].split(":")[1], 16)
+    return None
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("bind", [None, "127.0.0.2"])
+def test_daemon_socket_bound_locally_and_never_accumulates(
+    tmp_path: Path, receiver: socket.socket, daemon, bind: str | None
+) -> None:
+    """`trinav run` with a UDP output: the datagrams come from the configured address (by
+    default the route's, loopback here), never from a wildcard-bound socket, and what anyone
+    sends to that socket is not kept."""
+    import json
+
+    from conftest import PtyPair, write_config
+    from test_service import service_config, wait_for
+
+    pairs = [PtyPair() for _ in range(3)]
+    try:
+        body = Path(service_config(tmp_path, [p.path for p in pairs], None, interval=0.2)).read_text()
+        config = write_config(
+            tmp_path / "udp.toml",
+            body
+            + f'[[output]]\ndriver = "udp"\nhost = "{LOOPBACK}"\nport = {receiver.getsockname()[1]}\n'
+            + (f'bind = "{bind}"\n' if bind else ""),
+        )
+        proc = daemon(config)
+        proc.wait_ready()
+        _, (source, port) = receiver.recvfrom(2048)  # the ticks' PTNVA, V with no data on the lines
+        assert source == (bind or LOOPBACK)
+        assert udp_socket_queue(port) is not None and udp_socket_queue(port)[0] == source  # not 0.0.0.0
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stranger.bind((LOOPBACK, 0))
+        try:
+            for sender in (receiver, stranger):  # the destination itself, and anyone else
+                for i in range(500):
+                    sender.sendto(b"$XXTXT,01,01,01,junk*00\r\n" + bytes(i % 7), (source, port))
+                queued = udp_socket_queue(port)
+                assert queued is not None and queued[1] <= 16384, queued  # the smallest buffer: a few at most
+        finally:
+            stranger.close()
+        wait_for(lambda: udp_socket_queue(port)[1] == 0, 10, "the socket's receive queue drained")
+
+        def discarded() -> int:
+            try:
+                data = json.loads((tmp_path / "state.status.json").read_text())
+            except (OSError, ValueError):
+                return 0
+            return int(next(o for o in data["outputs"] if "udp" in o["name"])["discarded_received"])
+
+        got = wait_for(discarded, 10, "the discarded datagrams counted")
+        assert 1 <= int(got) <= 500  # only the destination's get through to the socket at all
+    finally:
+        for p in pairs:
+            p.close()
