@@ -21,7 +21,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Sequence
-from typing import IO
+from typing import IO, Any
 
 from trinav.config import OutputConfig
 from trinav.drivers.base import backoff_delay, device_identity
@@ -265,7 +265,7 @@ class SerialOutput(Output):
 
     def __init__(self, name: str, config: OutputConfig) -> None:
         super().__init__(name, config)
-        self._port = None
+        self._port: Any = None  # a pyserial port object (untyped)
         self._fd: int | None = None
         self._identity: tuple[int, int, int] | None = None
         self._checked = 0.0
@@ -305,9 +305,10 @@ class SerialOutput(Output):
             return False
         try:
             queued = int(self._port.out_waiting)  # TIOCOUTQ: 0 on a pty, the driver's queue on a UART
-        except (OSError, AttributeError, TypeError, ValueError):
-            return True
-        return queued + length <= self.config.baudrate / 10.0 * LINE_SPAN  # 8N1: ten bits a character
+        except (OSError, AttributeError, NotImplementedError, TypeError, ValueError):
+            return True  # a URL port that cannot tell: poll's word alone
+        capacity = float(self.config.options["baudrate"]) / 10.0 * LINE_SPAN  # 8N1: ten bits a character
+        return queued + length <= capacity
 
     def _write(self, text: str) -> bool:
         import serial
