@@ -325,10 +325,13 @@ class SerialOutput(Output):
         if self.live and not self._room(len(data)):
             self._drop("line_busy", "the line is not taking the sentences")
             return False
-        self._write_whole(memoryview(data))
+        if not self._write_whole(memoryview(data)):
+            self._drop("cut_at_stop", "stopped while the consumer held a sentence half taken")
+            return False
         return True
 
-    def _write_whole(self, view: memoryview) -> None:
+    def _write_whole(self, view: memoryview) -> bool:
+        """Write all of ``view``; False only if the output was stopped before the consumer took it."""
         assert self._fd is not None
         poller = select.poll()
         poller.register(self._fd, select.POLLOUT)
@@ -340,15 +343,15 @@ class SerialOutput(Output):
             except OSError as err:
                 raise DriverError(f"{self.config.port}: {err}") from err
             if not view:
-                return
+                return True
             # started: finish it when the consumer takes more, unless the device goes away
             for _, mask in poller.poll(FINISH_POLL * 1000):
                 if mask & (select.POLLERR | select.POLLHUP | select.POLLNVAL):
                     raise DriverError(f"{self.config.port}: gone in the middle of a sentence")
             self._check_identity()
             if self._stop.is_set():
-                log.warning("%s: stopped in the middle of a sentence (%d bytes unsent)", self.name, len(view))
-                return
+                return False
+        return True
 
     def _close(self) -> None:
         self._fd = None

@@ -36,10 +36,13 @@ def test_a_stalled_loop_drops_readings_counted_per_ins(tmp_path: Path, three_ins
     daemon.start()  # the input threads read; the loop is not running yet
     try:
         wait_for(lambda: all(src.connected for src in daemon.sources), 10, "the ports open")
-        t0 = float(int(time.time())) - 100.0
-        epochs = 100
+        # a burst of epochs 10 ms apart (plausible times, as after a stalled serial server)
+        t0, step, epochs = float(int(time.time())), 0.01, 150
         three_ins[1].write(
-            "".join(rmc(t0 + k, 59.9, 10.7) + gga(t0 + k, 59.9, 10.7) + hdt(45.0) for k in range(epochs))
+            "".join(
+                rmc(t0 + k * step, 59.9, 10.7) + gga(t0 + k * step, 59.9, 10.7) + hdt(45.0)
+                for k in range(epochs)
+            )
         )
         # every epoch is read (three sentences, at least two readings); 40 wait, the rest are dropped
         wait_for(lambda: sum(daemon.input_drops.values()) >= 2 * epochs - 40, 20, "the readings dropped")
@@ -53,9 +56,10 @@ def test_a_stalled_loop_drops_readings_counted_per_ins(tmp_path: Path, three_ins
         loop = threading.Thread(target=daemon.run_forever, name="loop", daemon=True)
         loop.start()
         wait_for(lambda: daemon.readings.qsize() == 0, 10, "the loop takes what waited")
-        three_ins[1].write(rmc(t0 + epochs, 59.9, 10.7))
+        later = t0 + epochs * step + 0.5
+        three_ins[1].write(rmc(later, 59.9, 10.7))
         wait_for(
-            lambda: (r := daemon.pipeline.last_reading[1]) is not None and r.time == t0 + epochs,
+            lambda: (r := daemon.pipeline.last_reading[1]) is not None and abs(r.time - later) < 1e-6,
             10,
             "a new reading through the loop",
         )
