@@ -1,5 +1,10 @@
 """Indices → sentences: $PTNVA, $PTNVL and $PTNVP per INS per tick (issue 2's interface),
-and the fused fix → GGA, RMC, GST, HDT, THS (issue 6).
+and the fused fix → GGA, RMC, HDT, THS, GST (issue 6), in that order within an epoch.
+
+The order and GGA's filled fields are what real consumers take (docs/sentences.md):
+gpsd 3.22 writes a GST's values into its ATT report (invalid JSON) when GST comes between
+an epoch's position and its heading, and loses the fix mode when RMC precedes GGA; Signal
+K's parser drops a GGA with more than four empty fields.
 
 Status letter of $PTNVA/$PTNVL: A valid, D doubtful (the integrity mark: its deviation
 exceeded doubtful_factor × its limiting error at this tick, daemon/integrity.py),
@@ -29,10 +34,12 @@ class Sentence:
 
 
 PROPRIETARY_KINDS = frozenset({"TNVA", "TNVL", "TNVP"})
-FUSED_KINDS = frozenset({"GGA", "RMC", "GST", "HDT", "THS"})
+FUSED_KINDS = frozenset({"GGA", "RMC", "HDT", "THS", "GST"})
 ALERT_KINDS = frozenset({"ALR", "ALF"})
 
 GGA_QUALITY = 6  # estimated (dead reckoning): what an inertial position is, to IEC 61162-1
+GGA_SATELLITES = "00"  # satellites in use: none (an inertial fix)
+GGA_HDOP = 99.9  # the top of HDOP's range: no satellite geometry (the accuracy is in GST)
 RMC_MODE = "E"  # estimated (dead reckoning)
 
 
@@ -60,7 +67,8 @@ class Emitter:
         return out
 
     def render_fused(self, fix: FusedFix, kinds: Collection[str] = FUSED_KINDS) -> list[Sentence]:
-        """GGA, RMC, GST (position) and HDT, THS (heading) of the fused fix, those asked for."""
+        """GGA, RMC (position), HDT, THS (heading), then GST (position accuracy) of the fused
+        fix, those asked for."""
         t, talker = fix.time, self.talker
         out: list[Sentence] = []
         if fix.lat is not None:  # GGA before RMC: gpsd 3.22 loses the fix mode the other way round
@@ -70,6 +78,8 @@ class Emitter:
                     "lat": fix.lat,
                     "lon": fix.lon,
                     "quality": GGA_QUALITY,
+                    "satellites": GGA_SATELLITES,
+                    "hdop": GGA_HDOP,
                 }
                 out.append(Sentence("GGA", GGA.render(talker, values), t))
             if "RMC" in kinds:
@@ -82,22 +92,23 @@ class Emitter:
                     "mode": RMC_MODE,
                 }
                 out.append(Sentence("RMC", RMC.render(talker, values), t))
-            if "GST" in kinds and fix.cov_ne is not None:
-                major, minor, orientation = ellipse(fix.cov_ne)
-                values = {
-                    "time": t,
-                    "major": major,
-                    "minor": minor,
-                    "orientation": orientation,
-                    "lat_sd": fix.cov_ne[0] ** 0.5,
-                    "lon_sd": fix.cov_ne[1] ** 0.5,
-                }
-                out.append(Sentence("GST", GST.render(talker, values), t))
         if fix.heading is not None:
             if "HDT" in kinds:
                 out.append(Sentence("HDT", HDT.render(talker, {"heading": fix.heading}), t))
             if "THS" in kinds:
                 out.append(Sentence("THS", THS.render(talker, {"heading": fix.heading, "mode": "A"}), t))
+        # GST last: before the heading, gpsd 3.22 writes GST's values into its ATT report
+        if fix.lat is not None and "GST" in kinds and fix.cov_ne is not None:
+            major, minor, orientation = ellipse(fix.cov_ne)
+            values = {
+                "time": t,
+                "major": major,
+                "minor": minor,
+                "orientation": orientation,
+                "lat_sd": fix.cov_ne[0] ** 0.5,
+                "lon_sd": fix.cov_ne[1] ** 0.5,
+            }
+            out.append(Sentence("GST", GST.render(talker, values), t))
         return out
 
     def render_apriori(self, tick: float, ins: int, prior: Apriori) -> Sentence:

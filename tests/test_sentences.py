@@ -159,3 +159,21 @@ def test_coordinates_carry_into_the_degree() -> None:
 def test_overlong_sentence_is_refused() -> None:
     with pytest.raises(SentenceError):
         ALR.render("IN", {"time": T, "id": 1, "condition": "A", "acknowledged": "V", "text": "x" * 60})
+
+
+def test_fused_epoch_order_and_gga_fields() -> None:
+    """GGA, RMC, HDT, THS, then GST: the order gpsd 3.22 reports without corrupting ATT; GGA
+    with satellites 00 and HDOP 99.9, four empty fields, so that Signal K's parser takes it."""
+    from trinav.emitter import FUSED_KINDS, Emitter
+    from trinav.records import FusedFix
+
+    fix = FusedFix(T, -33.8568, 151.2153, 45.5, (0, 1, 2), (0, 1, 2), (100.0, 56.25, 0.0))
+    out = Emitter("TNV", 0.95, 5).render_fused(fix, FUSED_KINDS)
+    assert [s.kind for s in out] == ["GGA", "RMC", "HDT", "THS", "GST"]
+    assert out[0].text == "$INGGA,100000.25,3351.408000,S,15112.918000,E,6,00,99.9,,M,,M,,*67\r\n"
+    fields = out[0].text[1:-5].split(",")[1:]
+    assert len(fields) == 14 and sum(1 for f in fields if not f) == 4
+    assert out[4].text == "$INGST,100000.25,,10.00,7.50,0.0,10.00,7.50,*41\r\n"
+    assert all(s.time == T for s in out)
+    no_heading = FusedFix(T, 1.0, 2.0, None, (0, 1), (), (1.0, 1.0, 0.0))
+    assert [s.kind for s in Emitter("TNV", 0.95, 5).render_fused(no_heading)] == ["GGA", "RMC", "GST"]
