@@ -89,7 +89,9 @@ def test_the_run_has_every_kind(emitted: list[str], emitted_alf: list[str]) -> N
 
 
 # --- gpsd ------------------------------------------------------------------------------------
-@pytest.mark.skipif(shutil.which("gpsdecode") is None, reason="needs gpsdecode (apt-get install gpsd-clients)")
+@pytest.mark.skipif(
+    shutil.which("gpsdecode") is None, reason="needs gpsdecode (apt-get install gpsd-clients)"
+)
 @pytest.mark.timeout(60)
 def test_gpsdecode_reports_valid_json_att_equal_to_hdt_tpv_equal_to_gga(emitted: list[str]) -> None:
     done = subprocess.run(
@@ -181,7 +183,9 @@ def test_signalk_parser_gives_every_fused_gga_rmc_hdt(emitted: list[str]) -> Non
             assert got["navigation.gnss.horizontalDilution"] == 99.9
         if kind == "RMC":
             assert got["navigation.datetime"].startswith("2026-12-13T")
-            assert got["navigation.speedOverGround"] is None and got["navigation.courseOverGroundTrue"] is None
+            assert (
+                got["navigation.speedOverGround"] is None and got["navigation.courseOverGroundTrue"] is None
+            )
         taken[kind] += 1
     assert taken["GGA"] == taken["RMC"] == taken["HDT"] >= SECONDS - 2
     print(f"Signal K parser: {dict(taken)} deltas with our values; other lines none")
@@ -263,7 +267,9 @@ def test_pynmea2_parses_every_sentence_to_our_values(emitted: list[str], emitted
         elif kind == "GST":
             got = (msg.std_dev_major, msg.std_dev_minor, msg.orientation, msg.std_dev_latitude)
             assert got == (mine["major"], mine["minor"], mine["orientation"], mine["lat_sd"])
-            assert msg.std_dev_longitude == mine["lon_sd"] and msg.rms is None and msg.std_dev_altitude is None
+            assert (
+                msg.std_dev_longitude == mine["lon_sd"] and msg.rms is None and msg.std_dev_altitude is None
+            )
         else:  # THS, ALR, ALF through the declarations above
             fields = [f[1] for f in IEC_FIELDS[kind]]
             assert all(same(getattr(msg, name), mine[name]) for name in fields), line

@@ -1,0 +1,220 @@
+"""A real signalk-server (from npm) fed by trinav's NMEA 0183 UDP output: its REST API must
+report the fused position and heading trinav sent, and what GGA says about the fix.
+
+The server runs on 127.0.0.1 with its own temporary config directory: its HTTP port is a
+listening socket the test binds to 127.0.0.1:0 and hands over as systemd socket activation
+does (LISTEN_FDS=1, fd 3), so there is no port to guess; its NMEA 0183 input is a UDP data
+connection (``"type": "udp"``, the one signalk-server takes without a plugin) that trinav's
+``udp`` output sends to on 127.0.0.1.  Update checks are off (no network).
+
+Looked up in ``$TRINAV_NODE_MODULES`` or ``.ci/node/node_modules`` (.ci/run installs it);
+skipped with a reason without node or the package.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import threading
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import REPO, run_trinav, stop_process
+from test_analyze import make_track, write_logs
+
+from trinav.sentences import GGA, HDT, RMC, unframe
+
+NODE_MODULES = Path(os.environ.get("TRINAV_NODE_MODULES", REPO / ".ci" / "node" / "node_modules"))
+SERVER = NODE_MODULES / ".bin" / "signalk-server"
+
+pytestmark = [
+    pytest.mark.skipif(shutil.which("node") is None, reason="needs node (apt-get install nodejs npm)"),
+    pytest.mark.skipif(
+        not SERVER.exists(), reason=f"needs signalk-server in {NODE_MODULES} (.ci/run installs it)"
+    ),
+]
+
+
+def deadline_wait(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def udp_bound(port: int) -> bool:
+    """Some socket is bound to this UDP port (the server's NMEA 0183 input is listening)."""
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        with open(table) as fh:
+            for row in fh.readlines()[1:]:
+                local = row.split()[1]
+                if int(local.rsplit(":", 1)[1], 16) == port:
+                    return True
+    return False
+
+
+class SignalK:
+    """signalk-server on a test-owned listening socket; ``get(path)`` reads its REST API."""
+
+    def __init__(self, config_dir: Path, udp_port: int) -> None:
+        settings = {
+            "interfaces": {
+                name: False
+                for name in (
+                    "appstore",
+                    "plugins",
+                    "webapps",
+                    "tcp",
+                    "nmea-tcp",
+                    "mdns",
+                    "logfiles",
+                    "playground",
+                )
+            },
+            "mdns": False,
+            "ssl": False,
+            "pipedProviders": [
+                {
+                    "id": "trinav",
+                    "enabled": True,
+                    "pipeElements": [
+                        {
+                            "type": "providers/simple",
+                            "options": {
+                                "logging": False,
+                                "type": "NMEA0183",
+                                "subOptions": {"type": "udp", "port": udp_port},
+                            },
+                        }
+                    ],
+                }
+            ],
+        }
+        (config_dir / "settings.json").write_text(json.dumps(settings))
+        self.listener = socket.socket()
+        self.listener.bind(("127.0.0.1", 0))
+        self.listener.listen(16)
+        self.port = int(self.listener.getsockname()[1])
+        high = fcntl.fcntl(self.listener.fileno(), fcntl.F_DUPFD, 10)  # bash moves it to fd 3
+        env = {**os.environ, "LISTEN_FDS": "1", "SIGNALK_DISABLE_SERVER_UPDATES": "1"}
+        self.output: list[str] = []
+        self.running = threading.Event()
+        try:
+            self.proc = subprocess.Popen(
+                [
+                    "bash",
+                    "-c",
+                    f'exec 3<&{high} {high}<&-; exec "$@"',
+                    "bash",
+                    str(SERVER),
+                    "-c",
+                    str(config_dir),
+                ],
+                pass_fds=(high,),
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+        finally:
+            os.close(high)
+        self._reader = threading.Thread(target=self._read, name="signalk-output", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.output.append(line)
+            if line.startswith("signalk-server running at"):
+                self.running.set()
+
+    def get(self, path: str) -> Any:
+        url = f"http://127.0.0.1:{self.port}/signalk/v1/api/vessels/self/{path}"
+        with urllib.request.urlopen(url, timeout=5) as answer:
+            return json.load(answer)
+
+    def close(self) -> None:
+        stop_process(self.proc, timeout=10)  # type: ignore[arg-type]
+        self.listener.close()
+
+
+@pytest.fixture
+def signalk(tmp_path: Path) -> Iterator[tuple[SignalK, int]]:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        udp_port = int(probe.getsockname()[1])
+    config_dir = tmp_path / "signalk"
+    config_dir.mkdir()
+    server = SignalK(config_dir, udp_port)
+    try:
+        assert server.running.wait(60), "".join(server.output)
+        deadline_wait(lambda: udp_bound(udp_port), 20, "signalk-server's UDP input")
+        yield server, udp_port
+    finally:
+        server.close()
+
+
+@pytest.mark.timeout(120)
+def test_signalk_server_shows_the_fused_position_and_heading(
+    tmp_path: Path, signalk: tuple[SignalK, int]
+) -> None:
+    server, udp_port = signalk
+    t, lat, lon, hdg = make_track(20, seed=11)
+    paths = write_logs(tmp_path, t, lat, lon, hdg)
+    sent = tmp_path / "sent.nmea"
+    kinds = json.dumps(["GGA", "RMC", "HDT", "THS", "GST"])
+    ins = "".join(f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "/dev/null"\n' for j in (1, 2, 3))
+    cfg = tmp_path / "trinav.toml"
+    cfg.write_text(
+        '[sampling]\ninterval = 10\nwindow = 60\nmax_age = 0.5\nmin_samples = 5\n[state]\npath = ""\n'
+        + ins
+        + f'[[output]]\ndriver = "udp"\nhost = "127.0.0.1"\nport = {udp_port}\nsentences = {kinds}\n'
+        + f'[[output]]\ndriver = "file"\npath = "{sent}"\nsentences = {kinds}\n'
+    )
+    done = run_trinav("analyze", "--config", str(cfg), *paths)
+    assert done.returncode == 0, done.stderr
+
+    lines = sent.read_bytes().decode("ascii").splitlines(keepends=True)
+    last: dict[str, dict[str, Any]] = {}
+    for line in lines:
+        kind = unframe(line)[2:5]
+        spec = {"GGA": GGA, "RMC": RMC, "HDT": HDT}.get(kind)
+        if spec is not None:
+            last[kind] = spec.parse(line)[1]
+    assert len(lines) >= 19 * 4 and set(last) == {"GGA", "RMC", "HDT"}
+    want_heading = math.radians(last["HDT"]["heading"])
+
+    def arrived() -> dict[str, Any] | None:
+        nav = server.get("navigation")
+        heading = nav.get("headingTrue", {}).get("value")
+        position = nav.get("position", {}).get("value")
+        if heading is None or position is None or abs(heading - want_heading) > 1e-8:
+            return None
+        if abs(position["latitude"] - last["GGA"]["lat"]) > 1e-12:
+            return None
+        return dict(nav)
+
+    nav = deadline_wait(arrived, 20, "the last fused position and heading in signalk-server")
+    position = nav["position"]
+    assert position["value"]["longitude"] == pytest.approx(last["GGA"]["lon"], abs=1e-12)
+    assert position["value"]["latitude"] == pytest.approx(last["RMC"]["lat"], abs=1e-12)
+    assert position["$source"] == "trinav.IN"
+    assert nav["headingTrue"]["$source"] == "trinav.IN" and nav["headingTrue"]["sentence"] == "HDT"
+    gnss = nav["gnss"]
+    assert gnss["methodQuality"]["value"] == "Estimated (DR) mode"  # GGA reached it (quality 6)
+    assert gnss["satellites"]["value"] == 0 and gnss["horizontalDilution"]["value"] == 99.9
+    assert nav["datetime"]["value"].startswith("2026-12-13T10:00:19")  # the last RMC
+    assert nav["speedOverGround"]["value"] is None  # RMC's SOG is empty (not fused yet)
