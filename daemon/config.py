@@ -116,6 +116,9 @@ ALERTS: dict[str, Key] = {
     "alert_limit_m": Key(NUMBER, 100.0, positive),  # limiting error (lat or lon) above this: alert
     "repeat_interval": Key(NUMBER, 30.0, positive),  # s between repetitions of an active alert
     "format": Key(str, "ALR", one_of("ALR", "ALF")),
+    # where ACK/ACN arrive: "udp://HOST:PORT" (listened on) or a serial port / pyserial URL
+    "ack_input": Key(str, None),
+    "ack_baudrate": Key(int, 4800, positive),
 }
 
 INS_COMMON: dict[str, Key] = {
@@ -231,6 +234,8 @@ class AlertsConfig:
     alert_limit_m: float
     repeat_interval: float
     format: str
+    ack_input: str | None = None
+    ack_baudrate: int = 4800
 
 
 class _DriverOptions:
