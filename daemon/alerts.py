@@ -1,10 +1,24 @@
-"""Alerts: raised, repeated and cleared as ALR (IEC 61162-1) or ALF (IEC 62923 BAM) sentences.
+"""Alerts: raised, repeated, acknowledged and cleared as ALR (IEC 61162-1) or ALF (IEC 62923
+BAM) sentences, acknowledged by ACK (IEC 61162-1) or ACN (IEC 62923-2).
 
-Pure state machine: conditions and the data time in, sentences out.  An alert is sent when it
-is raised (condition A / state V: active, not acknowledged) and when it clears (condition V /
-state N: normal), and repeated every ``repeat_interval`` seconds while active.  trinav has no
-acknowledgement input (no ACK/ACN), so the acknowledge state is always V (not acknowledged).
-The time field is the time of the last change of the condition.
+Pure state machine: conditions, acknowledgements and the data time in, sentences out.  An
+alert's state is one of
+
+==========================  ============  =====  ==========================================
+state                       ALR cond/ack  ALF    sent
+==========================  ============  =====  ==========================================
+active-unacknowledged       A / V         V      when raised, then every ``repeat_interval``
+active-acknowledged         A / A         A      when acknowledged, then every interval
+rectified-unacknowledged    V / V         U      when cleared unacknowledged, then every
+                                                 interval until acknowledged
+normal                      V / A         N      once, when cleared after its acknowledgement
+                                                 or acknowledged after it cleared
+==========================  ============  =====  ==========================================
+
+Without an acknowledgement input (``[alerts] ack_input`` unset) nothing can acknowledge, so
+an alert that clears goes straight to normal and is sent once as ALR V / V (never
+acknowledged), ALF N.  The time field is the time of the last change of the condition; the
+ALF revision counter counts every change of state, acknowledgements included.
 
 Stable identifiers (the ALR identifier is three digits; ALF carries identifier + instance,
 with trinav's manufacturer mnemonic since these are proprietary alerts):
@@ -22,10 +36,12 @@ ALR id   ALF id/inst priority  condition
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import asdict, dataclass
+from typing import Any
 
 from trinav.config import AlertsConfig
-from trinav.sentences import ALF, ALR
+from trinav.sentences import ACK, ACN, ALF, ALR, SentenceError, unframe
 
 CATEGORY = "B"  # IEC 62923: category B, no direct control function at the alerting station
 
@@ -62,26 +78,53 @@ def clamped(j: int) -> AlertKind:
     return AlertKind(40 + j, 3105, j, "C", f"INS {j} RMSE clamp", f"INS {j} Grubbs RMSE estimate clamped")
 
 
+ACTIVE_UNACKNOWLEDGED = "active-unacknowledged"
+ACTIVE_ACKNOWLEDGED = "active-acknowledged"
+RECTIFIED_UNACKNOWLEDGED = "rectified-unacknowledged"
+NORMAL = "normal"
+ALF_STATE = {ACTIVE_UNACKNOWLEDGED: "V", ACTIVE_ACKNOWLEDGED: "A", RECTIFIED_UNACKNOWLEDGED: "U", NORMAL: "N"}
+
+
 @dataclass(slots=True)
 class _State:
     active: bool = False
-    changed: float = 0.0  # data time of the last change
+    acknowledged: bool = False
+    awaiting: bool = False  # cleared unacknowledged: rectified-unacknowledged until an ACK
+    changed: float = 0.0  # data time of the last change of the condition
     sent: float = 0.0  # data time of the last sentence
     revision: int = 0
 
+    @property
+    def name(self) -> str:
+        if self.active:
+            return ACTIVE_ACKNOWLEDGED if self.acknowledged else ACTIVE_UNACKNOWLEDGED
+        return RECTIFIED_UNACKNOWLEDGED if self.awaiting else NORMAL
+
+    @property
+    def repeated(self) -> bool:
+        return self.active or self.awaiting
+
 
 class Alerts:
-    """Every alert's state; ``update`` at accuracy ticks, ``repeat`` at any time."""
+    """Every alert's state; ``update`` at accuracy ticks, ``repeat`` at any time,
+    ``acknowledge`` for each ACK/ACN line that arrives."""
 
     def __init__(self, config: AlertsConfig, talker: str, manufacturer: str) -> None:
         self.cfg = config
         self.talker = talker
         self.manufacturer = manufacturer
         self.states: dict[AlertKind, _State] = {}
+        self.rejects: Counter[str] = Counter()  # acknowledgement lines refused, by reason
         self._sequence = 0
+        self._acknowledgeable = config.ack_input is not None
 
     def active(self) -> list[AlertKind]:
         return [k for k, s in self.states.items() if s.active]
+
+    def state(self, kind: AlertKind) -> str:
+        """The alert's state name (``normal`` for one never raised)."""
+        state = self.states.get(kind)
+        return NORMAL if state is None else state.name
 
     def update(self, t: float, conditions: dict[AlertKind, bool]) -> list[tuple[str, str]]:
         """Set the conditions known at ``t``; returns (kind, line) of what changed and of the
@@ -90,25 +133,125 @@ class Alerts:
         for kind, on in conditions.items():
             state = self.states.get(kind)
             if state is None:
-                if not on:
-                    continue  # never raised: nothing to clear
-                state = self.states[kind] = _State()
+                state = self._adopt(kind)
+                if state is None:
+                    if not on:
+                        continue  # never raised: nothing to clear
+                    state = self.states[kind] = _State()
             if state.active == on:
                 continue
+            if on:
+                state.acknowledged = state.awaiting = False
+            else:
+                state.awaiting = self._acknowledgeable and not state.acknowledged
             state.active = on
             state.changed = t
-            state.revision = state.revision % 99 + 1
-            out.append(self._send(kind, state, t))
+            out.append(self._change(kind, state, t))
         out.extend(self.repeat(t))  # what was just sent has sent == t: not due again
         return out
 
     def repeat(self, t: float) -> list[tuple[str, str]]:
-        """The repetitions of active alerts due at ``t``."""
+        """The repetitions of active and rectified-unacknowledged alerts due at ``t``."""
         out = []
         for kind, state in self.states.items():
-            if state.active and t - state.sent >= self.cfg.repeat_interval - 1e-9:
+            if state.repeated and t - state.sent >= self.cfg.repeat_interval - 1e-9:
                 out.append(self._send(kind, state, t))
         return out
+
+    def acknowledge(self, line: str, t: float) -> list[tuple[str, str]]:
+        """One line from the acknowledgement input at data time ``t``: an ACK (by ALR
+        identifier) or an ACN (by manufacturer, ALF identifier and instance; command A
+        acknowledges, Q asks for the alert again).  Returns what is sent at once: the alert in
+        its new state.  A line that is not one of these is counted in ``rejects``."""
+        try:
+            formatter = unframe(line)[2:5]
+            if formatter == "ACK":
+                _, ack = ACK.parse(line)
+                kind = next((k for k in self.states if k.alr_id == ack["id"]), None)
+                command = "A"
+            elif formatter == "ACN":
+                _, acn = ACN.parse(line)
+                kind = next(
+                    (
+                        k
+                        for k in self.states
+                        if (k.alf_id, k.instance) == (acn["id"], acn["instance"])
+                        and acn["manufacturer"] in (self.manufacturer, None)
+                    ),
+                    None,
+                )
+                command = str(acn["command"])
+            else:
+                self.rejects["not ACK or ACN"] += 1
+                return []
+        except SentenceError:
+            self.rejects["bad sentence"] += 1
+            return []
+        if kind is None:
+            self.rejects["unknown alert"] += 1
+            return []
+        state = self.states[kind]
+        if command == "Q":
+            return [self._send(kind, state, t)]
+        if command != "A":
+            self.rejects[f"unsupported ACN command {command}"] += 1
+            return []
+        if state.active and not state.acknowledged:
+            state.acknowledged = True
+        elif state.awaiting:
+            state.awaiting = False
+            state.acknowledged = True
+        else:
+            return []  # nothing awaits an acknowledgement: the ACK changes nothing
+        return [self._change(kind, state, t)]
+
+    # --- persistence: a plain dict the state store keeps across a restart ----------------
+    def snapshot(self) -> dict[str, Any]:
+        """Every alert raised so far and its state, as plain JSON values."""
+        return {
+            "sequence": self._sequence,
+            "alerts": [
+                {
+                    "kind": asdict(kind),
+                    "state": state.name,
+                    "active": state.active,
+                    "acknowledged": state.acknowledged,
+                    "awaiting": state.awaiting,
+                    "changed": state.changed,
+                    "revision": state.revision,
+                }
+                for kind, state in self.states.items()
+            ],
+        }
+
+    def restore(self, saved: dict[str, Any]) -> None:
+        """The states of ``snapshot()`` (of an earlier run) back; each is repeated at the next
+        ``repeat``.  An alert whose text changed with the configuration (a new alert_limit_m)
+        is matched by its ALR identifier when it is next evaluated."""
+        self._sequence = int(saved.get("sequence", 0)) % 10
+        for entry in saved.get("alerts", []):
+            kind = AlertKind(**entry["kind"])
+            self.states[kind] = _State(
+                active=bool(entry["active"]),
+                acknowledged=bool(entry["acknowledged"]),
+                awaiting=bool(entry["awaiting"]) and self._acknowledgeable,
+                changed=float(entry["changed"]),
+                sent=-float("inf"),
+                revision=int(entry["revision"]),
+            )
+
+    def _adopt(self, kind: AlertKind) -> _State | None:
+        """A restored state of the same ALR identifier under an older text, moved to ``kind``."""
+        old = next((k for k in self.states if k.alr_id == kind.alr_id and k != kind), None)
+        if old is None:
+            return None
+        state = self.states.pop(old)
+        self.states[kind] = state
+        return state
+
+    def _change(self, kind: AlertKind, state: _State, t: float) -> tuple[str, str]:
+        state.revision = state.revision % 99 + 1
+        return self._send(kind, state, t)
 
     def _send(self, kind: AlertKind, state: _State, t: float) -> tuple[str, str]:
         state.sent = t
@@ -121,7 +264,7 @@ class Alerts:
                     "time": state.changed,
                     "category": CATEGORY,
                     "priority": kind.priority,
-                    "state": "V" if state.active else "N",
+                    "state": ALF_STATE[state.name],
                     "manufacturer": self.manufacturer,
                     "id": kind.alf_id,
                     "instance": kind.instance,
@@ -136,7 +279,7 @@ class Alerts:
                 "time": state.changed,
                 "id": kind.alr_id,
                 "condition": "A" if state.active else "V",
-                "acknowledged": "V",
+                "acknowledged": "A" if state.acknowledged else "V",
                 "text": kind.text,
             },
         )

@@ -406,9 +406,10 @@ ALR = StandardSpec(
 # ALF (IEC 61162-1 ed. 5, the BAM alert of IEC 62923): number of sentences, sentence number,
 # sequential message identifier, time of the last change, category (A/B/C), priority
 # (E emergency alarm, A alarm, W warning, C caution), state (V active-unacknowledged,
-# S silenced, A active-acknowledged, O/U responsibility transferred, N normal), manufacturer
+# S silenced, A active-acknowledged, U rectified-unacknowledged, N normal), manufacturer
 # mnemonic (proprietary alerts), alert identifier, instance, revision counter, escalation
-# counter, text (title, at most 16 characters in sentence 1)
+# counter, text (title, at most 16 characters in sentence 1).  trinav sends V, A, U
+# (rectified-unacknowledged) and N.
 ALF = StandardSpec(
     "ALF",
     (
@@ -428,4 +429,32 @@ ALF = StandardSpec(
     ),
 )
 
-STANDARD_SPECS = {"GGA": GGA, "RMC": RMC, "HDT": HDT, "THS": THS, "GST": GST, "ALR": ALR, "ALF": ALF}
+# ACK (IEC 61162-1): the identifier of the alert acknowledged (ALR's three digits)
+ACK = StandardSpec("ACK", (Field("id", "id3"),))
+
+# ACN (IEC 61162-1 ed. 5 / IEC 62923-2): time, manufacturer mnemonic (empty for standard
+# alerts), alert identifier, instance, command (A acknowledge, Q request to repeat,
+# O responsibility transfer, S silence), sentence status flag (C command)
+ACN = StandardSpec(
+    "ACN",
+    (
+        Field("time", "time"),
+        Field("manufacturer", "str"),
+        Field("id", "int"),
+        Field("instance", "int"),
+        Field("command", "str"),
+        Field("status", "str"),
+    ),
+)
+
+STANDARD_SPECS = {
+    "GGA": GGA,
+    "RMC": RMC,
+    "HDT": HDT,
+    "THS": THS,
+    "GST": GST,
+    "ALR": ALR,
+    "ALF": ALF,
+    "ACK": ACK,
+    "ACN": ACN,
+}

@@ -61,3 +61,102 @@ def test_every_alert_fits_both_formats() -> None:
         for _, line in a.update(T0, dict.fromkeys(every, True)):
             assert len(line) <= MAX_SENTENCE
     assert kinds.FEWER_THAN_TWO.priority == "A" and kinds.FEWER_THAN_TWO.alr_id == 21
+
+
+def acknowledgeable(fmt: str) -> Alerts:
+    return Alerts(AlertsConfig(100.0, 30.0, fmt, ack_input="udp://127.0.0.1:10120"), "IN", "TNV")
+
+
+def test_ack_through_the_four_states_in_alr() -> None:
+    a = acknowledgeable("ALR")
+    invalid2, fewer = kinds.ins_invalid(2), kinds.FEWER_THAN_TWO
+    a.update(T0, {invalid2: True, fewer: True})
+    assert a.state(invalid2) == "active-unacknowledged"
+    ((kind, line),) = a.acknowledge(line_of("INACK,012"), T0 + 2)
+    assert kind == "ALR" and ALR.parse(line)[1] | {"text": ""} == {
+        "time": "100000.00",
+        "id": 12,
+        "condition": "A",
+        "acknowledged": "A",
+        "text": "",
+    }
+    assert a.state(invalid2) == "active-acknowledged"
+    assert a.acknowledge(line_of("INACK,012"), T0 + 3) == []  # already acknowledged: nothing
+    assert len(a.repeat(T0 + 32)) == 2  # both still active: both repeated
+    ((_, line),) = a.update(T0 + 40, {invalid2: False})
+    assert (ALR.parse(line)[1]["condition"], ALR.parse(line)[1]["acknowledged"]) == ("V", "A")
+    assert a.state(invalid2) == "normal"
+    # cleared before anyone acknowledged: rectified-unacknowledged, repeated until the ACK
+    ((_, line),) = a.update(T0 + 45, {fewer: False})
+    assert ALR.parse(line)[1]["condition"] == "V" and ALR.parse(line)[1]["acknowledged"] == "V"
+    assert a.state(fewer) == "rectified-unacknowledged"
+    ((_, again),) = a.repeat(T0 + 75)
+    assert ALR.parse(again)[1]["id"] == 21
+    ((_, line),) = a.acknowledge(line_of("ECACK,021"), T0 + 80)
+    assert (ALR.parse(line)[1]["condition"], ALR.parse(line)[1]["acknowledged"]) == ("V", "A")
+    assert a.state(fewer) == "normal" and a.repeat(T0 + 500) == []
+
+
+def test_acn_acknowledges_alf_and_bad_lines_are_counted() -> None:
+    a = acknowledgeable("ALF")
+    lim = kinds.limit_exceeded(3, 100.0)
+    a.update(T0, {lim: True})
+    ((_, line),) = a.acknowledge(line_of("ECACN,100005.00,TNV,3104,3,A,C"), T0 + 5)
+    v = ALF.parse(line)[1]
+    assert v["state"] == "A" and v["revision"] == 2 and v["id"] == 3104 and v["instance"] == 3
+    ((_, line),) = a.acknowledge(line_of("ECACN,100006.00,TNV,3104,3,Q,C"), T0 + 6)
+    assert ALF.parse(line)[1]["state"] == "A" and ALF.parse(line)[1]["revision"] == 2  # repeated only
+    a.update(T0 + 7, {lim: False})
+    assert a.state(lim) == "normal"
+    a.update(T0 + 8, {lim: True})
+    ((_, line),) = a.update(T0 + 9, {lim: False})
+    assert ALF.parse(line)[1]["state"] == "U"
+    assert a.acknowledge(line_of("ECACN,100010.00,XYZ,3104,3,A,C"), T0 + 10) == []  # not our alert
+    assert a.acknowledge(line_of("ECACN,100010.00,TNV,3104,3,S,C"), T0 + 10) == []
+    assert a.acknowledge(line_of("ECACK,099"), T0 + 10) == []
+    assert a.acknowledge("$ECACK,012*00\r\n", T0 + 10) == []
+    assert a.acknowledge(line_of("ECHDT,1.0,T"), T0 + 10) == []
+    assert a.rejects == {
+        "unknown alert": 2,
+        "unsupported ACN command S": 1,
+        "bad sentence": 1,
+        "not ACK or ACN": 1,
+    }
+    ((_, line),) = a.acknowledge(line_of("ECACN,100011.00,,3104,3,A,C"), T0 + 11)
+    assert ALF.parse(line)[1]["state"] == "N"
+
+
+def test_without_an_ack_input_alerts_clear_to_normal_unacknowledged() -> None:
+    a = Alerts(AlertsConfig(100.0, 30.0, "ALR"), "IN", "TNV")
+    fewer = kinds.FEWER_THAN_TWO
+    a.update(T0, {fewer: True})
+    ((_, line),) = a.update(T0 + 5, {fewer: False})
+    assert (ALR.parse(line)[1]["condition"], ALR.parse(line)[1]["acknowledged"]) == ("V", "V")
+    assert a.state(fewer) == "normal" and a.repeat(T0 + 100) == []
+
+
+def test_snapshot_and_restore_keep_the_states_across_a_restart() -> None:
+    import json
+
+    a = acknowledgeable("ALF")
+    lim, fewer = kinds.limit_exceeded(1, 100.0), kinds.FEWER_THAN_TWO
+    a.update(T0, {lim: True, fewer: True})
+    a.acknowledge(line_of("ECACN,100001.00,TNV,3104,1,A,C"), T0 + 1)
+    saved = json.loads(json.dumps(a.snapshot()))  # plain JSON values
+    assert {e["state"] for e in saved["alerts"]} == {"active-acknowledged", "active-unacknowledged"}
+    b = acknowledgeable("ALF")
+    b.restore(saved)
+    assert b.state(lim) == "active-acknowledged" and b.state(fewer) == "active-unacknowledged"
+    repeated = {ALF.parse(line)[1]["id"]: ALF.parse(line)[1] for _, line in b.repeat(T0 + 2)}
+    assert repeated[3104]["state"] == "A" and repeated[3104]["revision"] == 2
+    assert repeated[3104]["time"] == "100000.00" and repeated[3103]["state"] == "V"
+    # a new alert_limit_m renames the alert: its state follows the ALR identifier
+    renamed = kinds.limit_exceeded(1, 50.0)
+    ((_, line),) = b.update(T0 + 3, {renamed: False})
+    assert ALF.parse(line)[1]["state"] == "N" and b.state(renamed) == "normal"
+
+
+def line_of(body: str) -> str:
+    from trinav.sentences import frame
+
+    return frame(body)
