@@ -112,12 +112,27 @@ INTEGRITY: dict[str, Key] = {
     "recover_after": Key(int, 10, byte_range(1, 10**6)),  # consistent ticks before re-admission
 }
 
+
+def ack_url(v: Any) -> str | None:
+    """udp://HOST:PORT, or anything else as a serial port (a path or a pyserial URL)."""
+    if not v.startswith("udp://"):
+        return None if v else "must be udp://HOST:PORT or a serial port"
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(v)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    return None if parts.hostname and port else "must be udp://HOST:PORT (e.g. udp://127.0.0.1:10120)"
+
+
 ALERTS: dict[str, Key] = {
     "alert_limit_m": Key(NUMBER, 100.0, positive),  # limiting error (lat or lon) above this: alert
     "repeat_interval": Key(NUMBER, 30.0, positive),  # s between repetitions of an active alert
     "format": Key(str, "ALR", one_of("ALR", "ALF")),
     # where ACK/ACN arrive: "udp://HOST:PORT" (listened on) or a serial port / pyserial URL
-    "ack_input": Key(str, None),
+    "ack_input": Key(str, None, ack_url),
     "ack_baudrate": Key(int, 4800, positive),
 }
 
