@@ -23,6 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
+from trinav.acknowledge import make_ack_input
 from trinav.clock import LiveClock
 from trinav.config import SENTENCE_KINDS, Config, load
 from trinav.drivers.base import Source, open_sources
@@ -115,6 +116,8 @@ class Daemon:
         self.sources: list[Source] = sources if sources is not None else open_sources(config.ins)
         self.outputs = outputs if outputs is not None else make_outputs(config.outputs)
         self.readings: queue.SimpleQueue[Reading] = queue.SimpleQueue()
+        self.ack_input = make_ack_input(config.alerts)  # ACK/ACN from outside, or None
+        self.acks: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._io_stop = threading.Event()  # stops this generation's input threads (reload)
         self._threads: list[threading.Thread] = []
 
@@ -174,6 +177,15 @@ class Daemon:
             )
             t.start()
             self._threads.append(t)
+        if self.ack_input is not None:
+            t = threading.Thread(
+                target=self.ack_input.run_lines,
+                args=(self.acks.put, self._io_stop),
+                name=f"input:{self.ack_input.name}",
+                daemon=True,
+            )
+            t.start()
+            self._threads.append(t)
 
     def _stop_io(self) -> None:
         self._io_stop.set()
@@ -181,6 +193,8 @@ class Daemon:
             t.join(timeout=1.0)
         for src in self.sources:
             src.shutdown()
+        if self.ack_input is not None:
+            self.ack_input.shutdown()
         for out in self.outputs:
             out.shutdown()
 
@@ -225,6 +239,8 @@ class Daemon:
                 pipeline.sampler.reset_schedule(now)
             for result in pipeline.advance(now):
                 self._tick(result)
+            while not self.acks.empty():
+                self._acknowledge(self.acks.get_nowait(), now)
             if watchdog is not None and time.monotonic() - last_ping >= watchdog:
                 self.notifier.watchdog()
                 last_ping = time.monotonic()
@@ -258,6 +274,16 @@ class Daemon:
         self.notifier.status(self.status_line())
         for hook in self.on_tick:
             hook(result)
+
+    def _acknowledge(self, line: str, now: float) -> None:
+        """An ACK/ACN line: the alert in its new state goes out at once."""
+        kinds = self.pipeline.kinds
+        sentences = [
+            Sentence(k, text, now) for k, text in self.pipeline.alerts.acknowledge(line, now) if k in kinds
+        ]
+        if sentences:
+            for out in self.outputs:
+                out.send(sentences)
 
     # --- reload -------------------------------------------------------------------------------
     def reload(self) -> bool:

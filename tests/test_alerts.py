@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from trinav import alerts as kinds
 from trinav.alerts import Alerts
 from trinav.config import AlertsConfig
@@ -160,3 +162,73 @@ def line_of(body: str) -> str:
     from trinav.sentences import frame
 
     return frame(body)
+
+
+def udp_bound(port: int) -> bool:
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        with open(table) as fh:
+            if any(int(row.split()[1].rsplit(":", 1)[1], 16) == port for row in fh.readlines()[1:]):
+                return True
+    return False
+
+
+def wait_until(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.mark.timeout(90)
+def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> None:  # type: ignore[no-untyped-def]
+    """`trinav run` with [alerts] ack_input on UDP loopback: the ECDIS's ACK turns the ALR
+    from A,V into A,A at once, and its repetitions stay A,A."""
+    import signal
+    import socket
+    import threading
+
+    from conftest import ins_block, write_config
+    from test_run import feed
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        ack_port = int(probe.getsockname()[1])
+    out = tmp_path / "alerts.nmea"
+    cfg = write_config(
+        tmp_path / "trinav.toml",
+        '[sampling]\ninterval = 0.5\nwindow = 10\nmax_age = 0.3\nmin_samples = 5\n[state]\npath = ""\n'
+        f'[alerts]\nalert_limit_m = 0.01\nrepeat_interval = 1\nack_input = "udp://127.0.0.1:{ack_port}"\n'
+        + ins_block([p.path for p in three_ins])
+        + f'[[output]]\ndriver = "file"\npath = "{out}"\nsentences = ["ALR"]\n',
+    )
+    proc = daemon(cfg)
+    proc.wait_ready()
+    wait_until(lambda: udp_bound(ack_port), 10, "the daemon's acknowledgement input")
+    feeder = threading.Thread(target=feed, args=(three_ins, 12.0, 21), name="feed", daemon=True)
+    feeder.start()
+
+    def alr_031() -> list[dict]:
+        text = out.read_text(encoding="ascii") if out.exists() else ""
+        return [v for v in (ALR.parse(x)[1] for x in text.splitlines() if "ALR" in x) if v["id"] == 31]
+
+    raised = wait_until(alr_031, 30, "ALR 031 raised")
+    assert (raised[0]["condition"], raised[0]["acknowledged"]) == ("A", "V")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as ecdis:
+        ecdis.sendto(line_of("ECACK,031").encode("ascii"), ("127.0.0.1", ack_port))
+
+    def acknowledged() -> list[dict]:
+        seen = alr_031()
+        first = next((i for i, v in enumerate(seen) if v["acknowledged"] == "A"), None)
+        return seen[first:] if first is not None and len(seen) - first >= 2 else []
+
+    after = wait_until(acknowledged, 30, "ALR 031 acknowledged and repeated")
+    assert all((v["condition"], v["acknowledged"]) == ("A", "A") for v in after)
+    assert after[0]["time"] == raised[0]["time"]  # the time of the condition's change, unchanged
+    feeder.join()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0, proc.stderr.read()
