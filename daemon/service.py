@@ -365,6 +365,8 @@ class Daemon:
         for src in self.sources:
             for reason, count in src.rejects.snapshot().items():
                 total[reason] = total.get(reason, 0) + count
+        for reason, count in self.pipeline.alerts.rejects.items():  # refused ACK/ACN lines
+            total[f"ack: {reason}"] = count
         return total
 
     def status_line(self) -> str:
