@@ -1,5 +1,6 @@
 """A real NMEA client on the gateway's serial output: Debian's gpsd reads the fused
-RMC/GGA/GST/HDT/THS from a socat pty pair and must report the same fix, heading and GST.
+GGA/RMC/HDT/THS/GST from a socat pty pair and must report the same fix, heading and GST,
+every report valid JSON (gpsd 3.22 broke ATT when GST came before the heading).
 
 gpsd runs in the foreground (-N), bound to loopback only (no -G), on a free port, with its
 control socket in the test's tmp directory; started as root it drops to its own user.
@@ -10,7 +11,6 @@ from __future__ import annotations
 import calendar
 import json
 import math
-import re
 import shutil
 import signal
 import socket
@@ -72,17 +72,8 @@ class Watcher:
             self.lines.extend(d.decode("ascii", "replace").strip() for d in done)
 
     def reports(self, cls: str) -> list[dict]:
-        out = []
-        for line in list(self.lines):
-            if f'"class":"{cls}"' not in line:
-                continue
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                # gpsd 3.22 writes ATT with a stray comma when it has a time: take the fields we need
-                fields = dict(re.findall(r'"(time|heading)":"?([^",}]+)"?', line))
-                out.append({"class": cls, **fields})
-        return out
+        """gpsd's reports of a class; every line gpsd sent must be valid JSON."""
+        return [r for r in (json.loads(line) for line in list(self.lines) if line) if r["class"] == cls]
 
     def close(self) -> None:
         self.sock.close()
@@ -127,8 +118,8 @@ def gpsd_on_pty(tmp_path: Path) -> Iterator[tuple[str, Watcher]]:
 
 
 def gateway_epochs(path: Path) -> dict[str, dict[str, dict]]:
-    """What the gateway computed, by sentence time: {time: {"RMC": values, ...}} (HDT/THS
-    follow their epoch's RMC)."""
+    """What the gateway computed, by sentence time: {time: {"GGA": values, ...}} (HDT/THS
+    and GST follow their epoch's GGA and RMC)."""
     out: dict[str, dict[str, dict]] = {}
     current = None
     for line in path.read_text().splitlines():
@@ -138,7 +129,7 @@ def gateway_epochs(path: Path) -> dict[str, dict[str, dict]]:
         if spec is None:
             continue
         _, values = spec.parse(line)
-        if kind == "RMC":
+        if kind in ("GGA", "RMC"):  # the epoch's first sentences carry its time
             current = values["time"]
         if current is not None:
             out.setdefault(str(current), {})[kind] = values
@@ -185,11 +176,11 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
     matched = 0
     for r in tpv:
         epoch = ours.get(gpsd_time(r["time"]))
-        if epoch is None or "RMC" not in epoch:
+        if epoch is None or "GGA" not in epoch:
             continue
-        rmc = epoch["RMC"]
-        assert r["lat"] == pytest.approx(rmc["lat"], abs=2e-9) and r["lon"] == pytest.approx(
-            rmc["lon"], abs=2e-9
+        fix = epoch["GGA"]
+        assert r["lat"] == pytest.approx(fix["lat"], abs=2e-9) and r["lon"] == pytest.approx(
+            fix["lon"], abs=2e-9
         )
         assert r["status"] == 5  # gpsd's "dead reckoning": what GGA quality 6 / RMC mode E say
         matched += 1
@@ -213,6 +204,11 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
     assert gst_matched >= 3
 
     headings = {round(e["HDT"]["heading"], 3) for e in ours.values() if "HDT" in e}
-    att = [float(r["heading"]) for r in watcher.reports("ATT") if "heading" in r]
+    att = watcher.reports("ATT")
     assert len(att) >= 8
-    assert sum(round(h, 3) in headings for h in att) >= 0.9 * len(att)
+    for r in att:  # the heading alone: no GST value written into the attitude
+        assert set(r) <= {"class", "device", "time", "heading"}, r
+        assert round(r["heading"], 3) in headings
+    for line in filter(None, watcher.lines):
+        json.loads(line)  # every report gpsd sent is valid JSON
+    print(f"gpsd: {len(watcher.lines)} reports, all JSON; {matched} TPV, {gst_matched} GST, {len(att)} ATT")
