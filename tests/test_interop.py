@@ -130,6 +130,55 @@ def test_gpsdecode_reports_valid_json_att_equal_to_hdt_tpv_equal_to_gga(emitted:
     print(f"gpsdecode -j: {len(records)} records, all valid JSON: {dict(by_class)}; {matched} TPV = GGA")
 
 
+def reordered(lines: list[str], order: list[str]) -> list[str]:
+    """Each epoch's fused sentences in ``order`` (the other lines where they were)."""
+    out: list[str] = []
+    epoch: list[str] = []
+
+    def flush() -> None:
+        out.extend(sorted(epoch, key=lambda line: order.index(kind_of(line))))
+        epoch.clear()
+
+    for line in lines:
+        kind = kind_of(line)
+        if kind not in order or kind == "GGA":
+            flush()
+        (epoch if kind in order else out).append(line)
+    flush()
+    return out
+
+
+@pytest.mark.skipif(
+    shutil.which("gpsdecode") is None, reason="needs gpsdecode (apt-get install gpsd-clients)"
+)
+@pytest.mark.timeout(60)
+def test_gpsdecode_breaks_on_the_other_orders(emitted: list[str]) -> None:
+    """Why the order is what it is (docs/sentences.md): GST before HDT corrupts gpsd 3.22's
+    ATT, RMC before GGA leaves its TPV without a fix."""
+
+    def decode(lines: list[str]) -> list[str]:
+        return subprocess.run(
+            ["gpsdecode", "-j"], input="".join(lines), capture_output=True, text=True, timeout=30, check=True
+        ).stdout.splitlines()
+
+    gst_first = decode(reordered(emitted, ["GGA", "RMC", "GST", "HDT", "THS"]))
+    broken = [line for line in gst_first if '"class":"ATT"' in line and not is_json(line)]
+    assert broken and '""heading"' in broken[0]
+    rmc_first = [json.loads(line) for line in decode(reordered(emitted, ["RMC", "GGA", "HDT", "THS", "GST"]))]
+    modes = Counter(r["mode"] for r in rmc_first if r["class"] == "TPV")
+    assert set(modes) == {1} and sum(modes.values()) >= SECONDS - 2  # never a fix
+    assert reordered(emitted, FUSED) == emitted
+    print(f"GST before HDT: {len(broken)} broken ATT; RMC before GGA: TPV modes {dict(modes)}")
+
+
+def is_json(line: str) -> bool:
+    try:
+        json.loads(line)
+    except json.JSONDecodeError:
+        return False
+    return True
+
+
 # --- Signal K's parser ---------------------------------------------------------------------------
 def signalk_deltas(lines: list[str]) -> list[dict[str, Any] | None]:
     if shutil.which("node") is None:
