@@ -115,6 +115,7 @@ def test_gpsdecode_reports_valid_json_att_equal_to_hdt_tpv_equal_to_gga(emitted:
         assert report["lat"] == pytest.approx(fix["lat"], abs=1e-9)
         assert report["lon"] == pytest.approx(fix["lon"], abs=1e-9)
         assert report["status"] == 5 and report["mode"] == 2  # dead reckoning, 2D
+        assert report["eph"] == pytest.approx(1898.1)  # gpsd's HDOP 99.9 x 19 m, not our accuracy
         matched += 1
     assert matched >= len(gga) - 2
 
@@ -230,6 +231,8 @@ def test_signalk_parser_gives_every_fused_gga_rmc_hdt(emitted: list[str]) -> Non
             assert got["navigation.gnss.methodQuality"] == "Estimated (DR) mode"
             assert got["navigation.gnss.satellites"] == 0
             assert got["navigation.gnss.horizontalDilution"] == 99.9
+            empty = ("antennaAltitude", "geoidalSeparation", "differentialAge", "differentialReference")
+            assert [got[f"navigation.gnss.{name}"] for name in empty] == [0, 0, 0, 0]  # its 0 for empty
         if kind == "RMC":
             assert got["navigation.datetime"].startswith("2026-12-13T")
             assert (
