@@ -171,7 +171,7 @@ def sentence_list(v: Any) -> str | None:
 
 
 OUTPUT_COMMON: dict[str, Key] = {
-    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout", "udp")),
+    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout", "udp", "signalk")),
     "queue": Key(int, 256, positive),  # sentences held for a slow consumer before dropping
     "sentences": Key(list, list(DEFAULT_SENTENCES), sentence_list),
 }
@@ -186,6 +186,11 @@ OUTPUT_BY_DRIVER: dict[str, dict[str, Key]] = {
         "format": Key(str, "plain", one_of("plain", "iec61162-450")),
         "source": Key(str, "IN0001"),  # the TAG block's s: (IEC 61162-450 SFI)
         "ttl": Key(int, 1, byte_range(1, 255)),
+    },
+    # Signal K deltas (JSON), one a datagram, to a Signal K server's UDP data connection
+    "signalk": {
+        "host": Key(str, "127.0.0.1"),
+        "port": Key(int, _REQUIRED, byte_range(1, 65535)),
     },
 }
 
