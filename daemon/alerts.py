@@ -78,6 +78,16 @@ def clamped(j: int) -> AlertKind:
     return AlertKind(40 + j, 3105, j, "C", f"INS {j} RMSE clamp", f"INS {j} Grubbs RMSE estimate clamped")
 
 
+def every_kind(limit: float = 100.0) -> list[AlertKind]:
+    """Every alert trinav can raise (nine INS at most)."""
+    kinds = [FEWER_THAN_THREE, FEWER_THAN_TWO]
+    for j in range(1, 10):
+        kinds += [ins_invalid(j), limit_exceeded(j, limit), clamped(j)]
+    return kinds
+
+
+PRIORITY_BY_ALR = {k.alr_id: k.priority for k in every_kind()}  # ALR carries no priority
+
 ACTIVE_UNACKNOWLEDGED = "active-unacknowledged"
 ACTIVE_ACKNOWLEDGED = "active-acknowledged"
 RECTIFIED_UNACKNOWLEDGED = "rectified-unacknowledged"

@@ -306,6 +306,8 @@ OUTPUTS: dict[str, type[Output]] = {
 def make_outputs(configs: Sequence[OutputConfig]) -> list[Output]:
     outputs = []
     for i, cfg in enumerate(configs, start=1):
+        if cfg.driver == "signalk" and "signalk" not in OUTPUTS:  # imported when asked for
+            OUTPUTS["signalk"] = __import__("trinav.signalk", fromlist=["SignalKOutput"]).SignalKOutput
         try:
             cls = OUTPUTS[cfg.driver]
         except KeyError as err:

@@ -232,3 +232,24 @@ def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> 
     feeder.join()
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=10) == 0, proc.stderr.read()
+
+
+def test_signalk_notification_of_alr_and_alf_is_one_path() -> None:
+    from trinav.emitter import Sentence
+    from trinav.signalk import delta_values
+
+    for fmt, state in (("ALR", "alarm"), ("ALF", "alarm")):
+        a = acknowledgeable(fmt)
+        ((kind, line),) = a.update(T0, {kinds.FEWER_THAN_TWO: True})
+        source, values = delta_values(Sentence(kind, line, T0))  # type: ignore[misc]
+        assert source == "trinav.IN"
+        assert values["notifications.trinav.021"]["state"] == state
+        assert values["notifications.trinav.021"]["method"] == ["visual", "sound"]
+        ((kind, line),) = a.update(T0 + 1, {kinds.FEWER_THAN_TWO: False})
+        _, values = delta_values(Sentence(kind, line, T0 + 1))  # type: ignore[misc]
+        assert values["notifications.trinav.021"]["state"] == "normal"
+    ((kind, line),) = acknowledgeable("ALF").update(T0, {kinds.clamped(2): True})
+    _, values = delta_values(Sentence(kind, line, T0))  # type: ignore[misc]
+    assert values == {
+        "notifications.trinav.042": {"state": "alert", "method": ["visual"], "message": "INS 2 RMSE clamp"}
+    }

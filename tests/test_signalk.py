@@ -68,7 +68,15 @@ def udp_bound(port: int) -> bool:
 class SignalK:
     """signalk-server on a test-owned listening socket; ``get(path)`` reads its REST API."""
 
-    def __init__(self, config_dir: Path, udp_port: int) -> None:
+    def __init__(self, config_dir: Path, nmea_port: int, delta_port: int) -> None:
+        def udp_connection(name: str, data_type: str, port: int) -> dict[str, Any]:
+            options = {"logging": False, "type": data_type, "subOptions": {"type": "udp", "port": port}}
+            return {
+                "id": name,
+                "enabled": True,
+                "pipeElements": [{"type": "providers/simple", "options": options}],
+            }
+
         settings = {
             "interfaces": {
                 name: False
@@ -85,21 +93,10 @@ class SignalK:
             },
             "mdns": False,
             "ssl": False,
+            # the data connections: NMEA 0183 sentences and Signal K deltas, both over UDP
             "pipedProviders": [
-                {
-                    "id": "trinav",
-                    "enabled": True,
-                    "pipeElements": [
-                        {
-                            "type": "providers/simple",
-                            "options": {
-                                "logging": False,
-                                "type": "NMEA0183",
-                                "subOptions": {"type": "udp", "port": udp_port},
-                            },
-                        }
-                    ],
-                }
+                udp_connection("trinav", "NMEA0183", nmea_port),
+                udp_connection("trinavsk", "SignalK", delta_port),
             ],
         }
         (config_dir / "settings.json").write_text(json.dumps(settings))
@@ -151,27 +148,34 @@ class SignalK:
         self.listener.close()
 
 
-@pytest.fixture
-def signalk(tmp_path: Path) -> Iterator[tuple[SignalK, int]]:
+def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
-        udp_port = int(probe.getsockname()[1])
+        return int(probe.getsockname()[1])
+
+
+@pytest.fixture
+def signalk(tmp_path: Path) -> Iterator[tuple[SignalK, int, int]]:
+    """(the server, its NMEA 0183 UDP port, its Signal K delta UDP port)."""
+    nmea_port, delta_port = free_udp_port(), free_udp_port()
     config_dir = tmp_path / "signalk"
     config_dir.mkdir()
-    server = SignalK(config_dir, udp_port)
+    server = SignalK(config_dir, nmea_port, delta_port)
     try:
         assert server.running.wait(60), "".join(server.output)
-        deadline_wait(lambda: udp_bound(udp_port), 20, "signalk-server's UDP input")
-        yield server, udp_port
+        deadline_wait(
+            lambda: udp_bound(nmea_port) and udp_bound(delta_port), 20, "signalk-server's UDP inputs"
+        )
+        yield server, nmea_port, delta_port
     finally:
         server.close()
 
 
 @pytest.mark.timeout(120)
 def test_signalk_server_shows_the_fused_position_and_heading(
-    tmp_path: Path, signalk: tuple[SignalK, int]
+    tmp_path: Path, signalk: tuple[SignalK, int, int]
 ) -> None:
-    server, udp_port = signalk
+    server, udp_port, _ = signalk
     t, lat, lon, hdg = make_track(20, seed=11)
     paths = write_logs(tmp_path, t, lat, lon, hdg)
     sent = tmp_path / "sent.nmea"
@@ -218,3 +222,78 @@ def test_signalk_server_shows_the_fused_position_and_heading(
     assert gnss["satellites"]["value"] == 0 and gnss["horizontalDilution"]["value"] == 99.9
     assert nav["datetime"]["value"].startswith("2026-12-13T10:00:19")  # the last RMC
     assert nav["speedOverGround"]["value"] is None  # RMC's SOG is empty (not fused yet)
+
+
+@pytest.mark.timeout(120)
+def test_signalk_output_deltas_reach_the_server(tmp_path: Path, three_ins, daemon, signalk) -> None:  # type: ignore[no-untyped-def]
+    """`trinav run` with `driver = "signalk"`: the server's REST API shows the position,
+    heading, fused accuracy, every INS's indices with units in meta, and the alerts as
+    notifications, equal to the sentences trinav wrote beside them."""
+    import signal
+
+    from conftest import ins_block, write_config
+    from test_run import feed
+
+    from trinav.sentences import ALR, GST, SPECS
+
+    server, _, delta_port = signalk
+    sent = tmp_path / "sent.nmea"
+    kinds = json.dumps(["GGA", "HDT", "GST", "TNVA", "TNVL", "TNVP", "ALR"])
+    cfg = write_config(
+        tmp_path / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = 10\nmax_age = 0.3\nmin_samples = 5\n"
+        '[state]\npath = ""\n[alerts]\nalert_limit_m = 0.01\nrepeat_interval = 2\n'
+        + ins_block([p.path for p in three_ins])
+        + f'[[output]]\ndriver = "signalk"\nhost = "127.0.0.1"\nport = {delta_port}\nsentences = {kinds}\n'
+        + f'[[output]]\ndriver = "file"\npath = "{sent}"\nsentences = {kinds}\n',
+    )
+    proc = daemon(cfg)
+    proc.wait_ready()
+    feed(three_ins, 8.0, seed=31)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0, proc.stderr.read()
+
+    last: dict[str, dict[str, Any]] = {}
+    for line in sent.read_bytes().decode("ascii").splitlines():
+        body = unframe(line)
+        if body.startswith("P"):
+            kind = body[1:5]
+            values = SPECS[kind].parse(line, "TNV")
+            last[f"{kind}{values['ins']}"] = values
+        else:
+            kind = body[2:5]
+            spec = {"GGA": GGA, "HDT": HDT, "GST": GST, "ALR": ALR}[kind]
+            values = spec.parse(line)[1]
+            last[f"ALR{values['id']}" if kind == "ALR" else kind] = values
+    assert {"GGA", "HDT", "GST", "TNVA1", "TNVL3", "TNVP2", "ALR31"} <= set(last), sorted(last)
+
+    def arrived() -> dict[str, Any] | None:
+        nav = server.get("navigation")
+        heading = nav.get("headingTrue", {}).get("value")
+        if heading is None or abs(heading - math.radians(last["HDT"]["heading"])) > 1e-12:
+            return None
+        return dict(nav)
+
+    nav = deadline_wait(arrived, 20, "the last heading in signalk-server")
+    assert nav["position"]["value"] == {"latitude": last["GGA"]["lat"], "longitude": last["GGA"]["lon"]}
+    assert nav["position"]["$source"] == "trinav.IN"
+    fused = nav["trinav"]["fused"]
+    assert fused["semiMajorAxis"]["value"] == last["GST"]["major"]
+    assert fused["orientation"]["value"] == pytest.approx(math.radians(last["GST"]["orientation"]), abs=1e-12)
+    assert fused["latitudeStandardDeviation"]["meta"]["units"] == "m"
+    for j in (1, 2, 3):
+        ins = nav["trinav"]["ins"][str(j)]
+        a, lim, prior = last[f"TNVA{j}"], last[f"TNVL{j}"], last[f"TNVP{j}"]
+        assert ins["status"]["value"] == lim["status"] == a["status"]
+        assert ins["samples"]["value"] == a["n"] and ins["correlation"]["value"] == a["r"]
+        assert ins["latitude"]["rmse"]["value"] == a["m_lat"]
+        assert ins["longitude"]["limitingError"]["value"] == lim["L_lon"]
+        assert ins["heading"]["rmse"]["value"] == pytest.approx(math.radians(a["m_hdg"]), abs=1e-12)
+        assert ins["latitude"]["aprioriRmse"]["value"] == prior["m_lat"]
+        assert ins["latitude"]["rmse"]["meta"]["units"] == "m"
+        assert ins["heading"]["limitingError"]["meta"]["units"] == "rad"
+        assert ins["samples"]["$source"] == f"trinav.INS{j}"
+    notifications = server.get("notifications")["trinav"]
+    alert = notifications["031"]["value"]
+    assert alert["state"] == ("warn" if last["ALR31"]["condition"] == "A" else "normal")  # W: a warning
+    assert alert["message"] == last["ALR31"]["text"]
