@@ -67,11 +67,11 @@ def _iso(t: float) -> str:
 
 
 def _rad(value: object) -> float | None:
-    return math.radians(float(value)) if isinstance(value, (int, float)) else None  # type: ignore[arg-type]
+    return math.radians(float(value)) if isinstance(value, (int, float)) else None
 
 
 def _num(value: object) -> float | None:
-    return float(value) if isinstance(value, (int, float)) else None  # type: ignore[arg-type]
+    return float(value) if isinstance(value, (int, float)) else None
 
 
 def delta_values(sentence: Sentence) -> tuple[str, dict[str, Any]] | None:
