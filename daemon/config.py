@@ -131,10 +131,28 @@ INTEGRITY: dict[str, Key] = {
     "recover_after": Key(int, 10, byte_range(1, 10**6)),  # consistent ticks before re-admission
 }
 
+
+def ack_url(v: Any) -> str | None:
+    """udp://HOST:PORT, or anything else as a serial port (a path or a pyserial URL)."""
+    if not v.startswith("udp://"):
+        return None if v else "must be udp://HOST:PORT or a serial port"
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(v)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    return None if parts.hostname and port else "must be udp://HOST:PORT (e.g. udp://127.0.0.1:10120)"
+
+
 ALERTS: dict[str, Key] = {
     "alert_limit_m": Key(NUMBER, 100.0, positive),  # limiting error (lat or lon) above this: alert
     "repeat_interval": Key(NUMBER, 30.0, positive),  # s between repetitions of an active alert
     "format": Key(str, "ALR", one_of("ALR", "ALF")),
+    # where ACK/ACN arrive: "udp://HOST:PORT" (listened on) or a serial port / pyserial URL
+    "ack_input": Key(str, None, ack_url),
+    "ack_baudrate": Key(int, 4800, positive),
 }
 
 INS_COMMON: dict[str, Key] = {
@@ -172,7 +190,7 @@ def sentence_list(v: Any) -> str | None:
 
 
 OUTPUT_COMMON: dict[str, Key] = {
-    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout", "udp")),
+    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout", "udp", "signalk")),
     "queue": Key(int, 256, positive),  # sentences held for a slow consumer before dropping
     "sentences": Key(list, list(DEFAULT_SENTENCES), sentence_list),
 }
@@ -190,6 +208,11 @@ OUTPUT_BY_DRIVER: dict[str, dict[str, Key]] = {
         # the local address the socket is bound to; "": the source address of the route to host
         # (127.0.0.1 for a loopback host), never the wildcard 0.0.0.0
         "bind": Key(str, "", local_address),
+    },
+    # Signal K deltas (JSON), one a datagram, to a Signal K server's UDP data connection
+    "signalk": {
+        "host": Key(str, "127.0.0.1"),
+        "port": Key(int, _REQUIRED, byte_range(1, 65535)),
     },
 }
 
@@ -255,6 +278,8 @@ class AlertsConfig:
     alert_limit_m: float
     repeat_interval: float
     format: str
+    ack_input: str | None = None
+    ack_baudrate: int = 4800
 
 
 class _DriverOptions:

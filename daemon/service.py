@@ -29,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
+from trinav.acknowledge import make_ack_input
 from trinav.clock import LiveClock
 from trinav.config import SENTENCE_KINDS, Config, load
 from trinav.drivers.base import ReadingSink, Source, open_sources
@@ -141,6 +142,8 @@ class Daemon:
         self.sources: list[Source] = sources if sources is not None else open_sources(config.ins)
         self.outputs = outputs if outputs is not None else make_outputs(config.outputs)
         self.readings: queue.Queue[Reading] = queue.Queue(maxsize=self.input_queue)
+        self.ack_input = make_ack_input(config.alerts)  # ACK/ACN from outside, or None
+        self.acks: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._io_stop = threading.Event()  # stops this generation's input threads (reload)
         self._threads: list[threading.Thread] = []
 
@@ -222,6 +225,15 @@ class Daemon:
             )
             t.start()
             self._threads.append(t)
+        if self.ack_input is not None:
+            t = threading.Thread(
+                target=self.ack_input.run_lines,
+                args=(self.acks.put, self._io_stop),
+                name=f"input:{self.ack_input.name}",
+                daemon=True,
+            )
+            t.start()
+            self._threads.append(t)
 
     def _sink(self, readings: queue.Queue[Reading]) -> ReadingSink:
         """What the input threads hand readings to: never blocks; a full queue drops the reading."""
@@ -251,6 +263,8 @@ class Daemon:
             t.join(timeout=1.0)
         for src in self.sources:
             src.shutdown()
+        if self.ack_input is not None:
+            self.ack_input.shutdown()
         for out in self.outputs:
             out.shutdown()
 
@@ -297,6 +311,8 @@ class Daemon:
                 self._tick(result)
             if self.keeper.due(time.monotonic()):
                 self._state_retry()
+            while not self.acks.empty():
+                self._acknowledge(self.acks.get_nowait(), now)
             if watchdog is not None and time.monotonic() - last_ping >= watchdog:
                 self.notifier.watchdog()
                 last_ping = time.monotonic()
@@ -322,6 +338,16 @@ class Daemon:
         self.notifier.status(self.status_line())
         for hook in self.on_tick:
             hook(result)
+
+    def _acknowledge(self, line: str, now: float) -> None:
+        """An ACK/ACN line: the alert in its new state goes out at once."""
+        kinds = self.pipeline.kinds
+        sentences = [
+            Sentence(k, text, now) for k, text in self.pipeline.alerts.acknowledge(line, now) if k in kinds
+        ]
+        if sentences:
+            for out in self.outputs:
+                out.send(sentences)
 
     # --- reload -------------------------------------------------------------------------------
     def reload(self) -> bool:
@@ -403,6 +429,8 @@ class Daemon:
         for src in self.sources:
             for reason, count in src.rejects.snapshot().items():
                 total[reason] = total.get(reason, 0) + count
+        for reason, count in self.pipeline.alerts.rejects.items():  # refused ACK/ACN lines
+            total[f"ack: {reason}"] = count
         return total
 
     def status_line(self) -> str:

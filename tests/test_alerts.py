@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from trinav import alerts as kinds
 from trinav.alerts import Alerts
 from trinav.config import AlertsConfig
@@ -61,3 +63,193 @@ def test_every_alert_fits_both_formats() -> None:
         for _, line in a.update(T0, dict.fromkeys(every, True)):
             assert len(line) <= MAX_SENTENCE
     assert kinds.FEWER_THAN_TWO.priority == "A" and kinds.FEWER_THAN_TWO.alr_id == 21
+
+
+def acknowledgeable(fmt: str) -> Alerts:
+    return Alerts(AlertsConfig(100.0, 30.0, fmt, ack_input="udp://127.0.0.1:10120"), "IN", "TNV")
+
+
+def test_ack_through_the_four_states_in_alr() -> None:
+    a = acknowledgeable("ALR")
+    invalid2, fewer = kinds.ins_invalid(2), kinds.FEWER_THAN_TWO
+    a.update(T0, {invalid2: True, fewer: True})
+    assert a.state(invalid2) == "active-unacknowledged"
+    ((kind, line),) = a.acknowledge(line_of("INACK,012"), T0 + 2)
+    assert kind == "ALR" and ALR.parse(line)[1] | {"text": ""} == {
+        "time": "100000.00",
+        "id": 12,
+        "condition": "A",
+        "acknowledged": "A",
+        "text": "",
+    }
+    assert a.state(invalid2) == "active-acknowledged"
+    assert a.acknowledge(line_of("INACK,012"), T0 + 3) == []  # already acknowledged: nothing
+    assert len(a.repeat(T0 + 32)) == 2  # both still active: both repeated
+    ((_, line),) = a.update(T0 + 40, {invalid2: False})
+    assert (ALR.parse(line)[1]["condition"], ALR.parse(line)[1]["acknowledged"]) == ("V", "A")
+    assert a.state(invalid2) == "normal"
+    # cleared before anyone acknowledged: rectified-unacknowledged, repeated until the ACK
+    ((_, line),) = a.update(T0 + 45, {fewer: False})
+    assert ALR.parse(line)[1]["condition"] == "V" and ALR.parse(line)[1]["acknowledged"] == "V"
+    assert a.state(fewer) == "rectified-unacknowledged"
+    ((_, again),) = a.repeat(T0 + 75)
+    assert ALR.parse(again)[1]["id"] == 21
+    ((_, line),) = a.acknowledge(line_of("ECACK,021"), T0 + 80)
+    assert (ALR.parse(line)[1]["condition"], ALR.parse(line)[1]["acknowledged"]) == ("V", "A")
+    assert a.state(fewer) == "normal" and a.repeat(T0 + 500) == []
+
+
+def test_acn_acknowledges_alf_and_bad_lines_are_counted() -> None:
+    a = acknowledgeable("ALF")
+    lim = kinds.limit_exceeded(3, 100.0)
+    a.update(T0, {lim: True})
+    ((_, line),) = a.acknowledge(line_of("ECACN,100005.00,TNV,3104,3,A,C"), T0 + 5)
+    v = ALF.parse(line)[1]
+    assert v["state"] == "A" and v["revision"] == 2 and v["id"] == 3104 and v["instance"] == 3
+    ((_, line),) = a.acknowledge(line_of("ECACN,100006.00,TNV,3104,3,Q,C"), T0 + 6)
+    assert ALF.parse(line)[1]["state"] == "A" and ALF.parse(line)[1]["revision"] == 2  # repeated only
+    a.update(T0 + 7, {lim: False})
+    assert a.state(lim) == "normal"
+    a.update(T0 + 8, {lim: True})
+    ((_, line),) = a.update(T0 + 9, {lim: False})
+    assert ALF.parse(line)[1]["state"] == "U"
+    assert a.acknowledge(line_of("ECACN,100010.00,XYZ,3104,3,A,C"), T0 + 10) == []  # not our alert
+    assert a.acknowledge(line_of("ECACN,100010.00,TNV,3104,3,S,C"), T0 + 10) == []
+    assert a.acknowledge(line_of("ECACK,099"), T0 + 10) == []
+    assert a.acknowledge("$ECACK,012*00\r\n", T0 + 10) == []
+    assert a.acknowledge(line_of("ECHDT,1.0,T"), T0 + 10) == []
+    assert a.rejects == {
+        "unknown alert": 2,
+        "unsupported ACN command S": 1,
+        "bad sentence": 1,
+        "not ACK or ACN": 1,
+    }
+    ((_, line),) = a.acknowledge(line_of("ECACN,100011.00,,3104,3,A,C"), T0 + 11)
+    assert ALF.parse(line)[1]["state"] == "N"
+
+
+def test_without_an_ack_input_alerts_clear_to_normal_unacknowledged() -> None:
+    a = Alerts(AlertsConfig(100.0, 30.0, "ALR"), "IN", "TNV")
+    fewer = kinds.FEWER_THAN_TWO
+    a.update(T0, {fewer: True})
+    ((_, line),) = a.update(T0 + 5, {fewer: False})
+    assert (ALR.parse(line)[1]["condition"], ALR.parse(line)[1]["acknowledged"]) == ("V", "V")
+    assert a.state(fewer) == "normal" and a.repeat(T0 + 100) == []
+
+
+def test_snapshot_and_restore_keep_the_states_across_a_restart() -> None:
+    import json
+
+    a = acknowledgeable("ALF")
+    lim, fewer = kinds.limit_exceeded(1, 100.0), kinds.FEWER_THAN_TWO
+    a.update(T0, {lim: True, fewer: True})
+    a.acknowledge(line_of("ECACN,100001.00,TNV,3104,1,A,C"), T0 + 1)
+    saved = json.loads(json.dumps(a.snapshot()))  # plain JSON values
+    assert {e["state"] for e in saved["alerts"]} == {"active-acknowledged", "active-unacknowledged"}
+    b = acknowledgeable("ALF")
+    b.restore(saved)
+    assert b.state(lim) == "active-acknowledged" and b.state(fewer) == "active-unacknowledged"
+    repeated = {ALF.parse(line)[1]["id"]: ALF.parse(line)[1] for _, line in b.repeat(T0 + 2)}
+    assert repeated[3104]["state"] == "A" and repeated[3104]["revision"] == 2
+    assert repeated[3104]["time"] == "100000.00" and repeated[3103]["state"] == "V"
+    # a new alert_limit_m renames the alert: its state follows the ALR identifier
+    renamed = kinds.limit_exceeded(1, 50.0)
+    ((_, line),) = b.update(T0 + 3, {renamed: False})
+    assert ALF.parse(line)[1]["state"] == "N" and b.state(renamed) == "normal"
+
+
+def line_of(body: str) -> str:
+    from trinav.sentences import frame
+
+    return frame(body)
+
+
+def udp_bound(port: int) -> bool:
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        with open(table) as fh:
+            if any(int(row.split()[1].rsplit(":", 1)[1], 16) == port for row in fh.readlines()[1:]):
+                return True
+    return False
+
+
+def wait_until(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.mark.timeout(90)
+def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> None:  # type: ignore[no-untyped-def]
+    """`trinav run` with [alerts] ack_input on UDP loopback: the ECDIS's ACK turns the ALR
+    from A,V into A,A at once, and its repetitions stay A,A."""
+    import signal
+    import socket
+    import threading
+
+    from conftest import ins_block, write_config
+    from test_run import feed
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        ack_port = int(probe.getsockname()[1])
+    out = tmp_path / "alerts.nmea"
+    cfg = write_config(
+        tmp_path / "trinav.toml",
+        '[sampling]\ninterval = 0.5\nwindow = 10\nmax_age = 0.3\nmin_samples = 5\n[state]\npath = ""\n'
+        f'[alerts]\nalert_limit_m = 0.01\nrepeat_interval = 1\nack_input = "udp://127.0.0.1:{ack_port}"\n'
+        + ins_block([p.path for p in three_ins])
+        + f'[[output]]\ndriver = "file"\npath = "{out}"\nsentences = ["ALR"]\n',
+    )
+    proc = daemon(cfg)
+    proc.wait_ready()
+    wait_until(lambda: udp_bound(ack_port), 10, "the daemon's acknowledgement input")
+    feeder = threading.Thread(target=feed, args=(three_ins, 12.0, 21), name="feed", daemon=True)
+    feeder.start()
+
+    def alr_031() -> list[dict]:
+        text = out.read_text(encoding="ascii") if out.exists() else ""
+        return [v for v in (ALR.parse(x)[1] for x in text.splitlines() if "ALR" in x) if v["id"] == 31]
+
+    raised = wait_until(alr_031, 30, "ALR 031 raised")
+    assert (raised[0]["condition"], raised[0]["acknowledged"]) == ("A", "V")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as ecdis:
+        ecdis.sendto(line_of("ECACK,031").encode("ascii"), ("127.0.0.1", ack_port))
+
+    def acknowledged() -> list[dict]:
+        seen = alr_031()
+        first = next((i for i, v in enumerate(seen) if v["acknowledged"] == "A"), None)
+        return seen[first:] if first is not None and len(seen) - first >= 2 else []
+
+    after = wait_until(acknowledged, 30, "ALR 031 acknowledged and repeated")
+    assert all((v["condition"], v["acknowledged"]) == ("A", "A") for v in after)
+    assert after[0]["time"] == raised[0]["time"]  # the time of the condition's change, unchanged
+    feeder.join()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0, proc.stderr.read()
+
+
+def test_signalk_notification_of_alr_and_alf_is_one_path() -> None:
+    from trinav.emitter import Sentence
+    from trinav.signalk import delta_values
+
+    for fmt, state in (("ALR", "alarm"), ("ALF", "alarm")):
+        a = acknowledgeable(fmt)
+        ((kind, line),) = a.update(T0, {kinds.FEWER_THAN_TWO: True})
+        source, values = delta_values(Sentence(kind, line, T0))  # type: ignore[misc]
+        assert source == "trinav.IN"
+        assert values["notifications.trinav.021"]["state"] == state
+        assert values["notifications.trinav.021"]["method"] == ["visual", "sound"]
+        ((kind, line),) = a.update(T0 + 1, {kinds.FEWER_THAN_TWO: False})
+        _, values = delta_values(Sentence(kind, line, T0 + 1))  # type: ignore[misc]
+        assert values["notifications.trinav.021"]["state"] == "normal"
+    ((kind, line),) = acknowledgeable("ALF").update(T0, {kinds.clamped(2): True})
+    _, values = delta_values(Sentence(kind, line, T0))  # type: ignore[misc]
+    assert values == {
+        "notifications.trinav.042": {"state": "alert", "method": ["visual"], "message": "INS 2 RMSE clamp"}
+    }
