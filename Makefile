@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN = $(VENV)/bin
 
-.PHONY: demo test bench debian-deps clean
+.PHONY: demo test bench debian-deps deb clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,19 @@ bench: $(BIN)/.installed
 debian-deps:
 	apt-get update -qq
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends gpsd gpsd-clients socat
+
+# `make deb`: the Debian package (debian/), built by dpkg-buildpackage in a copy of the files
+# git knows (tracked, or new and not ignored), so the checkout stays clean.  Needs Debian's
+# debhelper and dh-virtualenv; pip fetches the dependencies from PyPI.  The .deb lands in DEB_OUT.
+DEB_BUILD ?= build/deb
+DEB_OUT ?= .
+deb:
+	rm -rf $(DEB_BUILD)
+	mkdir -p $(DEB_BUILD)/src
+	git ls-files -z --cached --others --exclude-standard \
+		| tar --null -T - --ignore-failed-read -cf - | tar -xf - -C $(DEB_BUILD)/src
+	cd $(DEB_BUILD)/src && dpkg-buildpackage --build=binary --no-sign
+	mv $(DEB_BUILD)/trinav_*.deb $(DEB_OUT)/
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
