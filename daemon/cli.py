@@ -13,6 +13,7 @@ from trinav.errors import ConfigError, TrinavError
 log = logging.getLogger("trinav")
 
 EXIT_CONFIG = 2
+LOG_LEVELS = ["debug", "info", "warning", "error"]
 
 
 def _setup_logging(level: str) -> None:
@@ -109,22 +110,27 @@ def build_parser() -> argparse.ArgumentParser:
         prog="trinav", description="Accuracy of three INS from their redundancy, as NMEA 0183 sentences."
     )
     parser.add_argument("--version", action="version", version=f"trinav {__version__}")
-    parser.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    parser.add_argument(
+        "--log-level",
+        default="info",
+        choices=LOG_LEVELS,
+        help="log threshold (default info); also after COMMAND",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("run", help="the daemon, in the foreground")
-    p.add_argument("--config", "-c", required=True)
+    p.add_argument("--config", "-c", required=True, help="the configuration file (TOML)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("analyze", help="the same pipeline over recorded logs, clocked by their time")
-    p.add_argument("--config", "-c", required=True)
+    p.add_argument("--config", "-c", required=True, help="the configuration file (TOML)")
     p.add_argument("--date", help="YYYY-MM-DD for logs with no RMC/ZDA date")
     p.add_argument("--stdout", action="store_true", help="write to stdout instead of the configured outputs")
     p.add_argument("logs", nargs="+", help="one log per [[ins]] in order, or one combined log")
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("check-config", help="validate a configuration file and exit")
-    p.add_argument("config")
+    p.add_argument("config", help="the configuration file (TOML)")
     p.set_defaults(func=cmd_check_config)
 
     p = sub.add_parser("demo", help="three simulated INS on virtual serial ports, the daemon on them")
@@ -141,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_demo)
     _module_commands(sub)
+    for p in sub.choices.values():  # also after COMMAND; SUPPRESS keeps a value given before it
+        p.add_argument("--log-level", default=argparse.SUPPRESS, choices=LOG_LEVELS, help="as before COMMAND")
     return parser
 
 

@@ -541,7 +541,7 @@ def report(
 
 # --- the command ------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", "-c", required=True)
+    parser.add_argument("--config", "-c", required=True, help="the configuration file (TOML)")
     parser.add_argument("--reference", help="NMEA 0183 log of a reference track (precise GNSS, GNSS compass)")
     parser.add_argument("--out", required=True, help="directory for report.md, table.csv and the figures")
     parser.add_argument(
