@@ -47,6 +47,19 @@ def byte_range(lo: int, hi: int) -> Check:
     return check
 
 
+def local_address(v: Any) -> str | None:
+    """An IPv4 address of this host to send from, or "" (the route's own source address)."""
+    import ipaddress
+
+    if v == "":
+        return None
+    try:
+        ipaddress.IPv4Address(v)
+    except ValueError:
+        return 'must be an IPv4 address of this host, or "" for the route\'s source address'
+    return None
+
+
 def talker(v: Any) -> str | None:
     return (
         None
@@ -118,10 +131,28 @@ INTEGRITY: dict[str, Key] = {
     "recover_after": Key(int, 10, byte_range(1, 10**6)),  # consistent ticks before re-admission
 }
 
+
+def ack_url(v: Any) -> str | None:
+    """udp://HOST:PORT, or anything else as a serial port (a path or a pyserial URL)."""
+    if not v.startswith("udp://"):
+        return None if v else "must be udp://HOST:PORT or a serial port"
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(v)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    return None if parts.hostname and port else "must be udp://HOST:PORT (e.g. udp://127.0.0.1:10120)"
+
+
 ALERTS: dict[str, Key] = {
     "alert_limit_m": Key(NUMBER, 100.0, positive),  # limiting error (lat or lon) above this: alert
     "repeat_interval": Key(NUMBER, 30.0, positive),  # s between repetitions of an active alert
     "format": Key(str, "ALR", one_of("ALR", "ALF")),
+    # where ACK/ACN arrive: "udp://HOST:PORT" (listened on) or a serial port / pyserial URL
+    "ack_input": Key(str, None, ack_url),
+    "ack_baudrate": Key(int, 4800, positive),
 }
 
 INS_COMMON: dict[str, Key] = {
@@ -159,7 +190,7 @@ def sentence_list(v: Any) -> str | None:
 
 
 OUTPUT_COMMON: dict[str, Key] = {
-    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout", "udp")),
+    "driver": Key(str, _REQUIRED, one_of("serial", "file", "stdout", "udp", "signalk")),
     "queue": Key(int, 256, positive),  # sentences held for a slow consumer before dropping
     "sentences": Key(list, list(DEFAULT_SENTENCES), sentence_list),
 }
@@ -174,6 +205,14 @@ OUTPUT_BY_DRIVER: dict[str, dict[str, Key]] = {
         "format": Key(str, "plain", one_of("plain", "iec61162-450")),
         "source": Key(str, "IN0001"),  # the TAG block's s: (IEC 61162-450 SFI)
         "ttl": Key(int, 1, byte_range(1, 255)),
+        # the local address the socket is bound to; "": the source address of the route to host
+        # (127.0.0.1 for a loopback host), never the wildcard 0.0.0.0
+        "bind": Key(str, "", local_address),
+    },
+    # Signal K deltas (JSON), one a datagram, to a Signal K server's UDP data connection
+    "signalk": {
+        "host": Key(str, "127.0.0.1"),
+        "port": Key(int, _REQUIRED, byte_range(1, 65535)),
     },
 }
 
@@ -239,6 +278,8 @@ class AlertsConfig:
     alert_limit_m: float
     repeat_interval: float
     format: str
+    ack_input: str | None = None
+    ack_baudrate: int = 4800
 
 
 class _DriverOptions:
