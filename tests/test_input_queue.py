@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from conftest import PtyPair
-from expected import gga, hdt, rmc
+from expected import gga
 from test_service import wait_for
 
 from trinav.config import parse
@@ -36,16 +36,12 @@ def test_a_stalled_loop_drops_readings_counted_per_ins(tmp_path: Path, three_ins
     daemon.start()  # the input threads read; the loop is not running yet
     try:
         wait_for(lambda: all(src.connected for src in daemon.sources), 10, "the ports open")
-        # a burst of epochs 10 ms apart (plausible times, as after a stalled serial server)
+        # a burst of GGA 10 ms apart (plausible times, as from a serial server that stalled):
+        # one reading each, no untimed sentence whose time would follow the monotonic clock
         t0, step, epochs = float(int(time.time())), 0.01, 150
-        three_ins[1].write(
-            "".join(
-                rmc(t0 + k * step, 59.9, 10.7) + gga(t0 + k * step, 59.9, 10.7) + hdt(45.0)
-                for k in range(epochs)
-            )
-        )
-        # every epoch is read (three sentences, at least two readings); 40 wait, the rest are dropped
-        wait_for(lambda: sum(daemon.input_drops.values()) >= 2 * epochs - 40, 20, "the readings dropped")
+        three_ins[1].write("".join(gga(t0 + k * step, 59.9, 10.7) for k in range(epochs)))
+        # 40 wait, every other one is dropped
+        wait_for(lambda: sum(daemon.input_drops.values()) == epochs - 40, 20, "the readings dropped")
         assert daemon.readings.qsize() == 40
         assert set(daemon.input_drops) == {1}  # all of INS-2, the only one that spoke
         dropped = daemon.input_drops[1]
@@ -57,7 +53,7 @@ def test_a_stalled_loop_drops_readings_counted_per_ins(tmp_path: Path, three_ins
         loop.start()
         wait_for(lambda: daemon.readings.qsize() == 0, 10, "the loop takes what waited")
         later = t0 + epochs * step + 0.5
-        three_ins[1].write(rmc(later, 59.9, 10.7))
+        three_ins[1].write(gga(later, 59.9, 10.7))
         wait_for(
             lambda: (r := daemon.pipeline.last_reading[1]) is not None and abs(r.time - later) < 1e-6,
             10,
