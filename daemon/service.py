@@ -43,8 +43,8 @@ from trinav.state import StateKeeper, StateStore, keep_seconds, state_path, stat
 log = logging.getLogger("trinav.service")
 
 LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock again
-# Readings waiting for the loop: the loop takes all that wait every LOOP_PERIOD, so this holds
-# tens of seconds of the busiest inputs (three INS at 50 Hz, three sentences each) when the loop stalls
+# Readings waiting for the loop, which takes all that wait every LOOP_PERIOD: about 18 s of three
+# INS sending three sentences each at 50 Hz, when the loop stalls
 INPUT_QUEUE = 8192
 DROP_LOG_INTERVAL = 30.0  # s between two warnings of dropped readings (the first is at once)
 
