@@ -44,6 +44,14 @@ GGA_HDOP = 99.9  # the top of HDOP's range: no satellite geometry (the accuracy 
 RMC_MODE = "E"  # estimated (dead reckoning)
 
 
+def status_letter(ix: InsIndices, mark: str | None) -> str:
+    """The status of $PTNVA/$PTNVL: A valid, P valid from a pair, D doubtful, V invalid or
+    not yet estimated (the module's docstring)."""
+    if not ix.valid or mark == INVALID:
+        return "V"
+    return "D" if mark == DOUBTFUL else "P" if ix.pair else "A"
+
+
 class Emitter:
     def __init__(self, manufacturer: str, probability: float, min_samples: int, talker: str = "IN") -> None:
         self.manufacturer = manufacturer
@@ -132,7 +140,7 @@ class Emitter:
         def pick(value: float | None, show: bool) -> float | None:
             return value if show else None
 
-        status = ("D" if mark == DOUBTFUL else "P" if ix.pair else "A") if ok else "V"
+        status = status_letter(ix, mark)
         a = TNVA.render(
             self.manufacturer,
             {

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trinav.outputs import UdpOutput
-from trinav.records import DOUBTFUL, INVALID
+from trinav.emitter import status_letter
 from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
 
 if TYPE_CHECKING:
@@ -63,13 +63,6 @@ def _channels(ix: InsIndices, attr: str) -> dict[str, float | None]:
 
 
 # --- the daemon's side -----------------------------------------------------------------------
-def status_letter(ix: InsIndices, mark: str | None) -> str:
-    """The status of $PTNVA: A valid, D doubtful (integrity), V invalid or not yet estimated."""
-    if not ix.valid or mark == INVALID:
-        return "V"
-    return "D" if mark == DOUBTFUL else "A"
-
-
 def snapshot(daemon: Daemon) -> dict[str, Any]:
     """Everything ``trinav status`` prints, as plain JSON values."""
     config, pipeline = daemon.config, daemon.pipeline
