@@ -2,7 +2,7 @@
 naming the file, the key and what is wrong.
 
 The schema is data: each section lists its keys with type, default and a check.  Adding a
-key means adding one line to a table here (and to config/trinav.toml and the README).
+key means adding one line to a table here (and to config/trinav.toml and docs/configuration.md).
 """
 
 from __future__ import annotations

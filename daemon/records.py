@@ -20,7 +20,7 @@ class Reading:
 
     A position sentence gives lat/lon and no heading, a heading sentence the opposite;
     the sampler tracks position and heading separately.  ``time`` is UTC seconds since the
-    UNIX epoch taken from the sentence (see the README's time rule), ``received`` the
+    UNIX epoch taken from the sentence (see docs/nmea0183.md, the time rule), ``received`` the
     monotonic clock at reception (used only for timeouts in live mode).
     """
 
@@ -102,7 +102,7 @@ class FusedFix:
 
 
 # A frozen dataclass of numpy columns rather than one Reading per line: building 777,600
-# Reading objects a day costs more than parsing them columnar (README, Performance).
+# Reading objects a day costs more than parsing them columnar (docs/performance.md).
 # The arrays are never written after construction, so the block is a value like Reading.
 @dataclass(frozen=True, slots=True)
 class ReadingBlock:

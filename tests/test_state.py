@@ -229,7 +229,7 @@ def test_future_samples_are_not_restored(tmp_path: Path) -> None:
 
 
 def test_per_tick_write_cost(tmp_path: Path, record_property) -> None:  # type: ignore[no-untyped-def]
-    """Measured, not asserted: the figure goes in the README (Persistence).  A 24 h window at 1 s
+    """Measured, not asserted: the figure goes in docs/service.md (Persistence).  A 24 h window at 1 s
     (86 400 rows) is in the database while it is measured."""
     config = make_config(tmp_path / "s.sqlite", window=43200.0, horizon=43200.0)
     store = open_state(config)
