@@ -10,9 +10,11 @@ import math
 import numpy as np
 import pytest
 
+from trinav import validate
 from trinav.config import parse
 from trinav.montecarlo import (
     CHI2_2DOF_95,
+    ERROR_LAWS,
     START,
     FaultCase,
     Geometry,
@@ -40,6 +42,9 @@ def test_geometry_of_the_matrix() -> None:
     assert len(names) == 16 and len(set(names)) == 16
     assert names[0] == "none" and "step 10x INS2" in names and "ramp 1x/h INS3" in names
     assert "offset 5x INS1" in names
+    # the command lists the laws without importing the harness (and scipy) at start-up
+    assert validate.LAWS == ERROR_LAWS and set(validate.QUICK_LAWS) <= set(ERROR_LAWS)
+    assert set(validate.QUICK_FAULTS) <= set(names)
 
 
 def test_figures_of_a_hand_made_trace() -> None:
