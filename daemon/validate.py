@@ -36,9 +36,9 @@ ramp of 1 x RMSE per hour; a standing offset of 5 x RMSE from the start).  Ticks
 EPILOG = """\
 modes:
   --quick   laws white and schuler, ratio 1:2:4, rho 0, both methods, faults none, step 5x INS3
-            and offset 5x INS3, 4 runs: a few seconds, for CI
-  (default) the full matrix, 20 runs: 60 settings x 16 fault cases (about half an hour on
-            one core; --jobs to use more)
+            and offset 5x INS3, 4 runs: about 5 s of CPU, for CI
+  (default) the full matrix, 20 runs: 60 settings x 16 fault cases (about 20 min of CPU;
+            --jobs to use more cores)
 
 examples:
   trinav validate --quick
