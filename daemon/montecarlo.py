@@ -310,7 +310,10 @@ def run_figures(
     fe = fused_error(trace, voyage)
     step = np.hypot(*(fe[1:] - fe[:-1]).T)
     own = np.hypot(*(at_epochs[1:, :, :2] - at_epochs[:-1, :, :2]).transpose(2, 0, 1))
-    own = own[:, healthy_ins].max(axis=1)
+    # the unit: the largest error change of the INS the fused fix used at both epochs (the
+    # fused change is a weighted mean of theirs, plus what weight changes add)
+    both = trace.used[:-1] & trace.used[1:]
+    own = np.where(both, own, 0.0).max(axis=1)
     marked_at = np.repeat(marked, per, axis=0)  # the marks of the last tick at or before each epoch
     left = (trace.used[:-1] & ~trace.used[1:]).any(axis=1)  # an INS left the fused position
     excluded = left | ((~marked_at[:-1]) & marked_at[1:]).any(axis=1)
