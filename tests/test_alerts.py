@@ -187,7 +187,8 @@ def wait_until(predicate, timeout: float, what: str):  # type: ignore[no-untyped
 @pytest.mark.timeout(90)
 def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> None:  # type: ignore[no-untyped-def]
     """`trinav run` with [alerts] ack_input on UDP loopback: the ECDIS's ACK turns the ALR
-    from A,V into A,A at once, and its repetitions stay A,A."""
+    from A,V into A,A at once, and its repetitions stay A,A.  INS 3 never delivers, so ALR
+    020 (fewer than three INS valid) is active from the first tick to the last."""
     import signal
     import socket
     import threading
@@ -202,31 +203,31 @@ def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> 
     cfg = write_config(
         tmp_path / "trinav.toml",
         '[sampling]\ninterval = 0.5\nwindow = 10\nmax_age = 0.3\nmin_samples = 5\n[state]\npath = ""\n'
-        f'[alerts]\nalert_limit_m = 0.01\nrepeat_interval = 1\nack_input = "udp://127.0.0.1:{ack_port}"\n'
+        f'[alerts]\nrepeat_interval = 1\nack_input = "udp://127.0.0.1:{ack_port}"\n'
         + ins_block([p.path for p in three_ins])
         + f'[[output]]\ndriver = "file"\npath = "{out}"\nsentences = ["ALR"]\n',
     )
     proc = daemon(cfg)
     proc.wait_ready()
     wait_until(lambda: udp_bound(ack_port), 10, "the daemon's acknowledgement input")
-    feeder = threading.Thread(target=feed, args=(three_ins, 12.0, 21), name="feed", daemon=True)
+    feeder = threading.Thread(target=feed, args=(three_ins, 12.0, 21, 2), name="feed", daemon=True)
     feeder.start()
 
-    def alr_031() -> list[dict]:
+    def alr_020() -> list[dict]:
         text = out.read_text(encoding="ascii") if out.exists() else ""
-        return [v for v in (ALR.parse(x)[1] for x in text.splitlines() if "ALR" in x) if v["id"] == 31]
+        return [v for v in (ALR.parse(x)[1] for x in text.splitlines() if "ALR" in x) if v["id"] == 20]
 
-    raised = wait_until(alr_031, 30, "ALR 031 raised")
+    raised = wait_until(alr_020, 30, "ALR 020 raised")
     assert (raised[0]["condition"], raised[0]["acknowledged"]) == ("A", "V")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as ecdis:
-        ecdis.sendto(line_of("ECACK,031").encode("ascii"), ("127.0.0.1", ack_port))
+        ecdis.sendto(line_of("ECACK,020").encode("ascii"), ("127.0.0.1", ack_port))
 
     def acknowledged() -> list[dict]:
-        seen = alr_031()
+        seen = alr_020()
         first = next((i for i, v in enumerate(seen) if v["acknowledged"] == "A"), None)
-        return seen[first:] if first is not None and len(seen) - first >= 2 else []
+        return seen[first:] if first is not None and len(seen) - first >= 3 else []
 
-    after = wait_until(acknowledged, 30, "ALR 031 acknowledged and repeated")
+    after = wait_until(acknowledged, 30, "ALR 020 acknowledged and repeated")
     assert all((v["condition"], v["acknowledged"]) == ("A", "A") for v in after)
     assert after[0]["time"] == raised[0]["time"]  # the time of the condition's change, unchanged
     feeder.join()

@@ -267,33 +267,54 @@ def test_signalk_output_deltas_reach_the_server(tmp_path: Path, three_ins, daemo
             last[f"ALR{values['id']}" if kind == "ALR" else kind] = values
     assert {"GGA", "HDT", "GST", "TNVA1", "TNVL3", "TNVP2", "ALR31"} <= set(last), sorted(last)
 
-    def arrived() -> dict[str, Any] | None:
+    def mismatches() -> list[str]:
+        """What the server does not show yet as the last sentences say (it takes the
+        datagrams in order, but the last of each kind is not the last datagram)."""
         nav = server.get("navigation")
-        heading = nav.get("headingTrue", {}).get("value")
-        if heading is None or abs(heading - math.radians(last["HDT"]["heading"])) > 1e-12:
-            return None
-        return dict(nav)
+        trinav = nav.get("trinav", {})
+        wrong = []
 
-    nav = deadline_wait(arrived, 20, "the last heading in signalk-server")
-    assert nav["position"]["value"] == {"latitude": last["GGA"]["lat"], "longitude": last["GGA"]["lon"]}
+        def check(what: str, got: Any, want: Any) -> None:
+            if got != want:
+                wrong.append(f"{what}: {got!r} != {want!r}")
+
+        check("heading", nav.get("headingTrue", {}).get("value"), math.radians(last["HDT"]["heading"]))
+        check(
+            "position",
+            nav.get("position", {}).get("value"),
+            {"latitude": last["GGA"]["lat"], "longitude": last["GGA"]["lon"]},
+        )
+        fused = trinav.get("fused", {})
+        check("major", fused.get("semiMajorAxis", {}).get("value"), last["GST"]["major"])
+        check(
+            "orientation", fused.get("orientation", {}).get("value"), math.radians(last["GST"]["orientation"])
+        )
+        for j in (1, 2, 3):
+            ins = trinav.get("ins", {}).get(str(j), {})
+            a, lim, prior = last[f"TNVA{j}"], last[f"TNVL{j}"], last[f"TNVP{j}"]
+            check(f"{j} samples", ins.get("samples", {}).get("value"), a["n"])
+            check(f"{j} status", ins.get("status", {}).get("value"), lim["status"])
+            check(f"{j} r", ins.get("correlation", {}).get("value"), a["r"])
+            check(f"{j} m_lat", ins.get("latitude", {}).get("rmse", {}).get("value"), a["m_lat"])
+            hdg = a["m_hdg"] if a["m_hdg"] is None else math.radians(a["m_hdg"])
+            check(f"{j} m_hdg", ins.get("heading", {}).get("rmse", {}).get("value"), hdg)
+            check(f"{j} L_lon", ins.get("longitude", {}).get("limitingError", {}).get("value"), lim["L_lon"])
+            check(f"{j} prior", ins.get("latitude", {}).get("aprioriRmse", {}).get("value"), prior["m_lat"])
+        alert = server.get("notifications").get("trinav", {}).get("031", {}).get("value", {})
+        check("031", alert.get("state"), "warn" if last["ALR31"]["condition"] == "A" else "normal")
+        return wrong
+
+    end = time.monotonic() + 20
+    while (wrong := mismatches()) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not wrong, wrong
+    nav = server.get("navigation")
     assert nav["position"]["$source"] == "trinav.IN"
-    fused = nav["trinav"]["fused"]
-    assert fused["semiMajorAxis"]["value"] == last["GST"]["major"]
-    assert fused["orientation"]["value"] == pytest.approx(math.radians(last["GST"]["orientation"]), abs=1e-12)
-    assert fused["latitudeStandardDeviation"]["meta"]["units"] == "m"
+    assert nav["trinav"]["fused"]["latitudeStandardDeviation"]["meta"]["units"] == "m"
     for j in (1, 2, 3):
         ins = nav["trinav"]["ins"][str(j)]
-        a, lim, prior = last[f"TNVA{j}"], last[f"TNVL{j}"], last[f"TNVP{j}"]
-        assert ins["status"]["value"] == lim["status"] == a["status"]
-        assert ins["samples"]["value"] == a["n"] and ins["correlation"]["value"] == a["r"]
-        assert ins["latitude"]["rmse"]["value"] == a["m_lat"]
-        assert ins["longitude"]["limitingError"]["value"] == lim["L_lon"]
-        assert ins["heading"]["rmse"]["value"] == pytest.approx(math.radians(a["m_hdg"]), abs=1e-12)
-        assert ins["latitude"]["aprioriRmse"]["value"] == prior["m_lat"]
         assert ins["latitude"]["rmse"]["meta"]["units"] == "m"
         assert ins["heading"]["limitingError"]["meta"]["units"] == "rad"
         assert ins["samples"]["$source"] == f"trinav.INS{j}"
-    notifications = server.get("notifications")["trinav"]
-    alert = notifications["031"]["value"]
-    assert alert["state"] == ("warn" if last["ALR31"]["condition"] == "A" else "normal")  # W: a warning
-    assert alert["message"] == last["ALR31"]["text"]
+    alert = server.get("notifications")["trinav"]["031"]["value"]
+    assert alert["message"] == last["ALR31"]["text"]  # W, a warning: "warn" while active
