@@ -2,9 +2,10 @@
 
 ``[alerts] ack_input`` names it: ``udp://HOST:PORT`` is a UDP port listened on (one or more
 lines a datagram, e.g. ``udp://127.0.0.1:10120``), anything else a serial port (a path or a
-pyserial URL) read at ``ack_baudrate``.  It is a :class:`Source` so that it reopens a lost
-device with the inputs' backoff; what it hands the sink are text lines, which the daemon's
-loop gives to ``Alerts.acknowledge``.
+pyserial URL) read at ``ack_baudrate``.  A sentence starts at its ``$``: what precedes it
+on its line (an IEC 61162-450 ``UdPbC`` header and TAG block) is not read.  It is a
+:class:`Source` so that it reopens a lost device with the inputs' backoff; what it hands
+the sink are text lines, which the daemon's loop gives to ``Alerts.acknowledge``.
 """
 
 from __future__ import annotations
@@ -21,6 +22,18 @@ from trinav.errors import DriverError
 
 LineSink = Callable[[str], None]
 READ_TIMEOUT = 0.2  # s: the longest a read blocks, so that a stop is seen
+
+
+def sentences(text: str) -> list[str]:
+    """The lines of ``text`` from their ``$`` on (a line without one is kept whole, to be
+    refused and counted)."""
+    out = []
+    for line in text.splitlines():
+        start = line.find("$")
+        line = line[start:] if start >= 0 else line.strip()
+        if line:
+            out.append(line.strip())
+    return out
 
 
 class AckInput(Source):
@@ -68,7 +81,7 @@ class AckInput(Source):
                 data = self._sock.recv(65536)
             except TimeoutError:
                 return []
-            return [line for line in data.decode("ascii", "replace").splitlines() if line.strip()]
+            return sentences(data.decode("ascii", "replace"))
         import serial
 
         try:
@@ -76,7 +89,7 @@ class AckInput(Source):
         except serial.SerialException as err:
             raise DriverError(f"{self.url}: {err}") from err
         *lines, self._pending = (self._pending + data).split(b"\n")
-        return [text for raw in lines if (text := raw.decode("ascii", "replace").strip())]
+        return sentences(b"\n".join(lines).decode("ascii", "replace"))
 
     def _close(self) -> None:
         if self._sock is not None:

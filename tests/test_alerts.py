@@ -254,3 +254,48 @@ def test_signalk_notification_of_alr_and_alf_is_one_path() -> None:
     assert values == {
         "notifications.trinav.042": {"state": "alert", "method": ["visual"], "message": "INS 2 RMSE clamp"}
     }
+
+
+@pytest.mark.timeout(30)
+def test_ack_input_reads_udp_with_or_without_61162_450_framing_and_a_serial_port(pty_pair) -> None:  # type: ignore[no-untyped-def]
+    import queue
+    import socket
+    import threading
+
+    from trinav.acknowledge import AckInput
+
+    def lines_from(source: AckInput, send) -> list[str]:  # type: ignore[no-untyped-def]
+        got: queue.SimpleQueue[str] = queue.SimpleQueue()
+        stop = threading.Event()
+        t = threading.Thread(target=source.run_lines, args=(got.put, stop), name="ack-test", daemon=True)
+        t.start()
+        try:
+            # open first: pyserial flushes what a port received before it was opened
+            wait_until(lambda: source.connected, 10, "the acknowledgement input open")
+            send()
+            return [got.get(timeout=10) for _ in range(3)]
+        finally:
+            stop.set()
+            t.join(5)
+            source.shutdown()
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = int(probe.getsockname()[1])
+    ack, acn = line_of("ECACK,020"), line_of("ECACN,100011.00,TNV,3104,3,A,C")
+    udp = AckInput(f"udp://127.0.0.1:{port}", 4800)
+
+    def send_udp() -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as ecdis:
+            ecdis.sendto(ack.encode(), ("127.0.0.1", port))
+            ecdis.sendto(b"UdPbC\0\\s:EC0001,n:1*00\\" + acn.encode() + b"garbage\r\n", ("127.0.0.1", port))
+
+    assert lines_from(udp, send_udp) == [ack.strip(), acn.strip(), "garbage"]
+
+    serial_input = AckInput(pty_pair.path, 4800)
+
+    def send_serial() -> None:
+        pty_pair.write(ack + acn[:15])  # a line cut between two writes is joined
+        pty_pair.write(acn[15:] + "noise\r\n$ECACK,0")  # the unfinished tail waits for its LF
+
+    assert lines_from(serial_input, send_serial) == [ack.strip(), acn.strip(), "noise"]
