@@ -15,6 +15,9 @@ normal                      V / A         N      once, when cleared after its ac
                                                  or acknowledged after it cleared
 ==========================  ============  =====  ==========================================
 
+With ALF, the alert list (ALC: every alert not normal, with its revision) goes with the
+repetitions every ``repeat_interval``, empty too.
+
 Without an acknowledgement input (``[alerts] ack_input`` unset) nothing can acknowledge, so
 an alert that clears goes straight to normal and is sent once as ALR V / V (never
 acknowledged), ALF N.  The time field is the time of the last change of the condition; the
@@ -41,7 +44,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from trinav.config import AlertsConfig
-from trinav.sentences import ACK, ACN, ALF, ALR, SentenceError, unframe
+from trinav.sentences import ACK, ACN, ALF, ALR, ARC, SentenceError, render_alc, unframe
 
 CATEGORY = "B"  # IEC 62923: category B, no direct control function at the alerting station
 
@@ -126,6 +129,8 @@ class Alerts:
         self.states: dict[AlertKind, _State] = {}
         self.rejects: Counter[str] = Counter()  # acknowledgement lines refused, by reason
         self._sequence = 0
+        self._alc_sequence = 0
+        self._alc_sent = -float("inf")
         self._acknowledgeable = config.ack_input is not None
 
     def active(self) -> list[AlertKind]:
@@ -166,13 +171,33 @@ class Alerts:
         for kind, state in self.states.items():
             if state.repeated and t - state.sent >= self.cfg.repeat_interval - 1e-9:
                 out.append(self._send(kind, state, t))
+        if self.cfg.format == "ALF" and t - self._alc_sent >= self.cfg.repeat_interval - 1e-9:
+            out.extend(("ALF", line) for line in self.alert_list(t))
         return out
+
+    def alert_list(self, t: float) -> list[str]:
+        """ALC: every alert not normal, with its revision (sent with the ALF repetitions)."""
+        self._alc_sent = t
+        entries: list[dict[str, object]] = [
+            {
+                "manufacturer": self.manufacturer,
+                "id": k.alf_id,
+                "instance": k.instance,
+                "revision": s.revision,
+            }
+            for k, s in self.states.items()
+            if s.name != NORMAL
+        ]
+        lines = render_alc(self.talker, self._alc_sequence, entries)
+        self._alc_sequence = (self._alc_sequence + 1) % 100
+        return lines
 
     def acknowledge(self, line: str, t: float) -> list[tuple[str, str]]:
         """One line from the acknowledgement input at data time ``t``: an ACK (by ALR
         identifier) or an ACN (by manufacturer, ALF identifier and instance; command A
-        acknowledges, Q asks for the alert again).  Returns what is sent at once: the alert in
-        its new state.  A line that is not one of these is counted in ``rejects``."""
+        acknowledges, Q asks for the alert again, any other command is refused with an ARC).
+        Returns what is sent at once: the alert in its new state, or the ARC.  A line that is
+        not one of these is counted in ``rejects``."""
         try:
             formatter = unframe(line)[2:5]
             if formatter == "ACK":
@@ -205,7 +230,14 @@ class Alerts:
             return [self._send(kind, state, t)]
         if command != "A":
             self.rejects[f"unsupported ACN command {command}"] += 1
-            return []
+            refused = {
+                "time": t,
+                "manufacturer": self.manufacturer,
+                "id": kind.alf_id,
+                "instance": kind.instance,
+                "command": command,
+            }
+            return [(self.cfg.format, ARC.render(self.talker, refused))]
         if state.active and not state.acknowledged:
             state.acknowledged = True
         elif state.awaiting:

@@ -447,6 +447,62 @@ ACN = StandardSpec(
     ),
 )
 
+# ARC (IEC 61162-1 ed. 5 / IEC 62923-2): an alert command refused: release time,
+# manufacturer mnemonic, alert identifier, instance, the command refused
+ARC = StandardSpec(
+    "ARC",
+    (
+        Field("time", "time"),
+        Field("manufacturer", "str"),
+        Field("id", "int"),
+        Field("instance", "int"),
+        Field("command", "str"),
+    ),
+)
+
+# ALC (IEC 61162-1 ed. 5 / IEC 62923-2): the cyclic alert list: total sentences, sentence
+# number (01-99), sequential message identifier (00-99), number of entries in this
+# sentence, then per entry manufacturer mnemonic, alert identifier, instance, revision
+# counter (an entry is never split between sentences)
+ALC_ENTRIES = 3  # a sentence; four fit 82 characters, some receivers take at most three
+ALC_ENTRY = (
+    Field("manufacturer", "str"),
+    Field("id", "int"),
+    Field("instance", "int"),
+    Field("revision", "int"),
+)
+
+
+def render_alc(talker: str, sequence: int, entries: list[Mapping[str, object]]) -> list[str]:
+    """The ALC sentences of one alert list (one sentence with 0 entries when it is empty)."""
+    chunks = [entries[i : i + ALC_ENTRIES] for i in range(0, len(entries), ALC_ENTRIES)] or [[]]
+    lines = []
+    for number, chunk in enumerate(chunks, start=1):
+        fields = [f"{talker}ALC", f"{len(chunks):02d}", f"{number:02d}", f"{sequence:02d}", str(len(chunk))]
+        fields += [f.render(entry.get(f.name)) for entry in chunk for f in ALC_ENTRY]
+        line = frame(",".join(fields))
+        if len(line) > MAX_SENTENCE:
+            raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
+        lines.append(line)
+    return lines
+
+
+def parse_alc(line: str) -> tuple[str, dict[str, object]]:
+    """(talker, {sentences, sentence, sequence, entries: [...]}) of an ALC line."""
+    parts = unframe(line).split(",")
+    if len(parts[0]) != 5 or parts[0][2:] != "ALC" or len(parts) < 5:
+        raise SentenceError(f"not an ALC sentence: {line!r}")
+    count = _parse_number(parts[4], int)
+    if not isinstance(count, int) or len(parts) != 5 + 4 * count:
+        raise SentenceError(f"wrong number of fields: {line!r}")
+    entries = [_parse_fields(parts[5 + 4 * i : 9 + 4 * i], ALC_ENTRY, line) for i in range(count)]
+    head = {
+        k: _parse_number(v, int)
+        for k, v in zip(("sentences", "sentence", "sequence"), parts[1:4], strict=True)
+    }
+    return parts[0][:2], {**head, "entries": entries}
+
+
 STANDARD_SPECS = {
     "GGA": GGA,
     "RMC": RMC,
@@ -457,4 +513,5 @@ STANDARD_SPECS = {
     "ALF": ALF,
     "ACK": ACK,
     "ACN": ACN,
+    "ARC": ARC,
 }

@@ -12,6 +12,11 @@ from trinav.sentences import ALF, ALR, MAX_SENTENCE
 T0 = 1765620000.0
 
 
+def alf(results: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """The ALF lines of what Alerts returned (with ALF, the ALC list goes along)."""
+    return [(kind, line) for kind, line in results if line[3:6] == "ALF"]
+
+
 def test_alr_raise_repeat_clear() -> None:
     a = Alerts(AlertsConfig(100.0, 30.0, "ALR"), "IN", "TNV")
     invalid2 = kinds.ins_invalid(2)
@@ -41,13 +46,13 @@ def test_alr_raise_repeat_clear() -> None:
 def test_alf_fields_and_revision() -> None:
     a = Alerts(AlertsConfig(100.0, 30.0, "ALF"), "IN", "TNV")
     lim = kinds.limit_exceeded(3, 100.0)
-    ((kind, line),) = a.update(T0, {lim: True})
+    ((kind, line),) = alf(a.update(T0, {lim: True}))
     assert kind == "ALF"
     _, v = ALF.parse(line)
     assert v["priority"] == "W" and v["state"] == "V" and v["category"] == "B"
     assert v["manufacturer"] == "TNV" and v["id"] == 3104 and v["instance"] == 3 and v["revision"] == 1
     assert v["text"] == "INS 3 L>100 m" and len(v["text"]) <= 16
-    ((_, line),) = a.update(T0 + 5, {lim: False})
+    ((_, line),) = alf(a.update(T0 + 5, {lim: False}))
     _, v = ALF.parse(line)
     assert v["state"] == "N" and v["revision"] == 2
 
@@ -111,10 +116,11 @@ def test_acn_acknowledges_alf_and_bad_lines_are_counted() -> None:
     a.update(T0 + 7, {lim: False})
     assert a.state(lim) == "normal"
     a.update(T0 + 8, {lim: True})
-    ((_, line),) = a.update(T0 + 9, {lim: False})
+    ((_, line),) = alf(a.update(T0 + 9, {lim: False}))
     assert ALF.parse(line)[1]["state"] == "U"
     assert a.acknowledge(line_of("ECACN,100010.00,XYZ,3104,3,A,C"), T0 + 10) == []  # not our alert
-    assert a.acknowledge(line_of("ECACN,100010.00,TNV,3104,3,S,C"), T0 + 10) == []
+    ((kind, refused),) = a.acknowledge(line_of("ECACN,100010.00,TNV,3104,3,S,C"), T0 + 10)
+    assert (kind, refused) == ("ALF", line_of("INARC,100010.00,TNV,3104,3,S"))  # silence: refused
     assert a.acknowledge(line_of("ECACK,099"), T0 + 10) == []
     assert a.acknowledge("$ECACK,012*00\r\n", T0 + 10) == []
     assert a.acknowledge(line_of("ECHDT,1.0,T"), T0 + 10) == []
@@ -149,12 +155,12 @@ def test_snapshot_and_restore_keep_the_states_across_a_restart() -> None:
     b = acknowledgeable("ALF")
     b.restore(saved)
     assert b.state(lim) == "active-acknowledged" and b.state(fewer) == "active-unacknowledged"
-    repeated = {ALF.parse(line)[1]["id"]: ALF.parse(line)[1] for _, line in b.repeat(T0 + 2)}
+    repeated = {ALF.parse(line)[1]["id"]: ALF.parse(line)[1] for _, line in alf(b.repeat(T0 + 2))}
     assert repeated[3104]["state"] == "A" and repeated[3104]["revision"] == 2
     assert repeated[3104]["time"] == "100000.00" and repeated[3103]["state"] == "V"
     # a new alert_limit_m renames the alert: its state follows the ALR identifier
     renamed = kinds.limit_exceeded(1, 50.0)
-    ((_, line),) = b.update(T0 + 3, {renamed: False})
+    ((_, line),) = alf(b.update(T0 + 3, {renamed: False}))
     assert ALF.parse(line)[1]["state"] == "N" and b.state(renamed) == "normal"
 
 
@@ -241,15 +247,15 @@ def test_signalk_notification_of_alr_and_alf_is_one_path() -> None:
 
     for fmt, state in (("ALR", "alarm"), ("ALF", "alarm")):
         a = acknowledgeable(fmt)
-        ((kind, line),) = a.update(T0, {kinds.FEWER_THAN_TWO: True})
+        ((kind, line),) = [r for r in a.update(T0, {kinds.FEWER_THAN_TWO: True}) if "ALC" not in r[1]]
         source, values = delta_values(Sentence(kind, line, T0))  # type: ignore[misc]
         assert source == "trinav.IN"
         assert values["notifications.trinav.021"]["state"] == state
         assert values["notifications.trinav.021"]["method"] == ["visual", "sound"]
-        ((kind, line),) = a.update(T0 + 1, {kinds.FEWER_THAN_TWO: False})
+        ((kind, line),) = [r for r in a.update(T0 + 1, {kinds.FEWER_THAN_TWO: False}) if "ALC" not in r[1]]
         _, values = delta_values(Sentence(kind, line, T0 + 1))  # type: ignore[misc]
         assert values["notifications.trinav.021"]["state"] == "normal"
-    ((kind, line),) = acknowledgeable("ALF").update(T0, {kinds.clamped(2): True})
+    ((kind, line),) = alf(acknowledgeable("ALF").update(T0, {kinds.clamped(2): True}))
     _, values = delta_values(Sentence(kind, line, T0))  # type: ignore[misc]
     assert values == {
         "notifications.trinav.042": {"state": "alert", "method": ["visual"], "message": "INS 2 RMSE clamp"}
@@ -299,3 +305,30 @@ def test_ack_input_reads_udp_with_or_without_61162_450_framing_and_a_serial_port
         pty_pair.write(acn[15:] + "noise\r\n$ECACK,0")  # the unfinished tail waits for its LF
 
     assert lines_from(serial_input, send_serial) == [ack.strip(), acn.strip(), "noise"]
+
+
+def test_alc_lists_every_alert_not_normal_every_repeat_interval() -> None:
+    from trinav.sentences import parse_alc
+
+    a = acknowledgeable("ALF")
+    lim, fewer = kinds.limit_exceeded(2, 100.0), kinds.FEWER_THAN_TWO
+
+    def alc(results: list[tuple[str, str]]) -> list[dict]:
+        return [parse_alc(line)[1] for kind, line in results if line[3:6] == "ALC" and kind == "ALF"]
+
+    (empty,) = alc(a.repeat(T0))  # nothing raised yet: the list is sent, empty
+    assert empty == {"sentences": 1, "sentence": 1, "sequence": 0, "entries": []}
+    assert alc(a.update(T0 + 1, {lim: True, fewer: True})) == []  # not due before repeat_interval
+    (listed,) = alc(a.repeat(T0 + 30))
+    assert listed["sequence"] == 1 and listed["entries"] == [
+        {"manufacturer": "TNV", "id": 3104, "instance": 2, "revision": 1},
+        {"manufacturer": "TNV", "id": 3103, "instance": 1, "revision": 1},
+    ]
+    a.update(T0 + 31, {fewer: False})  # rectified-unacknowledged: still listed, revision 2
+    a.acknowledge(line_of("ECACN,100032.00,TNV,3104,2,A,C"), T0 + 32)  # acknowledged: listed
+    (listed,) = alc(a.repeat(T0 + 60))
+    assert [(e["id"], e["revision"]) for e in listed["entries"]] == [(3104, 2), (3103, 2)]
+    a.acknowledge(line_of("ECACN,100061.00,TNV,3103,1,A,C"), T0 + 61)  # now normal: not listed
+    (listed,) = alc(a.repeat(T0 + 90))
+    assert [e["id"] for e in listed["entries"]] == [3104]
+    assert alc(Alerts(AlertsConfig(100.0, 30.0, "ALR"), "IN", "TNV").repeat(T0)) == []  # ALR: no ALC

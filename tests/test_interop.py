@@ -25,7 +25,7 @@ import pytest
 from conftest import REPO, run_trinav
 from test_analyze import make_track, write_logs
 
-from trinav.sentences import ALF, ALR, GGA, GST, HDT, RMC, SPECS, THS, unframe
+from trinav.sentences import ALF, ALR, GGA, GST, HDT, RMC, SPECS, THS, parse_alc, unframe
 
 NODE_MODULES = Path(os.environ.get("TRINAV_NODE_MODULES", REPO / ".ci" / "node" / "node_modules"))
 SIGNALK_PARSE = REPO / "tests" / "node" / "signalk_parse.js"
@@ -73,6 +73,8 @@ def ours(line: str) -> dict[str, Any]:
     kind = kind_of(line)
     if kind in SPECS:
         return SPECS[kind].parse(line, "TNV")
+    if kind == "ALC":
+        return parse_alc(line)[1]
     return STANDARD[kind].parse(line)[1]
 
 
@@ -84,7 +86,9 @@ def test_the_run_has_every_kind(emitted: list[str], emitted_alf: list[str]) -> N
     counts = Counter(kind_of(line) for line in emitted)
     assert counts["GGA"] == counts["RMC"] == counts["HDT"] == counts["THS"] >= SECONDS - 2
     assert counts["GST"] >= 200 and counts["TNVA"] >= 20 and counts["ALR"] >= 1
-    assert Counter(kind_of(line) for line in emitted_alf)["ALF"] >= 1
+    alf_kinds = Counter(kind_of(line) for line in emitted_alf)
+    assert alf_kinds["ALF"] >= 1 and alf_kinds["ALC"] >= 10  # the alert list every repeat_interval
+    assert any(ours(line)["entries"] for line in emitted_alf if kind_of(line) == "ALC")
     assert all(line.endswith("\r\n") for line in emitted + emitted_alf)
 
 
@@ -244,8 +248,15 @@ def test_signalk_parser_gives_every_fused_gga_rmc_hdt(emitted: list[str]) -> Non
 
 
 # --- pynmea2 -----------------------------------------------------------------------------------
-# pynmea2 1.19 has no THS, ALR or ALF: they are declared to it here, as data, from IEC 61162-1
+# pynmea2 1.19 has no THS, ALR, ALF or ALC: they are declared to it here, as data, from
+# IEC 61162-1 (ALC: its head; the entries follow in groups of four)
 IEC_FIELDS = {
+    "ALC": (
+        ("Sentences", "sentences"),
+        ("Sentence", "sentence"),
+        ("Sequence", "sequence"),
+        ("Entries", "count"),
+    ),
     "THS": (("Heading", "heading"), ("Mode", "mode")),
     "ALR": (
         ("Time", "time"),
@@ -322,6 +333,18 @@ def test_pynmea2_parses_every_sentence_to_our_values(emitted: list[str], emitted
             assert (
                 msg.std_dev_longitude == mine["lon_sd"] and msg.rms is None and msg.std_dev_altitude is None
             )
+        elif kind == "ALC":
+            assert [int(msg.sentences), int(msg.sentence), int(msg.sequence)] == [
+                mine["sentences"],
+                mine["sentence"],
+                mine["sequence"],
+            ]
+            entries = msg.data[4:]
+            assert int(msg.count) == len(mine["entries"]) == len(entries) // 4
+            for i, entry in enumerate(mine["entries"]):
+                assert entries[4 * i : 4 * i + 4] == [
+                    str(entry[k]) for k in ("manufacturer", "id", "instance", "revision")
+                ]
         else:  # THS, ALR, ALF through the declarations above
             fields = [f[1] for f in IEC_FIELDS[kind]]
             assert all(same(getattr(msg, name), mine[name]) for name in fields), line

@@ -177,3 +177,37 @@ def test_fused_epoch_order_and_gga_fields() -> None:
     assert all(s.time == T for s in out)
     no_heading = FusedFix(T, 1.0, 2.0, None, (0, 1), (), (1.0, 1.0, 0.0))
     assert [s.kind for s in Emitter("TNV", 0.95, 5).render_fused(no_heading)] == ["GGA", "RMC", "GST"]
+
+
+def test_alert_command_sentences_golden_and_round_trip() -> None:
+    """ACK/ACN as an ECDIS sends them, ARC and ALC as trinav does (checksums by hand above)."""
+    from trinav.sentences import ACK, ACN, ARC, parse_alc, render_alc
+
+    cases = [
+        (ACK, "EC", {"id": 12}, "$ECACK,012*50\r\n"),
+        (
+            ACN,
+            "EC",
+            {"time": T, "manufacturer": "TNV", "id": 3101, "instance": 2, "command": "A", "status": "C"},
+            "$ECACN,100000.25,TNV,3101,2,A,C*1D\r\n",
+        ),
+        (
+            ARC,
+            "IN",
+            {"time": T, "manufacturer": "TNV", "id": 3104, "instance": 3, "command": "S"},
+            "$INARC,100000.25,TNV,3104,3,S*79\r\n",
+        ),
+    ]
+    for spec, talker, values, golden in cases:
+        line = spec.render(talker, values)
+        assert line == golden and _checksum_ok(line)
+        assert spec.render(*spec.parse(line)) == line
+    entry = {"manufacturer": "TNV", "id": 3101, "instance": 2, "revision": 1}
+    (line,) = render_alc("IN", 42, [entry])
+    assert line == "$INALC,01,01,42,1,TNV,3101,2,1*32\r\n" and _checksum_ok(line)
+    assert parse_alc(line) == ("IN", {"sentences": 1, "sentence": 1, "sequence": 42, "entries": [entry]})
+    lines = render_alc("IN", 0, [entry] * 7)
+    assert [parse_alc(x)[1]["entries"] for x in lines] == [[entry] * 3, [entry] * 3, [entry]]
+    assert all(len(x) <= MAX_SENTENCE for x in render_alc("IN", 99, [{**entry, "revision": 99}] * 3))
+    with pytest.raises(SentenceError):
+        parse_alc("$INALC,01,01,42,2,TNV,3101,2,1*" + cks("INALC,01,01,42,2,TNV,3101,2,1") + "\r\n")
