@@ -103,7 +103,7 @@ def delta_values(sentence: Sentence) -> tuple[str, dict[str, Any]] | None:
             out[f"{base}.status"] = v["status"]
         return f"{SOURCE}.INS{v['ins']}", out
     spec_std = STANDARD_SPECS.get(sentence.kind)
-    if spec_std is None:
+    if spec_std is None or body[2:5] != sentence.kind:  # ALC and ARC go out as alert kinds
         return None
     talker, v = spec_std.parse(sentence.text)
     source = f"{SOURCE}.{talker}"

@@ -255,7 +255,9 @@ def test_signalk_notification_of_alr_and_alf_is_one_path() -> None:
         ((kind, line),) = [r for r in a.update(T0 + 1, {kinds.FEWER_THAN_TWO: False}) if "ALC" not in r[1]]
         _, values = delta_values(Sentence(kind, line, T0 + 1))  # type: ignore[misc]
         assert values["notifications.trinav.021"]["state"] == "normal"
-    ((kind, line),) = alf(acknowledgeable("ALF").update(T0, {kinds.clamped(2): True}))
+    results = acknowledgeable("ALF").update(T0, {kinds.clamped(2): True})
+    assert [delta_values(Sentence(k, x, T0)) for k, x in results if "ALC" in x] == [None]  # no path
+    ((kind, line),) = alf(results)
     _, values = delta_values(Sentence(kind, line, T0))  # type: ignore[misc]
     assert values == {
         "notifications.trinav.042": {"state": "alert", "method": ["visual"], "message": "INS 2 RMSE clamp"}
