@@ -18,7 +18,6 @@ import os
 import re
 import shlex
 import shutil
-import stat
 import subprocess
 import tomllib
 from collections.abc import Iterator
@@ -275,13 +274,13 @@ def test_package_installs_works_and_purges_without_a_trace(deb: Path, tmp_path: 
     # the conffile is the example, readable by the service's transient user
     conffiles = box.run("dpkg-query", "-W", "-f=${Conffiles}", "trinav").stdout
     assert re.search(r"^ /etc/trinav/trinav\.toml [0-9a-f]{32}$", conffiles, re.M), conffiles
-    conf = box.upper / "etc" / "trinav" / "trinav.toml"
-    assert conf.read_bytes() == (REPO / "config" / "trinav.toml").read_bytes()
-    assert stat.S_IMODE(conf.stat().st_mode) == 0o644
+    conf = "/etc/trinav/trinav.toml"
+    assert box.run("cat", conf).stdout == (REPO / "config" / "trinav.toml").read_text()
+    assert box.run("stat", "-c", "%a", conf).stdout == "644\n"
 
     # the unit, as in the checkout, where bookworm's debhelper puts units; not enabled
     (unit,) = [f for f in files if re.fullmatch(r"(/usr)?/lib/systemd/system/trinav\.service", f)]
-    assert (box.upper / unit.lstrip("/")).read_bytes() == (REPO / "systemd" / "trinav.service").read_bytes()
+    assert box.run("cat", unit).stdout == (REPO / "systemd" / "trinav.service").read_text()
     wants = list((box.upper / "etc" / "systemd").rglob("trinav.service"))
     assert wants == [], "installing enabled the unit"
     verified = box.run("systemd-analyze", "verify", unit)
@@ -302,6 +301,7 @@ def test_package_installs_works_and_purges_without_a_trace(deb: Path, tmp_path: 
     assert on_disk - set(files) == set()
 
     # the service's state as systemd lays it out for DynamicUser=yes, then remove: kept
+    private_existed = box.exists("/var/lib/private")
     made = box.run(
         "sh",
         "-ec",
@@ -322,5 +322,5 @@ def test_package_installs_works_and_purges_without_a_trace(deb: Path, tmp_path: 
     assert status.stdout in ("", "not-installed"), status.stdout
     for path in ("/etc/trinav", "/var/lib/trinav", "/var/lib/private/trinav", unit):
         assert not box.exists(path), path
-    # /var/lib/private is left empty, as systemd leaves it for every DynamicUser service
-    assert box.left_behind() == ["var/lib/private"]
+    # an empty /var/lib/private stays, as systemd leaves it for every DynamicUser service
+    assert box.left_behind() == ([] if private_existed else ["var/lib/private"])
