@@ -263,6 +263,7 @@ def test_package_installs_works_and_purges_without_a_trace(deb: Path, tmp_path: 
     assert installed.returncode == 0, installed.stdout + installed.stderr
     files = box.run("dpkg-query", "-L", "trinav").stdout.split("\n")
 
+    assert box.run("sh", "-c", "command -v trinav").stdout == "/usr/bin/trinav\n"
     version = box.run("trinav", "--version")
     assert (version.returncode, version.stdout) == (0, f"trinav {__version__}\n"), version.stderr
 
