@@ -62,6 +62,7 @@ def _documented_keys(lines: list[str]) -> set[str]:
 def test_trinav_1_documents_every_command_and_option() -> None:
     sections = _sections(MAN1)
     parser = build_parser()
+    everywhere = {s for a in parser._actions for s in a.option_strings}  # in OPTIONS, once
     (commands,) = (a for a in parser._actions if a.dest == "command")
     assert commands.choices is not None
     for name, sub in commands.choices.items():
@@ -69,8 +70,8 @@ def test_trinav_1_documents_every_command_and_option() -> None:
         assert heading is not None, f"trinav.1 has no subsection for `trinav {name}`"
         text = "\n".join(sections[heading])
         for action in sub._actions:
-            if action.dest == "help" or not action.option_strings:
-                continue  # positionals are in the heading's synopsis, in the page's own words
+            if not action.option_strings or set(action.option_strings) <= everywhere:
+                continue  # positionals are in the heading's synopsis; --help, --log-level in OPTIONS
             spellings = action.option_strings
             assert any(s in text for s in spellings), f"trinav {name}: {spellings}"
     options = "\n".join(sections["OPTIONS"])
