@@ -14,6 +14,13 @@ less than 10 s ago (the INS's own clock carried on, whatever the computer's cloc
 else the reception time mapped to UTC by the system clock.  Until a date is known, the date of
 ``default_date`` (analyze: ``--date`` or the first RMC/ZDA in the log; run: today's UTC
 date) is used.
+
+A time before the INS's newest is dropped (``time_backwards``).  A time more than ``JUMP``
+ahead of the INS's own clock (its readings' lead over the monotonic clock; in a log, which
+has no reception times, its newest time) is held, with the rest of its epoch, until the
+INS's next timed sentence: one later still confirms a clock step (or a gap in a log) and
+the held readings go on; one between the two times shows a corrupted time, whose epoch is
+dropped (``time_jump``), never the good readings after it.
 """
 
 from __future__ import annotations
@@ -43,6 +50,8 @@ MAX_LINE = 82  # characters from '$' to the checksum, plus CRLF (IEC 61162-1)
 MAX_PENDING = 1024  # bytes held without a line end before they are dropped as overlong
 EPOCH_GAP = 0.5  # s: an untimed sentence this soon after a timed one is of the same epoch
 TIMED_LATE = 10.0  # s: an untimed sentence this soon after a timed one takes the INS's time
+JUMP = 2.0  # s: a time this far ahead of its INS's own clock waits for the next epoch to confirm it
+SAME_TIME = 1e-9  # s: two sentences of one epoch
 
 # --- declared sentence patterns ---------------------------------------------------------------
 # One regex per field kind; the sentence pattern is built from the declaration, so a bad
@@ -112,6 +121,7 @@ REASONS = (
     "invalid_fix",
     "no_date",
     "time_backwards",
+    "time_jump",
     "unsupported",
     "bad_tag_block",
     "comment",
@@ -245,6 +255,17 @@ def _date_starts(ddmmyy: np.ndarray) -> np.ndarray:
 
 
 @dataclass(slots=True)
+class _Jump:
+    """An epoch too far ahead of its INS's clock, held until the next epoch tells."""
+
+    time: float
+    received: float
+    readings: list[Reading]
+    sentences: int  # what it cost if its time was corrupt
+    dated: tuple[float | None, float | None]  # the date state it leaves (its RMC's date)
+
+
+@dataclass(slots=True)
 class _Lines:
     """The claimed lines of a chunk, converted: one row per line, in line order."""
 
@@ -291,6 +312,8 @@ class NmeaParser:
         self._last_tod: dict[int, float] = {}
         self._last_timed: dict[int, tuple[float, float]] = {}  # (utc time, received)
         self._last_time: dict[int, float] = {}  # newest reading time, to drop backward jumps
+        self._lead: dict[int, float] = {}  # largest (time - received) of its timed readings
+        self._jumps: dict[int, _Jump] = {}  # an epoch held for being too far ahead
 
     # --- framing ----------------------------------------------------------------------------
     def feed(self, chunk: bytes, received: float) -> list[Reading]:
@@ -327,7 +350,9 @@ class NmeaParser:
 
     def flush_block(self, received: float) -> ReadingBlock:
         rest, self._pending = self._pending, b""
-        return self._parse(rest + b"\n", received, overlong=False) if rest.strip() else ReadingBlock.empty()
+        block = self._parse(rest + b"\n", received, overlong=False) if rest.strip() else ReadingBlock.empty()
+        held = self.release_held()
+        return ReadingBlock.concat([block, ReadingBlock.of(held)]) if held else block
 
     def parse_lines(self, lines: Sequence[bytes], received: float) -> list[Reading]:
         """Lines without their '\\n'."""
@@ -528,6 +553,8 @@ class NmeaParser:
         if ins is None:
             rejects.add("unsupported", n)  # no TAG block: a source that is none of ours
             return ReadingBlock.empty()
+        if ins in self._jumps:
+            return None  # an epoch held for a jump: the per-line rules decide
         pos = lines.kind != 2
         hdg = ~pos
         date_bad = lines.has_date & np.isnan(lines.day)
@@ -581,9 +608,16 @@ class NmeaParser:
             before = np.empty(times.size)
             before[0] = -math.inf if last is None else last
             before[1:] = times[:-1]
-            forward = np.where(cand[events], times >= before - 1e-9, times >= before)
+            forward = np.where(cand[events], times >= before - SAME_TIME, times >= before)
             if not forward.all() or not np.isfinite(times).all():
                 return None  # time_backwards: the per-line rules
+        lead = self._lead.get(ins)
+        if ci.size:
+            offsets = utc - received
+            leads = np.maximum.accumulate(np.concatenate(([offsets[0] if lead is None else lead], offsets)))
+            if np.any(offsets - leads[:-1] > JUMP):
+                return None  # a jump ahead: the per-line rules hold it
+            lead = float(leads[-1])
         # the run is the common case: the state and the counts as the per-line rules leave them
         for reason, mask in (
             ("out_of_range", date_bad | out_of_range | heading_range),
@@ -604,6 +638,8 @@ class NmeaParser:
             self._last_tod[ins] = float(lines.tod[ci[-1]])
         if ci.size:
             self._last_timed[ins] = (float(utc[-1]), received)
+            assert lead is not None
+            self._lead[ins] = lead
         if times.size:
             self._last_time[ins] = float(times[-1])
         heading_rows = hcand[events]
@@ -685,13 +721,11 @@ class NmeaParser:
                 rejects.add("unsupported")  # a source that is none of ours
                 continue
             try:
-                reading = self._sentence(ins, line[1:star].decode("ascii"), received, tag_time)
+                out.extend(self._sentence(ins, line[1:star].decode("ascii"), received, tag_time))
             except (ValueError, IndexError, OverflowError) as err:  # a bug, never a crash
                 log.debug("unparsed line %r: %s", line, err)
                 rejects.add("malformed")
                 continue
-            if reading is not None:
-                out.append(reading)
         return out
 
     def _tag(self, tag: bytes) -> tuple[str | None, float | None] | None:
@@ -717,30 +751,31 @@ class NmeaParser:
         return source, unix
 
     # --- sentences --------------------------------------------------------------------------
-    def _sentence(self, ins: int, body: str, received: float, tag_time: float | None) -> Reading | None:
+    def _sentence(self, ins: int, body: str, received: float, tag_time: float | None) -> list[Reading]:
         kind = body[2:5] if body[0] != "P" else ""  # talker (any: GP, GN, IN, HE…) + type
         pattern = _PATTERNS.get(kind) if len(body) > 5 and body[5] == "," else None
         if pattern is None:
             self.rejects.add("unsupported")
-            return None
+            return []
         m = pattern.fullmatch(body, 5)
         if m is None:
             self.rejects.add("malformed")
-            return None
+            return []
         g = m.groups()
+        dated = (self._day.get(ins), self._last_tod.get(ins))  # as the INS's last epoch left it
         if kind == "GGA":
-            return self._position(ins, g[0], g[1], g[2], g[3], g[4], g[5] not in ("", "0"), received)
+            return self._position(ins, g[0], g[1], g[2], g[3], g[4], g[5] not in ("", "0"), received, dated)
         if kind == "RMC":
             if g[8] and not self._set_date(ins, g[8]):
-                return None
+                return []
             ok = g[1] == "A" and (g[11] or "A") != "N"
-            return self._position(ins, g[0], g[2], g[3], g[4], g[5], ok, received)
+            return self._position(ins, g[0], g[2], g[3], g[4], g[5], ok, received, dated)
         if kind == "GLL":
             ok = g[5] == "A" and (g[6] or "A") != "N"
-            return self._position(ins, g[4], g[0], g[1], g[2], g[3], ok, received)
+            return self._position(ins, g[4], g[0], g[1], g[2], g[3], ok, received, dated)
         if kind == "GNS":
             ok = bool(g[5]) and set(g[5]) != {"N"}
-            return self._position(ins, g[0], g[1], g[2], g[3], g[4], ok, received)
+            return self._position(ins, g[0], g[1], g[2], g[3], g[4], ok, received, dated)
         if kind == "HDT":
             return self._heading(ins, g[0], True, received, tag_time)
         if kind == "THS":
@@ -751,10 +786,10 @@ class NmeaParser:
             day, month, year = int(g[1]), int(g[2]), int(g[3])
             if not _valid_date(year, month, day) or _seconds_of_day(g[0]) is None:
                 self.rejects.add("out_of_range")
-                return None
+                return []
             self._day[ins] = float(calendar.timegm((year, month, day, 0, 0, 0)))
             self._last_tod[ins] = _seconds_of_day(g[0]) or 0.0
-        return None
+        return []
 
     def _set_date(self, ins: int, ddmmyy: str) -> bool:
         day = _day_start(ddmmyy)
@@ -780,43 +815,113 @@ class NmeaParser:
         return day + tod
 
     def _position(
-        self, ins: int, t: str, lat: str, ns: str, lon: str, ew: str, ok: bool, received: float
-    ) -> Reading | None:
+        self,
+        ins: int,
+        t: str,
+        lat: str,
+        ns: str,
+        lon: str,
+        ew: str,
+        ok: bool,
+        received: float,
+        dated: tuple[float | None, float | None],
+    ) -> list[Reading]:
         if not ok or not lat or not lon or not ns or not ew:
             self.rejects.add("invalid_fix")
-            return None
+            return []
         tod = _seconds_of_day(t)
         la = _degrees(lat, ns, 2)
         lo = _degrees(lon, ew, 3)
         if tod is None or la is None or lo is None or abs(la) > 90.0 or abs(lo) > 180.0:
             self.rejects.add("out_of_range")
-            return None
+            return []
         utc = self._utc(ins, tod)
         if utc is None:
             self.rejects.add("no_date")
-            return None
-        if not self._forward(ins, utc):
-            return None
+            return []
+        return self._timed(ins, Reading(ins, utc, la, lo, None, received), dated)
+
+    def _timed(self, ins: int, reading: Reading, dated: tuple[float | None, float | None]) -> list[Reading]:
+        """A timed reading through the time rule (the module's docstring); ``dated`` is the
+        date state before this sentence, which a held epoch must not have changed yet."""
+        utc, received = reading.time, reading.received
+        out: list[Reading] = []
+        jump = self._jumps.get(ins)
+        if jump is not None:
+            if abs(utc - jump.time) <= SAME_TIME:  # another sentence of the held epoch
+                jump.readings.append(reading)
+                jump.sentences += 1
+                self._restore_date(ins, dated)
+                return []
+            last = self._last_time.get(ins)
+            if utc > jump.time:  # the INS's clock did step (or the log has a gap): go on from it
+                out = self._release(ins)
+            elif last is None or utc >= last - SAME_TIME:  # back on the INS's clock: that time was corrupt
+                del self._jumps[ins]
+                self.rejects.add("time_jump", jump.sentences)
+        last = self._last_time.get(ins)
+        if last is not None and utc < last - SAME_TIME:
+            self.rejects.add("time_backwards")
+            return out
+        if not math.isfinite(utc):
+            self.rejects.add("out_of_range")
+            return out
+        lead = self._lead.get(ins)
+        if lead is not None and utc - received - lead > JUMP:
+            self._jumps[ins] = _Jump(utc, received, [reading], 1, (self._day.get(ins), self._last_tod.get(ins)))
+            self._restore_date(ins, dated)
+            return out
+        self._last_time[ins] = utc
+        self._lead[ins] = utc - received if lead is None else max(lead, utc - received)
         self._last_timed[ins] = (utc, received)
-        return Reading(ins, utc, la, lo, None, received)
+        out.append(reading)
+        return out
+
+    def _restore_date(self, ins: int, dated: tuple[float | None, float | None]) -> None:
+        for state, value in zip((self._day, self._last_tod), dated, strict=True):
+            if value is None:
+                state.pop(ins, None)
+            else:
+                state[ins] = value
+
+    def _release(self, ins: int) -> list[Reading]:
+        """The held epoch was a step of the INS's clock: it becomes the INS's clock."""
+        jump = self._jumps.pop(ins)
+        self._restore_date(ins, jump.dated)
+        self._last_time[ins] = max(self._last_time.get(ins, -math.inf), *(r.time for r in jump.readings))
+        self._lead[ins] = jump.time - jump.received
+        self._last_timed[ins] = (jump.time, jump.received)
+        return jump.readings
+
+    def release_held(self) -> list[Reading]:
+        """End of stream: epochs held for a jump that nothing contradicted."""
+        out: list[Reading] = []
+        for ins in list(self._jumps):
+            out.extend(self._release(ins))
+        return out
 
     def _heading(
         self, ins: int, value: str, ok: bool, received: float, tag_time: float | None
-    ) -> Reading | None:
+    ) -> list[Reading]:
         if not ok or not value:
             self.rejects.add("invalid_fix")
-            return None
+            return []
         heading = float(value)
         if not 0.0 <= heading < 360.0:
             self.rejects.add("out_of_range")
-            return None
+            return []
+        jump = self._jumps.get(ins)
+        if jump is not None and tag_time is None and abs(received - jump.received) <= EPOCH_GAP:
+            jump.readings.append(Reading(ins, jump.time, None, None, heading, received))  # of the held epoch
+            jump.sentences += 1
+            return []
         utc = self._untimed_utc(ins, received, tag_time)
         if utc is None:
             self.rejects.add("no_date")
-            return None
+            return []
         if not self._forward(ins, utc, strict=False):
-            return None
-        return Reading(ins, utc, None, None, heading, received)
+            return []
+        return [Reading(ins, utc, None, None, heading, received)]
 
     def _untimed_utc(
         self, ins: int, received: float, tag_time: float | None, wall: bool = True
@@ -839,7 +944,7 @@ class NmeaParser:
     def _forward(self, ins: int, utc: float, strict: bool = True) -> bool:
         """Readings whose time goes backwards are dropped and counted."""
         last = self._last_time.get(ins)
-        if last is not None and (utc < last if not strict else utc < last - 1e-9):
+        if last is not None and (utc < last if not strict else utc < last - SAME_TIME):
             self.rejects.add("time_backwards")
             return False
         if not math.isfinite(utc):

@@ -134,3 +134,51 @@ def test_garbage_changes_only_the_counts(tmp_path: Path) -> None:
     assert clean.returncode == dirty.returncode == 0, dirty.stderr
     assert dirty.stdout == clean.stdout
     assert "bad_checksum" in dirty.stderr and "bad_checksum" not in clean.stderr
+
+
+# --- a time from the future ------------------------------------------------------------------
+def with_lines_after(path: str, epoch_lines: dict[int, list[str]]) -> None:
+    """Insert lines after epoch i's RMC/GGA/HDT of a log written by ``write_logs``."""
+    lines = Path(path).read_text().splitlines(keepends=True)
+    out = [lines[0]]  # the comment header
+    for i in range(0, len(lines) - 1, 3):
+        out.extend(lines[1 + i : 4 + i])
+        out.extend(epoch_lines.get(i // 3, []))
+    Path(path).write_text("".join(out))
+
+
+@pytest.mark.timeout(120)
+def test_a_time_from_the_future_costs_that_sentence_only(tmp_path: Path) -> None:
+    """One valid-checksum sentence with a later time or date (a GGA 45 s ahead on INS-2, an RMC
+    dated tomorrow on INS-1, then an 8 s glitch on all three) is rejected and counted; every
+    good reading after it is read: the sentences are those of the log without them."""
+    t, lat, lon, hdg = make_track(90, seed=21)
+    clean = write_logs(tmp_path, t, lat, lon, hdg)
+    expected = run_trinav("analyze", "--config", config(tmp_path, window=30.0), *clean)
+    assert expected.returncode == 0, expected.stderr
+    (tmp_path / "poisoned").mkdir()
+    logs = write_logs(tmp_path / "poisoned", t, lat, lon, hdg)
+    with_lines_after(logs[1], {20: [gga(t[20] + 45.0, lat[1, 20], lon[1, 20])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]})
+    with_lines_after(logs[0], {30: [rmc(t[30] + 86400.0, lat[0, 30], lon[0, 30])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]})
+    with_lines_after(logs[2], {60: [gga(t[60] + 8.0, 59.9, 10.7), hdt(10.0)]})
+    res = run_trinav("analyze", "--config", config(tmp_path, window=30.0), *logs)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout == expected.stdout
+    assert [r["status"] for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"][-3:] == ["A", "A", "A"]
+    assert "time_jump 6" in res.stderr and "time_backwards" not in res.stderr, res.stderr
+
+
+@pytest.mark.timeout(120)
+def test_a_clock_step_that_persists_is_followed(tmp_path: Path) -> None:
+    """All three INS step 600 s ahead and stay there: one epoch of each is held until the
+    next confirms it, nothing is lost, and the ticks go on at the new time."""
+    t, lat, lon, hdg = make_track(120, seed=22)
+    t = np.where(np.arange(t.size) >= 60, t + 600.0, t)
+    res = run_trinav("analyze", "--config", config(tmp_path, window=30.0), *write_logs(tmp_path, t, lat, lon, hdg))
+    assert res.returncode == 0, res.stderr
+    rows = [r for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"]
+    late = [r for r in rows if r["time"] >= "101100"]  # 10:11:00 and after: past the step
+    assert len(late) == 3 * 60  # every epoch after the step is a tick
+    assert all(r["status"] == "A" for r in late if int(r["n"]) >= 10), late
+    assert [int(r["n"]) for r in late[-3:]] == [30, 30, 30]  # and the window fills again
+    assert "time_jump" not in res.stderr and "time_backwards" not in res.stderr, res.stderr

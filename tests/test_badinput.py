@@ -9,6 +9,7 @@ import codecs
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import real_log
 from expected import cks, gga, hdt, rmc
@@ -251,3 +252,57 @@ def test_positions_and_headings_agree_with_pynmea2(name: str) -> None:
         compared["position"] += 1
     print(f"\n{name}: agreed with pynmea2 on {compared}")
     assert compared["position"] >= 20 and compared["heading"] >= 4, compared
+
+
+# --- line noise that passes the checksum ------------------------------------------------------
+def two_bit_noise(lines: list[tuple[bytes, float]], share: float, seed: int) -> list[tuple[bytes, float]]:
+    """After ``share`` of the lines, a copy (read at the same time) with one bit flipped in two
+    characters of its body: the XOR checksum still passes, so only the fields can tell."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for line, received in lines:
+        out.append((line, received))
+        if rng.random() < share:
+            body = bytearray(line)
+            star = body.index(b"*")
+            a, b = rng.choice(np.arange(1, star), 2, replace=False)
+            bit = 1 << int(rng.integers(0, 7))
+            body[a] ^= bit
+            body[b] ^= bit
+            out.append((bytes(body), received))
+    return out
+
+
+@pytest.mark.parametrize("live", [True, False], ids=["live", "log"])
+def test_two_bit_line_noise_keeps_the_good_readings(live: bool) -> None:
+    """2 % of the lines repeated with two flipped bits: a corrupted time or date ahead of the
+    INS's clock costs that sentence (and its epoch-mates), never the good readings after it."""
+    rng = np.random.default_rng(5)
+    lines = []
+    for k in range(2000):  # 33 minutes at 1 Hz; live, each epoch read 1 s after the last
+        lat, lon = 59.9 + rng.normal(0, 1e-4), 10.7 + rng.normal(0, 1e-4)
+        received = 1000.0 + k if live else 0.0  # a log has no reception times
+        for text in (rmc(T + k, lat, lon), gga(T + k, lat, lon), hdt(rng.uniform(0, 360))):
+            lines.append((text.encode(), received))
+
+    def readings(data: list[tuple[bytes, float]]) -> tuple[set[tuple], dict[str, int]]:
+        rejects = RejectCounter()
+        p = parser(rejects)
+        out = []
+        chunk, at = b"", data[0][1]
+        for line, received in data:  # what is read at once: an epoch and its noise (live)
+            if received != at or len(chunk) > 4096:
+                out += p.feed(chunk, at)
+                chunk, at = b"", received
+            chunk += line
+        out += p.feed(chunk, at)
+        out += p.flush(0.0)
+        return {(r.time, r.lat, r.lon, r.heading) for r in out}, rejects.snapshot()
+
+    good, _ = readings(lines)
+    assert len(good) == 2 * 2000  # a position (RMC and GGA give the same) and a heading an epoch
+    kept, rejects = readings(two_bit_noise(lines, 0.02, seed=6))
+    share = len(good & kept) / len(good)
+    print(f"\n{share:.4f} of the good readings kept; rejects {rejects}")
+    assert share >= 0.97, (share, rejects)
+    assert rejects.get("time_jump", 0) > 0, rejects  # the noise did put times ahead

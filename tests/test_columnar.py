@@ -51,6 +51,7 @@ def per_line(data: bytes, default=lambda: DAY) -> tuple[ReadingBlock, dict[str, 
     out: list[Reading] = []
     for line in data.split(b"\n"):
         out.extend(p._per_line([line], 0.0))
+    out.extend(p.release_held())  # the end of the data, as flush_block has it
     return ReadingBlock.of(out), rejects.snapshot()
 
 
