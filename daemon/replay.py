@@ -18,6 +18,9 @@ Timing rule (README, "Replay"):
 * A line with no time of its own (HDT, garbage…) goes with the line before it, in the same
   burst; lines before the first timed line go with that line.  Time never runs backwards:
   a line stamped before its predecessor goes out with it.
+* A time far ahead of the log's (more than the reader's ``JUMP``) counts only if the next
+  timed line is later still, as the reader has it: a corrupt time goes out with its
+  predecessor instead of holding the log back.
 * ``#`` comment lines (gpsd-style headers) are not sent.
 
 Nothing is parsed beyond the time: garbage in the log is replayed as garbage, so the daemon
@@ -44,7 +47,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from trinav.drivers.nmea0183 import first_date, parse_date
+from trinav.drivers.nmea0183 import JUMP, SAME_TIME, date_start, first_date, parse_date, utc_on
 from trinav.errors import ConfigError, DriverError
 from trinav.progress import Progress
 
@@ -134,36 +137,17 @@ def _sentence_time(line: bytes, state: dict[str, float | None]) -> float | None:
         return None
     tod = h * 3600 + mi * 60 + s
     if kind == b"RMC" and len(fields) > 9 and (d := _DATE.match(fields[9])):
-        state["day"] = _day(int(d.group(3)), int(d.group(2)), int(d.group(1)))
+        yy = int(d.group(3))
+        state["day"] = date_start(2000 + yy if yy < 80 else 1900 + yy, int(d.group(2)), int(d.group(1)))
         state["tod"] = None
-    elif kind == b"ZDA" and len(fields) > 4:
-        try:
-            state["day"] = _day_full(int(fields[4]), int(fields[3]), int(fields[2]))
-            state["tod"] = None
-        except ValueError:
-            pass
-    day = state["day"] if state["day"] is not None else 0.0
-    last = state["tod"]
-    if last is not None and tod < last - 43200.0:  # past midnight without a new date
-        day += 86400.0
+    elif kind == b"ZDA" and len(fields) > 4 and all(f.isdigit() for f in fields[2:5]):
+        state["day"] = date_start(int(fields[4]), int(fields[3]), int(fields[2]))
+        state["tod"] = None
+    utc, day = utc_on(state["day"] if state["day"] is not None else 0.0, state["tod"], tod)
+    if state["day"] is not None:
         state["day"] = day
     state["tod"] = tod
-    return day + tod
-
-
-def _day(yy: int, month: int, dd: int) -> float | None:
-    return _day_full(2000 + yy if yy < 80 else 1900 + yy, month, dd)
-
-
-def _day_full(year: int, month: int, dd: int) -> float | None:
-    import calendar
-
-    try:
-        return (
-            float(calendar.timegm((year, month, dd, 0, 0, 0))) if 1 <= month <= 12 and 1 <= dd <= 31 else None
-        )
-    except (ValueError, OverflowError):
-        return None
+    return utc
 
 
 def timed_lines(
@@ -179,6 +163,9 @@ def timed_lines(
     port = default_port
     last: float | None = None
     waiting: list[tuple[int, bytes]] = []  # lines before the first timed one
+    # a time more than JUMP ahead: (its time, the date state it leaves, its lines), until the
+    # next timed line tells a step or a gap (later still) from a corrupt time (before it)
+    held: tuple[float, dict[str, float | None], list[tuple[int, bytes]]] | None = None
     with open(path, "rb") as fh:
         for raw in fh:
             consumed.bytes += len(raw)
@@ -195,9 +182,33 @@ def timed_lines(
                 if tag_timed and b"c" in fields:
                     t = _tag_time(fields[b"c"])
                 line = line[m.end() :]
-            if not tag_timed:
-                t = _sentence_time(line, state)
             data = line + b"\r\n"
+            if not tag_timed:
+                before = dict(state)
+                t = _sentence_time(line, state)
+                if held is not None and t is not None and abs(t - held[0]) > SAME_TIME:
+                    held_time, after, held_lines = held
+                    held = None
+                    if t > held_time:  # the time did step: it goes out at its time
+                        for p, d in held_lines:
+                            yield held_time, p, d
+                        last = held_time
+                        state.clear()
+                        state.update(after)
+                        t = _sentence_time(line, state)
+                    else:  # it was corrupt: it goes out with the line before it
+                        for p, d in held_lines:
+                            yield last, p, d  # type: ignore[misc]
+                if held is not None:  # untimed, or another line of the held epoch
+                    held[2].append((port, data))
+                    state.clear()
+                    state.update(before)
+                    continue
+                if t is not None and last is not None and t > last + JUMP:
+                    held = (t, dict(state), [(port, data)])
+                    state.clear()
+                    state.update(before)
+                    continue
             if t is None or (last is not None and t < last):
                 t = last
             if t is None:
@@ -209,6 +220,9 @@ def timed_lines(
                 waiting.clear()
             last = t
             yield t, port, data
+    if held is not None:  # nothing after it said otherwise
+        for p, d in held[2]:
+            yield held[0], p, d
     for p, d in waiting:  # a log with no time at all: everything at once
         yield 0.0, p, d
 

@@ -145,10 +145,23 @@ def _seconds_of_day(text: str) -> float | None:
 
 def _day_start(ddmmyy: str) -> float | None:
     day, month, yy = int(ddmmyy[0:2]), int(ddmmyy[2:4]), int(ddmmyy[4:6])
-    year = 2000 + yy if yy < 80 else 1900 + yy
+    return date_start(2000 + yy if yy < 80 else 1900 + yy, month, day)
+
+
+def date_start(year: int, month: int, day: int) -> float | None:
+    """00:00 UTC of a date, None for an impossible one."""
     if not _valid_date(year, month, day):  # timegm takes day 0 or 99 without a word
         return None
     return float(calendar.timegm((year, month, day, 0, 0, 0)))
+
+
+def utc_on(day: float, last_tod: float | None, tod: float) -> tuple[float, float]:
+    """The time rule's date: (UTC, the day it is on) of a time of day on ``day``, or on the
+    next day when it is more than 12 h before the previous time of day (past midnight
+    without a new date)."""
+    if last_tod is not None and tod < last_tod - 43200.0:
+        day += 86400.0
+    return day + tod, day
 
 
 def _valid_date(year: int, month: int, day: int) -> bool:
@@ -783,11 +796,11 @@ class NmeaParser:
             return self._heading(ins, g[0], g[1] in ("A", "E"), received, tag_time)
         # ZDA: sets the date, no reading
         if g[1] and g[2] and g[3]:
-            day, month, year = int(g[1]), int(g[2]), int(g[3])
-            if not _valid_date(year, month, day) or _seconds_of_day(g[0]) is None:
+            start = date_start(int(g[3]), int(g[2]), int(g[1]))
+            if start is None or _seconds_of_day(g[0]) is None:
                 self.rejects.add("out_of_range")
                 return []
-            self._day[ins] = float(calendar.timegm((year, month, day, 0, 0, 0)))
+            self._day[ins] = start
             self._last_tod[ins] = _seconds_of_day(g[0]) or 0.0
         return []
 
@@ -807,12 +820,9 @@ class NmeaParser:
             if default is None:
                 return None
             day = self._day[ins] = default
-        last = self._last_tod.get(ins)
-        if last is not None and tod < last - 43200.0:  # past midnight without a new date
-            day += 86400.0
-            self._day[ins] = day
+        utc, self._day[ins] = utc_on(day, self._last_tod.get(ins), tod)
         self._last_tod[ins] = tod
-        return day + tod
+        return utc
 
     def _position(
         self,
@@ -1043,9 +1053,7 @@ def first_date(path: str) -> float | None:
             if m:
                 if m.group(1):
                     return _day_start(m.group(1).decode())
-                d, mo, y = int(m.group(2)), int(m.group(3)), int(m.group(4))
-                if _valid_date(y, mo, d):
-                    return float(calendar.timegm((y, mo, d, 0, 0, 0)))
+                return date_start(int(m.group(4)), int(m.group(3)), int(m.group(2)))
     return None
 
 

@@ -400,3 +400,27 @@ def test_replay_onto_a_serial_port_as_fast_as_it_goes(tmp_path: Path, pty_pair) 
     assert wait_for(lambda: len(b"".join(reader.chunks)) >= log.stat().st_size, 10)
     assert b"".join(reader.chunks) == log.read_bytes()
     assert elapsed < 10.0  # 600 s of data, not played in real time
+
+
+def test_a_corrupt_time_ahead_does_not_hold_the_replay_back(tmp_path: Path) -> None:
+    """A GGA 45 s ahead and an RMC dated tomorrow go out with the line before them (they are
+    replayed, as garbage is), and the log keeps its own pace; a real step is kept."""
+    from expected import gga, hdt, rmc
+
+    from trinav.replay import Consumed, timed_lines
+
+    lines = []
+    for k in range(6):
+        t = START + k
+        lines += [rmc(t, 59.9, 10.7), gga(t, 59.9, 10.7), hdt(45.0)]
+        if k == 1:
+            lines.append(gga(t + 45.0, 59.9, 10.7))
+        if k == 3:
+            lines.append(rmc(t + 86400.0, 59.9, 10.7))
+    for k in range(6, 8):  # the INS clock steps 600 s ahead and stays there
+        lines += [rmc(START + 600.0 + k, 59.9, 10.7), hdt(45.0)]
+    log = tmp_path / "ins.nmea"
+    log.write_text("".join(lines), newline="")
+    due = [t - START for t, _, _ in timed_lines(str(log), {None: 0}, None, Consumed())]
+    assert len(due) == len(lines)  # every line is sent
+    assert due == [0.0] * 3 + [1.0] * 4 + [2.0] * 3 + [3.0] * 4 + [4.0] * 3 + [5.0] * 3 + [606.0] * 2 + [607.0] * 2
