@@ -116,6 +116,7 @@ REASONS = (
     "no_checksum",
     "bad_checksum",
     "too_long",
+    "truncated",
     "malformed",
     "out_of_range",
     "invalid_fix",
@@ -398,7 +399,15 @@ class NmeaParser:
         if comment.any():  # gpsd-style log comments
             self.rejects.add("comment", int(comment.sum()))
             label[comment] = _NEUTRAL
-        rows = np.flatnonzero((size >= 10) & (size <= MAX_LINE - 2) & (label == _PER_LINE))
+        convertible = (size >= 10) & (size <= MAX_LINE - 2) & (label == _PER_LINE)
+        starters = np.flatnonzero((arr == 36) | (arr == 33))  # '$', '!'
+        if starters.size:
+            # a '$' or '!' inside a line (not at its start, not after a TAG block) starts a new
+            # sentence: such lines are split by the per-line rules
+            before = arr[np.maximum(starters - 1, 0)]
+            inner = starters[(starters > 0) & (before != 10) & (before != 92)]
+            convertible[np.searchsorted(ends, inner)] = False
+        rows = np.flatnonzero(convertible)
         try:
             lines = self._convert(arr, starts[rows], stop[rows]) if rows.size else None
         except (ValueError, IndexError) as err:  # a bug, never a crash: the per-line rules take them
@@ -673,13 +682,7 @@ class NmeaParser:
         bodies: list[tuple[int, int]] = []
         given: list[int] = []
         tags: list[bytes | None] = []
-        for raw in lines:
-            line = raw.rstrip(b"\r")
-            if not line:
-                continue
-            if line[:1] == b"#":  # gpsd-style log comments
-                rejects.add("comment")
-                continue
+        for line in self._sentences(lines):
             tag = None
             if line[:1] == b"\\":
                 end = line.find(b"\\", 1)
@@ -740,6 +743,44 @@ class NmeaParser:
                 rejects.add("malformed")
                 continue
         return out
+
+    def _sentences(self, lines: Sequence[bytes]) -> Iterator[bytes]:
+        """The sentences of these lines (without line ends, comments counted).  A '$' or '!'
+        inside a sentence starts a new one, as gpsd's lexer does (a device restarting mid-line):
+        the sentence it cuts short is counted (``truncated``), text before it that began no
+        sentence as ``malformed``; a sentence ended by a CR alone is whole."""
+        rejects = self.rejects
+        for raw in lines:
+            line = raw.rstrip(b"\r")
+            if not line:
+                continue
+            if line[:1] == b"#":  # gpsd-style log comments
+                rejects.add("comment")
+                continue
+            first = 1  # where a '$' or '!' would be inside the sentence
+            if line[:1] == b"\\":
+                end = line.find(b"\\", 1)
+                if end < 0:
+                    yield line  # a TAG block without its end: the rules count it
+                    continue
+                first = end + 2  # the sentence begins after the TAG block
+            if line.find(b"$", first) < 0 and line.find(b"!", first) < 0:
+                yield line
+                continue
+            start = 0
+            for i in range(first, len(line)):  # rare lines: byte by byte is fine
+                if line[i] not in b"$!":
+                    continue
+                piece = line[start:i]
+                if piece.endswith(b"\r"):
+                    if piece.rstrip(b"\r"):
+                        yield piece.rstrip(b"\r")
+                elif piece[:1] in (b"$", b"!", b"\\"):
+                    rejects.add("truncated")
+                else:
+                    rejects.add("malformed")
+                start = i
+            yield line[start:]
 
     def _tag(self, tag: bytes) -> tuple[str | None, float | None] | None:
         text = tag.decode("ascii", "replace")

@@ -182,3 +182,32 @@ def test_a_clock_step_that_persists_is_followed(tmp_path: Path) -> None:
     assert all(r["status"] == "A" for r in late if int(r["n"]) >= 10), late
     assert [int(r["n"]) for r in late[-3:]] == [30, 30, 30]  # and the window fills again
     assert "time_jump" not in res.stderr and "time_backwards" not in res.stderr, res.stderr
+
+
+@pytest.mark.timeout(120)
+def test_sentences_cut_short_by_a_restart_lose_only_themselves(tmp_path: Path) -> None:
+    """Every RMC cut short by the GGA that follows it on the same line (a device restarting
+    mid-sentence): analyze reads every GGA and HDT, as from a log of those alone."""
+    t, lat, lon, hdg = make_track(60, seed=23)
+    date = "2026-12-13"
+    (tmp_path / "whole").mkdir()
+    (tmp_path / "cut").mkdir()
+    whole, cut = [], []
+    for j in range(3):
+        a, b = tmp_path / "whole" / f"ins{j + 1}.nmea", tmp_path / "cut" / f"ins{j + 1}.nmea"
+        a.write_text("".join(gga(t[i], lat[j, i], lon[j, i]) + hdt(hdg[j, i]) for i in range(len(t))), newline="")
+        b.write_text(
+            "".join(
+                rmc(t[i], lat[j, i], lon[j, i])[: 20 + i % 30] + gga(t[i], lat[j, i], lon[j, i]) + hdt(hdg[j, i])
+                for i in range(len(t))
+            ),
+            newline="",
+        )
+        whole.append(str(a))
+        cut.append(str(b))
+    cfg = config(tmp_path, window=30.0)
+    expected = run_trinav("analyze", "--config", cfg, "--date", date, *whole)
+    res = run_trinav("analyze", "--config", cfg, "--date", date, *cut)
+    assert expected.returncode == 0 and res.returncode == 0, res.stderr
+    assert res.stdout == expected.stdout and res.stdout.count("$PTNVA") == 3 * 59
+    assert f"truncated {3 * 60}" in res.stderr, res.stderr

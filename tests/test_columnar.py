@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import real_log
-from expected import gga, hdt, rmc
+from expected import cks, gga, hdt, rmc
 
 from trinav.drivers.base import RejectCounter
 from trinav.drivers.nmea0183 import NmeaParser
@@ -264,3 +264,27 @@ def test_analyze_blocks_give_the_sentences_of_the_per_reading_loop(
     analyze(config, paths, [out])  # type: ignore[list-item]
     expected = per_reading_analyze(config, paths)
     assert len(expected) > 10 and out.lines == expected
+
+
+def test_a_sentence_cut_short_by_a_new_one_in_both_paths() -> None:
+    """A '$' or '!' inside a sentence starts the next one (gpsd's lexer): the cut sentence is
+    counted, the new one read, the same in the columnar and the per-line paths."""
+    t = DAY + 3600.0
+    parts = []
+    for k in range(40):
+        whole = gga(t + k, 59.9, 10.7)
+        cut = rmc(t + k, 59.9, 10.7)[: 10 + k]  # cut anywhere, even inside its checksum
+        parts += [cut + whole, hdt(float(k))]
+    parts += [
+        "garbage$" + gga(t + 40, 59.9, 10.7)[1:],  # text that began no sentence, then one
+        gga(t + 41, 59.9, 10.7).replace("\r\n", "\r") + gga(t + 42, 59.9, 10.7),  # CR alone ends one
+        "!AIVDM,1,1,,A,13u?etPv2;0n:dDPwUM1U1Cb069D,0*24" + hdt(1.0),  # an AIS line cut by an HDT
+        "\\s:INS-1*" + cks("s:INS-1") + "\\" + gga(t + 43, 59.9, 10.7),  # a TAG block's '\\' before '$' is no restart
+        "$INGGA,1$INGGA,2$" + gga(t + 44, 59.9, 10.7)[1:],
+    ]
+    data = "".join(parts).encode()
+    ours, ours_rej = columnar(data)
+    ref, ref_rej = per_line(data)
+    assert same(ours, ref) and ours_rej == ref_rej, (ours_rej, ref_rej)
+    assert ours_rej["truncated"] == 40 + 1 + 2 and ours_rej["malformed"] == 1, ours_rej
+    assert np.count_nonzero(~np.isnan(ours.lat)) == 40 + 5  # every whole GGA read
