@@ -39,12 +39,48 @@ def cmd_run(args: argparse.Namespace) -> int:
     return run(load(args.config))
 
 
+def unreadable_log(path: str) -> str | None:
+    """Why ``path`` cannot be analyzed (one line), or None."""
+    import os
+
+    if not os.path.lexists(path):
+        return f"{path}: no such log"
+    if os.path.isdir(path):
+        return f"{path}: is a directory, not a log"
+    try:
+        with open(path, "rb") as fh:
+            if not fh.read(1):
+                return f"{path}: the log is empty"
+    except OSError as err:
+        return f"{path}: cannot read the log: {err.strerror or err}"
+    return None
+
+
+def why_no_tick(rejects: dict[str, int], n_logs: int, n_ins: int, read_any: bool, interval: float) -> str:
+    """What an analyze run that gave no tick says about it."""
+    if read_any:
+        return f"the readings of the logs span no tick (every {interval:g} s on UTC multiples)"
+    if rejects.get("no_date"):
+        return "the logs carry no date (no RMC or ZDA before their positions): give --date YYYY-MM-DD"
+    if n_logs == 1 and n_ins > 1 and rejects.get("unsupported"):
+        return (
+            f"one log for {n_ins} [[ins]] needs TAG blocks whose s: names each [[ins]] (its tag_source,"
+            " by default its name); or give one log per [[ins]], in their order"
+        )
+    return "no timed position sentence (GGA, RMC, GLL, GNS, 129025/129029) was read from the logs"
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
     from trinav.config import load
     from trinav.outputs import make_outputs
     from trinav.pipeline import analyze
 
     config = load(args.config)
+    for path in args.logs:
+        problem = unreadable_log(path)
+        if problem is not None:
+            print(f"trinav analyze: {problem}", file=sys.stderr)
+            return EXIT_CONFIG
     outputs = make_outputs(config.outputs)
     if args.stdout or not outputs:
         from trinav.config import OutputConfig
@@ -62,12 +98,26 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     try:
         # a bar on stderr only when it is a terminal and the run takes more than ~2 s
         total = count_lines(args.logs) if sys.stderr.isatty() else None
+        read_any = False
+
+        def progress(done: int) -> None:
+            nonlocal read_any
+            read_any = True  # called after each block of readings
+            bar.update(done)
+
         with Progress(total, "analyze") as bar:
-            ticks, rejects = analyze(config, args.logs, outputs, default_date=args.date, progress=bar.update)
+            ticks, rejects = analyze(config, args.logs, outputs, default_date=args.date, progress=progress)
+    except OSError as err:  # a file that went away or failed while read or written
+        print(f"trinav analyze: {err.filename or 'input'}: {err.strerror or err}", file=sys.stderr)
+        return EXIT_CONFIG
     finally:
         for out in outputs:
             out.shutdown()
     counts = ", ".join(f"{k} {v}" for k, v in sorted(rejects.snapshot().items())) or "none"
+    if not ticks:  # say why, in the one line
+        why = why_no_tick(rejects.snapshot(), len(args.logs), len(config.ins), read_any, config.sampling.interval)
+        print(f"trinav analyze: no tick: {why}; lines rejected or ignored: {counts}", file=sys.stderr)
+        return 0 if read_any else EXIT_CONFIG
     print(f"trinav analyze: {ticks} ticks; lines rejected or ignored: {counts}", file=sys.stderr)
     return 0
 

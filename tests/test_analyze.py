@@ -211,3 +211,62 @@ def test_sentences_cut_short_by_a_restart_lose_only_themselves(tmp_path: Path) -
     assert expected.returncode == 0 and res.returncode == 0, res.stderr
     assert res.stdout == expected.stdout and res.stdout.count("$PTNVA") == 3 * 59
     assert f"truncated {3 * 60}" in res.stderr, res.stderr
+
+
+# --- what analyze says when it cannot ---------------------------------------------------------
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", ["missing", "directory", "unreadable", "empty"])
+def test_a_log_analyze_cannot_read_is_one_line_and_exit_2(tmp_path: Path, kind: str) -> None:
+    import os
+
+    t, lat, lon, hdg = make_track(5, seed=24)
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    bad = tmp_path / "bad.nmea"
+    if kind == "directory":
+        bad.mkdir()
+    elif kind == "unreadable":
+        bad.write_text(Path(logs[1]).read_text())
+        bad.chmod(0)
+        if os.access(bad, os.R_OK):
+            pytest.skip("running as a user who reads any file (root)")
+    elif kind == "empty":
+        bad.write_text("")
+    res = run_trinav("analyze", "--config", config(tmp_path), logs[0], str(bad), logs[2])
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and str(bad) in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert res.stdout == ""
+
+
+@pytest.mark.timeout(60)
+def test_an_unreadable_log_as_root_is_one_line_too(tmp_path: Path) -> None:
+    """Root reads a mode-0 file; a file whose read fails (an I/O error) stands in for it."""
+    t, lat, lon, hdg = make_track(5, seed=25)
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    res = run_trinav("analyze", "--config", config(tmp_path), logs[0], "/proc/self/mem", logs[2])
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and "/proc/self/mem" in res.stderr, res.stderr
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    "case, why",
+    [
+        ("junk", "no timed position sentence"),
+        ("no date", "--date"),
+        ("untagged", "TAG blocks"),
+    ],
+)
+def test_no_tick_says_why(tmp_path: Path, case: str, why: str) -> None:
+    t, lat, lon, hdg = make_track(20, seed=26)
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    if case == "junk":
+        for log in logs:
+            Path(log).write_text("$INHDT,NaN,T*00\r\nnot a sentence\r\n" * 50)
+    elif case == "no date":
+        for j, log in enumerate(logs):
+            Path(log).write_text("".join(gga(t[i], lat[j, i], lon[j, i]) for i in range(len(t))))
+    else:
+        logs = logs[:1]  # one plain log for three [[ins]]
+    res = run_trinav("analyze", "--config", config(tmp_path), *logs)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and "no tick" in res.stderr and why in res.stderr, res.stderr
