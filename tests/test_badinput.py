@@ -96,24 +96,36 @@ cuts = st.lists(st.integers(min_value=0, max_value=4000), max_size=30)
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=st.binary(max_size=3000), cut=cuts)
-def test_any_bytes_any_chunking_never_raise(data: bytes, cut: list[int]) -> None:
-    readings, _ = feed_chunks(data, cut)
+@given(parts=st.lists(st.one_of(st.binary(max_size=300), st.just(GOOD)), max_size=10), cut=cuts)
+def test_any_bytes_any_chunking_never_raise(parts: list[bytes], cut: list[int]) -> None:
+    readings, _ = feed_chunks(b"".join(parts), cut)
     for r in readings:
         check_reading(r)
+    if GOOD in parts:  # its GGA and HDT each have a line of their own, whatever came before
+        assert any(r[4] == 123.456 for r in readings) and any(r[2] is not None for r in readings), readings
 
 
 line_noise = st.binary(max_size=300).map(lambda b: b.replace(b"\n", b""))
 
 
 @settings(max_examples=300, deadline=None)
-@given(before=st.binary(max_size=2000), after=st.binary(max_size=2000), cut=cuts)
-def test_good_sentences_between_garbage_are_read(before: bytes, after: bytes, cut: list[int]) -> None:
-    data = before + b"\n" + GOOD + after
-    readings, _ = feed_chunks(data, cut)
+@given(
+    before=st.binary(max_size=900),
+    glue=st.sampled_from([b"", b"\n", b"\r\n", b"\r"]),
+    after=st.binary(max_size=2000),
+    cut=cuts,
+)
+def test_good_sentences_between_garbage_are_read(before: bytes, glue: bytes, after: bytes, cut: list[int]) -> None:
+    """Glued to garbage (no line end: its '$' starts it, as in gpsd) or on a line of its own."""
+    readings, _ = feed_chunks(before + glue + GOOD + after, cut)
     lat_lon = [r for r in readings if r[2] is not None and abs(r[1] - T) < 1e-6]
     headings = [r for r in readings if r[4] is not None and abs(r[4] - 123.456) < 1e-9]
-    assert len(lat_lon) >= 2 and len(headings) >= 1, readings
+    line = before.rsplit(b"\n", 1)[-1] if glue in (b"", b"\r") else b""
+    if line[:1] in (b"#", b"\\"):
+        assert len(lat_lon) >= 1  # glued to a comment or a TAG block: the RMC goes with that line
+    else:
+        assert len(lat_lon) >= 2, (readings, line)
+    assert len(headings) >= 1, readings
 
 
 @settings(max_examples=300, deadline=None)
@@ -144,12 +156,43 @@ def sentence_like(draw: st.DrawFn) -> bytes:
     return f"${body}*{cks(body)}".encode("ascii")  # no line end (the last of a stream)
 
 
+def digits(n: int, high: int) -> st.SearchStrategy[str]:
+    return st.integers(0, high).map(lambda v: f"{v:0{n}d}")
+
+
+# fields of the right shape whose numbers may be out of range (minutes 60-99, hour 29, 999°)
+TIME = st.builds(lambda h, m, s, f: f"{h}{m}{s}.{f}", digits(2, 29), digits(2, 99), digits(2, 99), digits(2, 99))
+LAT = st.builds(lambda d, m, f: f"{d}{m}.{f}", digits(2, 99), digits(2, 99), digits(4, 9999))
+LON = st.builds(lambda d, m, f: f"{d}{m}.{f}", digits(3, 999), digits(2, 99), digits(4, 9999))
+ANGLE = st.builds(lambda a, f: f"{a}.{f}", st.integers(0, 999), digits(1, 9))
+
+
+@st.composite
+def shaped_sentence(draw: st.DrawFn) -> bytes:
+    """A GGA, RMC or HDT whose every field matches its pattern: only the range checks can
+    reject it, so they run on every example."""
+    kind = draw(st.sampled_from(["GGA", "RMC", "HDT"]))
+    ns, ew = draw(st.sampled_from("NS")), draw(st.sampled_from("EW"))
+    if kind == "GGA":
+        body = f"INGGA,{draw(TIME)},{draw(LAT)},{ns},{draw(LON)},{ew},1,08,1.0,10.0,M,,,,"
+    elif kind == "RMC":
+        body = f"INRMC,{draw(TIME)},A,{draw(LAT)},{ns},{draw(LON)},{ew},1.0,2.0,131226,,,A"
+    else:
+        body = f"INHDT,{draw(ANGLE)},T"
+    return f"${body}*{cks(body)}\r\n".encode("ascii")
+
+
 @settings(max_examples=1500, deadline=None)
-@given(lines=st.lists(sentence_like(), min_size=1, max_size=10))
-def test_checksummed_junk_fields_never_become_bad_numbers(lines: list[bytes]) -> None:
+@given(lines=st.lists(sentence_like(), max_size=10), shaped=shaped_sentence())
+def test_checksummed_junk_fields_never_become_bad_numbers(lines: list[bytes], shaped: bytes) -> None:
     readings, _ = feed_chunks(b"\r\n".join(lines) + b"\r\n", [])
-    for r in readings:
+    rejects = RejectCounter()
+    p = parser(rejects)
+    shaped_out = [(r.ins, r.time, r.lat, r.lon, r.heading) for r in p.feed(GOOD + shaped, 1.0) + p.flush(1.0)]
+    for r in readings + shaped_out:
         check_reading(r)
+    # the shaped sentence got past the patterns to the range and time checks, every example
+    assert len(shaped_out) > 3 or rejects.counts.keys() & {"out_of_range", "time_backwards"}, (shaped, rejects.counts)
 
 
 @pytest.mark.timeout(60)

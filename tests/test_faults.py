@@ -70,9 +70,9 @@ def test_unplugged_behind_a_symlink_comes_back(
             mark = len(reader.chunks)
             wait_for(lambda: is_invalid(reader, 1, mark), 5, "INS-1 V while unplugged")
             time.sleep(3.0)  # the scenario: 3 s without the device
-            assert all(r["status"] == "A" for r in tnva(reader, mark) if int(r["ins"]) in (2, 3)), [
-                (r["time"], r["ins"], r["status"], r["n"]) for r in tnva(reader, mark)
-            ]
+            others = [r for r in tnva(reader, mark) if int(r["ins"]) in (2, 3)]
+            assert len(others) >= 2 * 4, others  # the ticks went on meanwhile (0.5 s apart)
+            assert all(r["status"] == "A" for r in others), [(r["time"], r["ins"], r["status"], r["n"]) for r in others]
             if old_pty == "closed":
                 os.symlink(replacement.path, link)
             else:
@@ -103,13 +103,16 @@ def test_one_ins_silent_the_others_go_on(
         mark = len(reader.chunks)
         wait_for(lambda: is_invalid(reader, 2, mark), 5, "INS-2 V after max_age")
         silent_mark = len(reader.chunks)
-        wait_for(lambda: len(tnva(reader, silent_mark)) >= 3 * 8, 15, "eight ticks with INS-2 silent")
+        # silent for longer than the window (10 s): INS-2's samples all age out meanwhile
+        wait_for(lambda: len(tnva(reader, silent_mark)) >= 3 * 24, 30, "24 ticks with INS-2 silent")
         during = tnva(reader, silent_mark)
         assert all(r["status"] == "V" for r in during if r["ins"] == "2")
         assert all(r["status"] == "A" for r in during if r["ins"] in ("1", "3")), during
-        # the two-INS ticks still grow the others' windows (their n goes on counting)
+        # the two-INS ticks still count in the others' windows: after a window's length of
+        # silence INS-1's n is still most of its 20 ticks, while INS-2's has aged out to nothing
         n1 = [int(r["n"]) for r in during if r["ins"] == "1"]
-        assert n1 == sorted(n1)
+        n2 = [int(r["n"]) for r in during if r["ins"] == "2"]
+        assert n1[-1] > 10 and n2[-1] == 0, (n1, n2)
         feeder.silent.clear()
         mark = len(reader.chunks)
         wait_for(lambda: is_valid(reader, 2, mark), 5, "INS-2 valid again by itself")
