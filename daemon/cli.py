@@ -115,7 +115,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             out.shutdown()
     counts = ", ".join(f"{k} {v}" for k, v in sorted(rejects.snapshot().items())) or "none"
     if not ticks:  # say why, in the one line
-        why = why_no_tick(rejects.snapshot(), len(args.logs), len(config.ins), read_any, config.sampling.interval)
+        why = why_no_tick(
+            rejects.snapshot(), len(args.logs), len(config.ins), read_any, config.sampling.interval
+        )
         print(f"trinav analyze: no tick: {why}; lines rejected or ignored: {counts}", file=sys.stderr)
         return 0 if read_any else EXIT_CONFIG
     print(f"trinav analyze: {ticks} ticks; lines rejected or ignored: {counts}", file=sys.stderr)

@@ -919,7 +919,9 @@ class NmeaParser:
             return out
         lead = self._lead.get(ins)
         if lead is not None and utc - received - lead > JUMP:
-            self._jumps[ins] = _Jump(utc, received, [reading], 1, (self._day.get(ins), self._last_tod.get(ins)))
+            self._jumps[ins] = _Jump(
+                utc, received, [reading], 1, (self._day.get(ins), self._last_tod.get(ins))
+            )
             self._restore_date(ins, dated)
             return out
         self._last_time[ins] = utc

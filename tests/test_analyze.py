@@ -158,8 +158,12 @@ def test_a_time_from_the_future_costs_that_sentence_only(tmp_path: Path) -> None
     assert expected.returncode == 0, expected.stderr
     (tmp_path / "poisoned").mkdir()
     logs = write_logs(tmp_path / "poisoned", t, lat, lon, hdg)
-    with_lines_after(logs[1], {20: [gga(t[20] + 45.0, lat[1, 20], lon[1, 20])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]})
-    with_lines_after(logs[0], {30: [rmc(t[30] + 86400.0, lat[0, 30], lon[0, 30])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]})
+    with_lines_after(
+        logs[1], {20: [gga(t[20] + 45.0, lat[1, 20], lon[1, 20])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]}
+    )
+    with_lines_after(
+        logs[0], {30: [rmc(t[30] + 86400.0, lat[0, 30], lon[0, 30])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]}
+    )
     with_lines_after(logs[2], {60: [gga(t[60] + 8.0, 59.9, 10.7), hdt(10.0)]})
     res = run_trinav("analyze", "--config", config(tmp_path, window=30.0), *logs)
     assert res.returncode == 0, res.stderr
@@ -174,7 +178,9 @@ def test_a_clock_step_that_persists_is_followed(tmp_path: Path) -> None:
     next confirms it, nothing is lost, and the ticks go on at the new time."""
     t, lat, lon, hdg = make_track(120, seed=22)
     t = np.where(np.arange(t.size) >= 60, t + 600.0, t)
-    res = run_trinav("analyze", "--config", config(tmp_path, window=30.0), *write_logs(tmp_path, t, lat, lon, hdg))
+    res = run_trinav(
+        "analyze", "--config", config(tmp_path, window=30.0), *write_logs(tmp_path, t, lat, lon, hdg)
+    )
     assert res.returncode == 0, res.stderr
     rows = [r for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"]
     late = [r for r in rows if r["time"] >= "101100"]  # 10:11:00 and after: past the step
@@ -195,10 +201,14 @@ def test_sentences_cut_short_by_a_restart_lose_only_themselves(tmp_path: Path) -
     whole, cut = [], []
     for j in range(3):
         a, b = tmp_path / "whole" / f"ins{j + 1}.nmea", tmp_path / "cut" / f"ins{j + 1}.nmea"
-        a.write_text("".join(gga(t[i], lat[j, i], lon[j, i]) + hdt(hdg[j, i]) for i in range(len(t))), newline="")
+        a.write_text(
+            "".join(gga(t[i], lat[j, i], lon[j, i]) + hdt(hdg[j, i]) for i in range(len(t))), newline=""
+        )
         b.write_text(
             "".join(
-                rmc(t[i], lat[j, i], lon[j, i])[: 20 + i % 30] + gga(t[i], lat[j, i], lon[j, i]) + hdt(hdg[j, i])
+                rmc(t[i], lat[j, i], lon[j, i])[: 20 + i % 30]
+                + gga(t[i], lat[j, i], lon[j, i])
+                + hdt(hdg[j, i])
                 for i in range(len(t))
             ),
             newline="",
@@ -233,7 +243,9 @@ def test_a_log_analyze_cannot_read_is_one_line_and_exit_2(tmp_path: Path, kind: 
         bad.write_text("")
     res = run_trinav("analyze", "--config", config(tmp_path), logs[0], str(bad), logs[2])
     assert res.returncode == 2, res.stderr
-    assert res.stderr.count("\n") == 1 and str(bad) in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.count("\n") == 1 and str(bad) in res.stderr and "Traceback" not in res.stderr, (
+        res.stderr
+    )
     assert res.stdout == ""
 
 

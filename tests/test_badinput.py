@@ -115,7 +115,9 @@ line_noise = st.binary(max_size=300).map(lambda b: b.replace(b"\n", b""))
     after=st.binary(max_size=2000),
     cut=cuts,
 )
-def test_good_sentences_between_garbage_are_read(before: bytes, glue: bytes, after: bytes, cut: list[int]) -> None:
+def test_good_sentences_between_garbage_are_read(
+    before: bytes, glue: bytes, after: bytes, cut: list[int]
+) -> None:
     """Glued to garbage (no line end: its '$' starts it, as in gpsd) or on a line of its own."""
     readings, _ = feed_chunks(before + glue + GOOD + after, cut)
     lat_lon = [r for r in readings if r[2] is not None and abs(r[1] - T) < 1e-6]
@@ -161,7 +163,9 @@ def digits(n: int, high: int) -> st.SearchStrategy[str]:
 
 
 # fields of the right shape whose numbers may be out of range (minutes 60-99, hour 29, 999°)
-TIME = st.builds(lambda h, m, s, f: f"{h}{m}{s}.{f}", digits(2, 29), digits(2, 99), digits(2, 99), digits(2, 99))
+TIME = st.builds(
+    lambda h, m, s, f: f"{h}{m}{s}.{f}", digits(2, 29), digits(2, 99), digits(2, 99), digits(2, 99)
+)
 LAT = st.builds(lambda d, m, f: f"{d}{m}.{f}", digits(2, 99), digits(2, 99), digits(4, 9999))
 LON = st.builds(lambda d, m, f: f"{d}{m}.{f}", digits(3, 999), digits(2, 99), digits(4, 9999))
 ANGLE = st.builds(lambda a, f: f"{a}.{f}", st.integers(0, 999), digits(1, 9))
@@ -192,7 +196,10 @@ def test_checksummed_junk_fields_never_become_bad_numbers(lines: list[bytes], sh
     for r in readings + shaped_out:
         check_reading(r)
     # the shaped sentence got past the patterns to the range and time checks, every example
-    assert len(shaped_out) > 3 or rejects.counts.keys() & {"out_of_range", "time_backwards"}, (shaped, rejects.counts)
+    assert len(shaped_out) > 3 or rejects.counts.keys() & {"out_of_range", "time_backwards"}, (
+        shaped,
+        rejects.counts,
+    )
 
 
 @pytest.mark.timeout(60)

@@ -279,7 +279,10 @@ def test_a_sentence_cut_short_by_a_new_one_in_both_paths() -> None:
         "garbage$" + gga(t + 40, 59.9, 10.7)[1:],  # text that began no sentence, then one
         gga(t + 41, 59.9, 10.7).replace("\r\n", "\r") + gga(t + 42, 59.9, 10.7),  # CR alone ends one
         "!AIVDM,1,1,,A,13u?etPv2;0n:dDPwUM1U1Cb069D,0*24" + hdt(1.0),  # an AIS line cut by an HDT
-        "\\s:INS-1*" + cks("s:INS-1") + "\\" + gga(t + 43, 59.9, 10.7),  # a TAG block's '\\' before '$' is no restart
+        "\\s:INS-1*"
+        + cks("s:INS-1")
+        + "\\"
+        + gga(t + 43, 59.9, 10.7),  # a TAG block's '\\' before '$' is no restart
         "$INGGA,1$INGGA,2$" + gga(t + 44, 59.9, 10.7)[1:],
     ]
     data = "".join(parts).encode()

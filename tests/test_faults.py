@@ -72,7 +72,9 @@ def test_unplugged_behind_a_symlink_comes_back(
             time.sleep(3.0)  # the scenario: 3 s without the device
             others = [r for r in tnva(reader, mark) if int(r["ins"]) in (2, 3)]
             assert len(others) >= 2 * 4, others  # the ticks went on meanwhile (0.5 s apart)
-            assert all(r["status"] == "A" for r in others), [(r["time"], r["ins"], r["status"], r["n"]) for r in others]
+            assert all(r["status"] == "A" for r in others), [
+                (r["time"], r["ins"], r["status"], r["n"]) for r in others
+            ]
             if old_pty == "closed":
                 os.symlink(replacement.path, link)
             else:

@@ -423,4 +423,7 @@ def test_a_corrupt_time_ahead_does_not_hold_the_replay_back(tmp_path: Path) -> N
     log.write_text("".join(lines), newline="")
     due = [t - START for t, _, _ in timed_lines(str(log), {None: 0}, None, Consumed())]
     assert len(due) == len(lines)  # every line is sent
-    assert due == [0.0] * 3 + [1.0] * 4 + [2.0] * 3 + [3.0] * 4 + [4.0] * 3 + [5.0] * 3 + [606.0] * 2 + [607.0] * 2
+    assert (
+        due
+        == [0.0] * 3 + [1.0] * 4 + [2.0] * 3 + [3.0] * 4 + [4.0] * 3 + [5.0] * 3 + [606.0] * 2 + [607.0] * 2
+    )
