@@ -168,3 +168,151 @@ def test_two_ins_stretch_is_apportioned_and_marked_p(tmp_path: Path, method: str
     marks = [r["status"] for r in late if r["ins"] in ("1", "2")]
     assert marks.count("P") >= 0.95 * len(marks)
     assert low < float(np.median(ratios)) < high  # the old two-INS rule gave exactly 1
+
+
+# --- a time from the future ------------------------------------------------------------------
+def with_lines_after(path: str, epoch_lines: dict[int, list[str]]) -> None:
+    """Insert lines after epoch i's RMC/GGA/HDT of a log written by ``write_logs``."""
+    lines = Path(path).read_text().splitlines(keepends=True)
+    out = [lines[0]]  # the comment header
+    for i in range(0, len(lines) - 1, 3):
+        out.extend(lines[1 + i : 4 + i])
+        out.extend(epoch_lines.get(i // 3, []))
+    Path(path).write_text("".join(out))
+
+
+@pytest.mark.timeout(120)
+def test_a_time_from_the_future_costs_that_sentence_only(tmp_path: Path) -> None:
+    """One valid-checksum sentence with a later time or date (a GGA 45 s ahead on INS-2, an RMC
+    dated tomorrow on INS-1, then an 8 s glitch on all three) is rejected and counted; every
+    good reading after it is read: the sentences are those of the log without them."""
+    t, lat, lon, hdg = make_track(90, seed=21)
+    clean = write_logs(tmp_path, t, lat, lon, hdg)
+    expected = run_trinav("analyze", "--config", config(tmp_path, window=30.0), *clean)
+    assert expected.returncode == 0, expected.stderr
+    (tmp_path / "poisoned").mkdir()
+    logs = write_logs(tmp_path / "poisoned", t, lat, lon, hdg)
+    with_lines_after(
+        logs[1], {20: [gga(t[20] + 45.0, lat[1, 20], lon[1, 20])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]}
+    )
+    with_lines_after(
+        logs[0], {30: [rmc(t[30] + 86400.0, lat[0, 30], lon[0, 30])], 60: [gga(t[60] + 8.0, 59.9, 10.7)]}
+    )
+    with_lines_after(logs[2], {60: [gga(t[60] + 8.0, 59.9, 10.7), hdt(10.0)]})
+    res = run_trinav("analyze", "--config", config(tmp_path, window=30.0), *logs)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout == expected.stdout
+    assert [r["status"] for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"][-3:] == ["A", "A", "A"]
+    assert "time_jump 6" in res.stderr and "time_backwards" not in res.stderr, res.stderr
+
+
+@pytest.mark.timeout(120)
+def test_a_clock_step_that_persists_is_followed(tmp_path: Path) -> None:
+    """All three INS step 600 s ahead and stay there: one epoch of each is held until the
+    next confirms it, nothing is lost, and the ticks go on at the new time."""
+    t, lat, lon, hdg = make_track(120, seed=22)
+    t = np.where(np.arange(t.size) >= 60, t + 600.0, t)
+    res = run_trinav(
+        "analyze", "--config", config(tmp_path, window=30.0), *write_logs(tmp_path, t, lat, lon, hdg)
+    )
+    assert res.returncode == 0, res.stderr
+    rows = [r for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"]
+    late = [r for r in rows if r["time"] >= "101100"]  # 10:11:00 and after: past the step
+    assert len(late) == 3 * 60  # every epoch after the step is a tick
+    assert all(r["status"] == "A" for r in late if int(r["n"]) >= 10), late
+    assert [int(r["n"]) for r in late[-3:]] == [30, 30, 30]  # and the window fills again
+    assert "time_jump" not in res.stderr and "time_backwards" not in res.stderr, res.stderr
+
+
+@pytest.mark.timeout(120)
+def test_sentences_cut_short_by_a_restart_lose_only_themselves(tmp_path: Path) -> None:
+    """Every RMC cut short by the GGA that follows it on the same line (a device restarting
+    mid-sentence): analyze reads every GGA and HDT, as from a log of those alone."""
+    t, lat, lon, hdg = make_track(60, seed=23)
+    date = "2026-12-13"
+    (tmp_path / "whole").mkdir()
+    (tmp_path / "cut").mkdir()
+    whole, cut = [], []
+    for j in range(3):
+        a, b = tmp_path / "whole" / f"ins{j + 1}.nmea", tmp_path / "cut" / f"ins{j + 1}.nmea"
+        a.write_text(
+            "".join(gga(t[i], lat[j, i], lon[j, i]) + hdt(hdg[j, i]) for i in range(len(t))), newline=""
+        )
+        b.write_text(
+            "".join(
+                rmc(t[i], lat[j, i], lon[j, i])[: 20 + i % 30]
+                + gga(t[i], lat[j, i], lon[j, i])
+                + hdt(hdg[j, i])
+                for i in range(len(t))
+            ),
+            newline="",
+        )
+        whole.append(str(a))
+        cut.append(str(b))
+    cfg = config(tmp_path, window=30.0)
+    expected = run_trinav("analyze", "--config", cfg, "--date", date, *whole)
+    res = run_trinav("analyze", "--config", cfg, "--date", date, *cut)
+    assert expected.returncode == 0 and res.returncode == 0, res.stderr
+    assert res.stdout == expected.stdout and res.stdout.count("$PTNVA") == 3 * 59
+    assert f"truncated {3 * 60}" in res.stderr, res.stderr
+
+
+# --- what analyze says when it cannot ---------------------------------------------------------
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", ["missing", "directory", "unreadable", "empty"])
+def test_a_log_analyze_cannot_read_is_one_line_and_exit_2(tmp_path: Path, kind: str) -> None:
+    import os
+
+    t, lat, lon, hdg = make_track(5, seed=24)
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    bad = tmp_path / "bad.nmea"
+    if kind == "directory":
+        bad.mkdir()
+    elif kind == "unreadable":
+        bad.write_text(Path(logs[1]).read_text())
+        bad.chmod(0)
+        if os.access(bad, os.R_OK):
+            pytest.skip("running as a user who reads any file (root)")
+    elif kind == "empty":
+        bad.write_text("")
+    res = run_trinav("analyze", "--config", config(tmp_path), logs[0], str(bad), logs[2])
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and str(bad) in res.stderr and "Traceback" not in res.stderr, (
+        res.stderr
+    )
+    assert res.stdout == ""
+
+
+@pytest.mark.timeout(60)
+def test_an_unreadable_log_as_root_is_one_line_too(tmp_path: Path) -> None:
+    """Root reads a mode-0 file; a file whose read fails (an I/O error) stands in for it."""
+    t, lat, lon, hdg = make_track(5, seed=25)
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    res = run_trinav("analyze", "--config", config(tmp_path), logs[0], "/proc/self/mem", logs[2])
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and "/proc/self/mem" in res.stderr, res.stderr
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    "case, why",
+    [
+        ("junk", "no timed position sentence"),
+        ("no date", "--date"),
+        ("untagged", "TAG blocks"),
+    ],
+)
+def test_no_tick_says_why(tmp_path: Path, case: str, why: str) -> None:
+    t, lat, lon, hdg = make_track(20, seed=26)
+    logs = write_logs(tmp_path, t, lat, lon, hdg)
+    if case == "junk":
+        for log in logs:
+            Path(log).write_text("$INHDT,NaN,T*00\r\nnot a sentence\r\n" * 50)
+    elif case == "no date":
+        for j, log in enumerate(logs):
+            Path(log).write_text("".join(gga(t[i], lat[j, i], lon[j, i]) for i in range(len(t))))
+    else:
+        logs = logs[:1]  # one plain log for three [[ins]]
+    res = run_trinav("analyze", "--config", config(tmp_path), *logs)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and "no tick" in res.stderr and why in res.stderr, res.stderr
