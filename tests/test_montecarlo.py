@@ -84,8 +84,8 @@ def test_figures_of_a_hand_made_trace() -> None:
     assert f["misattributed_ticks"] == pytest.approx(1 / 23)  # tick 25: INS 2 marked, INS 3 not
     assert f["misattributed_run"] == 1.0
     assert (f["delay"], f["detected"], f["within_3"]) == (2.0, 1.0, 1.0)
-    dn, de = np.diff(voyage.err_north_m[:2], axis=1), np.diff(voyage.err_east_m[:2], axis=1)
-    own = np.hypot(dn, de).max(axis=0)  # the healthy INS 1 and 2
+    dn, de = np.diff(voyage.err_north_m, axis=1), np.diff(voyage.err_east_m, axis=1)
+    own = np.hypot(dn, de).max(axis=0)  # the INS the fused fix used at both epochs: all three at 29
     assert f["fused_step_m"] == pytest.approx(50.0, abs=1e-6)
     assert f["fused_step_ratio"] == pytest.approx(50.0 / own[29], rel=1e-6)
     # GST: inside while |north| ≤ √(5.991·100) m: ticks 11-18 and 20-29 of the 29 with a covariance
