@@ -31,6 +31,7 @@ from collections import deque
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from itertools import pairwise
 
 from scipy import special  # type: ignore[import-untyped]  # no stubs; the C inverse CDFs under scipy.stats' ppf: ~1 µs a call, exact
 
@@ -264,7 +265,7 @@ class MomentWindow:
             self.sxy = math.fsum(x * y for x, y in zip(live[0], live[1], strict=True))
         if self.lagged:
             for d, xs in enumerate(live):
-                self.lag[d] = math.fsum(a * b for a, b in zip(xs, xs[1:]))
+                self.lag[d] = math.fsum(a * b for a, b in pairwise(xs))
 
 
 class MaxHistory:
@@ -357,7 +358,14 @@ class Estimator:
             hat = self._grubbs_update(t, ne, dh, n_pos, n_hdg)
         out = [
             self._indices(
-                j, t, all_ne[j] is not None, all_dh[j] is not None, all_ne[j], all_dh[j], hat[j] if hat else None, pair
+                j,
+                t,
+                all_ne[j] is not None,
+                all_dh[j] is not None,
+                all_ne[j],
+                all_dh[j],
+                hat[j] if hat else None,
+                pair,
             )
             for j in range(self.n_ins)
         ]

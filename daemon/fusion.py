@@ -86,7 +86,9 @@ class Fusion:
         self.heading: dict[int, list[float]] = {}
         self.last: float | None = None
 
-    def _blend(self, current: dict[int, list[float]], used: list[int], targets: list[list[float]], step: float) -> list[list[float]]:
+    def _blend(
+        self, current: dict[int, list[float]], used: list[int], targets: list[list[float]], step: float
+    ) -> list[list[float]]:
         channels = len(targets)
         kept = {j: current[j] for j in used if j in current}
         if not kept:  # nothing to blend from: the targets at once
@@ -107,7 +109,9 @@ class Fusion:
         self, t: float, fixes: Sequence[InsFix], marks: Sequence[str], indices: Sequence[InsIndices | None]
     ) -> FusedFix | None:
         """The fused fix at epoch ``t``, or None when fewer than two INS can be used."""
-        pos = [j for j, f in enumerate(fixes) if f.lat is not None and f.lon is not None and marks[j] == VALID]
+        pos = [
+            j for j, f in enumerate(fixes) if f.lat is not None and f.lon is not None and marks[j] == VALID
+        ]
         hdg = [j for j, f in enumerate(fixes) if f.heading is not None and marks[j] == VALID]
         dt = t - self.last if self.last is not None else math.inf
         self.last = t
@@ -133,7 +137,9 @@ class Fusion:
                 cov = (
                     math.fsum((w * s) ** 2 for w, s in zip(w_n, s_n, strict=True)),
                     math.fsum((w * s) ** 2 for w, s in zip(w_e, s_e, strict=True)),
-                    math.fsum(a * b * rj * x * y for a, b, rj, x, y in zip(w_n, w_e, r, s_n, s_e, strict=True)),
+                    math.fsum(
+                        a * b * rj * x * y for a, b, rj, x, y in zip(w_n, w_e, r, s_n, s_e, strict=True)
+                    ),
                 )
         else:
             pos = []

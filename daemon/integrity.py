@@ -213,7 +213,9 @@ class Integrity:
         self._learn(t, dev, [j for j in range(n) if delivering[j]], weights)
         return list(self.marks)
 
-    def _isolate(self, dev: list[Values], members: list[int], weights: list[Values], q: list[float]) -> set[int]:
+    def _isolate(
+        self, dev: list[Values], members: list[int], weights: list[Values], q: list[float]
+    ) -> set[int]:
         """The suspect INS among ``members``: the worst leave-one-out statistic when it is too
         large, then pairs among the rest (a second fault); pairs alone when the leave-one-out
         cannot be used (fewer than three, or not yet learnt).  Fills each INS's exceedance."""
@@ -244,7 +246,10 @@ class Integrity:
                         self.evidence[j] += (v or 0.0) ** 2
                     ranked = sorted(members, key=lambda j: -self.evidence[j])
                     # exclusion: the most likely INS whose removal leaves the others consistent
-                    worst = next((j for j in ranked if self._consistent(dev, [k for k in members if k != j])), ranked[0])
+                    worst = next(
+                        (j for j in ranked if self._consistent(dev, [k for k in members if k != j])),
+                        ranked[0],
+                    )
                     suspects.add(worst)
                     rest.remove(worst)
 
@@ -266,10 +271,9 @@ class Integrity:
                 suspects.update(failing[0])
                 break
 
-            def score(j: int) -> tuple[int, float]:  # in the most failing pairs, then the worst
-                return sum(j in p for p in failing), sum(v for p, v in pq.items() if j in p and p in failing)
-
-            worst = max(rest, key=score)
+            # the INS in the most failing pairs, then the one whose failing pairs fail worst
+            scores = {j: (sum(j in p for p in failing), sum(pq[p] for p in failing if j in p)) for j in rest}
+            worst = max(rest, key=scores.__getitem__)
             suspects.add(worst)
             rest.remove(worst)
         return suspects
@@ -294,8 +298,8 @@ class Integrity:
         def moment(a: int, b: int) -> float | None:
             return stats[(min(a, b), max(a, b))].second_moment(c, self.min_samples)
 
-        k, l = (x for x in range(3) if x != j)
-        v_jk, v_jl, v_kl = moment(j, k), moment(j, l), moment(k, l)
+        k, m = (x for x in range(3) if x != j)
+        v_jk, v_jl, v_kl = moment(j, k), moment(j, m), moment(k, m)
         if v_jk is None or v_jl is None or v_kl is None:
             return None
         # a negative estimate (a much better INS beside two worse) is floored: it still weighs most

@@ -62,7 +62,9 @@ class Pipeline:
         self.config = config
         n = len(config.ins)
         self.sampler = Sampler(n, config.sampling)
-        self.estimator = Estimator(n, config.estimator, config.sampling, [entry.apriori for entry in config.ins])
+        self.estimator = Estimator(
+            n, config.estimator, config.sampling, [entry.apriori for entry in config.ins]
+        )
         self.emitter = Emitter(
             config.emitter.manufacturer,
             config.estimator.probability,

@@ -36,8 +36,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trinav.outputs import UdpOutput
 from trinav.emitter import status_letter
+from trinav.outputs import UdpOutput
 from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
 
 if TYPE_CHECKING:

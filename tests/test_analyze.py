@@ -141,7 +141,9 @@ def test_garbage_changes_only_the_counts(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize(("method", "low", "high"), [("paper", 1.15, 1.6), ("grubbs", 1.6, 2.5)])
-def test_two_ins_stretch_is_apportioned_and_marked_p(tmp_path: Path, method: str, low: float, high: float) -> None:
+def test_two_ins_stretch_is_apportioned_and_marked_p(
+    tmp_path: Path, method: str, low: float, high: float
+) -> None:
     """σ 2, 4, 3 m; INS-3 stops after 300 s.  With two INS only their difference is
     observable: each gets its share by the last three-INS ratio, with status P, instead of
     the same number for both.  That ratio is the method's: Grubbs' is the true 2; the
@@ -155,7 +157,7 @@ def test_two_ins_stretch_is_apportioned_and_marked_p(tmp_path: Path, method: str
     res = run_trinav("analyze", "--config", cfg, "--stdout", *logs)
     assert res.returncode == 0, res.stderr
     rows = [r for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"]
-    late = [r for r in rows if r["time"] >= "%02d%02d%02d" % time.gmtime(BASE + 450)[3:6]]
+    late = [r for r in rows if r["time"] >= "{:02d}{:02d}{:02d}".format(*time.gmtime(BASE + 450)[3:6])]
     assert late
     by_time: dict[str, dict[str, dict[str, str]]] = {}
     for r in late:

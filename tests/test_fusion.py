@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import pytest
 
@@ -172,7 +173,7 @@ def test_fused_fix_does_not_step_when_the_estimates_turn_valid(tmp_path) -> None
     def steps(blend: float) -> list[float]:
         north = [(g["lat"] - LAT0) / deg_n for g in _analyze(tmp_path, paths, blend)]
         assert len(north) >= 200
-        return [abs(b - a) for a, b in zip(north, north[1:])]
+        return [abs(b - a) for a, b in pairwise(north)]
 
     assert max(steps(0.0)) > 3.0 * own  # the jump that blending removes (the test can fail)
     assert max(steps(600.0)) <= own

@@ -12,7 +12,7 @@ from trinav.config import parse
 from trinav.estimator import radii
 from trinav.integrity import Integrity, threshold
 from trinav.pipeline import EpochResult, Pipeline, TickResult
-from trinav.records import DOUBTFUL, INVALID, VALID, InsFix, Reading
+from trinav.records import DOUBTFUL, INVALID, VALID, Reading
 from trinav.sentences import ALR, GGA, TNVA
 
 START = 1765620000.0
@@ -292,7 +292,9 @@ def test_standing_offset_with_apriori_through_trinav_analyze(tmp_path) -> None: 
                 north, east = rng.normal(0.0, s, 2)
                 north += 60.0 if j == 1 else 0.0
                 lat, lon = LAT0 + north * DEG_N, LON0 + east * DEG_E
-                fh.write(rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(250.0 + rng.normal(0, 0.02)))
+                fh.write(
+                    rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(250.0 + rng.normal(0, 0.02))
+                )
         paths.append(str(path))
 
     def m_lat(apriori: bool) -> tuple[list[float], list[str]]:
