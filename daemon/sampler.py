@@ -145,10 +145,18 @@ class Sampler:
         """The first UTC multiple of ``interval`` strictly after t."""
         return (math.floor(t / self.interval + 1e-9) + 1) * self.interval
 
-    def start(self, now: float) -> None:
-        """Schedule the first tick (the daemon calls this once its inputs are open)."""
+    def first_tick_at_or_after(self, t: float) -> float:
+        """The first UTC multiple of ``interval`` at or after t."""
+        return math.ceil(t / self.interval - 1e-9) * self.interval
+
+    def start(self, now: float, *, at_first_reading: bool = False) -> None:
+        """Schedule the first tick: strictly after ``now`` (the daemon, once its inputs are
+        open: a reading at ``now`` is already past); recorded data start at their first
+        reading (``at_first_reading``), which a tick exactly on it samples."""
         if self.next_tick is None:
-            self.next_tick = self.first_tick_after(now)
+            self.next_tick = (
+                self.first_tick_at_or_after(now) if at_first_reading else self.first_tick_after(now)
+            )
 
     def add(self, reading: Reading) -> None:
         """One reading: it waits with the others added since the tracks were last looked at,

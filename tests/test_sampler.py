@@ -108,3 +108,19 @@ def test_an_ins_that_never_comes_is_missing_once_the_clock_is_past_max_age() -> 
     assert s.due(10.49) == []  # INS-2 (never heard) may still deliver
     (sample,) = s.due(10.5)
     assert sample.fixes[0].lat == 1.0 and sample.fixes[1].lat is None
+
+
+def test_recorded_data_start_with_a_tick_on_their_first_reading() -> None:
+    s = sampler(interval=3600.0, n=2)
+    s.start(7200.0, at_first_reading=True)
+    assert s.next_tick == 7200.0
+    s.add(Reading(0, 7200.0, 1.0, 2.0, 3.0))
+    s.add(Reading(1, 7200.0, 1.5, 2.5, 4.0))
+    (sample,) = s.due(7200.0 + 0.5)
+    assert sample.tick == 7200.0 and sample.fixes[1].lat == 1.5
+    t = sampler(interval=3600.0)
+    t.start(7200.0)  # live: the first tick is after the start
+    assert t.next_tick == 10800.0
+    u = sampler(interval=0.1)
+    u.start(12.3, at_first_reading=True)
+    assert u.next_tick == pytest.approx(12.3)
