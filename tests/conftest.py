@@ -90,12 +90,16 @@ def run_trinav(*args: str, timeout: float = 60.0, **kw: object) -> subprocess.Co
 
 
 class Reader:
-    """Collects what arrives on a pty master, in a thread, until closed."""
+    """Collects what arrives on a pty master, in a thread, until the other side is gone.
+
+    It reads its own duplicate of the descriptor: the test closing its pty must not leave
+    this thread reading whatever the descriptor's number is given to next (the next test's
+    pty), which took that test's lines."""
 
     def __init__(self, fd: int) -> None:
         import threading
 
-        self.fd = fd
+        self.fd = os.dup(fd)
         self.chunks: list[bytes] = []
         self._thread = threading.Thread(target=self._run, name="pty-reader", daemon=True)
         self._thread.start()
@@ -103,16 +107,18 @@ class Reader:
     def _run(self) -> None:
         import select
 
-        while True:
-            try:
+        try:
+            while True:
                 ready, _, _ = select.select([self.fd], [], [], 0.2)
                 if ready:
                     data = os.read(self.fd, 4096)
                     if not data:
                         return
                     self.chunks.append(data)
-            except OSError:
-                return
+        except OSError:  # EIO: every slave descriptor is closed
+            return
+        finally:
+            os.close(self.fd)
 
     def text(self) -> str:
         return b"".join(self.chunks).decode("ascii", "replace")
@@ -135,12 +141,16 @@ def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
     """Start `trinav run --config FILE` as a subprocess; stopped with SIGTERM at the end.
 
     The process gets a NOTIFY_SOCKET bound here, so ``proc.wait_ready(timeout)`` waits for
-    the daemon's READY=1 (inputs open, first tick scheduled) instead of sleeping."""
+    the daemon's READY=1 (inputs open, first tick scheduled) instead of sleeping.  A thread
+    reads that socket for as long as the daemon runs, as systemd does: a queue left full
+    would make every STATUS= of the daemon wait for room."""
     import socket
-    import time as _time
+    import threading
 
     procs: list[subprocess.Popen[str]] = []
     sockets: list[socket.socket] = []
+    readers: list[threading.Thread] = []
+    done = threading.Event()
 
     def start(config_path: str, *extra: str) -> subprocess.Popen[str]:
         notify_path = tmp_path / f"notify-{len(procs)}.sock"
@@ -156,25 +166,43 @@ def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
             env=env,
         )
         messages: list[str] = []
+        ready = threading.Event()
 
-        def wait_ready(timeout: float = 20.0) -> None:
-            deadline = _time.monotonic() + timeout
-            while not any("READY=1" in m for m in messages):
-                left = deadline - _time.monotonic()
-                assert left > 0, f"no READY=1 from the daemon within {timeout} s: {messages}"
-                assert proc.poll() is None, f"the daemon exited with {proc.returncode}"
-                sock.settimeout(min(left, 0.5))
+        def read_notifications() -> None:
+            sock.settimeout(0.2)  # to see the end of the test
+            while not done.is_set():
                 try:
-                    messages.append(sock.recv(4096).decode())
+                    message = sock.recv(4096).decode()
                 except TimeoutError:
                     continue
+                messages.append(message)
+                if "READY=1" in message:
+                    ready.set()
+
+        reader = threading.Thread(target=read_notifications, name="notify-reader", daemon=True)
+        reader.start()
+        readers.append(reader)
+
+        def wait_ready(timeout: float = 20.0) -> None:
+            import time as _time
+
+            deadline = _time.monotonic() + timeout
+            while not ready.wait(0.5):
+                assert _time.monotonic() < deadline, (
+                    f"no READY=1 from the daemon within {timeout} s: {messages}"
+                )
+                assert proc.poll() is None, f"the daemon exited with {proc.returncode}"
 
         proc.wait_ready = wait_ready  # type: ignore[attr-defined]
+        proc.notifications = messages  # type: ignore[attr-defined]
         procs.append(proc)
         return proc
 
     yield start
     for proc in procs:
         stop_process(proc)
+    done.set()
+    for reader in readers:
+        reader.join()
     for sock in sockets:
         sock.close()
