@@ -44,9 +44,12 @@ class PtyPair:
             view = view[n:]
 
     def close(self) -> None:
+        """Safe to call twice: a descriptor number closed twice may by then be another's."""
         for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self.master = self.slave = -1
 
 
 @pytest.fixture
