@@ -90,11 +90,14 @@ class _Plug:
         return True
 
     def close(self) -> None:
+        """Safe to call twice: a descriptor number closed twice may by then be another's."""
         self.stop.set()
         self.thread.join(timeout=5)
         for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self.master = self.slave = -1
 
 
 class SlcanEmulator:
