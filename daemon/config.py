@@ -365,7 +365,12 @@ class _Reader:
             raise self.fail(where, "must be a table")
         base = self.section(where, {k: v for k, v in raw.items() if k in common}, common)
         extra = {k: v for k, v in raw.items() if k not in common}
-        options = self.section(where, extra, per_driver[base["driver"]])
+        specific = per_driver[base["driver"]]
+        unknown = sorted(set(extra) - set(specific))
+        if unknown:  # name every key this entry may have, the common ones too
+            known = ", ".join(sorted({**common, **specific}))
+            raise self.fail(f"{where}.{unknown[0]}", f"unknown key (known: {known})")
+        options = self.section(where, extra, specific)
         return base, options
 
 

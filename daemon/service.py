@@ -32,7 +32,7 @@ from types import FrameType
 from trinav.acknowledge import make_ack_input
 from trinav.clock import LiveClock
 from trinav.config import SENTENCE_KINDS, Config, load
-from trinav.drivers.base import ReadingSink, Source, open_sources
+from trinav.drivers.base import ReadingSink, Source, open_sources, wait_first_opens
 from trinav.emitter import Sentence
 from trinav.errors import ConfigError
 from trinav.notify import Notifier
@@ -48,6 +48,7 @@ LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock
 # INS sending three sentences each at 50 Hz, when the loop stalls
 INPUT_QUEUE = 8192
 DROP_LOG_INTERVAL = 30.0  # s between two warnings of dropped readings (the first is at once)
+FIRST_OPEN_WAIT = 5.0  # s: the longest READY waits for the inputs' first open
 
 LOAD_SPAN_TICKS = 5  # ticks of emitted text measured before a line is judged too slow
 
@@ -225,6 +226,10 @@ class Daemon:
             )
             t.start()
             self._threads.append(t)
+        # READY only once every input has tried its first open: pyserial drops what arrived
+        # before the open, so a port opened after READY loses the first sentences (a device
+        # that is absent has tried, and does not hold READY back)
+        wait_first_opens(self.sources, FIRST_OPEN_WAIT)
         if self.ack_input is not None:
             t = threading.Thread(
                 target=self.ack_input.run_lines,

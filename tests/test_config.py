@@ -77,3 +77,17 @@ def test_fewer_than_two_ins(tmp_path: Path) -> None:
 def test_missing_file(tmp_path: Path) -> None:
     res = run_trinav("check-config", str(tmp_path / "nope.toml"))
     assert res.returncode == 2 and "no such file" in res.stderr
+
+
+def test_unknown_ins_key_lists_every_key_of_the_entry(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from conftest import run_trinav
+
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(
+        '[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\n' * 1
+        + '[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\nprot = 3\n'
+    )
+    res = run_trinav("check-config", str(cfg))
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    for key in ("apriori_lat", "baudrate", "driver", "name", "port", "tag_source"):
+        assert key in res.stderr, key
