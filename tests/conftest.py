@@ -7,8 +7,9 @@ import os
 import pty
 import subprocess
 import sys
+import time
 import tty
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -209,3 +210,15 @@ def daemon(tmp_path: Path):  # type: ignore[no-untyped-def]
         reader.join()
     for sock in sockets:
         sock.close()
+
+
+def wait_for(predicate: Callable[[], object], timeout: float, what: str, poll: float = 0.05) -> object:
+    """Poll until ``predicate()`` is truthy; fail naming ``what`` at the deadline."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(poll)

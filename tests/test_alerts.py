@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from conftest import wait_for
 
 from trinav import alerts as kinds
 from trinav.alerts import Alerts
@@ -178,18 +179,6 @@ def udp_bound(port: int) -> bool:
     return False
 
 
-def wait_until(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
-    import time
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 @pytest.mark.timeout(90)
 def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> None:  # type: ignore[no-untyped-def]
     """`trinav run` with [alerts] ack_input on UDP loopback: the ECDIS's ACK turns the ALR
@@ -215,7 +204,7 @@ def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> 
     )
     proc = daemon(cfg)
     proc.wait_ready()
-    wait_until(lambda: udp_bound(ack_port), 10, "the daemon's acknowledgement input")
+    wait_for(lambda: udp_bound(ack_port), 10, "the daemon's acknowledgement input")
     feeder = threading.Thread(target=feed, args=(three_ins, 12.0, 21, 2), name="feed", daemon=True)
     feeder.start()
 
@@ -223,7 +212,7 @@ def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> 
         text = out.read_text(encoding="ascii") if out.exists() else ""
         return [v for v in (ALR.parse(x)[1] for x in text.splitlines() if "ALR" in x) if v["id"] == 20]
 
-    raised = wait_until(alr_020, 30, "ALR 020 raised")
+    raised = wait_for(alr_020, 30, "ALR 020 raised")
     assert (raised[0]["condition"], raised[0]["acknowledged"]) == ("A", "V")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as ecdis:
         ecdis.sendto(line_of("ECACK,020").encode("ascii"), ("127.0.0.1", ack_port))
@@ -233,7 +222,7 @@ def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> 
         first = next((i for i, v in enumerate(seen) if v["acknowledged"] == "A"), None)
         return seen[first:] if first is not None and len(seen) - first >= 3 else []
 
-    after = wait_until(acknowledged, 30, "ALR 020 acknowledged and repeated")
+    after = wait_for(acknowledged, 30, "ALR 020 acknowledged and repeated")
     assert all((v["condition"], v["acknowledged"]) == ("A", "A") for v in after)
     assert after[0]["time"] == raised[0]["time"]  # the time of the condition's change, unchanged
     feeder.join()
@@ -279,7 +268,7 @@ def test_ack_input_reads_udp_with_or_without_61162_450_framing_and_a_serial_port
         t.start()
         try:
             # open first: pyserial flushes what a port received before it was opened
-            wait_until(lambda: source.connected, 10, "the acknowledgement input open")
+            wait_for(lambda: source.connected, 10, "the acknowledgement input open")
             send()
             return [got.get(timeout=10) for _ in range(3)]
         finally:

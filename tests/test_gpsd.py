@@ -21,7 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import PtyPair, ins_block, stop_process, write_config
+from conftest import PtyPair, ins_block, stop_process, wait_for, write_config
 from test_run import feed
 
 from trinav.sentences import GGA, GST, HDT, RMC, unframe
@@ -30,16 +30,6 @@ pytestmark = pytest.mark.skipif(
     shutil.which("gpsd") is None or shutil.which("socat") is None,
     reason="needs gpsd and socat (apt-get install -y gpsd gpsd-clients socat)",
 )
-
-
-def wait_for(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def free_port() -> int:

@@ -21,22 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PtyPair, Reader, ins_block, stop_process, trinav_cmd, write_config
+from conftest import PtyPair, Reader, ins_block, stop_process, trinav_cmd, wait_for, write_config
 from expected import gga, hdt, parse_tnv, rmc
 
 STEP = 0.25  # s between INS epochs (ticks at 0.5 s fall on epochs)
-
-
-def wait_for(predicate: Callable[[], object], timeout: float, what: str, poll: float = 0.05) -> object:
-    """Poll until ``predicate()`` is truthy; fail naming ``what`` at the deadline."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(poll)
 
 
 class Feeder:

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import REPO, run_trinav, stop_process
+from conftest import REPO, run_trinav, stop_process, wait_for
 from test_analyze import make_track, write_logs
 
 from trinav.sentences import GGA, HDT, RMC, unframe
@@ -42,16 +42,6 @@ pytestmark = [
         not SERVER.exists(), reason=f"needs signalk-server in {NODE_MODULES} (.ci/run installs it)"
     ),
 ]
-
-
-def deadline_wait(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def udp_bound(port: int) -> bool:
@@ -163,9 +153,7 @@ def signalk(tmp_path: Path) -> Iterator[tuple[SignalK, int, int]]:
     server = SignalK(config_dir, nmea_port, delta_port)
     try:
         assert server.running.wait(60), "".join(server.output)
-        deadline_wait(
-            lambda: udp_bound(nmea_port) and udp_bound(delta_port), 20, "signalk-server's UDP inputs"
-        )
+        wait_for(lambda: udp_bound(nmea_port) and udp_bound(delta_port), 20, "signalk-server's UDP inputs")
         yield server, nmea_port, delta_port
     finally:
         server.close()
@@ -211,7 +199,7 @@ def test_signalk_server_shows_the_fused_position_and_heading(
             return None
         return dict(nav)
 
-    nav = deadline_wait(arrived, 20, "the last fused position and heading in signalk-server")
+    nav = wait_for(arrived, 20, "the last fused position and heading in signalk-server")
     position = nav["position"]
     assert position["value"]["longitude"] == pytest.approx(last["GGA"]["lon"], abs=1e-12)
     assert position["value"]["latitude"] == pytest.approx(last["RMC"]["lat"], abs=1e-12)
