@@ -62,9 +62,8 @@ class Pipeline:
         self.config = config
         n = len(config.ins)
         self.sampler = Sampler(n, config.sampling)
-        self.estimator = Estimator(
-            n, config.estimator, config.sampling, [entry.apriori for entry in config.ins]
-        )
+        configured = [entry.apriori for entry in config.ins]  # a priori RMSE from the config
+        self.estimator = Estimator(n, config.estimator, config.sampling, configured)
         self.emitter = Emitter(
             config.emitter.manufacturer,
             config.estimator.probability,
@@ -76,7 +75,7 @@ class Pipeline:
             config.integrity,
             config.sampling.window,
             config.sampling.min_samples,
-            [entry.apriori for entry in config.ins],
+            configured,
         )
         self.fusion = Fusion(n, config.fusion.blend_time, config.sampling.min_samples)
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
@@ -86,7 +85,7 @@ class Pipeline:
         self.fused: FusedFix | None = None
         # a priori RMSE per INS (lat m, lon m, hdg deg): from the config, then the larger of it
         # and every valid estimate (the seed's conclusion); the state store persists it
-        self.apriori: list[list[float | None]] = [list(entry.apriori) for entry in config.ins]
+        self.apriori: list[list[float | None]] = [list(prior) for prior in configured]
         self._started = False  # some INS delivered at a tick: from then on alerts are meaningful
         self._alert_ins_invalid = [alert_kinds.ins_invalid(j) for j in range(1, n + 1)]
         self._alert_limit = [
