@@ -15,8 +15,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-REAL = SHARED / "data" / "real"
+REAL = REPO / "tests" / "data" / "real"  # recorded logs of other projects, licences beside them
 
 
 def trinav_cmd(*args: str) -> list[str]:
@@ -69,9 +68,9 @@ def three_ins() -> Iterator[list[PtyPair]]:
 
 
 def real_log(name: str) -> Path:
+    """A recorded log from tests/data/real (see its README for origins and licences)."""
     path = REAL / name
-    if not path.exists():
-        pytest.skip(f"{path} is absent (the shared data folder is not beside the repo)")
+    assert path.is_file(), f"{path} is missing from the checkout"
     return path
 
 

@@ -29,9 +29,7 @@ from trinav.drivers.base import RejectCounter
 from trinav.errors import ConfigError, DriverError
 from trinav.records import Reading
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-CANDUMP_SAMPLE = SHARED / "data" / "real" / "candumpSample3.txt"
-needs_shared = pytest.mark.skipif(not CANDUMP_SAMPLE.exists(), reason=f"{CANDUMP_SAMPLE} is absent")
+CANDUMP_SAMPLE = Path(__file__).resolve().parent / "data" / "real" / "candumpSample3.txt"  # canboat's
 
 T0 = 1_700_000_000.25  # a frame timestamp (2023-11-14 22:13:20.25 UTC)
 INS_SOURCES = (0x10, 0x11, 0x12)
@@ -597,7 +595,6 @@ def metres_between(a: Reading, b: Reading) -> float:
     return math.hypot(north, east)
 
 
-@needs_shared
 def test_candump_sample_positions_are_plausible_and_continuous() -> None:
     rejects = RejectCounter()
     entries = [(0, ins_entry(GPS)), (1, ins_entry(EV1))]
@@ -615,7 +612,6 @@ def test_candump_sample_positions_are_plausible_and_continuous() -> None:
     assert rejects.counts["magnetic_heading"] == 175
 
 
-@needs_shared
 def test_candump_sample_headings_decode_when_marked_true(tmp_path: Path) -> None:
     """A copy of the sample with the EV-1's reference bits set to true (0xFD → 0xFC)."""
     heading_id = f"{can_id(127250, EV1):08X}"[1:]  # priority differs: match PGN and source
