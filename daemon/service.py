@@ -337,7 +337,8 @@ class Daemon:
                 log.warning("%s", warning)
         if not isinstance(result, TickResult):
             return  # a fusion epoch: sentences only, no sample to persist
-        self.keeper.save(result.sample, self.pipeline.apriori)  # never raises: state never stops the data
+        # never raises: state never stops the data; the alerts' states go with the tick
+        self.keeper.save(result.sample, self.pipeline.apriori, self.pipeline.alerts.snapshot())
         self.phase = "running"
         self._write_status()
         self.notifier.status(self.status_line())
@@ -351,6 +352,7 @@ class Daemon:
             Sentence(k, text, now) for k, text in self.pipeline.alerts.acknowledge(line, now) if k in kinds
         ]
         if sentences:
+            self.keeper.save_alerts(self.pipeline.alerts.snapshot())  # an ACK survives a restart
             for out in self.outputs:
                 out.send(sentences)
 

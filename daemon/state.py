@@ -13,6 +13,11 @@ A power cut may lose the ticks committed since the WAL was last synced to disk (
 syncs it at each checkpoint, every ~1000 pages, i.e. some hundred ticks), never the
 database's consistency.  ``FULL`` would sync every tick; the last minutes of a 24 h window
 are not worth an fsync per tick on an SD card.
+
+The alerts' states (raised, acknowledged, rectified-unacknowledged) are stored with each tick
+and at each acknowledgement, and restored with the window: an alert raised and acknowledged
+before a restart is not raised again after it, and one awaiting an acknowledgement still
+awaits it.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ STATUS_NAME = "trinav.status.json"
 BUSY_TIMEOUT = 0.25  # s SQLite waits for another process's lock before the tick gives up
 
 _SCHEMA = """
+-- meta: 'ins' (the INS names, JSON), 'alerts' (every alert's state, Alerts.snapshot() as JSON)
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 -- one row per tick: fixes is a JSON list, one [lat, lon, heading] (nulls allowed) per INS in
 -- the order of meta 'ins' (the INS names), and floats round-trip exactly through JSON
@@ -196,6 +202,25 @@ class StateStore:
             for name, a, b, c in self._db.execute("SELECT ins, lat, lon, hdg FROM apriori")
         }
 
+    def alerts(self) -> dict[str, Any] | None:
+        """The alerts' states stored with the last tick or acknowledgement (None: none stored,
+        or unreadable)."""
+        row = self._db.execute("SELECT value FROM meta WHERE key = 'alerts'").fetchone()
+        if row is None:
+            return None
+        try:
+            saved = json.loads(row[0])
+        except ValueError:
+            log.warning("%s: unreadable alert states ignored", self.path)
+            return None
+        return saved if isinstance(saved, dict) else None
+
+    def save_alerts(self, alerts: dict[str, Any]) -> None:
+        """Store the alerts' states alone (an acknowledgement between ticks)."""
+        self._db.execute(
+            "INSERT OR REPLACE INTO meta (key, value) VALUES ('alerts', ?)", (json.dumps(alerts),)
+        )
+
     def last_tick(self) -> float | None:
         row = self._db.execute("SELECT max(tick) FROM sample").fetchone()
         return None if row is None or row[0] is None else float(row[0])
@@ -209,7 +234,10 @@ class StateStore:
         config's).  Returns the number of samples fed.
 
         Samples after ``now`` (a clock that was wrong before the restart) are not fed: they
-        would hold the tick schedule in the future; they are pruned by the next ticks' time."""
+        would hold the tick schedule in the future; they are pruned by the next ticks' time.
+
+        The alerts' states come back too when the INS are the same (names and order: an
+        alert's identifier is the INS's place)."""
         samples = self.samples(now - self.keep, now)
         for sample in samples:
             # the estimator and the integrity marks are pure: replaying rebuilds both (an INS
@@ -224,6 +252,12 @@ class StateStore:
             for c in range(3):
                 if prior[c] is not None and (current[c] is None or prior[c] > current[c]):  # type: ignore[operator]
                     current[c] = prior[c]
+        saved_alerts = self.alerts()
+        if saved_alerts is not None and self.stored_names() == self.names:
+            try:
+                pipeline.alerts.restore(saved_alerts)
+            except (KeyError, TypeError, ValueError) as err:
+                log.warning("%s: alert states not restored (%s)", self.path, err)
         if self.stored_names() != self.names:
             self._rewrite(samples)
         return len(samples)
@@ -247,13 +281,24 @@ class StateStore:
             raise
 
     # --- one tick -------------------------------------------------------------------------
-    def save(self, sample: Sample, apriori: Sequence[Sequence[float | None]]) -> None:
+    def save(
+        self,
+        sample: Sample,
+        apriori: Sequence[Sequence[float | None]],
+        alerts: dict[str, Any] | None = None,
+    ) -> None:
         """Persist one tick in one transaction, and prune what no window needs any more."""
-        self.save_many([sample], apriori)
+        self.save_many([sample], apriori, alerts)
 
-    def save_many(self, samples: Sequence[Sample], apriori: Sequence[Sequence[float | None]]) -> None:
+    def save_many(
+        self,
+        samples: Sequence[Sample],
+        apriori: Sequence[Sequence[float | None]],
+        alerts: dict[str, Any] | None = None,
+    ) -> None:
         """Persist ticks (the one just made, or those a failing database missed) in one
-        transaction, with the a priori RMSE, and prune what no window needs any more."""
+        transaction, with the a priori RMSE and the alerts' states (when given), and prune
+        what no window needs any more."""
         if not samples:
             return
         started = time.perf_counter()
@@ -272,6 +317,8 @@ class StateStore:
                 db.execute(
                     "INSERT OR REPLACE INTO meta (key, value) VALUES ('ins', ?)", (json.dumps(self.names),)
                 )
+            if alerts is not None:
+                self.save_alerts(alerts)
             db.execute("DELETE FROM sample WHERE tick <= ?", (samples[-1].tick - self.keep,))
             db.execute("COMMIT")
         except BaseException:
@@ -427,8 +474,14 @@ class StateKeeper:
         self._tries += 1
         self._retry_at = time.monotonic() + delay
 
-    def save(self, sample: Sample, apriori: Sequence[Sequence[float | None]]) -> None:
-        """Persist a tick (with what waited), or keep it for later; never raises."""
+    def save(
+        self,
+        sample: Sample,
+        apriori: Sequence[Sequence[float | None]],
+        alerts: dict[str, Any] | None = None,
+    ) -> None:
+        """Persist a tick (with what waited) and the alerts' states, or keep the tick for
+        later; never raises."""
         if self.path is None:
             return
         self.backlog.append(sample)
@@ -436,7 +489,7 @@ class StateKeeper:
             self.failures += 1
             return
         try:
-            self.store.save_many(list(self.backlog), apriori)
+            self.store.save_many(list(self.backlog), apriori, alerts)
         except sqlite3.OperationalError as err:  # locked, read-only, full, I/O: the file may be fine
             self.failures += 1
             self.close()
@@ -450,9 +503,19 @@ class StateKeeper:
                 "state: %s became unusable (%s); moved to %s, starting an empty one", self.path, err, aside
             )
             if self.open():
-                self.save(self.backlog.pop(), apriori)
+                self.save(self.backlog.pop(), apriori, alerts)
             return
         self.backlog.clear()
+
+    def save_alerts(self, alerts: dict[str, Any]) -> None:
+        """Persist the alerts' states now (an acknowledgement between ticks); never raises.
+        Without a usable store they go with the next tick that can be written."""
+        if self.store is None:
+            return
+        try:
+            self.store.save_alerts(alerts)
+        except sqlite3.Error as err:  # the next tick's save meets the same problem and handles it
+            log.debug("state: alert states not persisted now (%s)", err)
 
     def close(self) -> None:
         """Safe to call twice."""

@@ -13,7 +13,9 @@ Without a status file (the daemon never ran here with a writable state directory
 the a priori RMSE, and with ``--config`` the indices recomputed at the last stored tick.
 
 The daemon writes the file first when it starts (``"phase": "starting"`` and the time of
-its first tick), then at every tick, and last when it stops (``"stopped"``).  ``trinav
+its first tick), then at every tick, and last when it stops (``"stopped"``).  It lists every
+alert that is not normal with its state (active-unacknowledged, active-acknowledged,
+rectified-unacknowledged); without a daemon the state database's copy of them is shown.  ``trinav
 demo`` writes its own (``demo_status_path``), which ``trinav status`` reads when there is no
 daemon's status file to read.
 
@@ -36,6 +38,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trinav.alerts import NORMAL, Alerts
 from trinav.emitter import status_letter
 from trinav.outputs import UdpOutput
 from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
@@ -138,8 +141,26 @@ def snapshot(daemon: Daemon) -> dict[str, Any]:
             }
             for out in daemon.outputs
         ],
+        "alerts": alert_rows(pipeline.alerts),
         "status_line": daemon.status_line(),
     }
+
+
+def alert_rows(alerts: Alerts) -> list[dict[str, Any]]:
+    """Every alert that is not normal, with its state (as in ALR/ALF)."""
+    return [
+        {
+            "id": kind.alr_id,
+            "alf_id": kind.alf_id,
+            "instance": kind.instance,
+            "priority": kind.priority,
+            "text": kind.text,
+            "state": alerts.state(kind),
+            "since": _num(state.changed),  # data time of the condition's last change
+        }
+        for kind, state in sorted(alerts.states.items(), key=lambda ks: ks[0].alr_id)
+        if alerts.state(kind) != NORMAL
+    ]
 
 
 def write_status(daemon: Daemon) -> bool:
@@ -220,7 +241,9 @@ def from_database(db_path: Path, config_path: str | None) -> dict[str, Any] | No
         names = json.loads(names_row[0]) if names_row else []
         count, last_tick = db.execute("SELECT count(*), max(tick) FROM sample").fetchone()
         apriori = {row[0]: row[1:] for row in db.execute("SELECT ins, lat, lon, hdg FROM apriori")}
-    except (sqlite3.Error, ValueError) as err:
+        alerts_row = db.execute("SELECT value FROM meta WHERE key = 'alerts'").fetchone()
+        alerts = _stored_alerts(json.loads(alerts_row[0])) if alerts_row else []
+    except (sqlite3.Error, ValueError, KeyError, TypeError) as err:
         return {"error": f"{db_path}: {err}"}
     finally:
         db.close()
@@ -257,7 +280,29 @@ def from_database(db_path: Path, config_path: str | None) -> dict[str, Any] | No
         "ins": ins,
         "rejects": None,  # counted by the running daemon only
         "outputs": [],
+        "alerts": alerts,  # as stored with the last tick or acknowledgement
     }
+
+
+def _stored_alerts(saved: dict[str, Any]) -> list[dict[str, Any]]:
+    """``alert_rows`` from the state database's copy of ``Alerts.snapshot()``."""
+    rows = []
+    for entry in saved.get("alerts", []):
+        kind = entry["kind"]
+        if entry["state"] == NORMAL:
+            continue
+        rows.append(
+            {
+                "id": kind["alr_id"],
+                "alf_id": kind["alf_id"],
+                "instance": kind["instance"],
+                "priority": kind["priority"],
+                "text": kind["text"],
+                "state": entry["state"],
+                "since": _num(entry["changed"]),
+            }
+        )
+    return sorted(rows, key=lambda row: int(row["id"]))
 
 
 def _recompute(db_path: Path, config_path: str) -> tuple[list[InsIndices], list[str]] | None:
@@ -421,6 +466,14 @@ def render(data: dict[str, Any], where: str) -> str:
         lines.append(f"readings dropped, the loop behind the inputs: {text}")
     if data.get("skipped_ticks"):
         lines.append(f"ticks skipped after clock jumps: {data['skipped_ticks']}")
+    if "alerts" in data:
+        alerts = data["alerts"] or []
+        lines.append(f"alerts: {len(alerts) or 'none'}" + (" not normal" if alerts else ""))
+        for a in alerts:
+            lines.append(
+                f"  {a['id']:03d} {a['priority']} {a['state']:<24}"
+                f" since {_clock(a.get('since'))}  {a['text']}"
+            )
     return "\n".join(lines)
 
 

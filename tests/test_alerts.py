@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from conftest import wait_for
 
@@ -323,3 +325,81 @@ def test_alc_lists_every_alert_not_normal_every_repeat_interval() -> None:
     (listed,) = alc(a.repeat(T0 + 90))
     assert [e["id"] for e in listed["entries"]] == [3104]
     assert alc(Alerts(AlertsConfig(100.0, 30.0, "ALR"), "IN", "TNV").repeat(T0)) == []  # ALR: no ALC
+
+
+@pytest.mark.timeout(150)
+def test_an_acknowledged_alert_stays_acknowledged_across_a_restart(tmp_path, three_ins, daemon) -> None:  # type: ignore[no-untyped-def]
+    """The alerts' states are persisted with the window: ALR 020 (INS 3 never delivers) raised
+    and acknowledged before a restart comes back after it acknowledged (A,A) with the time of
+    its raise, never raised again as A,V; `trinav status` lists it as active-acknowledged,
+    from the running daemon and from the state database alone."""
+    import json
+    import signal
+    import socket
+    import subprocess
+    import threading
+
+    from conftest import ins_block, trinav_cmd, write_config
+    from test_run import feed
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        ack_port = int(probe.getsockname()[1])
+    state = tmp_path / "state" / "trinav.sqlite"
+    state.parent.mkdir()
+
+    def config(out: Path) -> str:
+        return write_config(
+            tmp_path / "trinav.toml",
+            "[sampling]\ninterval = 0.5\nwindow = 10\nmax_age = 0.3\nmin_samples = 5\n"
+            f'[state]\npath = "{state}"\n'
+            f'[alerts]\nrepeat_interval = 1\nack_input = "udp://127.0.0.1:{ack_port}"\n'
+            + ins_block([p.path for p in three_ins])
+            + f'[[output]]\ndriver = "file"\npath = "{out}"\nsentences = ["ALR"]\n',
+        )
+
+    def alr_020(out: Path) -> list[dict]:
+        text = out.read_text(encoding="ascii") if out.exists() else ""
+        return [v for v in (ALR.parse(x)[1] for x in text.splitlines() if "ALR" in x) if v["id"] == 20]
+
+    def status() -> dict:
+        done = subprocess.run(
+            trinav_cmd("status", "--json", "--state", str(state)), capture_output=True, text=True, timeout=30
+        )
+        assert done.returncode in (0, 1), done.stderr
+        return json.loads(done.stdout)
+
+    def run_once(out: Path, seed: int):  # type: ignore[no-untyped-def]
+        proc = daemon(config(out))
+        proc.wait_ready()
+        wait_for(lambda: udp_bound(ack_port), 10, "the daemon's acknowledgement input")
+        feeder = threading.Thread(target=feed, args=(three_ins, 8.0, seed, 2), name="feed", daemon=True)
+        feeder.start()
+        return proc, feeder
+
+    before = tmp_path / "before.nmea"
+    proc, feeder = run_once(before, 21)
+    raised = wait_for(lambda: alr_020(before), 30, "ALR 020 raised")
+    assert (raised[0]["condition"], raised[0]["acknowledged"]) == ("A", "V")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as ecdis:
+        ecdis.sendto(line_of("ECACK,020").encode("ascii"), ("127.0.0.1", ack_port))
+    wait_for(lambda: any(v["acknowledged"] == "A" for v in alr_020(before)), 30, "ALR 020 acknowledged")
+    running = [a for a in status()["alerts"] if a["id"] == 20]
+    assert [a["state"] for a in running] == ["active-acknowledged"]
+    feeder.join()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0, proc.stderr.read()
+    (tmp_path / "state" / "trinav.status.json").unlink()  # what the database alone says
+    stored = [a for a in status()["alerts"] if a["id"] == 20]
+    assert [a["state"] for a in stored] == ["active-acknowledged"]
+
+    after = tmp_path / "after.nmea"
+    proc, feeder = run_once(after, 22)
+    again = wait_for(
+        lambda: alr_020(after)[:2] if len(alr_020(after)) >= 2 else None, 30, "ALR 020 after restart"
+    )
+    assert all((v["condition"], v["acknowledged"]) == ("A", "A") for v in again)  # never raised anew
+    assert again[0]["time"] == raised[0]["time"]  # still the time the condition began
+    feeder.join()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0, proc.stderr.read()
