@@ -1,9 +1,10 @@
 # The README's two commands: `make demo` and `make test`.  Both set up what they need.
+# `make lint` (ruff, strict mypy) runs in CI beside `make test`.
 PYTHON ?= python3
 VENV ?= .venv
 BIN = $(VENV)/bin
 
-.PHONY: demo test bench debian-deps deb clean
+.PHONY: demo test lint bench debian-deps deb clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,6 +17,21 @@ demo: $(BIN)/.installed
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
+
+# mypy sees the package as it is imported: trinav/ (daemon/) and trinav/drivers/ (drivers/),
+# as symlinks, so the findings name trinav's modules and the lines of the files in git
+TYPECHECK = build/typecheck
+$(BIN)/.lint: pyproject.toml $(BIN)/.installed
+	$(BIN)/pip install -q -e '.[lint]'
+	touch $@
+
+lint: $(BIN)/.lint
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)/trinav
+	for f in daemon/*.py; do ln -s ../../../$$f $(TYPECHECK)/trinav/; done
+	ln -s ../../../drivers $(TYPECHECK)/trinav/drivers
+	cd $(TYPECHECK) && ../../$(BIN)/mypy --config-file ../../pyproject.toml -p trinav
 
 bench: $(BIN)/.installed
 	$(BIN)/python bench/bench.py
