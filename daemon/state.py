@@ -281,14 +281,9 @@ class StateStore:
             raise
 
     # --- one tick -------------------------------------------------------------------------
-    def save(
-        self,
-        sample: Sample,
-        apriori: Sequence[Sequence[float | None]],
-        alerts: dict[str, Any] | None = None,
-    ) -> None:
+    def save(self, sample: Sample, apriori: Sequence[Sequence[float | None]]) -> None:
         """Persist one tick in one transaction, and prune what no window needs any more."""
-        self.save_many([sample], apriori, alerts)
+        self.save_many([sample], apriori)
 
     def save_many(
         self,
