@@ -68,14 +68,14 @@ class AckInput(Source):
             sock.settimeout(READ_TIMEOUT)
             self._sock = sock
             return
-        import serial  # type: ignore[import-untyped]  # pyserial ships no stubs
+        import serial
 
         try:
             self._port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=READ_TIMEOUT)
         except (serial.SerialException, ValueError) as err:
             raise DriverError(f"{self.url}: {err}") from err
 
-    def _read(self) -> Iterable[str]:  # type: ignore[override]
+    def _read(self) -> Iterable[str]:  # type: ignore[override]  # lines, not readings: see run_lines
         if self._sock is not None:
             try:
                 data = self._sock.recv(65536)

@@ -40,6 +40,7 @@ ALR id   ALF id/inst priority  condition
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -178,7 +179,7 @@ class Alerts:
     def alert_list(self, t: float) -> list[str]:
         """ALC: every alert not normal, with its revision (sent with the ALF repetitions)."""
         self._alc_sent = t
-        entries: list[dict[str, object]] = [
+        entries: list[Mapping[str, object]] = [
             {
                 "manufacturer": self.manufacturer,
                 "id": k.alf_id,

@@ -143,7 +143,7 @@ MODULE_COMMANDS = {
 }
 
 
-def _module_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _module_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]  # generic in typeshed only
     import importlib
 
     for name, (module_name, help_text) in MODULE_COMMANDS.items():

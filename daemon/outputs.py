@@ -271,7 +271,7 @@ class SerialOutput(Output):
         self._checked = 0.0
 
     def _open(self) -> None:
-        import serial  # type: ignore[import-untyped]  # pyserial ships no stubs
+        import serial
 
         try:
             self._port = serial.serial_for_url(

@@ -198,7 +198,7 @@ def timed_lines(
                         t = _sentence_time(line, state)
                     else:  # it was corrupt: it goes out with the line before it
                         for p, d in held_lines:
-                            yield last, p, d  # type: ignore[misc]
+                            yield last, p, d  # type: ignore[misc]  # last is set: a held line follows one
                 if held is not None:  # untimed, or another line of the held epoch
                     held[2].append((port, data))
                     state.clear()
@@ -486,6 +486,7 @@ def can_messages(path: str) -> Iterator[Any]:
     with open(path, encoding="ascii", errors="replace") as fh:
         # candump -l; the reader wants a file of frames only: '#' comments and blanks dropped
         frames = _FrameLines(line for line in fh if line.strip() and not line.lstrip().startswith("#"))
+        # the reader takes a path or a file; it only iterates, which _FrameLines does
         yield from can.CanutilsLogReader(frames)  # type: ignore[arg-type]
 
 

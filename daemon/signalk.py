@@ -122,12 +122,15 @@ def delta_values(sentence: Sentence) -> tuple[str, dict[str, Any]] | None:
             f"{FUSED}.longitudeStandardDeviation": _num(v["lon_sd"]),
         }
     if sentence.kind == "ALR":
-        ident = int(v["id"])  # type: ignore[call-overload]
+        ident = v["id"]
+        assert isinstance(ident, int)  # ALR.parse gives the identifier as an int
         active = v["condition"] == "A"
         priority = PRIORITY_BY_ALR.get(ident, "W")
         return source, {f"notifications.trinav.{ident:03d}": _notification(active, priority, v["text"])}
     if sentence.kind == "ALF":
-        ident = _alr_of(int(v["id"]), int(v["instance"]))  # type: ignore[call-overload]
+        alf_id, instance = v["id"], v["instance"]
+        assert isinstance(alf_id, int) and isinstance(instance, int)  # as ALF.parse gives them
+        ident = _alr_of(alf_id, instance)
         active = v["state"] in ("V", "A", "S")
         return source, {
             f"notifications.trinav.{ident:03d}": _notification(active, str(v["priority"]), v["text"])
@@ -196,6 +199,7 @@ class SignalKOutput(UdpOutput):
         delta = self.delta(sentence)
         return "" if delta is None else json.dumps(delta, separators=(",", ":"), allow_nan=False)
 
-    def _write(self, text: str) -> None:
-        if text:  # a sentence with nothing for Signal K
-            super()._write(text)
+    def _write(self, text: str) -> bool:
+        if not text:  # a sentence with nothing for Signal K: nothing to send, nothing dropped
+            return True
+        return super()._write(text)

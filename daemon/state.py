@@ -250,8 +250,9 @@ class StateStore:
                 continue
             current = pipeline.apriori[j]
             for c in range(3):
-                if prior[c] is not None and (current[c] is None or prior[c] > current[c]):  # type: ignore[operator]
-                    current[c] = prior[c]
+                stored_c, current_c = prior[c], current[c]
+                if stored_c is not None and (current_c is None or stored_c > current_c):
+                    current[c] = stored_c
         saved_alerts = self.alerts()
         if saved_alerts is not None and self.stored_names() == self.names:
             try:
@@ -328,7 +329,7 @@ class StateStore:
 
     def close(self) -> None:
         """Safe to call twice."""
-        db, self._db = self._db, None  # type: ignore[assignment]
+        db, self._db = self._db, None  # type: ignore[assignment]  # None marks it closed
         if db is not None:
             try:
                 db.close()
