@@ -99,13 +99,16 @@ class Statistic:
         w = self.windows[c]
         return w.s2[0] / w.count if w.count >= min_samples and w.s2[0] > 0.0 else None
 
-    def exceedance(self, values: Values, alpha: float, min_samples: int) -> float | None:
-        """max over channels of |x| / (threshold · s); None when no channel is ready."""
+    def exceedance(
+        self, values: Values, alpha: float, min_samples: int, inflation: Sequence[float] | None = None
+    ) -> float | None:
+        """max over channels of |x| / (threshold · s), s² times ``inflation`` of the channel
+        where given; None when no channel is ready."""
         q: float | None = None
-        for w, x in zip(self.windows, values, strict=True):
+        for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
             if x is None or w.count < min_samples or w.s2[0] <= 0.0:
                 continue
-            s = math.sqrt(w.s2[0] / w.count)
+            s = math.sqrt(w.s2[0] / w.count * (1.0 if inflation is None else inflation[c]))
             kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0
             k = threshold(alpha, round(effective_samples(w), 1), round(kurt, 1))
             q = max(q or 0.0, abs(x) / (k * s))
@@ -160,6 +163,12 @@ class Integrity:
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.leave_one_out = [Statistic(width) for _ in range(n_ins)]
+        # the tick-to-tick change of the leave-one-out residual: its spread, learnt from
+        # consecutive consistent ticks, and the residual at the INS's last consistent tick
+        self.change = [Statistic(width) for _ in range(n_ins)]
+        self.reference: list[Values | None] = [None] * n_ins
+        self.reference_tick = [0] * n_ins
+        self.tick_count = 0
         self.pairs = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
         # must include what the INS does while excluded (a standing offset stays out)
@@ -173,9 +182,11 @@ class Integrity:
         # a failed INS is judged against what it was like while consistent until it is so
         # again: its statistics do not expire meanwhile (else a fault that outlasts one
         # window would be re-admitted, judged afresh)
+        self.tick_count += 1
         for j, stat in enumerate(self.leave_one_out):
             if not self.failed[j]:
                 stat.expire(t)
+                self.change[j].expire(t)
         for (a, b), stat in self.pairs.items():
             if not (self.failed[a] or self.failed[b]):
                 stat.expire(t)
@@ -190,11 +201,9 @@ class Integrity:
         suspects = self._isolate(dev, trusted, weights, q)
         reference = [j for j in trusted if j not in suspects]
         if candidates and len(reference) >= 2:
-            alpha = self.cfg.false_alarm / (n * N_CHANNELS)
+            alpha = self.cfg.false_alarm / (2 * n * N_CHANNELS)
             for c in candidates:
-                v = self.leave_one_out[c].exceedance(
-                    _residual(dev, c, reference, weights), alpha, self.min_samples
-                )
+                v = self._residual_test(c, _residual(dev, c, reference, weights), alpha)
                 q[c] = v or 0.0
                 if v is not None and v > 1.0:
                     suspects.add(c)
@@ -224,11 +233,9 @@ class Integrity:
         rest = list(members)
         tested = False
         if len(members) >= 3:
-            alpha = pfa / (n * N_CHANNELS)
+            alpha = pfa / (2 * n * N_CHANNELS)  # a level and a change test per INS and channel
             loo = {
-                j: self.leave_one_out[j].exceedance(
-                    _residual(dev, j, [k for k in members if k != j], weights), alpha, min_n
-                )
+                j: self._residual_test(j, _residual(dev, j, [k for k in members if k != j], weights), alpha)
                 for j in members
             }
             if all(v is not None for v in loo.values()):
@@ -277,6 +284,30 @@ class Integrity:
             suspects.add(worst)
             rest.remove(worst)
         return suspects
+
+    def _residual_test(self, j: int, residual: Values, alpha: float) -> float | None:
+        """The larger exceedance of INS j's leave-one-out residual: its level against its
+        learnt spread, and its change since the INS's last consistent tick (k ticks ago)
+        against the learnt spread of one tick's change, whose variance is taken to grow as
+        k (a slowly varying error) up to twice the level's (the change of an uncorrelated
+        one).  The change test finds a step inside a slowly varying error at once, where
+        the level's few effective samples give a wide threshold."""
+        min_n = self.min_samples
+        level = self.leave_one_out[j].exceedance(residual, alpha, min_n)
+        ref = self.reference[j]
+        k = self.tick_count - self.reference_tick[j]
+        if ref is None or k < 1:
+            return level
+        inflation: list[float] = []
+        for c in range(N_CHANNELS):
+            v1 = self.change[j].second_moment(c, min_n)
+            v0 = self.leave_one_out[j].second_moment(c, min_n)
+            cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else float(k)
+            inflation.append(max(1.0, min(float(k), cap)))
+        step = self.change[j].exceedance(_difference(residual, ref), alpha, min_n, inflation)
+        if step is None:
+            return level
+        return step if level is None else max(level, step)
 
     def _consistent(self, dev: list[Values], members: list[int]) -> bool:
         """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
@@ -331,8 +362,16 @@ class Integrity:
         quiet = self.cfg.recover_after
         clean = [j for j in present if self.quiet[j] >= quiet and self.marks[j] != INVALID]
         if len(clean) == self.n_ins >= 3:
+            # the reference of the change test moves only at such ticks too: an outlier that
+            # was blamed on a neighbour must not become the INS's reference
             for j in clean:
-                self.leave_one_out[j].learn(t, _residual(dev, j, [k for k in clean if k != j], weights))
+                residual = _residual(dev, j, [k for k in clean if k != j], weights)
+                self.leave_one_out[j].learn(t, residual)
+                ref = self.reference[j]
+                if ref is not None and self.tick_count - self.reference_tick[j] == 1:
+                    self.change[j].learn(t, _difference(residual, ref))
+                self.reference[j] = residual
+                self.reference_tick[j] = self.tick_count
         for a, b in combinations(sorted(clean), 2):
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
         for a, b in combinations(sorted(present), 2):
