@@ -169,6 +169,9 @@ class Integrity:
         self.reference: list[Values | None] = [None] * n_ins
         self.reference_tick = [0] * n_ins
         self.tick_count = 0
+        # pairs that disagreed with nobody else to judge them, at this tick and the last
+        self.lone_pairs: set[tuple[int, int]] = set()
+        self.lone_pairs_before: set[tuple[int, int]] = set()
         self.pairs = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
         # must include what the INS does while excluded (a standing offset stays out)
@@ -215,6 +218,7 @@ class Integrity:
         for j in range(n):
             self._step(j, delivering[j], j in suspects)
         self.exceedance = q
+        self.lone_pairs_before, self.lone_pairs = self.lone_pairs, set()
         self.suspect = [j in suspects for j in range(n)]
         self.quiet = [0 if self.suspect[j] else self.quiet[j] + 1 for j in range(n)]
         if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
@@ -274,8 +278,14 @@ class Integrity:
             failing = [p for p, v in pq.items() if v > 1.0 and p[0] in rest and p[1] in rest]
             if not failing:
                 break
-            if len(rest) <= 2:  # two that disagree: which one is wrong cannot be told
-                suspects.update(failing[0])
+            if len(rest) <= 2:
+                # two that disagree: which one is wrong cannot be told, and marking both
+                # stops the fused fix, so it takes two ticks in a row (a noise peak, the
+                # more likely cause over a long stretch with one INS out, does not persist)
+                pair = tuple(sorted(failing[0]))
+                self.lone_pairs.add(pair)  # type: ignore[arg-type]
+                if pair in self.lone_pairs_before:
+                    suspects.update(pair)
                 break
 
             # the INS in the most failing pairs, then the one whose failing pairs fail worst
