@@ -176,6 +176,11 @@ class Integrity:
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
         # must include what the INS does while excluded (a standing offset stays out)
         self.spreads = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        # one tick's change of each pair's difference at consecutive consistent ticks, and the
+        # deviations at the last consistent tick: the covariance the isolation whitens with
+        self.pair_changes = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        self.reference_dev: list[Values] | None = None
+        self.reference_dev_tick = 0
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
         """The marks at this tick from every INS's deviation from the mean of the delivering
@@ -193,6 +198,7 @@ class Integrity:
         for (a, b), stat in self.pairs.items():
             if not (self.failed[a] or self.failed[b]):
                 stat.expire(t)
+                self.pair_changes[(a, b)].expire(t)
         for stat in self.spreads.values():
             stat.expire(t)
         dev: list[Values] = [ix.deviation for ix in indices]
@@ -253,8 +259,9 @@ class Integrity:
                     # a fault persists and noise does not: over the ticks of one episode the
                     # squared statistics add up, which separates an INS from a neighbour whose
                     # statistic is correlated with its own (three INS of unequal accuracy)
+                    w = self._w_tests(dev, members) if len(members) == 3 else None
                     for j, v in loo.items():
-                        self.evidence[j] += (v or 0.0) ** 2
+                        self.evidence[j] += (v or 0.0) ** 2 if w is None else w[j]
                     ranked = sorted(members, key=lambda j: -self.evidence[j])
                     # exclusion: the most likely INS whose removal leaves the others consistent
                     worst = next(
@@ -319,6 +326,79 @@ class Integrity:
             return level
         return step if level is None else max(level, step)
 
+    def _w_tests(self, dev: list[Values], members: list[int]) -> dict[int, float] | None:
+        """Baarda's w-test of a fault on each of three INS, squared, on the level or on the
+        change since the last consistent tick, summed over channels (the likelihood ratio of
+        a fault on that INS; a channel whose covariance is nearly singular adds nearly the
+        same to every INS and does not decide the ranking); None until the
+        covariances are learnt.  The two differences d = (y_a − y_c, y_b − y_c) have the
+        covariance S from the pairs' second moments (cov = (V_ac + V_bc − V_ab)/2), and a
+        fault f on INS i moves d by f·a_i, a = (1, 0), (0, 1), (−1, −1): w_i = a_i'S⁻¹d /
+        √(a_i'S⁻¹a_i), the most likely faulty INS the largest |w_i| whatever the INS's
+        errors' correlation (INS that share a Schuler frequency are correlated over a
+        window by the cosine of their phase difference; independent errors make w the
+        normalised leave-one-out residual)."""
+        a, b, c = sorted(members)
+        ref = self.reference_dev
+        k = self.tick_count - self.reference_dev_tick
+        out = {a: 0.0, b: 0.0, c: 0.0}
+        ready = False
+        for ch in range(N_CHANNELS):
+            d1 = None if dev[a][ch] is None or dev[c][ch] is None else dev[a][ch] - dev[c][ch]  # type: ignore[operator]
+            d2 = None if dev[b][ch] is None or dev[c][ch] is None else dev[b][ch] - dev[c][ch]  # type: ignore[operator]
+            if d1 is None or d2 is None:
+                continue
+            level = self._whitened(self.pairs, (a, b, c), ch, d1, d2, 1.0)
+            if level is None:
+                continue
+            chosen = level
+            if ref is not None and k >= 1 and None not in (ref[a][ch], ref[b][ch], ref[c][ch]):
+                r1 = ref[a][ch] - ref[c][ch]  # type: ignore[operator]
+                r2 = ref[b][ch] - ref[c][ch]  # type: ignore[operator]
+                v0 = self.pairs[(a, c)].second_moment(ch, self.min_samples)
+                v1 = self.pair_changes[(a, c)].second_moment(ch, self.min_samples)
+                if v0 is not None and v1 is not None:
+                    growth = max(1.0, min(float(k), 2.0 * v0 / v1))  # as in _residual_test
+                    change = self._whitened(self.pair_changes, (a, b, c), ch, d1 - r1, d2 - r2, growth)
+                    # the more precise of the two observations of a fault: the change where
+                    # the errors vary slowly (its variance below the level's), else the level
+                    if change is not None and change[1] < level[1]:
+                        chosen = change
+            for j, v in zip((a, b, c), chosen[0], strict=True):
+                out[j] += v
+            ready = True
+        return out if ready else None
+
+    def _whitened(
+        self,
+        stats: dict[tuple[int, int], Statistic],
+        members: tuple[int, int, int],
+        ch: int,
+        x1: float,
+        x2: float,
+        growth: float,
+    ) -> tuple[tuple[float, float, float], float] | None:
+        """(w_a², w_b², w_c²) of d = (x1, x2) against the covariance S (× ``growth``) of the
+        pairs' learnt second moments, and S's trace; None while S is unknown or singular."""
+        a, b, c = members
+        v_ac = stats[(a, c)].second_moment(ch, self.min_samples)
+        v_bc = stats[(b, c)].second_moment(ch, self.min_samples)
+        v_ab = stats[(a, b)].second_moment(ch, self.min_samples)
+        if v_ac is None or v_bc is None or v_ab is None:
+            return None
+        s11, s22 = v_ac * growth, v_bc * growth
+        s12 = (v_ac + v_bc - v_ab) / 2.0 * growth
+        det = s11 * s22 - s12 * s12
+        if det <= 1e-9 * s11 * s22:
+            return None
+        i1, i2 = (s22 * x1 - s12 * x2) / det, (s11 * x2 - s12 * x1) / det  # S⁻¹d
+        w = []
+        for u1, u2 in ((1.0, 0.0), (0.0, 1.0), (-1.0, -1.0)):
+            num = u1 * i1 + u2 * i2
+            den = (u1 * u1 * s22 - 2.0 * u1 * u2 * s12 + u2 * u2 * s11) / det  # a'S⁻¹a
+            w.append(num * num / den)
+        return (w[0], w[1], w[2]), s11 + s22
+
     def _consistent(self, dev: list[Values], members: list[int]) -> bool:
         """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
         pairs = list(combinations(sorted(members), 2))
@@ -382,6 +462,12 @@ class Integrity:
                     self.change[j].learn(t, _difference(residual, ref))
                 self.reference[j] = residual
                 self.reference_tick[j] = self.tick_count
+            before = self.reference_dev
+            if before is not None and self.tick_count - self.reference_dev_tick == 1:
+                for (a, b), stat in self.pair_changes.items():
+                    stat.learn(t, _difference(_difference(dev[a], dev[b]), _difference(before[a], before[b])))
+            self.reference_dev = list(dev)
+            self.reference_dev_tick = self.tick_count
         for a, b in combinations(sorted(clean), 2):
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
         for a, b in combinations(sorted(present), 2):

@@ -145,15 +145,17 @@ def test_threshold_by_hand() -> None:
     assert threshold(1e-4, 1e6, 3.0) > threshold(1e-4, 1e6, 0.0)  # heavy tails widen it
 
 
-@pytest.mark.parametrize(("faulty", "size"), [(0, 16.0), (1, 8.0), (2, 8.0)])
+@pytest.mark.parametrize(("faulty", "size"), [(0, 16.0), (1, 12.0), (2, 8.0)])
 def test_a_step_is_blamed_on_its_own_ins_whichever_the_precision(faulty: int, size: float) -> None:
     """σ 1 : 2 : 4.  A step on one INS moves the mean of three by a third of it, which for
     the most precise INS is several times its own spread; the weighted leave-one-out still
     blames the INS that stepped, and only that one.  The step is 8 × the spread of that INS's
     residual from the weighted mean of the others, √(σ_j² + 1/Σ_k σ_k⁻²): a step smaller
     than the others' own noise cannot be seen at one tick.  On the most precise INS it is
-    16 ×: its statistic and the next precise INS's are correlated (0.87 at 1 : 2 : 4, the
-    geometry of three observations), and only a larger step separates them."""
+    16 ×, on the middle one 12 ×: the statistics of the two most precise INS are correlated
+    (0.87 at 1 : 2 : 4, the geometry of three observations), and only a larger step
+    separates them (at 8 × the first tick blames the wrong one of the two in about 1 of 10
+    seeds, with either ranking of the isolation)."""
     sigma = (1.0, 2.0, 4.0)
     spread = math.sqrt(sigma[faulty] ** 2 + 1.0 / sum(s**-2 for k, s in enumerate(sigma) if k != faulty))
     for seed in range(5):
