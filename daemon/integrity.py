@@ -161,6 +161,7 @@ class Integrity:
         self.failed = [False] * n_ins  # invalid through doubtful marks (not merely silent)
         self.suspect: list[bool] = [False] * n_ins  # suspect at the last tick (for status)
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
+        self.fired = [False] * n_ins  # its own test failed in the current episode
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.leave_one_out = [Statistic(width) for _ in range(n_ins)]
         # the tick-to-tick change of the leave-one-out residual: its spread, learnt from
@@ -214,21 +215,31 @@ class Integrity:
             for c in candidates:
                 v = self._residual_test(c, _residual(dev, c, reference, weights), alpha)
                 q[c] = v or 0.0
-                if v is not None and v > 1.0:
+                # hysteresis as for a doubtful INS: one that failed is consistent again only
+                # below HOLD of the threshold, so a fault that fades into the INS's own
+                # drift is not re-admitted at the first tick it is within the threshold
+                if v is not None and v > (HOLD if self.failed[c] else 1.0):
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
         for j in trusted + candidates:
             if j not in suspects and self._beyond_apriori(j):
                 suspects.add(j)
+        before = list(self.marks)
         for j in range(n):
             self._step(j, delivering[j], j in suspects)
+        if any(b == INVALID and m != INVALID for b, m in zip(before, self.marks, strict=True)):
+            # an INS is back: the residuals' references were of another set of INS (a fault
+            # it carried is in the others' references), so the change tests start afresh
+            self.reference = [None] * n
+            self.reference_dev = None
         self.exceedance = q
         self.lone_pairs_before, self.lone_pairs = self.lone_pairs, set()
         self.suspect = [j in suspects for j in range(n)]
         self.quiet = [0 if self.suspect[j] else self.quiet[j] + 1 for j in range(n)]
         if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
             self.evidence = [0.0] * n
+            self.fired = [False] * n
         self._learn(t, dev, [j for j in range(n) if delivering[j]], weights)
         return list(self.marks)
 
@@ -262,7 +273,15 @@ class Integrity:
                     w = self._w_tests(dev, members) if len(members) == 3 else None
                     for j, v in loo.items():
                         self.evidence[j] += (v or 0.0) ** 2 if w is None else w[j]
-                    ranked = sorted(members, key=lambda j: -self.evidence[j])
+                    # only an INS whose own test failed in this episode (or holds) may be
+                    # excluded: where the ranking has little to go on (a marginal exceedance,
+                    # or a fault along a direction all hypotheses share) it is noise
+                    for j, v in loo.items():
+                        fired = (v or 0.0) > 1.0 or (self.marks[j] == DOUBTFUL and (v or 0.0) > HOLD)
+                        self.fired[j] = self.fired[j] or fired
+                    ranked = sorted(
+                        members, key=lambda j: (not self.fired[j], -self.evidence[j])
+                    )
                     # exclusion: the most likely INS whose removal leaves the others consistent
                     worst = next(
                         (j for j in ranked if self._consistent(dev, [k for k in members if k != j])),

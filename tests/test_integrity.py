@@ -10,7 +10,7 @@ import pytest
 
 from trinav.config import parse
 from trinav.estimator import radii
-from trinav.integrity import Integrity, threshold
+from trinav.integrity import HOLD, Integrity, threshold
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, Reading
 from trinav.sentences import ALR, GGA, TNVA
@@ -271,9 +271,19 @@ def test_a_failed_ins_needs_recover_after_consistent_ticks() -> None:
         row[1] = (row[1][0] + 40.0, row[1][1], row[1][2])
         marks.append(ticks(integ, [row], t0=200 + i)[1])
     assert marks == [DOUBTFUL, DOUBTFUL, INVALID]  # fail_after = 3
-    for i, row in enumerate(healthy(rng, 9)):
-        assert ticks(integ, [row], t0=203 + i)[1] == INVALID
-    assert ticks(integ, healthy(rng, 1), t0=212)[1] == VALID  # recover_after = 10
+    # back to its healthy errors: valid at the 10th tick in a row (recover_after) at which its
+    # statistic is below HOLD of the threshold (the hysteresis of a failed INS), not before
+    run, recovered = 0, None
+    for i, row in enumerate(healthy(rng, 60)):
+        mark = ticks(integ, [row], t0=203 + i)[1]
+        run = run + 1 if integ.exceedance[1] <= HOLD else 0
+        if run < 10:
+            assert mark == INVALID, i
+        else:
+            recovered = i
+            assert mark == VALID, i
+            break
+    assert recovered is not None and recovered >= 9
 
 
 @pytest.mark.timeout(120)
