@@ -63,6 +63,9 @@ Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg d
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
 N_CHANNELS = 3
 HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above this
+TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
+SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
+TAIL_SAMPLES = 500  # standardised values a pool of tails needs before it replaces the window's
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
 
 
@@ -77,22 +80,56 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     return t * max(tails, 1.0)
 
 
+class Tails:
+    """The excess kurtosis of one kind of statistic (the INS's residuals, their changes, the
+    pairs), pooled over every INS and over the voyage so far, position channels apart from
+    heading: each learnt value is divided by its own statistic's spread first, so INS of
+    different accuracy pool.  One window's sample kurtosis understates heavy tails (Student
+    t, ν = 5: median 0.9 at 144 samples where the law's is 3) and scatters on normal errors
+    (±0.4), both of which a pool of thousands of samples does far less."""
+
+    __slots__ = ("count", "s2", "s4")
+
+    def __init__(self) -> None:
+        self.count = [0, 0]
+        self.s2 = [0.0, 0.0]
+        self.s4 = [0.0, 0.0]
+
+    def add(self, c: int, z: float) -> None:
+        g = 1 if c == 2 else 0
+        z2 = z * z
+        self.count[g] += 1
+        self.s2[g] += z2
+        self.s4[g] += z2 * z2
+
+    def kurtosis(self, c: int) -> float | None:
+        g = 1 if c == 2 else 0
+        n = self.count[g]
+        if n < TAIL_SAMPLES or self.s2[g] <= 0.0:
+            return None
+        return n * self.s4[g] / (self.s2[g] * self.s2[g]) - 3.0
+
+
 class Statistic:
     """The no-fault spread of one statistic (u_j or d_jk) per channel, learnt from
-    consistent ticks over ``width`` seconds."""
+    consistent ticks over ``width`` seconds; its tails from the pool it shares with the
+    statistics of its kind (``tails``), else from its own window."""
 
-    __slots__ = ("windows",)
+    __slots__ = ("tails", "windows")
 
-    def __init__(self, width: float) -> None:
+    def __init__(self, width: float, tails: Tails | None = None) -> None:
         self.windows = [MomentWindow(width, 1, lagged=True) for _ in range(N_CHANNELS)]
+        self.tails = tails
 
     def expire(self, t: float) -> None:
         for w in self.windows:
             w.expire(t)
 
     def learn(self, t: float, values: Values) -> None:
-        for w, x in zip(self.windows, values, strict=True):
+        for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
             if x is not None:
+                if self.tails is not None and w.count >= TAIL_SAMPLES // 10 and w.s2[0] > 0.0:
+                    self.tails.add(c, x / math.sqrt(w.s2[0] / w.count))
                 w.push(t, (x,))
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
@@ -109,7 +146,8 @@ class Statistic:
             if x is None or w.count < min_samples or w.s2[0] <= 0.0:
                 continue
             s = math.sqrt(w.s2[0] / w.count * (1.0 if inflation is None else inflation[c]))
-            kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0
+            pooled = None if self.tails is None else self.tails.kurtosis(c)
+            kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0 if pooled is None else pooled
             k = threshold(alpha, round(effective_samples(w), 1), round(kurt, 1))
             q = max(q or 0.0, abs(x) / (k * s))
         return q
@@ -130,6 +168,13 @@ def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values
         total = math.fsum(w for w, _ in terms)  # type: ignore[misc]
         out.append(math.fsum(w * (x - y) for w, y in terms) / total)  # type: ignore[operator]
     return tuple(out)  # type: ignore[return-value]
+
+
+def _mean(values: list[Values]) -> Values:
+    return tuple(  # type: ignore[return-value]
+        None if any(v[c] is None for v in values) else math.fsum(v[c] for v in values) / len(values)  # type: ignore[misc]
+        for c in range(N_CHANNELS)
+    )
 
 
 def _difference(a: Values, b: Values) -> Values:
@@ -163,17 +208,23 @@ class Integrity:
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.fired = [False] * n_ins  # its own test failed in the current episode
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
-        self.leave_one_out = [Statistic(width) for _ in range(n_ins)]
+        self.tails = {kind: Tails() for kind in ("residual", "change", "short", "pair")}
+        self.leave_one_out = [Statistic(width, self.tails["residual"]) for _ in range(n_ins)]
         # the tick-to-tick change of the leave-one-out residual: its spread, learnt from
         # consecutive consistent ticks, and the residual at the INS's last consistent tick
-        self.change = [Statistic(width) for _ in range(n_ins)]
+        self.change = [Statistic(width, self.tails["change"]) for _ in range(n_ins)]
         self.reference: list[Values | None] = [None] * n_ins
         self.reference_tick = [0] * n_ins
         self.tick_count = 0
+        # the short mean: its spread, and each INS's last residuals (with the INS they were
+        # taken against and whether the tick was consistent); the residual of this tick
+        self.short_mean = [Statistic(width, self.tails["short"]) for _ in range(n_ins)]
+        self.history: list[list[tuple[tuple[int, ...], Values, bool]]] = [[] for _ in range(n_ins)]
+        self.pending: list[tuple[tuple[int, ...], Values] | None] = [None] * n_ins
         # pairs that disagreed with nobody else to judge them, at this tick and the last
         self.lone_pairs: set[tuple[int, int]] = set()
         self.lone_pairs_before: set[tuple[int, int]] = set()
-        self.pairs = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        self.pairs = {pair: Statistic(width, self.tails["pair"]) for pair in combinations(range(n_ins), 2)}
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
         # must include what the INS does while excluded (a standing offset stays out)
         self.spreads = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
@@ -196,6 +247,7 @@ class Integrity:
             if not self.failed[j]:
                 stat.expire(t)
                 self.change[j].expire(t)
+                self.short_mean[j].expire(t)
         for (a, b), stat in self.pairs.items():
             if not (self.failed[a] or self.failed[b]):
                 stat.expire(t)
@@ -211,9 +263,9 @@ class Integrity:
         suspects = self._isolate(dev, trusted, weights, q)
         reference = [j for j in trusted if j not in suspects]
         if candidates and len(reference) >= 2:
-            alpha = self.cfg.false_alarm / (2 * n * N_CHANNELS)
+            alpha = self.cfg.false_alarm / (TESTS * n * N_CHANNELS)
             for c in candidates:
-                v = self._residual_test(c, _residual(dev, c, reference, weights), alpha)
+                v = self._residual_test(c, _residual(dev, c, reference, weights), alpha, reference)
                 q[c] = v or 0.0
                 # hysteresis as for a doubtful INS: one that failed is consistent again only
                 # below HOLD of the threshold, so a fault that fades into the INS's own
@@ -254,9 +306,12 @@ class Integrity:
         rest = list(members)
         tested = False
         if len(members) >= 3:
-            alpha = pfa / (2 * n * N_CHANNELS)  # a level and a change test per INS and channel
+            alpha = pfa / (TESTS * n * N_CHANNELS)  # level, change and short mean per INS and channel
             loo = {
-                j: self._residual_test(j, _residual(dev, j, [k for k in members if k != j], weights), alpha)
+                j: self._residual_test(
+                    j, _residual(dev, j, [k for k in members if k != j], weights), alpha,
+                    [k for k in members if k != j],
+                )
                 for j in members
             }
             if all(v is not None for v in loo.values()):
@@ -321,7 +376,7 @@ class Integrity:
             rest.remove(worst)
         return suspects
 
-    def _residual_test(self, j: int, residual: Values, alpha: float) -> float | None:
+    def _residual_test(self, j: int, residual: Values, alpha: float, others: Sequence[int]) -> float | None:
         """The larger exceedance of INS j's leave-one-out residual: its level against its
         learnt spread, and its change since the INS's last consistent tick (k ticks ago)
         against the learnt spread of one tick's change, whose variance is taken to grow as
@@ -330,6 +385,13 @@ class Integrity:
         the level's few effective samples give a wide threshold."""
         min_n = self.min_samples
         level = self.leave_one_out[j].exceedance(residual, alpha, min_n)
+        key = tuple(others)
+        self.pending[j] = (key, residual)
+        recent = self._recent(j, key)
+        if recent is not None:
+            short = self.short_mean[j].exceedance(_mean([*recent, residual]), alpha, min_n)
+            if short is not None:
+                level = short if level is None else max(level, short)
         ref = self.reference[j]
         k = self.tick_count - self.reference_tick[j]
         if ref is None or k < 1:
@@ -463,6 +525,25 @@ class Integrity:
                 return True
         return False
 
+    def _recent(self, j: int, key: tuple[int, ...], clean_only: bool = False) -> list[Values] | None:
+        """INS j's residuals of the last SHORT_MEAN − 1 ticks, taken against the same INS
+        (and at consistent ticks only, for learning); None if there are fewer."""
+        past = self.history[j][-(SHORT_MEAN - 1):]
+        if len(past) < SHORT_MEAN - 1 or any(k != key or (clean_only and not ok) for k, _, ok in past):
+            return None
+        return [r for _, r, _ in past]
+
+    def _remember(self, clean: list[int]) -> None:
+        """This tick's residuals into each INS's history; a tick without one breaks it."""
+        for j in range(self.n_ins):
+            entry = self.pending[j]
+            if entry is None:
+                self.history[j] = []
+                continue
+            key, residual = entry
+            self.history[j] = [*self.history[j][-(SHORT_MEAN - 2):], (key, residual, j in clean and len(clean) == self.n_ins)]
+        self.pending = [None] * self.n_ins
+
     def _learn(self, t: float, dev: list[Values], present: list[int], weights: list[Values]) -> None:
         """Statistics learn from the ticks at which none of their INS is suspect, recently
         suspect or invalid."""
@@ -476,6 +557,9 @@ class Integrity:
             for j in clean:
                 residual = _residual(dev, j, [k for k in clean if k != j], weights)
                 self.leave_one_out[j].learn(t, residual)
+                recent = self._recent(j, tuple(k for k in clean if k != j), clean_only=True)
+                if recent is not None:
+                    self.short_mean[j].learn(t, _mean([*recent, residual]))
                 ref = self.reference[j]
                 if ref is not None and self.tick_count - self.reference_tick[j] == 1:
                     self.change[j].learn(t, _difference(residual, ref))
@@ -487,6 +571,7 @@ class Integrity:
                     stat.learn(t, _difference(_difference(dev[a], dev[b]), _difference(before[a], before[b])))
             self.reference_dev = list(dev)
             self.reference_dev_tick = self.tick_count
+        self._remember(clean)
         for a, b in combinations(sorted(clean), 2):
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
         for a, b in combinations(sorted(present), 2):
