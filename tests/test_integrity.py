@@ -347,3 +347,90 @@ def test_two_invalid_ins_and_one_valid() -> None:
     back = healthy(rng, 1, (1.0, 1.0, 1.0))[0]
     back[2] = (back[2][0] + 30.0, back[2][1], back[2][2])
     assert ticks(integ, [back], t0=305) == [VALID, VALID, INVALID]
+
+
+def _write_logs(tmp_path, errors) -> list[str]:  # type: ignore[no-untyped-def]
+    """One NMEA log per INS from ``errors[j][k]`` = (north m, east m) at second k, around
+    58°06' N (not a whole degree: minutes that round to 60.0000 are a rejected line)."""
+    from expected import gga, hdt, rmc
+
+    paths = []
+    for j, rows in enumerate(errors):
+        path = tmp_path / f"ins{j + 1}.nmea"
+        with open(path, "w", newline="") as fh:
+            for k, (north, east) in enumerate(rows):
+                lat, lon = LAT0 + 0.1 + north * DEG_N, LON0 + east * DEG_E
+                fh.write(rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(250.0))
+        paths.append(str(path))
+    return paths
+
+
+def _analyze_statuses(tmp_path, paths: list[str], window: int) -> dict[int, list[str]]:  # type: ignore[no-untyped-def]
+    """``trinav analyze`` at 1 s ticks: each INS's PTNVA status letters, tick by tick."""
+    from conftest import run_trinav
+
+    cfg = tmp_path / "trinav.toml"
+    cfg.write_text(
+        f"[sampling]\ninterval = 1\nwindow = {window}\nmax_age = 0.5\nmin_samples = 10\n"
+        + "".join('[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\n' for _ in paths)
+        + '[[output]]\ndriver = "stdout"\nsentences = ["TNVA"]\n'
+    )
+    res = run_trinav("analyze", "--config", str(cfg), *paths)
+    assert res.returncode == 0, res.stderr
+    out: dict[int, list[str]] = {j + 1: [] for j in range(len(paths))}
+    for line in res.stdout.splitlines():
+        if line.startswith("$PTNVA"):
+            values = TNVA.parse(line, "TNV")
+            out[values["ins"]].append(values["status"])
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Gauss–Markov errors (τ = 600 s, σ 5 m) at 1 s ticks with a 300 s window: the window
+    holds about one effective sample, so the level of an INS's residual cannot be judged; a
+    step of 10 σ on INS-3 is marked at once by the tick-to-tick change (D, D, V), and the
+    two others stay valid throughout."""
+    rng = np.random.default_rng(7)
+    seconds, onset, sigma, tau = 900, 600, 5.0, 600.0
+    a = math.exp(-1.0 / tau)
+    errors = []
+    for j in range(3):
+        x = rng.normal(0.0, sigma, 2)
+        rows = []
+        for k in range(seconds):
+            x = a * x + sigma * math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, 2)
+            north, east = x + rng.normal(0.0, 0.05, 2)
+            if j == 2 and k >= onset:
+                north += 10.0 * sigma
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
+    # the first tick is START + 1: tick k is index k − 1
+    assert st[3][onset - 1 : onset + 2] == ["D", "D", "V"]
+    assert all(s == "V" for s in st[3][onset + 2 :])  # held while the fault lasts
+    for ins in (1, 2):
+        assert "D" not in st[ins][20:] and "V" not in st[ins][20:onset - 1], ins
+
+
+@pytest.mark.timeout(180)
+def test_no_healthy_ins_marked_over_a_long_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A 100 m step on INS-2 for 2400 ticks: once it is out, INS-1 and INS-3 are a pair tested
+    at the per-tick false-alarm rate, where one noise peak used to mark both (at 10⁻³ a
+    tick, most runs this long).  They must disagree at two ticks in a row: neither is marked."""
+    rng = np.random.default_rng(5)
+    seconds, onset = 2600, 150
+    errors = []
+    for j, s in enumerate((3.0, 4.0, 3.5)):
+        rows = []
+        for k in range(seconds):
+            north, east = rng.normal(0.0, s, 2)
+            if j == 1 and k >= onset:
+                north += 100.0
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=60)
+    assert st[2][onset - 1 : onset + 2] == ["D", "D", "V"]
+    for ins in (1, 3):
+        marked = [k for k, s in enumerate(st[ins]) if k >= onset - 1 and s in ("D", "V")]
+        assert marked == [], (ins, marked[:5])
