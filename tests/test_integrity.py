@@ -416,9 +416,10 @@ def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:
 @pytest.mark.timeout(180)
 def test_no_healthy_ins_marked_over_a_long_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A 100 m step on INS-2 for 2400 ticks: once it is out, INS-1 and INS-3 are a pair tested
-    at the per-tick false-alarm rate, where one noise peak used to mark both (at 10⁻³ a
-    tick, most runs this long).  They must disagree at two ticks in a row: neither is marked."""
-    rng = np.random.default_rng(5)
+    at the per-tick false-alarm rate, where one noise peak used to mark both (seeds 1 to 8 of
+    this case: 5 of 8 runs, 3 times in this one).  They must disagree at two ticks in a row:
+    neither is marked (0 of 8)."""
+    rng = np.random.default_rng(1)
     seconds, onset = 2600, 150
     errors = []
     for j, s in enumerate((3.0, 4.0, 3.5)):
