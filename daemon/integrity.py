@@ -309,7 +309,9 @@ class Integrity:
             alpha = pfa / (TESTS * n * N_CHANNELS)  # level, change and short mean per INS and channel
             loo = {
                 j: self._residual_test(
-                    j, _residual(dev, j, [k for k in members if k != j], weights), alpha,
+                    j,
+                    _residual(dev, j, [k for k in members if k != j], weights),
+                    alpha,
                     [k for k in members if k != j],
                 )
                 for j in members
@@ -334,9 +336,7 @@ class Integrity:
                     for j, v in loo.items():
                         fired = (v or 0.0) > 1.0 or (self.marks[j] == DOUBTFUL and (v or 0.0) > HOLD)
                         self.fired[j] = self.fired[j] or fired
-                    ranked = sorted(
-                        members, key=lambda j: (not self.fired[j], -self.evidence[j])
-                    )
+                    ranked = sorted(members, key=lambda j: (not self.fired[j], -self.evidence[j]))
                     # exclusion: the most likely INS whose removal leaves the others consistent
                     worst = next(
                         (j for j in ranked if self._consistent(dev, [k for k in members if k != j])),
@@ -528,7 +528,7 @@ class Integrity:
     def _recent(self, j: int, key: tuple[int, ...], clean_only: bool = False) -> list[Values] | None:
         """INS j's residuals of the last SHORT_MEAN − 1 ticks, taken against the same INS
         (and at consistent ticks only, for learning); None if there are fewer."""
-        past = self.history[j][-(SHORT_MEAN - 1):]
+        past = self.history[j][-(SHORT_MEAN - 1) :]
         if len(past) < SHORT_MEAN - 1 or any(k != key or (clean_only and not ok) for k, _, ok in past):
             return None
         return [r for _, r, _ in past]
@@ -541,7 +541,8 @@ class Integrity:
                 self.history[j] = []
                 continue
             key, residual = entry
-            self.history[j] = [*self.history[j][-(SHORT_MEAN - 2):], (key, residual, j in clean and len(clean) == self.n_ins)]
+            consistent = j in clean and len(clean) == self.n_ins
+            self.history[j] = [*self.history[j][-(SHORT_MEAN - 2) :], (key, residual, consistent)]
         self.pending = [None] * self.n_ins
 
     def _learn(self, t: float, dev: list[Values], present: list[int], weights: list[Values]) -> None:

@@ -410,7 +410,7 @@ def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:
     assert st[3][onset - 1 : onset + 2] == ["D", "D", "V"]
     assert all(s == "V" for s in st[3][onset + 2 :])  # held while the fault lasts
     for ins in (1, 2):
-        assert "D" not in st[ins][20:] and "V" not in st[ins][20:onset - 1], ins
+        assert "D" not in st[ins][20:] and "V" not in st[ins][20 : onset - 1], ins
 
 
 @pytest.mark.timeout(180)
