@@ -5,21 +5,27 @@ Pure: one tick's indices in, one mark per INS out; no I/O, no clock.
 Fault detection and isolation on statistics whose no-fault distribution is observed, not
 assumed, and which are the same whatever ``[estimator] method`` is:
 
-* **Leave-one-out.**  With every INS delivering, INS j's deviation from the mean of all,
-  u_j = y_j − ȳ, is (N − 1)/N times its residual from the mean of the others.  Its
-  spread s_j is learnt per channel (north, east, heading) from the ticks at which no INS
-  was suspect; z_j = |u_j| / s_j.  A fault f on INS i moves u_i by (1 − 1/N)·f and every
-  other u_k by f/N, and for any accuracies E[z_i²] > E[z_k²]: the faulty INS is the one
-  with the largest z (the isolation), whichever INS is the least precise.
+* **Leave-one-out.**  INS j's residual from the weighted mean of the others, r_j, is
+  tested per channel (north, east, heading) three ways, each against its own spread
+  learnt from consistent ticks: its level; its change since the INS's last consistent
+  tick (a step inside a slowly varying error shows at once, where the level's few
+  effective samples give a wide threshold); and its mean over the last ``SHORT_MEAN``
+  ticks (a persistent step √3 × clearer by its third tick).
+* **Isolation.**  Over a fault episode each INS collects Baarda's w-test of a fault on it,
+  w_i² = (a_i'S⁻¹d)² / a_i'S⁻¹a_i on the pairs' full covariance S (``_w_tests``): the
+  likelihood ratio of a fault on that INS, right also where the INS's errors are
+  correlated (a shared Schuler frequency).  Only an INS whose own test failed in the
+  episode may be excluded.
 * **Pairs.**  d_jk = y_j − y_k, with its spread learnt the same way, tests what is left
-  once the worst INS is set aside (a second fault), and is the only test with two INS
-  (a pair that disagrees marks both: which one is wrong cannot be told).
+  once the worst INS is set aside (a second fault), and is the only test with two INS:
+  a pair that disagrees at two ticks in a row marks both (which one is wrong cannot be
+  told, and a single noise peak over a long stretch is the likelier cause).
 * **Threshold** from ``false_alarm``, the probability per tick that healthy INS get a
   doubtful mark: each of the T statistics of the tick gets α = false_alarm / T, two-sided,
   at the Student-t quantile for the effective number of samples behind s (n_eff from the
   lag-one autocorrelation of the statistic, so slowly varying errors count as fewer
-  samples), widened for heavy tails (the Pearson quantile of the window's kurtosis, never
-  narrowed below the normal law).
+  samples), widened for heavy tails (the Pearson quantile of the kurtosis pooled over
+  every INS and the voyage, ``Tails``, never narrowed below the normal law).
 * **Learning only from consistent ticks.**  A tick at which an INS is suspect, was suspect
   within the last ``recover_after`` ticks (quarantine) or is invalid adds nothing to the
   statistics it enters, so a fault never widens its own threshold nor its kurtosis.  A
