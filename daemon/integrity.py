@@ -34,7 +34,7 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   The statistics of an INS that failed do not expire until it is consistent again: it is
   judged against the spread its residual had while healthy (not against its own limiting
   error), so a fault that outlasts a window is not re-admitted, and a healthy INS comes
-  back after ``recover_after`` consistent ticks.
+  back after ``recover_after`` ticks in a row below ``HOLD`` of the threshold.
 * **A priori.**  Where ``apriori_*`` is configured, an INS whose σ from the pairwise
   spreads (σ_j² = (V_jk + V_jl − V_kl)/2, second moments about zero over every tick the
   pair delivered, so a standing offset counts, also while the INS is excluded) exceeds
@@ -45,8 +45,8 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   (daemon/pipeline.py ``assess``), so a fault does not enter the others' accuracy.
 * Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
   delivering a position (once it has delivered one), invalid.  Invalid INS are still
-  tested; one that failed is valid again after ``recover_after`` consistent ticks in a
-  row, one that was only silent at its first consistent tick.
+  tested; one that failed is valid again after ``recover_after`` ticks in a row below
+  ``HOLD`` of the threshold, one that was only silent at its first consistent tick.
 
 The marks select the INS of the fused position (daemon/fusion.py) and the status letter of
 $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
