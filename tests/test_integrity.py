@@ -10,7 +10,7 @@ import pytest
 
 from trinav.config import parse
 from trinav.estimator import radii
-from trinav.integrity import HOLD, Integrity, threshold
+from trinav.integrity import HOLD, Integrity, Tails, threshold
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, Reading
 from trinav.sentences import ALR, GGA, TNVA
@@ -435,3 +435,47 @@ def test_no_healthy_ins_marked_over_a_long_fault_through_trinav_analyze(tmp_path
     for ins in (1, 3):
         marked = [k for k, s in enumerate(st[ins]) if k >= onset - 1 and s in ("D", "V")]
         assert marked == [], (ins, marked[:5])
+
+
+def test_pooled_tails_by_hand() -> None:
+    """Σz² and Σz⁴ over every value of the pool, position channels together, heading apart:
+    z = ±1, ±2 repeated, n = 500: 500·4250 / 1250² − 3 = −1.64; nothing below 500 values."""
+    tails = Tails()
+    for k in range(500):
+        tails.add(k % 2, (1.0, -1.0, 2.0, -2.0)[k % 4])  # north and east pool
+        if k == 498:
+            assert tails.kurtosis(0) is None  # 499 values
+    assert tails.kurtosis(0) == pytest.approx(500 * 4250 / 1250**2 - 3.0) == pytest.approx(-1.64)
+    assert tails.kurtosis(1) == tails.kurtosis(0)
+    assert tails.kurtosis(2) is None  # heading has its own pool
+
+
+class Moments:
+    """A statistic whose second moment is given (what ``_whitened`` reads)."""
+
+    def __init__(self, v: float) -> None:
+        self.v = v
+
+    def second_moment(self, c: int, min_samples: int) -> float:
+        return self.v
+
+
+def test_w_test_by_hand() -> None:
+    """σ 1 : 2 : 4, a step of 8 on INS b.  V_ac = 17, V_bc = 20, V_ab = 5, so the covariance
+    of d = (y_a − y_c, y_b − y_c) is S = [[17, 16], [16, 20]] (16 = (17 + 20 − 5)/2), det 84,
+    S⁻¹d = (−128, 136)/84 for d = (0, 8).  w² = (aᵀS⁻¹d)² / aᵀS⁻¹a: INS a (1, 0):
+    (128/84)²/(20/84) = 16384/1680; INS b (0, 1): 136²/(84·17) = 18496/1428; INS c (−1, −1):
+    (8/84)²/(5/84) = 64/420.  The stepped INS has the largest, the others follow from the
+    correlation of three observations; growth 2 halves them all."""
+    integ = integrity()
+    stats = {(0, 2): Moments(17.0), (1, 2): Moments(20.0), (0, 1): Moments(5.0)}
+    out = integ._whitened(stats, (0, 1, 2), 0, 0.0, 8.0, 1.0)  # type: ignore[arg-type]
+    assert out is not None
+    (wa, wb, wc), trace = out
+    assert (wa, wb, wc) == pytest.approx((16384 / 1680, 18496 / 1428, 64 / 420))
+    assert trace == 37.0
+    slow = integ._whitened(stats, (0, 1, 2), 0, 0.0, 8.0, 2.0)  # type: ignore[arg-type]
+    assert slow is not None
+    assert slow[0] == pytest.approx((wa / 2, wb / 2, wc / 2)) and slow[1] == 74.0
+    singular = {(0, 2): Moments(1.0), (1, 2): Moments(1.0), (0, 1): Moments(0.0)}  # d1 ≡ d2
+    assert integ._whitened(singular, (0, 1, 2), 0, 1.0, 1.0, 1.0) is None  # type: ignore[arg-type]
