@@ -5,21 +5,27 @@ Pure: one tick's indices in, one mark per INS out; no I/O, no clock.
 Fault detection and isolation on statistics whose no-fault distribution is observed, not
 assumed, and which are the same whatever ``[estimator] method`` is:
 
-* **Leave-one-out.**  With every INS delivering, INS j's deviation from the mean of all,
-  u_j = y_j − ȳ, is (N − 1)/N times its residual from the mean of the others.  Its
-  spread s_j is learnt per channel (north, east, heading) from the ticks at which no INS
-  was suspect; z_j = |u_j| / s_j.  A fault f on INS i moves u_i by (1 − 1/N)·f and every
-  other u_k by f/N, and for any accuracies E[z_i²] > E[z_k²]: the faulty INS is the one
-  with the largest z (the isolation), whichever INS is the least precise.
+* **Leave-one-out.**  INS j's residual from the weighted mean of the others, r_j, is
+  tested per channel (north, east, heading) three ways, each against its own spread
+  learnt from consistent ticks: its level; its change since the INS's last consistent
+  tick (a step inside a slowly varying error shows at once, where the level's few
+  effective samples give a wide threshold); and its mean over the last ``SHORT_MEAN``
+  ticks (a persistent step √3 × clearer by its third tick).
+* **Isolation.**  Over a fault episode each INS collects Baarda's w-test of a fault on it,
+  w_i² = (a_i'S⁻¹d)² / a_i'S⁻¹a_i on the pairs' full covariance S (``_w_tests``): the
+  likelihood ratio of a fault on that INS, right also where the INS's errors are
+  correlated (a shared Schuler frequency).  Only an INS whose own test failed in the
+  episode may be excluded.
 * **Pairs.**  d_jk = y_j − y_k, with its spread learnt the same way, tests what is left
-  once the worst INS is set aside (a second fault), and is the only test with two INS
-  (a pair that disagrees marks both: which one is wrong cannot be told).
+  once the worst INS is set aside (a second fault), and is the only test with two INS:
+  a pair that disagrees at two ticks in a row marks both (which one is wrong cannot be
+  told, and a single noise peak over a long stretch is the likelier cause).
 * **Threshold** from ``false_alarm``, the probability per tick that healthy INS get a
   doubtful mark: each of the T statistics of the tick gets α = false_alarm / T, two-sided,
   at the Student-t quantile for the effective number of samples behind s (n_eff from the
   lag-one autocorrelation of the statistic, so slowly varying errors count as fewer
-  samples), widened for heavy tails (the Pearson quantile of the window's kurtosis, never
-  narrowed below the normal law).
+  samples), widened for heavy tails (the Pearson quantile of the kurtosis pooled over
+  every INS and the voyage, ``Tails``, never narrowed below the normal law).
 * **Learning only from consistent ticks.**  A tick at which an INS is suspect, was suspect
   within the last ``recover_after`` ticks (quarantine) or is invalid adds nothing to the
   statistics it enters, so a fault never widens its own threshold nor its kurtosis.  A
@@ -28,7 +34,7 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   The statistics of an INS that failed do not expire until it is consistent again: it is
   judged against the spread its residual had while healthy (not against its own limiting
   error), so a fault that outlasts a window is not re-admitted, and a healthy INS comes
-  back after ``recover_after`` consistent ticks.
+  back after ``recover_after`` ticks in a row below ``HOLD`` of the threshold.
 * **A priori.**  Where ``apriori_*`` is configured, an INS whose σ from the pairwise
   spreads (σ_j² = (V_jk + V_jl − V_kl)/2, second moments about zero over every tick the
   pair delivered, so a standing offset counts, also while the INS is excluded) exceeds
@@ -39,8 +45,8 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   (daemon/pipeline.py ``assess``), so a fault does not enter the others' accuracy.
 * Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
   delivering a position (once it has delivered one), invalid.  Invalid INS are still
-  tested; one that failed is valid again after ``recover_after`` consistent ticks in a
-  row, one that was only silent at its first consistent tick.
+  tested; one that failed is valid again after ``recover_after`` ticks in a row below
+  ``HOLD`` of the threshold, one that was only silent at its first consistent tick.
 
 The marks select the INS of the fused position (daemon/fusion.py) and the status letter of
 $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
@@ -63,6 +69,9 @@ Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg d
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
 N_CHANNELS = 3
 HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above this
+TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
+SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
+TAIL_SAMPLES = 500  # standardised values a pool of tails needs before it replaces the window's
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
 
 
@@ -77,36 +86,74 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     return t * max(tails, 1.0)
 
 
+class Tails:
+    """The excess kurtosis of one kind of statistic (the INS's residuals, their changes, the
+    pairs), pooled over every INS and over the voyage so far, position channels apart from
+    heading: each learnt value is divided by its own statistic's spread first, so INS of
+    different accuracy pool.  One window's sample kurtosis understates heavy tails (Student
+    t, ν = 5: median 0.9 at 144 samples where the law's is 3) and scatters on normal errors
+    (±0.4), both of which a pool of thousands of samples does far less."""
+
+    __slots__ = ("count", "s2", "s4")
+
+    def __init__(self) -> None:
+        self.count = [0, 0]
+        self.s2 = [0.0, 0.0]
+        self.s4 = [0.0, 0.0]
+
+    def add(self, c: int, z: float) -> None:
+        g = 1 if c == 2 else 0
+        z2 = z * z
+        self.count[g] += 1
+        self.s2[g] += z2
+        self.s4[g] += z2 * z2
+
+    def kurtosis(self, c: int) -> float | None:
+        g = 1 if c == 2 else 0
+        n = self.count[g]
+        if n < TAIL_SAMPLES or self.s2[g] <= 0.0:
+            return None
+        return n * self.s4[g] / (self.s2[g] * self.s2[g]) - 3.0
+
+
 class Statistic:
     """The no-fault spread of one statistic (u_j or d_jk) per channel, learnt from
-    consistent ticks over ``width`` seconds."""
+    consistent ticks over ``width`` seconds; its tails from the pool it shares with the
+    statistics of its kind (``tails``), else from its own window."""
 
-    __slots__ = ("windows",)
+    __slots__ = ("tails", "windows")
 
-    def __init__(self, width: float) -> None:
+    def __init__(self, width: float, tails: Tails | None = None) -> None:
         self.windows = [MomentWindow(width, 1, lagged=True) for _ in range(N_CHANNELS)]
+        self.tails = tails
 
     def expire(self, t: float) -> None:
         for w in self.windows:
             w.expire(t)
 
     def learn(self, t: float, values: Values) -> None:
-        for w, x in zip(self.windows, values, strict=True):
+        for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
             if x is not None:
+                if self.tails is not None and w.count >= TAIL_SAMPLES // 10 and w.s2[0] > 0.0:
+                    self.tails.add(c, x / math.sqrt(w.s2[0] / w.count))
                 w.push(t, (x,))
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]
         return w.s2[0] / w.count if w.count >= min_samples and w.s2[0] > 0.0 else None
 
-    def exceedance(self, values: Values, alpha: float, min_samples: int) -> float | None:
-        """max over channels of |x| / (threshold · s); None when no channel is ready."""
+    def exceedance(
+        self, values: Values, alpha: float, min_samples: int, inflation: Sequence[float] | None = None
+    ) -> float | None:
+        """max over channels of |x| / (threshold · s), s² times ``inflation`` of the channel
+        where given; None when no channel is ready."""
         q: float | None = None
-        for w, x in zip(self.windows, values, strict=True):
+        for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
             if x is None or w.count < min_samples or w.s2[0] <= 0.0:
                 continue
-            s = math.sqrt(w.s2[0] / w.count)
-            kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0
+            s = math.sqrt(w.s2[0] / w.count * (1.0 if inflation is None else inflation[c]))
+            pooled = None if self.tails is None else self.tails.kurtosis(c)
+            kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0 if pooled is None else pooled
             k = threshold(alpha, round(effective_samples(w), 1), round(kurt, 1))
             q = max(q or 0.0, abs(x) / (k * s))
         return q
@@ -127,6 +174,13 @@ def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values
         total = math.fsum(w for w, _ in terms)  # type: ignore[misc]
         out.append(math.fsum(w * (x - y) for w, y in terms) / total)  # type: ignore[operator]
     return tuple(out)  # type: ignore[return-value]
+
+
+def _mean(values: list[Values]) -> Values:
+    return tuple(  # type: ignore[return-value]
+        None if any(v[c] is None for v in values) else math.fsum(v[c] for v in values) / len(values)  # type: ignore[misc]
+        for c in range(N_CHANNELS)
+    )
 
 
 def _difference(a: Values, b: Values) -> Values:
@@ -158,12 +212,33 @@ class Integrity:
         self.failed = [False] * n_ins  # invalid through doubtful marks (not merely silent)
         self.suspect: list[bool] = [False] * n_ins  # suspect at the last tick (for status)
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
+        self.fired = [False] * n_ins  # its own test failed in the current episode
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
-        self.leave_one_out = [Statistic(width) for _ in range(n_ins)]
-        self.pairs = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        self.tails = {kind: Tails() for kind in ("residual", "change", "short", "pair")}
+        self.leave_one_out = [Statistic(width, self.tails["residual"]) for _ in range(n_ins)]
+        # the tick-to-tick change of the leave-one-out residual: its spread, learnt from
+        # consecutive consistent ticks, and the residual at the INS's last consistent tick
+        self.change = [Statistic(width, self.tails["change"]) for _ in range(n_ins)]
+        self.reference: list[Values | None] = [None] * n_ins
+        self.reference_tick = [0] * n_ins
+        self.tick_count = 0
+        # the short mean: its spread, and each INS's last residuals (with the INS they were
+        # taken against and whether the tick was consistent); the residual of this tick
+        self.short_mean = [Statistic(width, self.tails["short"]) for _ in range(n_ins)]
+        self.history: list[list[tuple[tuple[int, ...], Values, bool]]] = [[] for _ in range(n_ins)]
+        self.pending: list[tuple[tuple[int, ...], Values] | None] = [None] * n_ins
+        # pairs that disagreed with nobody else to judge them, at this tick and the last
+        self.lone_pairs: set[tuple[int, int]] = set()
+        self.lone_pairs_before: set[tuple[int, int]] = set()
+        self.pairs = {pair: Statistic(width, self.tails["pair"]) for pair in combinations(range(n_ins), 2)}
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
         # must include what the INS does while excluded (a standing offset stays out)
         self.spreads = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        # one tick's change of each pair's difference at consecutive consistent ticks, and the
+        # deviations at the last consistent tick: the covariance the isolation whitens with
+        self.pair_changes = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        self.reference_dev: list[Values] | None = None
+        self.reference_dev_tick = 0
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
         """The marks at this tick from every INS's deviation from the mean of the delivering
@@ -173,12 +248,16 @@ class Integrity:
         # a failed INS is judged against what it was like while consistent until it is so
         # again: its statistics do not expire meanwhile (else a fault that outlasts one
         # window would be re-admitted, judged afresh)
+        self.tick_count += 1
         for j, stat in enumerate(self.leave_one_out):
             if not self.failed[j]:
                 stat.expire(t)
+                self.change[j].expire(t)
+                self.short_mean[j].expire(t)
         for (a, b), stat in self.pairs.items():
             if not (self.failed[a] or self.failed[b]):
                 stat.expire(t)
+                self.pair_changes[(a, b)].expire(t)
         for stat in self.spreads.values():
             stat.expire(t)
         dev: list[Values] = [ix.deviation for ix in indices]
@@ -190,26 +269,35 @@ class Integrity:
         suspects = self._isolate(dev, trusted, weights, q)
         reference = [j for j in trusted if j not in suspects]
         if candidates and len(reference) >= 2:
-            alpha = self.cfg.false_alarm / (n * N_CHANNELS)
+            alpha = self.cfg.false_alarm / (TESTS * n * N_CHANNELS)
             for c in candidates:
-                v = self.leave_one_out[c].exceedance(
-                    _residual(dev, c, reference, weights), alpha, self.min_samples
-                )
+                v = self._residual_test(c, _residual(dev, c, reference, weights), alpha, reference)
                 q[c] = v or 0.0
-                if v is not None and v > 1.0:
+                # hysteresis as for a doubtful INS: one that failed is consistent again only
+                # below HOLD of the threshold, so a fault that fades into the INS's own
+                # drift is not re-admitted at the first tick it is within the threshold
+                if v is not None and v > (HOLD if self.failed[c] else 1.0):
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
         for j in trusted + candidates:
             if j not in suspects and self._beyond_apriori(j):
                 suspects.add(j)
+        before = list(self.marks)
         for j in range(n):
             self._step(j, delivering[j], j in suspects)
+        if any(b == INVALID and m != INVALID for b, m in zip(before, self.marks, strict=True)):
+            # an INS is back: the residuals' references were of another set of INS (a fault
+            # it carried is in the others' references), so the change tests start afresh
+            self.reference = [None] * n
+            self.reference_dev = None
         self.exceedance = q
+        self.lone_pairs_before, self.lone_pairs = self.lone_pairs, set()
         self.suspect = [j in suspects for j in range(n)]
         self.quiet = [0 if self.suspect[j] else self.quiet[j] + 1 for j in range(n)]
         if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
             self.evidence = [0.0] * n
+            self.fired = [False] * n
         self._learn(t, dev, [j for j in range(n) if delivering[j]], weights)
         return list(self.marks)
 
@@ -224,10 +312,13 @@ class Integrity:
         rest = list(members)
         tested = False
         if len(members) >= 3:
-            alpha = pfa / (n * N_CHANNELS)
+            alpha = pfa / (TESTS * n * N_CHANNELS)  # level, change and short mean per INS and channel
             loo = {
-                j: self.leave_one_out[j].exceedance(
-                    _residual(dev, j, [k for k in members if k != j], weights), alpha, min_n
+                j: self._residual_test(
+                    j,
+                    _residual(dev, j, [k for k in members if k != j], weights),
+                    alpha,
+                    [k for k in members if k != j],
                 )
                 for j in members
             }
@@ -242,9 +333,16 @@ class Integrity:
                     # a fault persists and noise does not: over the ticks of one episode the
                     # squared statistics add up, which separates an INS from a neighbour whose
                     # statistic is correlated with its own (three INS of unequal accuracy)
+                    w = self._w_tests(dev, members) if len(members) == 3 else None
                     for j, v in loo.items():
-                        self.evidence[j] += (v or 0.0) ** 2
-                    ranked = sorted(members, key=lambda j: -self.evidence[j])
+                        self.evidence[j] += (v or 0.0) ** 2 if w is None else w[j]
+                    # only an INS whose own test failed in this episode (or holds) may be
+                    # excluded: where the ranking has little to go on (a marginal exceedance,
+                    # or a fault along a direction all hypotheses share) it is noise
+                    for j, v in loo.items():
+                        fired = (v or 0.0) > 1.0 or (self.marks[j] == DOUBTFUL and (v or 0.0) > HOLD)
+                        self.fired[j] = self.fired[j] or fired
+                    ranked = sorted(members, key=lambda j: (not self.fired[j], -self.evidence[j]))
                     # exclusion: the most likely INS whose removal leaves the others consistent
                     worst = next(
                         (j for j in ranked if self._consistent(dev, [k for k in members if k != j])),
@@ -267,8 +365,14 @@ class Integrity:
             failing = [p for p, v in pq.items() if v > 1.0 and p[0] in rest and p[1] in rest]
             if not failing:
                 break
-            if len(rest) <= 2:  # two that disagree: which one is wrong cannot be told
-                suspects.update(failing[0])
+            if len(rest) <= 2:
+                # two that disagree: which one is wrong cannot be told, and marking both
+                # stops the fused fix, so it takes two ticks in a row (a noise peak, the
+                # more likely cause over a long stretch with one INS out, does not persist)
+                pair = tuple(sorted(failing[0]))
+                self.lone_pairs.add(pair)  # type: ignore[arg-type]
+                if pair in self.lone_pairs_before:
+                    suspects.update(pair)
                 break
 
             # the INS in the most failing pairs, then the one whose failing pairs fail worst
@@ -277,6 +381,110 @@ class Integrity:
             suspects.add(worst)
             rest.remove(worst)
         return suspects
+
+    def _residual_test(self, j: int, residual: Values, alpha: float, others: Sequence[int]) -> float | None:
+        """The larger exceedance of INS j's leave-one-out residual: its level against its
+        learnt spread, and its change since the INS's last consistent tick (k ticks ago)
+        against the learnt spread of one tick's change, whose variance is taken to grow as
+        k (a slowly varying error) up to twice the level's (the change of an uncorrelated
+        one).  The change test finds a step inside a slowly varying error at once, where
+        the level's few effective samples give a wide threshold."""
+        min_n = self.min_samples
+        level = self.leave_one_out[j].exceedance(residual, alpha, min_n)
+        key = tuple(others)
+        self.pending[j] = (key, residual)
+        recent = self._recent(j, key)
+        if recent is not None:
+            short = self.short_mean[j].exceedance(_mean([*recent, residual]), alpha, min_n)
+            if short is not None:
+                level = short if level is None else max(level, short)
+        ref = self.reference[j]
+        k = self.tick_count - self.reference_tick[j]
+        if ref is None or k < 1:
+            return level
+        inflation: list[float] = []
+        for c in range(N_CHANNELS):
+            v1 = self.change[j].second_moment(c, min_n)
+            v0 = self.leave_one_out[j].second_moment(c, min_n)
+            cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else float(k)
+            inflation.append(max(1.0, min(float(k), cap)))
+        step = self.change[j].exceedance(_difference(residual, ref), alpha, min_n, inflation)
+        if step is None:
+            return level
+        return step if level is None else max(level, step)
+
+    def _w_tests(self, dev: list[Values], members: list[int]) -> dict[int, float] | None:
+        """Baarda's w-test of a fault on each of three INS, squared, on the level or on the
+        change since the last consistent tick, summed over channels (the likelihood ratio of
+        a fault on that INS; a channel whose covariance is nearly singular adds nearly the
+        same to every INS and does not decide the ranking); None until the
+        covariances are learnt.  The two differences d = (y_a − y_c, y_b − y_c) have the
+        covariance S from the pairs' second moments (cov = (V_ac + V_bc − V_ab)/2), and a
+        fault f on INS i moves d by f·a_i, a = (1, 0), (0, 1), (−1, −1): w_i = a_i'S⁻¹d /
+        √(a_i'S⁻¹a_i), the most likely faulty INS the largest |w_i| whatever the INS's
+        errors' correlation (INS that share a Schuler frequency are correlated over a
+        window by the cosine of their phase difference; independent errors make w the
+        normalised leave-one-out residual)."""
+        a, b, c = sorted(members)
+        ref = self.reference_dev
+        k = self.tick_count - self.reference_dev_tick
+        out = {a: 0.0, b: 0.0, c: 0.0}
+        ready = False
+        for ch in range(N_CHANNELS):
+            d1 = None if dev[a][ch] is None or dev[c][ch] is None else dev[a][ch] - dev[c][ch]  # type: ignore[operator]
+            d2 = None if dev[b][ch] is None or dev[c][ch] is None else dev[b][ch] - dev[c][ch]  # type: ignore[operator]
+            if d1 is None or d2 is None:
+                continue
+            level = self._whitened(self.pairs, (a, b, c), ch, d1, d2, 1.0)
+            if level is None:
+                continue
+            chosen = level
+            if ref is not None and k >= 1 and None not in (ref[a][ch], ref[b][ch], ref[c][ch]):
+                r1 = ref[a][ch] - ref[c][ch]  # type: ignore[operator]
+                r2 = ref[b][ch] - ref[c][ch]  # type: ignore[operator]
+                v0 = self.pairs[(a, c)].second_moment(ch, self.min_samples)
+                v1 = self.pair_changes[(a, c)].second_moment(ch, self.min_samples)
+                if v0 is not None and v1 is not None:
+                    growth = max(1.0, min(float(k), 2.0 * v0 / v1))  # as in _residual_test
+                    change = self._whitened(self.pair_changes, (a, b, c), ch, d1 - r1, d2 - r2, growth)
+                    # the more precise of the two observations of a fault: the change where
+                    # the errors vary slowly (its variance below the level's), else the level
+                    if change is not None and change[1] < level[1]:
+                        chosen = change
+            for j, v in zip((a, b, c), chosen[0], strict=True):
+                out[j] += v
+            ready = True
+        return out if ready else None
+
+    def _whitened(
+        self,
+        stats: dict[tuple[int, int], Statistic],
+        members: tuple[int, int, int],
+        ch: int,
+        x1: float,
+        x2: float,
+        growth: float,
+    ) -> tuple[tuple[float, float, float], float] | None:
+        """(w_a², w_b², w_c²) of d = (x1, x2) against the covariance S (× ``growth``) of the
+        pairs' learnt second moments, and S's trace; None while S is unknown or singular."""
+        a, b, c = members
+        v_ac = stats[(a, c)].second_moment(ch, self.min_samples)
+        v_bc = stats[(b, c)].second_moment(ch, self.min_samples)
+        v_ab = stats[(a, b)].second_moment(ch, self.min_samples)
+        if v_ac is None or v_bc is None or v_ab is None:
+            return None
+        s11, s22 = v_ac * growth, v_bc * growth
+        s12 = (v_ac + v_bc - v_ab) / 2.0 * growth
+        det = s11 * s22 - s12 * s12
+        if det <= 1e-9 * s11 * s22:
+            return None
+        i1, i2 = (s22 * x1 - s12 * x2) / det, (s11 * x2 - s12 * x1) / det  # S⁻¹d
+        w = []
+        for u1, u2 in ((1.0, 0.0), (0.0, 1.0), (-1.0, -1.0)):
+            num = u1 * i1 + u2 * i2
+            den = (u1 * u1 * s22 - 2.0 * u1 * u2 * s12 + u2 * u2 * s11) / det  # a'S⁻¹a
+            w.append(num * num / den)
+        return (w[0], w[1], w[2]), s11 + s22
 
     def _consistent(self, dev: list[Values], members: list[int]) -> bool:
         """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
@@ -323,6 +531,26 @@ class Integrity:
                 return True
         return False
 
+    def _recent(self, j: int, key: tuple[int, ...], clean_only: bool = False) -> list[Values] | None:
+        """INS j's residuals of the last SHORT_MEAN − 1 ticks, taken against the same INS
+        (and at consistent ticks only, for learning); None if there are fewer."""
+        past = self.history[j][-(SHORT_MEAN - 1) :]
+        if len(past) < SHORT_MEAN - 1 or any(k != key or (clean_only and not ok) for k, _, ok in past):
+            return None
+        return [r for _, r, _ in past]
+
+    def _remember(self, clean: list[int]) -> None:
+        """This tick's residuals into each INS's history; a tick without one breaks it."""
+        for j in range(self.n_ins):
+            entry = self.pending[j]
+            if entry is None:
+                self.history[j] = []
+                continue
+            key, residual = entry
+            consistent = j in clean and len(clean) == self.n_ins
+            self.history[j] = [*self.history[j][-(SHORT_MEAN - 2) :], (key, residual, consistent)]
+        self.pending = [None] * self.n_ins
+
     def _learn(self, t: float, dev: list[Values], present: list[int], weights: list[Values]) -> None:
         """Statistics learn from the ticks at which none of their INS is suspect, recently
         suspect or invalid."""
@@ -331,8 +559,26 @@ class Integrity:
         quiet = self.cfg.recover_after
         clean = [j for j in present if self.quiet[j] >= quiet and self.marks[j] != INVALID]
         if len(clean) == self.n_ins >= 3:
+            # the reference of the change test moves only at such ticks too: an outlier that
+            # was blamed on a neighbour must not become the INS's reference
             for j in clean:
-                self.leave_one_out[j].learn(t, _residual(dev, j, [k for k in clean if k != j], weights))
+                residual = _residual(dev, j, [k for k in clean if k != j], weights)
+                self.leave_one_out[j].learn(t, residual)
+                recent = self._recent(j, tuple(k for k in clean if k != j), clean_only=True)
+                if recent is not None:
+                    self.short_mean[j].learn(t, _mean([*recent, residual]))
+                ref = self.reference[j]
+                if ref is not None and self.tick_count - self.reference_tick[j] == 1:
+                    self.change[j].learn(t, _difference(residual, ref))
+                self.reference[j] = residual
+                self.reference_tick[j] = self.tick_count
+            before = self.reference_dev
+            if before is not None and self.tick_count - self.reference_dev_tick == 1:
+                for (a, b), stat in self.pair_changes.items():
+                    stat.learn(t, _difference(_difference(dev[a], dev[b]), _difference(before[a], before[b])))
+            self.reference_dev = list(dev)
+            self.reference_dev_tick = self.tick_count
+        self._remember(clean)
         for a, b in combinations(sorted(clean), 2):
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
         for a, b in combinations(sorted(present), 2):

@@ -10,7 +10,7 @@ import pytest
 
 from trinav.config import parse
 from trinav.estimator import radii
-from trinav.integrity import Integrity, threshold
+from trinav.integrity import HOLD, Integrity, Tails, threshold
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, Reading
 from trinav.sentences import ALR, GGA, TNVA
@@ -145,15 +145,17 @@ def test_threshold_by_hand() -> None:
     assert threshold(1e-4, 1e6, 3.0) > threshold(1e-4, 1e6, 0.0)  # heavy tails widen it
 
 
-@pytest.mark.parametrize(("faulty", "size"), [(0, 16.0), (1, 8.0), (2, 8.0)])
+@pytest.mark.parametrize(("faulty", "size"), [(0, 16.0), (1, 12.0), (2, 8.0)])
 def test_a_step_is_blamed_on_its_own_ins_whichever_the_precision(faulty: int, size: float) -> None:
     """σ 1 : 2 : 4.  A step on one INS moves the mean of three by a third of it, which for
     the most precise INS is several times its own spread; the weighted leave-one-out still
     blames the INS that stepped, and only that one.  The step is 8 × the spread of that INS's
     residual from the weighted mean of the others, √(σ_j² + 1/Σ_k σ_k⁻²): a step smaller
     than the others' own noise cannot be seen at one tick.  On the most precise INS it is
-    16 ×: its statistic and the next precise INS's are correlated (0.87 at 1 : 2 : 4, the
-    geometry of three observations), and only a larger step separates them."""
+    16 ×, on the middle one 12 ×: the statistics of the two most precise INS are correlated
+    (0.87 at 1 : 2 : 4, the geometry of three observations), and only a larger step
+    separates them (at 8 × the first tick blames the wrong one of the two in about 1 of 10
+    seeds, with either ranking of the isolation)."""
     sigma = (1.0, 2.0, 4.0)
     spread = math.sqrt(sigma[faulty] ** 2 + 1.0 / sum(s**-2 for k, s in enumerate(sigma) if k != faulty))
     for seed in range(5):
@@ -269,9 +271,19 @@ def test_a_failed_ins_needs_recover_after_consistent_ticks() -> None:
         row[1] = (row[1][0] + 40.0, row[1][1], row[1][2])
         marks.append(ticks(integ, [row], t0=200 + i)[1])
     assert marks == [DOUBTFUL, DOUBTFUL, INVALID]  # fail_after = 3
-    for i, row in enumerate(healthy(rng, 9)):
-        assert ticks(integ, [row], t0=203 + i)[1] == INVALID
-    assert ticks(integ, healthy(rng, 1), t0=212)[1] == VALID  # recover_after = 10
+    # back to its healthy errors: valid at the 10th tick in a row (recover_after) at which its
+    # statistic is below HOLD of the threshold (the hysteresis of a failed INS), not before
+    run, recovered = 0, None
+    for i, row in enumerate(healthy(rng, 60)):
+        mark = ticks(integ, [row], t0=203 + i)[1]
+        run = run + 1 if integ.exceedance[1] <= HOLD else 0
+        if run < 10:
+            assert mark == INVALID, i
+        else:
+            recovered = i
+            assert mark == VALID, i
+            break
+    assert recovered is not None and recovered >= 9
 
 
 @pytest.mark.timeout(120)
@@ -335,3 +347,135 @@ def test_two_invalid_ins_and_one_valid() -> None:
     back = healthy(rng, 1, (1.0, 1.0, 1.0))[0]
     back[2] = (back[2][0] + 30.0, back[2][1], back[2][2])
     assert ticks(integ, [back], t0=305) == [VALID, VALID, INVALID]
+
+
+def _write_logs(tmp_path, errors) -> list[str]:  # type: ignore[no-untyped-def]
+    """One NMEA log per INS from ``errors[j][k]`` = (north m, east m) at second k, around
+    58°06' N (not a whole degree: minutes that round to 60.0000 are a rejected line)."""
+    from expected import gga, hdt, rmc
+
+    paths = []
+    for j, rows in enumerate(errors):
+        path = tmp_path / f"ins{j + 1}.nmea"
+        with open(path, "w", newline="") as fh:
+            for k, (north, east) in enumerate(rows):
+                lat, lon = LAT0 + 0.1 + north * DEG_N, LON0 + east * DEG_E
+                fh.write(rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(250.0))
+        paths.append(str(path))
+    return paths
+
+
+def _analyze_statuses(tmp_path, paths: list[str], window: int) -> dict[int, list[str]]:  # type: ignore[no-untyped-def]
+    """``trinav analyze`` at 1 s ticks: each INS's PTNVA status letters, tick by tick."""
+    from conftest import run_trinav
+
+    cfg = tmp_path / "trinav.toml"
+    cfg.write_text(
+        f"[sampling]\ninterval = 1\nwindow = {window}\nmax_age = 0.5\nmin_samples = 10\n"
+        + "".join('[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\n' for _ in paths)
+        + '[[output]]\ndriver = "stdout"\nsentences = ["TNVA"]\n'
+    )
+    res = run_trinav("analyze", "--config", str(cfg), *paths)
+    assert res.returncode == 0, res.stderr
+    out: dict[int, list[str]] = {j + 1: [] for j in range(len(paths))}
+    for line in res.stdout.splitlines():
+        if line.startswith("$PTNVA"):
+            values = TNVA.parse(line, "TNV")
+            out[values["ins"]].append(values["status"])
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Gauss–Markov errors (τ = 600 s, σ 5 m) at 1 s ticks with a 300 s window: the window
+    holds about one effective sample, so the level of an INS's residual cannot be judged; a
+    step of 10 σ on INS-3 is marked at once by the tick-to-tick change (D, D, V), and the
+    two others stay valid throughout."""
+    rng = np.random.default_rng(7)
+    seconds, onset, sigma, tau = 900, 600, 5.0, 600.0
+    a = math.exp(-1.0 / tau)
+    errors = []
+    for j in range(3):
+        x = rng.normal(0.0, sigma, 2)
+        rows = []
+        for k in range(seconds):
+            x = a * x + sigma * math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, 2)
+            north, east = x + rng.normal(0.0, 0.05, 2)
+            if j == 2 and k >= onset:
+                north += 10.0 * sigma
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
+    # the first tick is START + 1: tick k is index k − 1
+    assert st[3][onset - 1 : onset + 2] == ["D", "D", "V"]
+    assert all(s == "V" for s in st[3][onset + 2 :])  # held while the fault lasts
+    for ins in (1, 2):
+        assert "D" not in st[ins][20:] and "V" not in st[ins][20 : onset - 1], ins
+
+
+@pytest.mark.timeout(180)
+def test_no_healthy_ins_marked_over_a_long_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A 100 m step on INS-2 for 2400 ticks: once it is out, INS-1 and INS-3 are a pair tested
+    at the per-tick false-alarm rate, where one noise peak used to mark both (seeds 1 to 8 of
+    this case: 5 of 8 runs, 3 times in this one).  They must disagree at two ticks in a row:
+    neither is marked (0 of 8)."""
+    rng = np.random.default_rng(1)
+    seconds, onset = 2600, 150
+    errors = []
+    for j, s in enumerate((3.0, 4.0, 3.5)):
+        rows = []
+        for k in range(seconds):
+            north, east = rng.normal(0.0, s, 2)
+            if j == 1 and k >= onset:
+                north += 100.0
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=60)
+    assert st[2][onset - 1 : onset + 2] == ["D", "D", "V"]
+    for ins in (1, 3):
+        marked = [k for k, s in enumerate(st[ins]) if k >= onset - 1 and s in ("D", "V")]
+        assert marked == [], (ins, marked[:5])
+
+
+def test_pooled_tails_by_hand() -> None:
+    """Σz² and Σz⁴ over every value of the pool, position channels together, heading apart:
+    z = ±1, ±2 repeated, n = 500: 500·4250 / 1250² − 3 = −1.64; nothing below 500 values."""
+    tails = Tails()
+    for k in range(500):
+        tails.add(k % 2, (1.0, -1.0, 2.0, -2.0)[k % 4])  # north and east pool
+        if k == 498:
+            assert tails.kurtosis(0) is None  # 499 values
+    assert tails.kurtosis(0) == pytest.approx(500 * 4250 / 1250**2 - 3.0) == pytest.approx(-1.64)
+    assert tails.kurtosis(1) == tails.kurtosis(0)
+    assert tails.kurtosis(2) is None  # heading has its own pool
+
+
+class Moments:
+    """A statistic whose second moment is given (what ``_whitened`` reads)."""
+
+    def __init__(self, v: float) -> None:
+        self.v = v
+
+    def second_moment(self, c: int, min_samples: int) -> float:
+        return self.v
+
+
+def test_w_test_by_hand() -> None:
+    """σ 1 : 2 : 4, a step of 8 on INS b.  V_ac = 17, V_bc = 20, V_ab = 5, so the covariance
+    of d = (y_a − y_c, y_b − y_c) is S = [[17, 16], [16, 20]] (16 = (17 + 20 − 5)/2), det 84,
+    S⁻¹d = (−128, 136)/84 for d = (0, 8).  w² = (aᵀS⁻¹d)² / aᵀS⁻¹a: INS a (1, 0):
+    (128/84)²/(20/84) = 16384/1680; INS b (0, 1): 136²/(84·17) = 18496/1428; INS c (−1, −1):
+    (8/84)²/(5/84) = 64/420.  The stepped INS has the largest, the others follow from the
+    correlation of three observations; growth 2 halves them all."""
+    integ = integrity()
+    stats = {(0, 2): Moments(17.0), (1, 2): Moments(20.0), (0, 1): Moments(5.0)}
+    out = integ._whitened(stats, (0, 1, 2), 0, 0.0, 8.0, 1.0)  # type: ignore[arg-type]
+    assert out is not None
+    (wa, wb, wc), trace = out
+    assert (wa, wb, wc) == pytest.approx((16384 / 1680, 18496 / 1428, 64 / 420))
+    assert trace == 37.0
+    slow = integ._whitened(stats, (0, 1, 2), 0, 0.0, 8.0, 2.0)  # type: ignore[arg-type]
+    assert slow is not None
+    assert slow[0] == pytest.approx((wa / 2, wb / 2, wc / 2)) and slow[1] == 74.0
+    singular = {(0, 2): Moments(1.0), (1, 2): Moments(1.0), (0, 1): Moments(0.0)}  # d1 ≡ d2
+    assert integ._whitened(singular, (0, 1, 2), 0, 1.0, 1.0, 1.0) is None  # type: ignore[arg-type]
