@@ -1,8 +1,11 @@
 """``trinav report``: the seed's Table 1 and Figure 1 for the user's own logs.
 
 The logs go through the pipeline exactly as in ``trinav analyze`` (the same reader, sampler
-and estimator, the same data clock); the reference track, when given, is one more stream
-through the same NMEA 0183 reader, sampled at the same ticks by a sampler of its own.  What
+and estimator, the same data clock; the first tick samples the first reading); the reference
+track, when given, is one more stream through the same NMEA 0183 reader, sampled at the same
+ticks by a sampler of its own.  For Figure 1 the same readings are sampled a second time at
+the readings' own period (the *trace*), so a day shows what the INS did between the ticks
+(an 84.4 min Schuler oscillation sampled hourly would show as a false ~3.5 h wave).  What
 this module adds is bookkeeping over the ticks and the seed's comparison of the estimates
 with the true errors:
 
@@ -14,9 +17,12 @@ INS has a deviation u (and, with a reference, an error x = INS − reference):
     "+" when k* ≤ k_c (the configured k): k·m_u does not understate the RMSE; else "−"
     "<" when E_u < E_x (to 0.1, the table's precision): the limiting error from deviations is
         understated; ">" overstated; "=" equal
-    exceeded = share of ticks with status A whose |x| > L (should be about 1 − P)
-and the last row, as the seed's "weighted average": m̄ = √(Σ n_d·m_d² / Σ n_d) (the seed's
-row is this quadratic mean of its days), k̄* = m̄_x / m̄_u, Ē = Σ n_d·E_d / Σ n_d.
+    exceeded = share of ticks with status A whose |x| > L
+A period with fewer than ``min_samples`` ticks (a trailing tick after midnight) is left out
+of the table and the averages: its m and E are noise (one tick gives E = −2 exactly).
+The last rows: the "weighted average", m̄ = √(Σ n_d·m_d² / Σ n_d), k̄* = m̄_x / m̄_u,
+Ē = Σ n_d·E_d / Σ n_d; and the "equal-weight mean" of the periods, m̄ = √(Σ m_d² / D),
+Ē = Σ E_d / D (the two agree when every period has the same n).
 lat and lon are metres (north, east on the local plane, the estimator's radii), hdg degrees.
 """
 
@@ -25,14 +31,18 @@ from __future__ import annotations
 import argparse
 import csv
 import heapq
+import io
+import itertools
 import logging
 import math
-import os
+import shlex
 import sys
 import time
+from array import array
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -41,21 +51,46 @@ from trinav.clock import DataClock
 from trinav.config import Config, InsConfig, load
 from trinav.drivers.base import RejectCounter, read_logs
 from trinav.errors import ConfigError
-from trinav.estimator import DEG, radii, wrap180
+from trinav.estimator import DEG, deviations, radii
 from trinav.pipeline import Pipeline, TickResult, merged
 from trinav.progress import Progress, count_lines
-from trinav.records import CHANNELS, InsFix, Reading
+from trinav.records import CHANNELS, InsFix, Reading, Sample
 from trinav.sampler import Sampler
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 log = logging.getLogger("trinav.report")
 
 Array = npt.NDArray[np.float64]
 UNITS = {"lat": "m", "lon": "m", "hdg": "°"}
 NAMES = {"lat": "latitude", "lon": "longitude", "hdg": "heading"}
+AXES = {"lat": "north error, m", "lon": "east error, m", "hdg": "heading error, °"}
+WHAT = {"lat": "north (latitude)", "lon": "east (longitude)", "hdg": "heading"}
 PROGRESS_EVERY = 4096  # readings between progress updates
+PERIOD_PROBE = 256  # readings looked at to find the logs' own reading period
+TRACE_MIN_INTERVAL = 1.0  # s: Figure 1 of a day needs no more than one point a second
+WEIGHTED = "weighted average"
+EQUAL = "equal-weight mean"
+SUMMARY_ROWS = (WEIGHTED, EQUAL)
+FORMATS = ("png", "svg")
+DPI = 150
+PNG_COLOURS = 48
+LOG_AXIS_RATIO = 8.0  # L's 90th percentile over the median |error| beyond which the axis is log
 
 
 # --- collecting the ticks ---------------------------------------------------------------------
+@dataclass(slots=True)
+class Trace:
+    """The INS at the readings' own period, for Figure 1: arrays (n_ins, 3 channels, n)."""
+
+    time: Array  # (n,)
+    interval: float  # s between points
+    deviation: Array  # INS − mean of the INS delivering at that time
+    error: Array  # INS − reference (NaN without a reference)
+
+
 @dataclass(slots=True)
 class Ticks:
     """Everything the report needs, per tick: arrays of shape (n_ins, 3 channels, n_ticks)."""
@@ -68,6 +103,7 @@ class Ticks:
     limiting: Array  # L as emitted (NaN when the status is V)
     has_reference: bool
     rejects: dict[str, int]
+    trace: Trace | None = None
 
 
 class _Recorder:
@@ -75,7 +111,7 @@ class _Recorder:
         self.n_ins = n_ins
         self.min_samples = min_samples
         self.tick: list[float] = []
-        self.fix: list[tuple[InsFix, ...]] = []
+        self.fix = array("d")  # per tick: n_ins·3 values lat, lon, heading (NaN: missing)
         self.dev: list[list[float]] = []  # per tick: n_ins·3 values
         self.rmse: list[list[float]] = []
         self.lim: list[list[float]] = []
@@ -93,46 +129,119 @@ class _Recorder:
                 rmse.append(channel.rmse if shown and channel.rmse is not None else nan)
                 lim.append(channel.limiting_error if shown and channel.limiting_error is not None else nan)
         self.tick.append(result.tick)
-        self.fix.append(result.sample.fixes)
+        self.fix.extend(_fix_values(result.sample.fixes))
         self.dev.append(dev)
         self.rmse.append(rmse)
         self.lim.append(lim)
 
-    def arrays(self) -> tuple[Array, Array, Array, Array]:
+    def arrays(self) -> tuple[Array, Array, Array, Array, Array]:
         shape = (len(self.tick), self.n_ins, 3)
 
-        def cube(rows: list[list[float]]) -> Array:
-            if not rows:
+        def cube(rows: list[list[float]] | array[float]) -> Array:
+            if not len(rows):
                 return np.empty((self.n_ins, 3, 0))
             return np.asarray(rows, dtype=np.float64).reshape(shape).transpose(1, 2, 0)
 
-        return np.asarray(self.tick, dtype=np.float64), cube(self.dev), cube(self.rmse), cube(self.lim)
+        tick = np.asarray(self.tick, dtype=np.float64)
+        return tick, cube(self.fix), cube(self.dev), cube(self.rmse), cube(self.lim)
 
 
-def errors(fixes: Sequence[tuple[InsFix, ...]], reference: Sequence[InsFix | None], n_ins: int) -> Array:
-    """x = INS − reference at each tick: north, east metres at the reference's latitude, heading
-    degrees wrapped to (−180, 180]."""
-    out = np.full((n_ins, 3, len(fixes)), np.nan)
-    for i, (row, ref) in enumerate(zip(fixes, reference, strict=True)):
-        if ref is None:
-            continue
-        if ref.lat is not None and ref.lon is not None:
-            m, n = radii(ref.lat)
-            east_scale = n * math.cos(ref.lat * DEG) * DEG
-            for j, fix in enumerate(row):
-                if fix.lat is not None and fix.lon is not None:
-                    out[j, 0, i] = (fix.lat - ref.lat) * m * DEG
-                    out[j, 1, i] = wrap180(fix.lon - ref.lon) * east_scale
-        if ref.heading is not None:
-            for j, fix in enumerate(row):
-                if fix.heading is not None:
-                    out[j, 2, i] = wrap180(fix.heading - ref.heading)
+def _fix_values(fixes: Iterable[InsFix]) -> list[float]:
+    nan = math.nan
+    out: list[float] = []
+    for f in fixes:
+        out += (nan if f.lat is None else f.lat, nan if f.lon is None else f.lon,
+                nan if f.heading is None else f.heading)  # fmt: skip
     return out
+
+
+class _TraceRecorder:
+    """The trace: the INS and the reference sampled at the readings' own period."""
+
+    def __init__(self, n_ins: int, interval: float) -> None:
+        self.n_ins = n_ins
+        self.interval = interval
+        self.time = array("d")
+        self.fix = array("d")  # n_ins·3 per point
+        self.dev = array("d")  # n_ins·3 per point
+        self.ref_time = array("d")
+        self.ref_fix = array("d")  # 3 per point
+
+    def add(self, sample: Sample) -> None:
+        ne, dh, _, _ = deviations(sample.fixes)  # the estimator's rule, at every point
+        nan = math.nan
+        self.time.append(sample.tick)
+        self.fix.extend(_fix_values(sample.fixes))
+        for pos, head in zip(ne, dh, strict=True):
+            self.dev.extend((nan, nan) if pos is None else pos)
+            self.dev.append(nan if head is None else head)
+
+    def add_reference(self, sample: Sample) -> None:
+        self.ref_time.append(sample.tick)
+        self.ref_fix.extend(_fix_values(sample.fixes))
+
+    def trace(self, has_reference: bool) -> Trace:
+        n = len(self.time)
+        t = np.asarray(self.time, dtype=np.float64)
+        fix = np.asarray(self.fix, dtype=np.float64).reshape(n, self.n_ins, 3).transpose(1, 2, 0)
+        dev = np.asarray(self.dev, dtype=np.float64).reshape(n, self.n_ins, 3).transpose(1, 2, 0)
+        err = np.full_like(dev, np.nan)
+        if has_reference and len(self.ref_time):
+            ref_t = np.asarray(self.ref_time, dtype=np.float64)
+            ref = np.asarray(self.ref_fix, dtype=np.float64).reshape(-1, 3).T
+            err = errors(fix, _aligned(t, ref_t, ref))
+        return Trace(t, self.interval, dev, err)
+
+
+def _aligned(t: Array, ref_t: Array, ref: Array) -> Array:
+    """The reference's values (3, len(ref_t)) at the times t (NaN where it has no sample)."""
+    out = np.full((3, t.size), np.nan)
+    at = np.clip(np.searchsorted(ref_t, t), 0, max(ref_t.size - 1, 0))
+    hit = ref_t[at] == t
+    out[:, hit] = ref[:, at[hit]]
+    return out
+
+
+_RADII = np.vectorize(radii, otypes=[np.float64, np.float64])
+
+
+def errors(fix: Array, reference: Array) -> Array:
+    """x = INS − reference: north, east metres at the reference's latitude (the estimator's
+    WGS-84 radii), heading degrees wrapped to (−180, 180].  ``fix`` (n_ins, 3, T) and
+    ``reference`` (3, T) hold lat, lon, heading in degrees, NaN where missing."""
+    out = np.full(fix.shape, np.nan)
+    if not fix.shape[-1]:
+        return out
+    ref_lat, ref_lon, ref_hdg = reference
+    with np.errstate(invalid="ignore"):
+        m, n = _RADII(np.nan_to_num(ref_lat))
+    east_scale = n * np.cos(ref_lat * DEG) * DEG
+    out[:, 0] = (fix[:, 0] - ref_lat) * m * DEG
+    out[:, 1] = _wrap180(fix[:, 1] - ref_lon) * east_scale
+    out[:, 2] = _wrap180(fix[:, 2] - ref_hdg)
+    return out
+
+
+def _wrap180(angle: Array) -> Array:
+    """estimator.wrap180 over arrays: degrees to (−180, 180]."""
+    return 180.0 - np.mod(180.0 - angle, 360.0)
 
 
 def _tagged(stream: Iterable[Reading], tag: int) -> Iterator[tuple[float, int, Reading]]:
     for r in stream:
         yield r.time, tag, r
+
+
+def reading_period(readings: Sequence[Reading], fallback: float) -> float:
+    """The logs' own period: the median spacing of one INS's successive position times."""
+    times: dict[int, list[float]] = {}
+    for r in readings:
+        if r.lat is not None:
+            own = times.setdefault(r.ins, [])
+            if not own or r.time > own[-1]:
+                own.append(r.time)
+    steps = [b - a for own in times.values() for a, b in itertools.pairwise(own)]
+    return float(np.median(steps)) if steps else fallback
 
 
 def collect(
@@ -141,21 +250,41 @@ def collect(
     reference: str | None = None,
     default_date: str | None = None,
     progress: Progress | None = None,
+    with_trace: bool = True,
 ) -> Ticks:
-    """Run the pipeline over the logs (as ``analyze`` does) and record every tick."""
+    """Run the pipeline over the logs (as ``analyze`` does) and record every tick, and, with
+    ``with_trace``, the INS at the readings' own period for Figure 1."""
     from trinav.drivers.nmea0183 import read_logs as read_nmea_log
 
     rejects = RejectCounter()
     pipeline = Pipeline(config)
-    if hasattr(pipeline, "select"):  # (issue 6's pipeline) render nothing, fuse nothing: indices only
+    if hasattr(pipeline, "select"):  # render nothing, fuse nothing: indices only
         pipeline.select(())
     clock = DataClock()  # the INS data's clock, exactly as in analyze
-    recorder = _Recorder(len(config.ins), config.sampling.min_samples)
-    ins_stream: Iterable[Reading] = merged(read_logs(config.ins, logs, rejects, default_date))
+    n_ins = len(config.ins)
+    recorder = _Recorder(n_ins, config.sampling.min_samples)
+    ins_stream: Iterator[Reading] = iter(merged(read_logs(config.ins, logs, rejects, default_date)))
+    head = list(itertools.islice(ins_stream, PERIOD_PROBE))
+    ins_stream = itertools.chain(head, ins_stream)
+    samplers: list[tuple[Sampler, bool]] = []  # (sampler, of the reference), started together
+    trace: _TraceRecorder | None = None
+    trace_sampler = trace_ref_sampler = None
+    if with_trace:
+        period = reading_period(head, config.sampling.interval)
+        interval = min(max(period, TRACE_MIN_INTERVAL), config.sampling.interval)
+        # wait for the next reading across one reading period: sparse logs interpolate too
+        fine = replace(config.sampling, interval=interval, max_age=max(config.sampling.max_age, 1.5 * period))
+        trace = _TraceRecorder(n_ins, interval)
+        trace_sampler = Sampler(n_ins, fine)
+        samplers.append((trace_sampler, False))
+        if reference is not None:
+            trace_ref_sampler = Sampler(1, fine)
+            samplers.append((trace_ref_sampler, True))
     ref_sampler: Sampler | None = None
     ref_fix: dict[float, InsFix] = {}
     if reference is not None:
         ref_sampler = Sampler(1, config.sampling)
+        samplers.append((ref_sampler, True))
         ref_entry = InsConfig(name="reference", driver="nmea0183", options={"port": reference})
         ref_rejects = RejectCounter()
         ref_stream = read_nmea_log([(0, ref_entry)], reference, ref_rejects, default_date)
@@ -164,6 +293,20 @@ def collect(
         )
     else:
         events = _tagged(ins_stream, 0)
+
+    def reference_due(now: float) -> None:
+        if ref_sampler is not None:
+            for sample in ref_sampler.due(now):
+                ref_fix[sample.tick] = sample.fixes[0]
+        if trace is not None and trace_ref_sampler is not None:
+            for sample in trace_ref_sampler.due(now):
+                trace.add_reference(sample)
+
+    def trace_due(now: float) -> None:
+        if trace is not None and trace_sampler is not None:
+            for sample in trace_sampler.due(now):
+                trace.add(sample)
+
     ref_latest: float | None = None
     started = False
     for count, (_, is_ref, reading) in enumerate(events, start=1):
@@ -171,33 +314,43 @@ def collect(
             progress.update(count + sum(rejects.counts.values()))
         if is_ref:
             ref_latest = reading.time if ref_latest is None else max(ref_latest, reading.time)
-            assert ref_sampler is not None
-            ref_sampler.add(reading)
+            for sampler, of_reference in samplers:
+                if of_reference:
+                    sampler.add(reading)
             if started:  # clocked by the reference's own time, as the pipeline by the INS'
-                for sample in ref_sampler.due(reading.time):
-                    ref_fix[sample.tick] = sample.fixes[0]
+                reference_due(reading.time)
         else:
             clock.observe(reading)
             pipeline.add(reading)
+            for sampler, of_reference in samplers:
+                if not of_reference:
+                    sampler.add(reading)
             if not started:
-                pipeline.sampler.start(reading.time)
-                if ref_sampler is not None:
-                    ref_sampler.start(reading.time)  # the same tick schedule
+                # recorded data start at their first reading, which a tick exactly on it samples
+                pipeline.sampler.start(reading.time, at_first_reading=True)
+                for sampler, _ in samplers:
+                    sampler.start(reading.time, at_first_reading=True)  # the same schedules
                 started = True
             for result in pipeline.advance(clock.now()):
                 if isinstance(result, TickResult):
                     recorder.add(result)
+            trace_due(clock.now())
     if clock.latest is not None:  # the end of the data resolves the ticks still waiting
         for result in pipeline.advance(clock.latest + config.sampling.max_age):
             if isinstance(result, TickResult):
                 recorder.add(result)
-    if ref_sampler is not None and ref_latest is not None and started:
-        for sample in ref_sampler.due(ref_latest + config.sampling.max_age):
-            ref_fix[sample.tick] = sample.fixes[0]
-    tick, dev, rmse, lim = recorder.arrays()
-    n_ins = len(config.ins)
+        if trace_sampler is not None:
+            trace_due(clock.latest + trace_sampler.max_age)
+    if ref_latest is not None and started:
+        reference_due(ref_latest + max(s.max_age for s, of_ref in samplers if of_ref))
+    tick, fix, dev, rmse, lim = recorder.arrays()
     if reference is not None:
-        err = errors(recorder.fix, [ref_fix.get(t) for t in recorder.tick], n_ins)
+        ref = np.full((3, tick.size), np.nan)
+        for i, t in enumerate(recorder.tick):
+            f = ref_fix.get(t)
+            if f is not None:
+                ref[:, i] = _fix_values((f,))
+        err = errors(fix, ref)
     else:
         err = np.full_like(dev, np.nan)
     return Ticks(
@@ -209,6 +362,7 @@ def collect(
         limiting=lim,
         has_reference=reference is not None,
         rejects=rejects.snapshot(),
+        trace=trace.trace(reference is not None) if trace is not None else None,
     )
 
 
@@ -217,8 +371,8 @@ def collect(
 class Row:
     """One cell group of Table 1: a period, an INS, a channel."""
 
-    period: str  # "2024-03-01", "2024-03-01 06:00", or "weighted average"
-    start: float  # UTC seconds (NaN for the average row)
+    period: str  # "2024-03-01", "2024-03-01 06:00", "weighted average" or "equal-weight mean"
+    start: float  # UTC seconds (NaN for the summary rows)
     ins: str
     channel: str
     n: int
@@ -231,6 +385,16 @@ class Row:
     e_mark: str  # "<", ">", "=" or ""
     checked: int  # ticks with a limiting error and an error
     exceeded: float  # share of them with |x| > L (NaN when none)
+
+
+@dataclass(frozen=True, slots=True)
+class Dropped:
+    """A period left out of the table: fewer ticks than ``min_samples``."""
+
+    period: str
+    ins: str
+    channel: str
+    n: int
 
 
 def rms(values: Array, dof_correction: float) -> float:
@@ -265,9 +429,15 @@ def period_label(start: float, window: float) -> str:
     return time.strftime(fmt, time.gmtime(start))
 
 
-def table(ticks: Ticks, config: Config, window: float = 86400.0) -> list[Row]:
-    """Rows per period, INS and channel, then one weighted-average row per INS and channel."""
+def table(
+    ticks: Ticks, config: Config, window: float = 86400.0, dropped: list[Dropped] | None = None
+) -> list[Row]:
+    """Rows per period, INS and channel, then the two summary rows per INS and channel.
+
+    A period with fewer than ``min_samples`` ticks is not a row and enters no average; it is
+    appended to ``dropped`` when that is given."""
     dof = config.estimator.dof_correction
+    minimum = config.sampling.min_samples
     periods = np.floor(ticks.tick / window) * window
     rows: list[Row] = []
     for j, name in enumerate(ticks.names):
@@ -280,6 +450,11 @@ def table(ticks: Ticks, config: Config, window: float = 86400.0) -> list[Row]:
                 x = ticks.error[j, c, sel]
                 both = np.isfinite(u) & (np.isfinite(x) if ticks.has_reference else True)
                 u, x = u[both], x[both]
+                label = period_label(float(start), window)
+                if u.size < minimum:
+                    if dropped is not None:
+                        dropped.append(Dropped(label, name, channel, int(u.size)))
+                    continue
                 m_u = rms(u, dof)
                 m_x = rms(x, dof) if ticks.has_reference else math.nan
                 e_u = kurtosis(u)
@@ -291,70 +466,67 @@ def table(ticks: Ticks, config: Config, window: float = 86400.0) -> list[Row]:
                 exceeded = float(np.mean(np.abs(xe[ok]) > lim[ok])) if checked else math.nan
                 k_star = m_x / m_u if m_u > 0 else math.nan
                 per.append(
-                    Row(
-                        period_label(float(start), window),
-                        float(start),
-                        name,
-                        channel,
-                        int(u.size),
-                        m_x,
-                        m_u,
-                        k_star,
-                        k_mark(k_star, k),
-                        e_x,
-                        e_u,
-                        e_mark(e_u, e_x),
-                        checked,
-                        exceeded,
-                    )
-                )
-            rows.extend(per)
-            rows.append(weighted(per, k))
+                    Row(label, float(start), name, channel, int(u.size), m_x, m_u, k_star,
+                        k_mark(k_star, k), e_x, e_u, e_mark(e_u, e_x), checked, exceeded)
+                )  # fmt: skip
+            if per:
+                rows.extend(per)
+                rows.append(weighted(per, k))
+                rows.append(equal_weight(per, k))
     return rows
 
 
-def weighted(rows: Sequence[Row], k: float) -> Row:
-    """The table's last row: quadratic means of the RMSEs and means of E, weighted by n."""
+def _summary(rows: Sequence[Row], k: float, label: str, weight: str) -> Row:
+    """Quadratic means of the RMSEs and means of E over the periods, each period weighted by
+    its n (``weight="n"``) or alike (``weight="equal"``)."""
 
-    def weighted_mean(attr: str, power: int) -> float:
-        """Σ n·v^power / Σ n over the rows where the value is known."""
-        pairs = [(r.n, getattr(r, attr)) for r in rows if r.n > 0 and math.isfinite(getattr(r, attr))]
-        total = sum(n for n, _ in pairs)
-        return sum(n * v**power for n, v in pairs) / total if total else math.nan
+    def mean(attr: str, power: int) -> float:
+        """(Σ w·v^power / Σ w)^(1/power) over the rows where the value is known."""
+        pairs = [(r.n if weight == "n" else 1, getattr(r, attr)) for r in rows]
+        pairs = [(w, v) for w, v in pairs if w > 0 and math.isfinite(v)]
+        total = sum(w for w, _ in pairs)
+        if not total:
+            return math.nan
+        value = sum(w * v**power for w, v in pairs) / total
+        return math.sqrt(value) if power == 2 else value
 
-    def mean_sq(attr: str) -> float:
-        return math.sqrt(weighted_mean(attr, 2))
-
-    def mean(attr: str) -> float:
-        return weighted_mean(attr, 1)
-
-    m_x, m_u = mean_sq("m_x"), mean_sq("m_u")
-    e_x, e_u = mean("e_x"), mean("e_u")
+    m_x, m_u = mean("m_x", 2), mean("m_u", 2)
+    e_x, e_u = mean("e_x", 1), mean("e_u", 1)
     checked = sum(r.checked for r in rows)
-    hits = sum(r.exceeded * r.checked for r in rows if r.checked)
+    if weight == "n":  # every checked tick alike
+        hits = sum(r.exceeded * r.checked for r in rows if r.checked)
+        exceeded = hits / checked if checked else math.nan
+    else:
+        exceeded = mean("exceeded", 1)
     k_star = m_x / m_u if m_u > 0 else math.nan
-    first = rows[0] if rows else None
-    return Row(
-        "weighted average",
-        math.nan,
-        first.ins if first else "",
-        first.channel if first else "",
-        sum(r.n for r in rows),
-        m_x,
-        m_u,
-        k_star,
-        k_mark(k_star, k),
-        e_x,
-        e_u,
-        e_mark(e_u, e_x),
-        checked,
-        hits / checked if checked else math.nan,
-    )
+    return Row(label, math.nan, rows[0].ins, rows[0].channel, sum(r.n for r in rows), m_x, m_u,
+               k_star, k_mark(k_star, k), e_x, e_u, e_mark(e_u, e_x), checked, exceeded)  # fmt: skip
+
+
+def weighted(rows: Sequence[Row], k: float) -> Row:
+    """The table's "weighted average" row: m̄ = √(Σ n_d·m_d² / Σ n_d), Ē = Σ n_d·E_d / Σ n_d."""
+    return _summary(rows, k, WEIGHTED, "n")
+
+
+def equal_weight(rows: Sequence[Row], k: float) -> Row:
+    """Every period alike: m̄ = √(Σ m_d² / D), Ē = Σ E_d / D (the exceeded shares averaged)."""
+    return _summary(rows, k, EQUAL, "equal")
+
+
+def summaries_differ(a: Row, b: Row, decimals: int) -> bool:
+    """Whether the two summary rows print differently (m to ``decimals``, k* and E to 0.01, 0.1)."""
+    pairs = ((a.m_x, b.m_x, decimals), (a.m_u, b.m_u, decimals), (a.k_star, b.k_star, 2),
+             (a.e_x, b.e_x, 1), (a.e_u, b.e_u, 1))  # fmt: skip
+    return any(_num(x, d) != _num(y, d) for x, y, d in pairs)
 
 
 # --- output -----------------------------------------------------------------------------------
 def _num(v: float, decimals: int) -> str:
     return f"{v:.{decimals}f}" if math.isfinite(v) else ""
+
+
+def decimals(channel: str) -> int:
+    return 3 if channel == "hdg" else 2
 
 
 CSV_FIELDS = (
@@ -398,63 +570,269 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
             )
 
 
+# --- the figures ------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class Figures:
+    """The files of one INS and channel: the whole voyage, the indices, one Figure 1 a day."""
+
+    voyage: str
+    indices: str
+    days: tuple[tuple[str, str], ...]  # (YYYY-MM-DD, file)
+
+
 def _slug(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
 
 
-def figures(ticks: Ticks, out: Path) -> dict[tuple[str, str], list[str]]:
-    """Per INS and channel: Figure 1 (error solid, deviation dashed) and the RMSE estimate
-    and limiting error over time.  Returns the file names per (INS, channel)."""
+def day_starts(ticks: Ticks) -> list[float]:
+    """The UTC days (their midnights) that hold ticks."""
+    return [float(d) for d in np.unique(np.floor(ticks.tick / 86400.0) * 86400.0)]
+
+
+def day_label(start: float) -> str:
+    return time.strftime("%Y-%m-%d", time.gmtime(start))
+
+
+def _dates(t: Array) -> npt.NDArray[np.datetime64]:
+    return (t * 1000.0).astype("datetime64[ms]")
+
+
+def figures(
+    ticks: Ticks,
+    config: Config,
+    out: Path,
+    fmt: str = "png",
+    days: Sequence[str] | None = None,
+) -> dict[tuple[str, str], Figures]:
+    """Per INS and channel: Figure 1 of each day (``days``: YYYY-MM-DD; None: every day) and
+    of the whole voyage (errors solid, deviations dashed, at the readings' own period when
+    the trace is there), and the indices (the RMSE estimate, L and |error| over time)."""
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display, no GUI toolkit
+    import matplotlib.dates as mdates
     import matplotlib.pyplot as plt
 
-    made: dict[tuple[str, str], list[str]] = {}
+    made: dict[tuple[str, str], Figures] = {}
     if ticks.tick.size == 0:
         return made
-    hours = (ticks.tick - ticks.tick[0]) / 3600.0
-    origin = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(float(ticks.tick[0])))
+    plt.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "svg.hashsalt": "trinav"})
+    trace = ticks.trace
+    if trace is not None and trace.time.size:
+        t_fig, dev_fig, err_fig = trace.time, trace.deviation, trace.error
+        rate = f"every {trace.interval:g} s (the readings' own period)"
+    else:
+        t_fig, dev_fig, err_fig = ticks.tick, ticks.deviation, ticks.error
+        rate = f"at the ticks, every {config.sampling.interval:g} s"
+    chosen = [d for d in day_starts(ticks) if days is None or day_label(d) in days]
+    probability = config.estimator.probability
+    min_samples = config.sampling.min_samples
     for j, name in enumerate(ticks.names):
         for c, channel in enumerate(CHANNELS):
             unit = UNITS[channel]
-            files: list[str] = []
-            fig, ax = plt.subplots(figsize=(10, 3.6))
-            if ticks.has_reference:
-                ax.plot(
-                    hours, ticks.error[j, c], "-", lw=0.9, color="black", label="error x = INS − reference"
-                )
-            ax.plot(
-                hours, ticks.deviation[j, c], "--", lw=0.9, color="tab:blue", label="deviation u = INS − mean"
-            )
-            ax.axhline(0.0, color="grey", lw=0.5)
-            ax.set_xlabel(f"hours since {origin}")
-            ax.set_ylabel(f"{NAMES[channel]}, {unit}")
-            ax.set_title(f"{name}: {NAMES[channel]} errors (solid) and deviations (dashed)")
-            ax.legend(loc="upper right", fontsize="small")
-            fig.tight_layout()
-            fname = f"figure1_{_slug(name)}_{channel}.png"
-            fig.savefig(out / fname, dpi=100)
-            plt.close(fig)
-            files.append(fname)
+            stem = f"{_slug(name)}_{channel}"
 
-            fig, ax = plt.subplots(figsize=(10, 3.6))
+            fig, ax = plt.subplots(figsize=(10, 4.0))
+            every = np.ones(t_fig.size, dtype=bool)
+            _figure1(ax, _dates(t_fig), err_fig[j, c, every] if ticks.has_reference else None,
+                     dev_fig[j, c, every], channel)  # fmt: skip
+            ax.xaxis.set_major_formatter(mdates.DateFormatter("%d.%m"))  # type: ignore[no-untyped-call]
+            ax.set_xlabel("UTC date")
+            ax.set_xlabel(f"UTC date; a point {rate}")
+            ax.set_title(
+                f"{name}, {WHAT[channel]}: errors (solid), deviations (dashed), {unit}; "
+                f"{day_label(float(t_fig[0]))} to {day_label(float(t_fig[-1]))}"
+            )
+            voyage = _save(fig, out, f"figure1_{stem}", fmt)
+
+            day_files: list[tuple[str, str]] = []
+            for start in chosen:
+                sel = (t_fig >= start) & (t_fig < start + 86400.0)
+                if not sel.any():
+                    continue
+                fig, ax = plt.subplots(figsize=(10, 4.0))
+                error = err_fig[j, c, sel] if ticks.has_reference else None
+                _figure1(ax, (t_fig[sel] - start) / 3600.0, error, dev_fig[j, c, sel], channel)
+                ax.set_xlim(0.0, 24.0)
+                ax.set_xticks(np.arange(0.0, 24.1, 3.0))
+                ax.set_xlabel(f"hours of {day_label(start)}, UTC; a point {rate}")
+                ax.set_title(
+                    f"{name}, {WHAT[channel]}: errors (solid), deviations (dashed), {unit}; "
+                    f"{day_label(start)} (UTC)"
+                )
+                day = day_label(start)
+                day_files.append((day, _save(fig, out, f"figure1_{stem}_{day}", fmt)))
+
+            fig, ax = plt.subplots(figsize=(10, 4.0))
+            x = _dates(ticks.tick)
+            valid = np.flatnonzero(np.isfinite(ticks.limiting[j, c]))
+            warm_end = ticks.tick[valid[0]] if valid.size else ticks.tick[-1]
+            if warm_end > ticks.tick[0]:
+                ax.axvspan(x[0], _dates(np.array([warm_end]))[0], color="0.85", lw=0,
+                           label=f"warm-up: n < min_samples = {min_samples}")  # fmt: skip
             if ticks.has_reference:
-                ax.plot(hours, np.abs(ticks.error[j, c]), ".", ms=1.0, color="lightgrey", label="|error|")
-            ax.plot(hours, ticks.rmse[j, c], "-", lw=1.0, color="tab:blue", label="RMSE estimate m = k·m_u")
-            ax.plot(hours, ticks.limiting[j, c], "-", lw=1.0, color="tab:red", label="limiting error L(P)")
-            ax.set_xlabel(f"hours since {origin}")
-            ax.set_ylabel(f"{NAMES[channel]}, {unit}")
-            ax.set_title(f"{name}: {NAMES[channel]} RMSE estimate and limiting error")
-            ax.set_ylim(bottom=0.0)
-            ax.legend(loc="upper right", fontsize="small")
-            fig.tight_layout()
-            fname = f"indices_{_slug(name)}_{channel}.png"
-            fig.savefig(out / fname, dpi=100)
-            plt.close(fig)
-            files.append(fname)
-            made[(name, channel)] = files
+                ax.plot(x, np.abs(ticks.error[j, c]), "o", ms=2.6, color="black", alpha=0.75,
+                        label="|error| at the ticks")  # fmt: skip
+            ax.plot(x, ticks.rmse[j, c], "-", lw=1.4, color="tab:blue", label="RMSE estimate m = k·m_u")
+            ax.plot(x, ticks.limiting[j, c], "-", lw=1.6, color="tab:red",
+                    label=f"limiting error L (P = {probability:g})")  # fmt: skip
+            ax.xaxis.set_major_formatter(mdates.DateFormatter("%d.%m"))  # type: ignore[no-untyped-call]
+            ax.set_xlabel("UTC date")
+            ax.set_ylabel(f"|{AXES[channel]}".replace(", ", "|, ", 1))
+            scale = ""
+            if _wide_range(np.abs(ticks.error[j, c]), ticks.rmse[j, c], ticks.limiting[j, c]):
+                ax.set_yscale("log")  # L far above the errors: a linear axis would flatten them
+                scale = " (log scale)"
+            else:
+                ax.set_ylim(bottom=0.0)
+            ax.set_title(
+                f"{name}, {WHAT[channel]}: RMSE estimate and limiting error against |error|, {unit}{scale}"
+            )
+            _legend(ax)
+            indices = _save(fig, out, f"indices_{stem}", fmt)
+            made[(name, channel)] = Figures(voyage, indices, tuple(day_files))
     return made
+
+
+def _figure1(
+    ax: Axes, x: npt.NDArray[np.generic], error: Array | None, deviation: Array, channel: str
+) -> None:
+    """The seed's Figure 1 on ``ax``: the error solid, the deviation dashed."""
+    if error is not None:
+        ax.plot(x, error, "-", lw=1.0, color="black", label="error x = INS − reference")
+    ax.plot(x, deviation, "--", lw=1.0, color="tab:blue", label="deviation u = INS − mean of the INS")
+    ax.axhline(0.0, color="grey", lw=0.6)
+    ax.set_ylabel(AXES[channel])
+    _legend(ax)
+
+
+def _legend(ax: Axes) -> None:
+    """Below the axes, in one row: it never hides a curve."""
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=4, fontsize="small", frameon=False)
+
+
+def _wide_range(error: Array, rmse: Array, limiting: Array) -> bool:
+    """Whether L runs so far above the errors and m that only a log axis shows them all."""
+    small = np.concatenate([v[np.isfinite(v) & (v > 0)] for v in (error, rmse)])
+    large = limiting[np.isfinite(limiting) & (limiting > 0)]
+    if not (small.size and large.size):
+        return False
+    return bool(np.percentile(large, 90) > LOG_AXIS_RATIO * np.median(small))
+
+
+def _save(fig: Figure, out: Path, stem: str, fmt: str) -> str:
+    import matplotlib.pyplot as plt
+
+    name = f"{stem}.{fmt}"
+    fig.tight_layout()
+    if fmt == "png":
+        from PIL import Image  # matplotlib's own dependency
+
+        raw = io.BytesIO()
+        fig.savefig(raw, format="png", dpi=DPI)
+        raw.seek(0)
+        # a palette of a few dozen colours: a third of the bytes, the same picture
+        with Image.open(raw) as image:
+            image.convert("RGB").quantize(PNG_COLOURS, method=Image.Quantize.MEDIANCUT).save(
+                out / name, "PNG", optimize=True
+            )
+    else:
+        fig.savefig(out / name, format="svg", metadata={"Date": None})  # no timestamp: same logs, same bytes
+    plt.close(fig)
+    return name
+
+
+# --- the page ---------------------------------------------------------------------------------
+def exceeded_expectation(config: Config) -> str:
+    """What the *exceeded* column should read, from how L is built (one paragraph)."""
+    p = config.estimator.probability
+    return (
+        f"*exceeded* is the share of the ticks with status A whose |error| exceeded the limiting error L. "
+        f"It is not expected to be about 1 − P = {1 - p:.2f}: L = K_P1E(P, E_h)·K_hm(P, ν)·m_y is the "
+        "P-quantile of a law whose RMS is m_y raised to its upper P-confidence limit (K_hm > 1) and whose "
+        "kurtosis is the largest over the last kurtosis horizon (E_h), so when m_y is right far fewer "
+        "errors exceed it. On simulated voyages (docs/validation-after.md, `paper` method) L covered "
+        "0.965–0.990 of the true errors on white errors, 0.983–1.000 on uniform, 0.996–1.000 on "
+        "Gauss–Markov errors: an exceeded share of about 0.01–0.035, and 0 to 0.004 on slowly "
+        "varying errors; with errors dominated by a Schuler oscillation common to the INS only "
+        "0.812–0.889 (exceeded 0.11–0.19), and with `method = \"grubbs\"` 1–4 points under P. "
+        "A share near 1 − P or above it means L understates."
+    )
+
+
+def weighting_note(config: Config) -> str:
+    return (
+        f"The “{WEIGHTED}” row weights each period by its n: m̄ = √(Σ n_d·m_d² / Σ n_d), "
+        f"Ē = Σ n_d·E_d / Σ n_d, exceeded over all checked ticks; k̄* = m̄_x / m̄_u. The “{EQUAL}” row "
+        "weights the periods alike, m̄ = √(Σ m_d² / D), Ē = Σ E_d / D, as a quadratic mean of the printed "
+        "days would; it is shown only where it prints differently (periods of unequal n). Neither "
+        "reproduces the paper's printed row from its printed days (equal weights give lat .120/.092 "
+        "against its .124/.096)."
+    )
+
+
+def dropped_note(dropped: Sequence[Dropped], config: Config) -> str:
+    if not dropped:
+        return ""
+    short = sorted({(d.period, d.n) for d in dropped})
+    listed = ", ".join(f"{p} (n = {n})" for p, n in short)
+    return (
+        f"Left out of the table and the averages (fewer than min_samples = {config.sampling.min_samples} "
+        f"ticks): {listed}."
+    )
+
+
+def header_lines(ticks: Ticks, config: Config, logs: Sequence[str], reference: str | None) -> list[str]:
+    """The facts of the run, one a line (without list markers)."""
+    est = config.estimator
+    lines = [f"configuration: `{config.path}`; logs: {', '.join(f'`{p}`' for p in logs)}"]
+    lines.append(f"reference track: `{reference}`" if reference else "no reference track: deviations only")
+    first = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(ticks.tick[0])))
+    last = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(ticks.tick[-1])))
+    lines.append(
+        f"ticks: {ticks.tick.size} from {first} to {last} UTC, every {config.sampling.interval:g} s; "
+        f"window {config.sampling.window:g} s; status A from n ≥ min_samples = {config.sampling.min_samples}"
+    )
+    if ticks.trace is not None and ticks.trace.time.size:
+        lines.append(f"Figure 1 drawn every {ticks.trace.interval:g} s (the readings' own period)")
+    lines.append(
+        f"k = {est.k_lat:g} (lat), {est.k_lon:g} (lon), {est.k_hdg:g} (hdg); P = {est.probability:g}; "
+        f"n − {est.dof_correction:g} degrees of freedom; method {est.method}"
+    )
+    rejected = ", ".join(f"{k} {v}" for k, v in sorted(ticks.rejects.items())) or "none"
+    lines.append(f"lines rejected or ignored: {rejected}")
+    return lines
+
+
+COLUMNS = (
+    "Columns as in the seed's Table 1: m_x RMSE of the error (INS − reference), m_u RMSE of the "
+    "deviation (INS − mean of the INS), k* = m_x/m_u with “+” when k* ≤ k (k·m_u does not understate "
+    "the RMSE) and “−” otherwise; E_x, E_u excess kurtosis of errors and deviations with “<” when "
+    "E_u < E_x (the limiting error from deviations is understated), “>” overstated, “=” equal to 0.1. "
+    "lat is the north error, lon the east error (metres on the local plane), hdg the heading error (°)."
+)
+
+
+def section_rows(rows: Sequence[Row], name: str, channel: str) -> list[Row]:
+    """One INS and channel's rows, the equal-weight row only where it prints differently."""
+    mine = [r for r in rows if r.ins == name and r.channel == channel]
+    avg = {r.period: r for r in mine if r.period in SUMMARY_ROWS}
+    both = WEIGHTED in avg and EQUAL in avg
+    if both and not summaries_differ(avg[WEIGHTED], avg[EQUAL], decimals(channel)):
+        mine = [r for r in mine if r.period != EQUAL]
+    return mine
+
+
+def cells(r: Row, channel: str) -> list[str]:
+    d = decimals(channel)
+    exceeded = f"{r.exceeded:.3f} of {r.checked}" if math.isfinite(r.exceeded) else ""
+    return [r.period, str(r.n), _num(r.m_x, d), _num(r.m_u, d), _num(r.k_star, 2), r.k_mark,
+            _num(r.e_x, 1), _num(r.e_u, 1), r.e_mark, exceeded]  # fmt: skip
+
+
+def column_heads(channel: str) -> list[str]:
+    unit = UNITS[channel]
+    return ["period", "n", f"m_x, {unit}", f"m_u, {unit}", "k*", "±", "E_x", "E_u", "cmp", "exceeded"]
 
 
 def markdown(
@@ -463,61 +841,44 @@ def markdown(
     config: Config,
     logs: Sequence[str],
     reference: str | None,
-    made: dict[tuple[str, str], list[str]],
+    made: dict[tuple[str, str], Figures],
+    dropped: Sequence[Dropped] = (),
 ) -> str:
-    est = config.estimator
     lines = ["# trinav report", ""]
-    lines.append(f"- configuration: `{config.path}`; logs: {', '.join(f'`{p}`' for p in logs)}")
-    lines.append(
-        f"- reference track: `{reference}`" if reference else "- no reference track: deviations only"
-    )
-    if ticks.tick.size:
-        first = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(ticks.tick[0])))
-        last = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(ticks.tick[-1])))
-        lines.append(
-            f"- ticks: {ticks.tick.size} from {first} to {last} UTC, every {config.sampling.interval:g} s; "
-            f"window {config.sampling.window:g} s"
-        )
-    lines.append(
-        f"- k = {est.k_lat:g} (lat), {est.k_lon:g} (lon), {est.k_hdg:g} (hdg); P = {est.probability:g}; "
-        f"n − {est.dof_correction:g} degrees of freedom"
-    )
-    rejected = ", ".join(f"{k} {v}" for k, v in sorted(ticks.rejects.items())) or "none"
-    lines.append(f"- lines rejected or ignored: {rejected}")
-    lines += [
-        "",
-        "Columns as in the seed's Table 1: m_x RMSE of the error (INS − reference), m_u RMSE of the "
-        "deviation (INS − mean of the INS), k* = m_x/m_u with “+” when k* ≤ k (k·m_u does not understate "
-        "the RMSE) and “−” otherwise; E_x, E_u excess kurtosis of errors and deviations with “<” when "
-        "E_u < E_x (the limiting error from deviations is understated), “>” overstated, “=” equal to 0.1. "
-        "*exceeded* is the share of ticks with status A whose |error| exceeded the limiting error L "
-        f"(expected about {1 - est.probability:.2f}). The last row of each table is the weighted average "
-        "over the periods (RMSEs: quadratic mean weighted by n).",
-        "",
-    ]
+    lines += [f"- {line}" for line in header_lines(ticks, config, logs, reference)]
+    lines += ["", COLUMNS, "", exceeded_expectation(config), "", weighting_note(config), ""]
+    note = dropped_note(dropped, config)
+    if note:
+        lines += [note, ""]
+    lines += ["The same report with the figures embedded: [report.html](report.html).", ""]
     for name in ticks.names:
         for channel in CHANNELS:
-            unit = UNITS[channel]
             lines.append(f"## {name}, {NAMES[channel]}")
             lines.append("")
-            lines.append(f"| period | n | m_x, {unit} | m_u, {unit} | k* | ± | E_x | E_u | cmp | exceeded |")
+            lines.append("| " + " | ".join(column_heads(channel)) + " |")
             lines.append("|---|---:|---:|---:|---:|:-:|---:|---:|:-:|---:|")
-            d = 3 if channel == "hdg" else 2
-            for r in rows:
-                if r.ins != name or r.channel != channel:
-                    continue
-                period = f"**{r.period}**" if r.period == "weighted average" else r.period
-                exceeded = f"{r.exceeded:.3f} of {r.checked}" if math.isfinite(r.exceeded) else ""
-                lines.append(
-                    f"| {period} | {r.n} | {_num(r.m_x, d)} | {_num(r.m_u, d)} | {_num(r.k_star, 2)} "
-                    f"| {r.k_mark} | {_num(r.e_x, 1)} | {_num(r.e_u, 1)} | {r.e_mark} | {exceeded} |"
-                )
+            for r in section_rows(rows, name, channel):
+                row = cells(r, channel)
+                if r.period in SUMMARY_ROWS:
+                    row[0] = f"**{row[0]}**"
+                lines.append("| " + " | ".join(row) + " |")
             lines.append("")
-            for fname in made.get((name, channel), []):
-                lines.append(f"![{name} {channel}]({fname})")
-            lines.append("")
+            fig = made.get((name, channel))
+            if fig is not None:
+                lines.append(f"![{name} {channel}: Figure 1, the voyage]({fig.voyage})")
+                lines.append(f"![{name} {channel}: RMSE estimate and limiting error]({fig.indices})")
+                lines.append("")
+                if fig.days:
+                    lines.append(
+                        "Figure 1 by day: " + ", ".join(f"[{day}]({file})" for day, file in fig.days) + "."
+                    )
+                    lines.append("")
     lines.append("Machine-readable: [table.csv](table.csv).")
     return "\n".join(lines) + "\n"
+
+
+class NoTicks(ConfigError):
+    """The logs gave no tick to report on (a user error: the message says why)."""
 
 
 def report(
@@ -529,13 +890,40 @@ def report(
     default_date: str | None = None,
     progress: Progress | None = None,
     with_figures: bool = True,
+    fmt: str = "png",
+    days: Sequence[str] | None = None,
+    command: str = "",
 ) -> tuple[Ticks, list[Row]]:
-    ticks = collect(config, logs, reference, default_date, progress)
-    rows = table(ticks, config, window)
+    ticks = collect(config, logs, reference, default_date, progress, with_trace=with_figures)
+    if ticks.tick.size == 0:
+        from trinav.cli import why_no_tick
+
+        read_any = bool(ticks.trace is not None and ticks.trace.time.size) or bool(ticks.rejects)
+        why = why_no_tick(ticks.rejects, len(logs), len(config.ins), read_any, config.sampling.interval)
+        raise NoTicks(f"no tick to report on: {why}")
+    dropped: list[Dropped] = []
+    rows = table(ticks, config, window, dropped)
+    if not rows:
+        raise NoTicks(
+            f"no period holds min_samples = {config.sampling.min_samples} ticks "
+            f"({ticks.tick.size} ticks, every {config.sampling.interval:g} s): nothing to tabulate"
+        )
+    if days is not None:
+        known = {day_label(d) for d in day_starts(ticks)}
+        missing = [d for d in days if d not in known]
+        if missing:
+            span = f"{min(known)} to {max(known)}"
+            raise NoTicks(f"--day {missing[0]}: no tick on that day (the ticks span {span})")
     out.mkdir(parents=True, exist_ok=True)
     write_csv(rows, out / "table.csv")
-    made = figures(ticks, out) if with_figures else {}
-    (out / "report.md").write_text(markdown(rows, ticks, config, logs, reference, made), encoding="utf-8")
+    made = figures(ticks, config, out, fmt, days) if with_figures else {}
+    (out / "report.md").write_text(
+        markdown(rows, ticks, config, logs, reference, made, dropped), encoding="utf-8"
+    )
+    from trinav.report_html import page
+
+    html = page(rows, ticks, config, logs, reference, made, dropped, out, command)
+    (out / "report.html").write_text(html, encoding="utf-8")
     return ticks, rows
 
 
@@ -543,36 +931,65 @@ def report(
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", "-c", required=True, help="the configuration file (TOML)")
     parser.add_argument("--reference", help="NMEA 0183 log of a reference track (precise GNSS, GNSS compass)")
-    parser.add_argument("--out", required=True, help="directory for report.md, table.csv and the figures")
+    parser.add_argument(
+        "--out", required=True, help="directory for report.md, report.html, table.csv and the figures"
+    )
     parser.add_argument(
         "--window", type=float, default=86400.0, help="seconds per table row (default: a UTC day)"
     )
     parser.add_argument("--date", help="YYYY-MM-DD for logs with no RMC/ZDA date")
+    parser.add_argument(
+        "--day",
+        action="append",
+        metavar="YYYY-MM-DD",
+        help="draw Figure 1 of this UTC day only (repeatable; default: every day)",
+    )
+    parser.add_argument(
+        "--format", choices=FORMATS, default="png", help="figures as PNG (150 dpi, default) or SVG"
+    )
     parser.add_argument("--no-figures", action="store_true", help="tables only")
     parser.add_argument("logs", nargs="+", help="one log per [[ins]] in order, or one combined log")
 
 
 def main(args: argparse.Namespace) -> int:
+    from trinav.cli import EXIT_CONFIG, unreadable_log
+
     config = load(args.config)
     if not args.window > 0:
         raise ConfigError(f"--window must be > 0 seconds, not {args.window:g}")
+    for day in args.day or ():
+        try:
+            time.strptime(day, "%Y-%m-%d")
+        except ValueError:
+            raise ConfigError(f"--day {day}: not a YYYY-MM-DD date") from None
     for path in [*args.logs, *([args.reference] if args.reference else [])]:
-        if not os.path.isfile(path):
-            raise ConfigError(f"{path}: no such log")
+        problem = unreadable_log(path)
+        if problem is not None:
+            print(f"trinav report: {problem}", file=sys.stderr)
+            return EXIT_CONFIG
     total = count_lines([*args.logs, *([args.reference] if args.reference else [])])
-    with Progress(total, "report") as bar:
-        ticks, rows = report(
-            config,
-            args.logs,
-            Path(args.out),
-            args.reference,
-            args.window,
-            args.date,
-            bar,
-            not args.no_figures,
-        )
+    command = shlex.join(["trinav", *sys.argv[1:]]) if sys.argv[1:] else ""
+    try:
+        with Progress(total, "report") as bar:
+            ticks, rows = report(
+                config,
+                args.logs,
+                Path(args.out),
+                args.reference,
+                args.window,
+                args.date,
+                bar,
+                not args.no_figures,
+                args.format,
+                args.day,
+                command,
+            )
+    except NoTicks as err:
+        print(f"trinav report: {err}", file=sys.stderr)
+        return EXIT_CONFIG
     print(
-        f"trinav report: {ticks.tick.size} ticks, {len(rows)} rows → {Path(args.out) / 'report.md'}",
+        f"trinav report: {ticks.tick.size} ticks, {len(rows)} rows → {Path(args.out) / 'report.md'}, "
+        f"{Path(args.out) / 'report.html'}",
         file=sys.stderr,
     )
     return 0
