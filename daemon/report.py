@@ -104,6 +104,7 @@ class Ticks:
     has_reference: bool
     rejects: dict[str, int]
     trace: Trace | None = None
+    readings: int = 0  # of the INS, accepted
 
 
 class _Recorder:
@@ -309,6 +310,7 @@ def collect(
 
     ref_latest: float | None = None
     started = False
+    readings = 0
     for count, (_, is_ref, reading) in enumerate(events, start=1):
         if progress is not None and count % PROGRESS_EVERY == 0:
             progress.update(count + sum(rejects.counts.values()))
@@ -320,6 +322,7 @@ def collect(
             if started:  # clocked by the reference's own time, as the pipeline by the INS'
                 reference_due(reading.time)
         else:
+            readings += 1
             clock.observe(reading)
             pipeline.add(reading)
             for sampler, of_reference in samplers:
@@ -363,6 +366,7 @@ def collect(
         has_reference=reference is not None,
         rejects=rejects.snapshot(),
         trace=trace.trace(reference is not None) if trace is not None else None,
+        readings=readings,
     )
 
 
@@ -522,7 +526,10 @@ def summaries_differ(a: Row, b: Row, decimals: int) -> bool:
 
 # --- output -----------------------------------------------------------------------------------
 def _num(v: float, decimals: int) -> str:
-    return f"{v:.{decimals}f}" if math.isfinite(v) else ""
+    if not math.isfinite(v):
+        return ""
+    text = f"{v:.{decimals}f}"
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # no "-0.0"
 
 
 def decimals(channel: str) -> int:
@@ -734,7 +741,7 @@ def _save(fig: Figure, out: Path, stem: str, fmt: str) -> str:
         # a palette of a few dozen colours: a third of the bytes, the same picture
         with Image.open(raw) as image:
             image.convert("RGB").quantize(PNG_COLOURS, method=Image.Quantize.MEDIANCUT).save(
-                out / name, "PNG", optimize=True
+                out / name, "PNG", optimize=True, dpi=(DPI, DPI)
             )
     else:
         fig.savefig(out / name, format="svg", metadata={"Date": None})  # no timestamp: same logs, same bytes
@@ -898,7 +905,7 @@ def report(
     if ticks.tick.size == 0:
         from trinav.cli import why_no_tick
 
-        read_any = bool(ticks.trace is not None and ticks.trace.time.size) or bool(ticks.rejects)
+        read_any = ticks.readings > 0
         why = why_no_tick(ticks.rejects, len(logs), len(config.ins), read_any, config.sampling.interval)
         raise NoTicks(f"no tick to report on: {why}")
     dropped: list[Dropped] = []

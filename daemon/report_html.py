@@ -46,9 +46,11 @@ p.note { max-width: 60em; }
 
 
 def _inline(text: str) -> str:
-    """Markdown's `code` in the notes as <code>, the rest escaped."""
+    """The notes' Markdown `code` and *emphasis* as HTML, the rest escaped."""
     parts = html.escape(text, quote=False).split("`")
-    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+    out = [f"<code>{p}</code>" if i % 2 else re.sub(r"\*([^*\s][^*]*)\*", r"<em>\1</em>", p)
+           for i, p in enumerate(parts)]  # fmt: skip
+    return "".join(out)
 
 
 def _figure(out: Path, name: str, alt: str) -> str:
