@@ -379,3 +379,65 @@ def test_the_trace_is_at_the_readings_period_and_is_the_known_errors(tmp_path: P
     # at the ticks the trace is what the table uses
     at = np.searchsorted(trace.time, ticks.tick)
     assert np.allclose(trace.deviation[:, :, at], ticks.deviation, atol=1e-9, equal_nan=True)
+
+
+# --- the HTML page in a real browser ----------------------------------------------------------------
+def chromium() -> str:
+    import shutil
+
+    for name in ("chromium", "chromium-browser"):
+        path = shutil.which(name)
+        if path:
+            return path
+    pytest.skip("no chromium on PATH (Debian: apt-get install chromium): the HTML page is not rendered")
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("fmt", ["png", "svg"])
+def test_html_report_renders_in_headless_chromium(tmp_path: Path, fmt: str) -> None:
+    import re
+    import subprocess
+
+    from PIL import Image
+
+    browser = chromium()
+    voyage = simulate(PAPER_START, 86400.0, 1.0 / 120.0, seed=8)
+    paths = [str(p) for p in write_logs(voyage, tmp_path / "logs", reference=True)]
+    cfg = write_config(tmp_path / "hourly.toml", HOURLY)
+    out = tmp_path / "report"
+    res = run_trinav(
+        "report", "--config", cfg, "--reference", paths[3], "--out", str(out), "--format", fmt, *paths[:3],
+        timeout=240,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    html = (out / "report.html").read_text(encoding="utf-8")
+    # one self-contained file: the figures inside, nothing fetched, the config and command shown
+    assert not re.search(r"<(script|link|iframe)\b", html)
+    sources = re.findall(r'<img[^>]* src="([^"]*)"', html)
+    if fmt == "png":
+        assert len(sources) == 9 * 3 and all(s.startswith("data:image/png;base64,") for s in sources)
+    else:
+        assert not sources and html.count("<svg") == 9 * 3
+    assert "[sampling]" in html and "trinav report --config" in html
+    assert "<td>weighted average</td>" in html and "<em>exceeded</em>" in html
+
+    shot = tmp_path / "shot.png"
+    done = subprocess.run(
+        [
+            browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+            f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1280,3000",
+            f"--screenshot={shot}", (out / "report.html").as_uri(),
+        ],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert done.returncode == 0 and shot.is_file(), done.stderr[-2000:]
+    with Image.open(shot) as image:
+        pixels = np.asarray(image.convert("RGB"), dtype=np.int32)
+    assert pixels.shape == (3000, 1280, 3)
+    flat = pixels.reshape(-1, 3)
+    assert np.mean(np.any(flat < 235, axis=1)) > 0.05  # text, table, figures: not a blank page
+    assert np.unique(flat[:, 0] * 65536 + flat[:, 1] * 256 + flat[:, 2]).size > 1000  # antialiased text alone gives ~600
+    # the figures' own colours, which nothing else on the page has: L red, m blue
+    red = (flat[:, 0] > 170) & (flat[:, 1] < 90) & (flat[:, 2] < 90)
+    blue = (flat[:, 0] < 90) & (flat[:, 1] > 90) & (flat[:, 1] < 150) & (flat[:, 2] > 150)
+    assert red.sum() > 300 and blue.sum() > 300, (red.sum(), blue.sum())
