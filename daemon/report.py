@@ -39,7 +39,7 @@ import shlex
 import sys
 import time
 from array import array
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -54,7 +54,7 @@ from trinav.errors import ConfigError
 from trinav.estimator import DEG, deviations, radii
 from trinav.pipeline import Pipeline, TickResult, merged
 from trinav.progress import Progress, count_lines
-from trinav.records import CHANNELS, InsFix, Reading, Sample
+from trinav.records import CHANNELS, InsFix, Reading, ReadingBlock, Sample
 from trinav.sampler import Sampler
 
 if TYPE_CHECKING:
@@ -70,7 +70,8 @@ AXES = {"lat": "north error, m", "lon": "east error, m", "hdg": "heading error, 
 WHAT = {"lat": "north (latitude)", "lon": "east (longitude)", "hdg": "heading"}
 PROGRESS_EVERY = 4096  # readings between progress updates
 PERIOD_PROBE = 256  # readings looked at to find the logs' own reading period
-TRACE_MIN_INTERVAL = 1.0  # s: Figure 1 of a day needs no more than one point a second
+FEED_BATCH = 8192  # readings a block into the trace's samplers
+TRACE_MIN_INTERVAL = 10.0  # s: a day is 1500 pixels wide (58 s a pixel): finer logs are drawn every 10 s
 WEIGHTED = "weighted average"
 EQUAL = "equal-weight mean"
 SUMMARY_ROWS = (WEIGHTED, EQUAL)
@@ -203,6 +204,47 @@ def _aligned(t: Array, ref_t: Array, ref: Array) -> Array:
     return out
 
 
+class _BlockFeed:
+    """Readings into a sampler a block at a time, as ``analyze`` feeds the pipeline's: each
+    block is added up to the row at which a tick could be due (``resolution_bound``), the
+    ticks due taken, and on; the same samples as reading by reading, at a fraction of the
+    cost (the trace has a tick every few readings)."""
+
+    def __init__(self, sampler: Sampler, take: Callable[[Sample], None]) -> None:
+        self.sampler = sampler
+        self.take = take
+        self.clock = DataClock()
+        self.waiting: list[Reading] = []
+
+    def add(self, reading: Reading) -> None:
+        self.waiting.append(reading)
+        if len(self.waiting) >= FEED_BATCH and self.sampler.next_tick is not None:
+            self.flush()
+
+    def flush(self, final: bool = False) -> None:
+        sampler = self.sampler
+        if sampler.next_tick is None:  # not started: the schedule starts on the INS' first reading
+            return
+        block, self.waiting = ReadingBlock.of(self.waiting), []
+        n = len(block)
+        now = self.clock.running(block.time)
+        start = 0
+        while start < n:
+            row = sampler.resolution_bound(block, now, start)
+            if row >= n:
+                sampler.add_block(block.take(slice(start, n)))
+                break
+            sampler.add_block(block.take(slice(start, row + 1)))
+            for sample in sampler.due(float(now[row])):
+                self.take(sample)
+            start = row + 1
+        if n:
+            self.clock.observe_until(float(now[-1]))
+        if final and self.clock.latest is not None:
+            for sample in sampler.due(self.clock.latest + sampler.max_age):
+                self.take(sample)
+
+
 _RADII = np.vectorize(radii, otypes=[np.float64, np.float64])
 
 
@@ -267,25 +309,24 @@ def collect(
     ins_stream: Iterator[Reading] = iter(merged(read_logs(config.ins, logs, rejects, default_date)))
     head = list(itertools.islice(ins_stream, PERIOD_PROBE))
     ins_stream = itertools.chain(head, ins_stream)
-    samplers: list[tuple[Sampler, bool]] = []  # (sampler, of the reference), started together
+    samplers: list[Sampler] = []  # started together, on the first INS reading
     trace: _TraceRecorder | None = None
-    trace_sampler = trace_ref_sampler = None
+    feeds: list[tuple[_BlockFeed, bool]] = []  # (feed, of the reference)
     if with_trace:
         period = reading_period(head, config.sampling.interval)
         interval = min(max(period, TRACE_MIN_INTERVAL), config.sampling.interval)
         # wait for the next reading across one reading period: sparse logs interpolate too
         fine = replace(config.sampling, interval=interval, max_age=max(config.sampling.max_age, 1.5 * period))
         trace = _TraceRecorder(n_ins, interval)
-        trace_sampler = Sampler(n_ins, fine)
-        samplers.append((trace_sampler, False))
+        feeds.append((_BlockFeed(Sampler(n_ins, fine), trace.add), False))
         if reference is not None:
-            trace_ref_sampler = Sampler(1, fine)
-            samplers.append((trace_ref_sampler, True))
+            feeds.append((_BlockFeed(Sampler(1, fine), trace.add_reference), True))
+        samplers += [feed.sampler for feed, _ in feeds]
     ref_sampler: Sampler | None = None
     ref_fix: dict[float, InsFix] = {}
     if reference is not None:
         ref_sampler = Sampler(1, config.sampling)
-        samplers.append((ref_sampler, True))
+        samplers.append(ref_sampler)
         ref_entry = InsConfig(name="reference", driver="nmea0183", options={"port": reference})
         ref_rejects = RejectCounter()
         ref_stream = read_nmea_log([(0, ref_entry)], reference, ref_rejects, default_date)
@@ -299,14 +340,6 @@ def collect(
         if ref_sampler is not None:
             for sample in ref_sampler.due(now):
                 ref_fix[sample.tick] = sample.fixes[0]
-        if trace is not None and trace_ref_sampler is not None:
-            for sample in trace_ref_sampler.due(now):
-                trace.add_reference(sample)
-
-    def trace_due(now: float) -> None:
-        if trace is not None and trace_sampler is not None:
-            for sample in trace_sampler.due(now):
-                trace.add(sample)
 
     ref_latest: float | None = None
     started = False
@@ -316,36 +349,37 @@ def collect(
             progress.update(count + sum(rejects.counts.values()))
         if is_ref:
             ref_latest = reading.time if ref_latest is None else max(ref_latest, reading.time)
-            for sampler, of_reference in samplers:
+            if ref_sampler is not None:
+                ref_sampler.add(reading)
+            for feed, of_reference in feeds:
                 if of_reference:
-                    sampler.add(reading)
+                    feed.add(reading)
             if started:  # clocked by the reference's own time, as the pipeline by the INS'
                 reference_due(reading.time)
         else:
             readings += 1
             clock.observe(reading)
             pipeline.add(reading)
-            for sampler, of_reference in samplers:
+            for feed, of_reference in feeds:
                 if not of_reference:
-                    sampler.add(reading)
+                    feed.add(reading)
             if not started:
                 # recorded data start at their first reading, which a tick exactly on it samples
                 pipeline.sampler.start(reading.time, at_first_reading=True)
-                for sampler, _ in samplers:
+                for sampler in samplers:
                     sampler.start(reading.time, at_first_reading=True)  # the same schedules
                 started = True
             for result in pipeline.advance(clock.now()):
                 if isinstance(result, TickResult):
                     recorder.add(result)
-            trace_due(clock.now())
     if clock.latest is not None:  # the end of the data resolves the ticks still waiting
         for result in pipeline.advance(clock.latest + config.sampling.max_age):
             if isinstance(result, TickResult):
                 recorder.add(result)
-        if trace_sampler is not None:
-            trace_due(clock.latest + trace_sampler.max_age)
     if ref_latest is not None and started:
-        reference_due(ref_latest + max(s.max_age for s, of_ref in samplers if of_ref))
+        reference_due(ref_latest + config.sampling.max_age)
+    for feed, _ in feeds:
+        feed.flush(final=True)
     tick, fix, dev, rmse, lim = recorder.arrays()
     if reference is not None:
         ref = np.full((3, tick.size), np.nan)
