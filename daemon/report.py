@@ -651,7 +651,6 @@ def figures(
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display, no GUI toolkit
-    import matplotlib.dates as mdates
     import matplotlib.pyplot as plt
 
     made: dict[tuple[str, str], Figures] = {}
@@ -674,12 +673,10 @@ def figures(
             stem = f"{_slug(name)}_{channel}"
 
             fig, ax = plt.subplots(figsize=(10, 4.0))
-            every = np.ones(t_fig.size, dtype=bool)
-            _figure1(ax, _dates(t_fig), err_fig[j, c, every] if ticks.has_reference else None,
-                     dev_fig[j, c, every], channel)  # fmt: skip
-            ax.xaxis.set_major_formatter(mdates.DateFormatter("%d.%m"))  # type: ignore[no-untyped-call]
-            ax.set_xlabel("UTC date")
-            ax.set_xlabel(f"UTC date; a point {rate}")
+            error = err_fig[j, c] if ticks.has_reference else None
+            _figure1(ax, _dates(t_fig), error, dev_fig[j, c], channel)
+            _utc_axis(ax)
+            ax.set_xlabel(f"UTC; a point {rate}")
             ax.set_title(
                 f"{name}, {WHAT[channel]}: errors (solid), deviations (dashed), {unit}; "
                 f"{day_label(float(t_fig[0]))} to {day_label(float(t_fig[-1]))}"
@@ -717,8 +714,8 @@ def figures(
             ax.plot(x, ticks.rmse[j, c], "-", lw=1.4, color="tab:blue", label="RMSE estimate m = k·m_u")
             ax.plot(x, ticks.limiting[j, c], "-", lw=1.6, color="tab:red",
                     label=f"limiting error L (P = {probability:g})")  # fmt: skip
-            ax.xaxis.set_major_formatter(mdates.DateFormatter("%d.%m"))  # type: ignore[no-untyped-call]
-            ax.set_xlabel("UTC date")
+            _utc_axis(ax)
+            ax.set_xlabel("UTC")
             ax.set_ylabel(f"|{AXES[channel]}".replace(", ", "|, ", 1))
             scale = ""
             if _wide_range(np.abs(ticks.error[j, c]), ticks.rmse[j, c], ticks.limiting[j, c]):
@@ -745,6 +742,15 @@ def _figure1(
     ax.axhline(0.0, color="grey", lw=0.6)
     ax.set_ylabel(AXES[channel])
     _legend(ax)
+
+
+def _utc_axis(ax: Axes) -> None:
+    """Dates, or hours within a day, as the span needs (matplotlib's concise formatter)."""
+    import matplotlib.dates as mdates
+
+    locator = mdates.AutoDateLocator(minticks=5, maxticks=12)
+    ax.xaxis.set_major_locator(locator)
+    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(locator, show_offset=False))
 
 
 def _legend(ax: Axes) -> None:
