@@ -748,9 +748,9 @@ def _utc_axis(ax: Axes) -> None:
     """Dates, or hours within a day, as the span needs (matplotlib's concise formatter)."""
     import matplotlib.dates as mdates
 
-    locator = mdates.AutoDateLocator(minticks=5, maxticks=12)
+    locator = mdates.AutoDateLocator(minticks=5, maxticks=12)  # type: ignore[no-untyped-call]
     ax.xaxis.set_major_locator(locator)
-    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(locator, show_offset=False))
+    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(locator, show_offset=False))  # type: ignore[no-untyped-call]
 
 
 def _legend(ax: Axes) -> None:

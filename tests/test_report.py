@@ -436,7 +436,8 @@ def test_html_report_renders_in_headless_chromium(tmp_path: Path, fmt: str) -> N
     assert pixels.shape == (3000, 1280, 3)
     flat = pixels.reshape(-1, 3)
     assert np.mean(np.any(flat < 235, axis=1)) > 0.05  # text, table, figures: not a blank page
-    assert np.unique(flat[:, 0] * 65536 + flat[:, 1] * 256 + flat[:, 2]).size > 1000  # antialiased text alone gives ~600
+    colours = np.unique(flat[:, 0] * 65536 + flat[:, 1] * 256 + flat[:, 2]).size
+    assert colours > 1000  # antialiased text alone gives ~600
     # the figures' own colours, which nothing else on the page has: L red, m blue
     red = (flat[:, 0] > 170) & (flat[:, 1] < 90) & (flat[:, 2] < 90)
     blue = (flat[:, 0] < 90) & (flat[:, 1] > 90) & (flat[:, 1] < 150) & (flat[:, 2] > 150)
