@@ -140,6 +140,10 @@ MODULE_COMMANDS = {
     "replay": ("trinav.replay", "replay recorded logs into serial ports or ptys, like gpsfake"),
     "report": ("trinav.report", "the seed's Table 1 and Figure 1 for your own logs"),
     "validate": ("trinav.validate", "the validation matrix: the pipeline on simulated faults and error laws"),
+    "simulate": (
+        "trinav.simulate",
+        "write simulated INS logs (days, rate, error law, faults) for analyze, replay and report",
+    ),
 }
 
 

@@ -1,6 +1,6 @@
 """The project's INS simulator: a ship's true track and three INS that err around it.
 
-Used by ``trinav demo``, the tests, the benchmark and the Monte-Carlo validation.
+Used by ``trinav demo``, ``trinav simulate``, the tests, the benchmark and the Monte-Carlo validation.
 
 Each INS's error in north and east (metres) and heading (degrees) is the sum of
 
@@ -636,16 +636,51 @@ def write_logs(
     talker: str = "IN",
     skews: Sequence[float] | None = None,
     reference: bool = False,
+    ins_logs: bool = True,
 ) -> list[Path]:
     """Write ``ins1.nmea`` … one raw NMEA log per INS (CRLF lines, as the INS sent them).
 
-    With ``reference``, also ``reference.nmea`` (the true track, talker GP), listed last.
+    With ``reference``, also ``reference.nmea`` (the true track, talker GP), listed last;
+    ``ins_logs=False`` writes that one only (beside a ``write_tagged_log``).
     """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     skews = _skews(voyage, skews)
     paths = [_write(nmea_lines(voyage, j, sentences, talker, skews[j]), out / f"ins{j + 1}.nmea")
-             for j in range(voyage.n_ins)]
+             for j in range(voyage.n_ins if ins_logs else 0)]
     if reference:
         paths.append(_write(reference_lines(voyage), out / "reference.nmea"))
     return paths
+
+
+def tagged_lines(
+    voyage: Voyage,
+    names: Sequence[str],
+    sentences: Sequence[str] = ("RMC", "GGA", "HDT"),
+    talker: str = "IN",
+    skews: Sequence[float] | None = None,
+) -> Iterator[tuple[float, str]]:
+    """``all_lines`` as one combined log: each line behind an IEC 61162-450 TAG block whose
+    ``s:`` is its INS's name (what a combined log's ``tag_source`` matches) and ``c:`` the
+    UNIX second of its epoch."""
+    from trinav.outputs import LINE_COUNT_MAX, tag_block  # the one TAG-block writer
+
+    if len(names) != voyage.n_ins:
+        raise ValueError(f"need one name per INS ({voyage.n_ins}), got {len(names)}")
+    for k, (t, ins, line) in enumerate(all_lines(voyage, sentences, talker, skews)):
+        yield t, tag_block(names[ins], t, k % LINE_COUNT_MAX + 1) + line
+
+
+def write_tagged_log(
+    voyage: Voyage,
+    path: str | Path,
+    names: Sequence[str],
+    *,
+    sentences: Sequence[str] = ("RMC", "GGA", "HDT"),
+    talker: str = "IN",
+    skews: Sequence[float] | None = None,
+) -> Path:
+    """Write the ``tagged_lines`` of every INS into one log (CRLF lines)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    return _write(tagged_lines(voyage, names, sentences, talker, skews), target)
