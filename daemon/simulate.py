@@ -43,6 +43,7 @@ from trinav.simulator import (
 )
 
 DEFAULT_START = "2026-01-01T00:00:00Z"
+MIN_SAMPLES = 10  # [sampling] min_samples by default: ticks before the first indices
 MAX_INS = 9  # the alert identifiers have one digit for the INS
 MAX_EPOCHS = 3_000_000  # the voyage is simulated in memory (about 35 days at 1 Hz)
 FAULT_KINDS = ("step", "ramp", "offset")
@@ -100,7 +101,9 @@ def parse_fault(text: str, n_ins: int) -> Fault:
     SIZE is north metres (m/s for a ramp), or ``NORTH/EAST``; AT is the time after the first
     epoch the fault starts (``parse_duration``); an offset is there from the first epoch."""
     parts = text.split(":")
-    usage = f"--fault {text!r}: give KIND:INS:SIZE[:AT], e.g. step:2:50:3h (KIND one of {', '.join(FAULT_KINDS)})"
+    usage = (
+        f"--fault {text!r}: give KIND:INS:SIZE[:AT], e.g. step:2:50:3h (KIND one of {', '.join(FAULT_KINDS)})"
+    )
     if len(parts) not in (3, 4) or parts[0] not in FAULT_KINDS:
         raise UsageError(usage)
     kind, ins_text, size = parts[0], parts[1], parts[2]
@@ -140,8 +143,13 @@ def models_for(
         for m, s in zip(models, sigmas_hdg, strict=True):
             k = s / m.under(law).rms("hdg")
             rescaled.append(
-                replace(m, schuler_deg=m.schuler_deg * k, daily_deg=m.daily_deg * k,
-                        gm_sigma_deg=m.gm_sigma_deg * k, noise_deg=m.noise_deg * k)
+                replace(
+                    m,
+                    schuler_deg=m.schuler_deg * k,
+                    daily_deg=m.daily_deg * k,
+                    gm_sigma_deg=m.gm_sigma_deg * k,
+                    noise_deg=m.noise_deg * k,
+                )
             )
         models = rescaled
     if not 2 <= len(models) <= MAX_INS:
@@ -191,7 +199,8 @@ def summary(
     }
 
 
-def run(args: argparse.Namespace) -> list[Path]:
+def run(args: argparse.Namespace) -> tuple[list[Path], float, float]:
+    """Check the options, simulate, write; (the logs, the voyage's seconds, the tick interval)."""
     start = parse_start(args.start)
     if args.hours is not None:
         duration = parse_duration(args.hours, "--hours", plain_unit=3600.0)
@@ -238,7 +247,9 @@ def run(args: argparse.Namespace) -> list[Path]:
     talker = args.talker
     if len(talker) != 2 or not talker.isascii() or not talker.isalnum():
         raise UsageError(f"--talker {talker!r}: two letters or digits, e.g. IN")
-    names = [name.strip() for name in args.names.split(",")] if args.names else [f"INS-{j + 1}" for j in range(n)]
+    names = (
+        [name.strip() for name in args.names.split(",")] if args.names else [f"INS-{j + 1}" for j in range(n)]
+    )
     if len(names) != n or len(set(names)) != n or not all(re.fullmatch(r"[A-Za-z0-9_.-]+", s) for s in names):
         raise UsageError(f"--names: {n} distinct names of letters, digits, '-', '_' or '.'")
     interval = parse_duration(args.interval, "--interval")
@@ -256,9 +267,18 @@ def run(args: argparse.Namespace) -> list[Path]:
 
     try:
         voyage = simulate(
-            start, duration, rate, seed=args.seed, models=models, lat0=position[0], lon0=position[1],
-            speed_kn=_number(args.speed, "--speed"), course_deg=_number(args.course, "--course"),
-            turn_deg=_number(args.weave, "--weave"), common=common, faults=faults,
+            start,
+            duration,
+            rate,
+            seed=args.seed,
+            models=models,
+            lat0=position[0],
+            lon0=position[1],
+            speed_kn=_number(args.speed, "--speed"),
+            course_deg=_number(args.course, "--course"),
+            turn_deg=_number(args.weave, "--weave"),
+            common=common,
+            faults=faults,
         )
     except ValueError as err:  # a track too near a pole, a negative speed…
         raise UsageError(str(err)) from None
@@ -274,7 +294,7 @@ def run(args: argparse.Namespace) -> list[Path]:
         (out / "simulation.json").write_text(text + "\n", encoding="utf-8")
     except OSError as err:
         raise UsageError(f"{err.filename or out}: {err.strerror or err}") from None
-    return logs
+    return logs, duration, interval
 
 
 # --- the command -------------------------------------------------------------------------------------
@@ -296,7 +316,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", "-o", required=True, metavar="DIR", help="directory for the logs and files")
     parser.add_argument(
-        "--start", default=DEFAULT_START, metavar="DATE",
+        "--start",
+        default=DEFAULT_START,
+        metavar="DATE",
         help=f"UTC start, YYYY-MM-DD or YYYY-MM-DDTHH:MM:SS (default {DEFAULT_START})",
     )
     span = parser.add_mutually_exclusive_group()
@@ -304,53 +326,82 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     span.add_argument("--hours", default=None, metavar="H", help="hours of voyage, instead of --days")
     parser.add_argument("--rate", default="1", metavar="HZ", help="epochs per second of each INS (default 1)")
     parser.add_argument(
-        "--sigma", metavar="M,M,…",
+        "--sigma",
+        metavar="M,M,…",
         help="RMS of each INS's north position error in metres, one per INS (2…9 INS; east is 1.4"
         " times it, heading scaled alike); default: the simulator's three INS, about 100, 181 and 110 m",
     )
     parser.add_argument(
-        "--sigma-hdg", metavar="DEG,…", help="RMS of each INS's heading error in degrees (default: scaled as --sigma)"
+        "--sigma-hdg",
+        metavar="DEG,…",
+        help="RMS of each INS's heading error in degrees (default: scaled as --sigma)",
     )
     parser.add_argument(
-        "--law", default="mixed", choices=LAWS,
+        "--law",
+        default="mixed",
+        choices=LAWS,
         help="error law, the same RMS reshaped: mixed (Schuler + 24 h + Gauss-Markov + noise, default),"
         " gaussian, schuler, heavy, white, gauss_markov, student, uniform",
     )
-    parser.add_argument("--df", default="5", metavar="N", help="Student t degrees of freedom of heavy and student (default 5)")
     parser.add_argument(
-        "--common", default="0", metavar="RHO", help="correlation of any two INS's errors through a common mode, [0, 1) (default 0)"
+        "--df", default="5", metavar="N", help="Student t degrees of freedom of heavy and student (default 5)"
     )
     parser.add_argument(
-        "--fault", action="append", metavar="KIND:INS:SIZE[:AT]",
+        "--common",
+        default="0",
+        metavar="RHO",
+        help="correlation of any two INS's errors through a common mode, [0, 1) (default 0)",
+    )
+    parser.add_argument(
+        "--fault",
+        action="append",
+        metavar="KIND:INS:SIZE[:AT]",
         help="add a fault to one INS's position: step:2:50:3h (+50 m north from 3 h), step:2:50/-20:3h"
         " (north/east), ramp:1:0.01:1h (m/s), offset:3:30 (from the start); repeatable",
     )
-    parser.add_argument("--seed", type=int, default=0, help="random seed: the same seed, the same logs (default 0)")
     parser.add_argument(
-        "--sentences", default="RMC,GGA,HDT", metavar="LIST",
+        "--seed", type=int, default=0, help="random seed: the same seed, the same logs (default 0)"
+    )
+    parser.add_argument(
+        "--sentences",
+        default="RMC,GGA,HDT",
+        metavar="LIST",
         help=f"sentences of each epoch, in order, among {','.join(SENTENCES)} (default RMC,GGA,HDT)",
     )
     parser.add_argument("--talker", default="IN", help="talker of the INS sentences (default IN)")
-    parser.add_argument("--names", metavar="A,B,…", help="INS names in trinav.toml and the TAG blocks (default INS-1,…)")
     parser.add_argument(
-        "--tag-blocks", action="store_true",
+        "--names", metavar="A,B,…", help="INS names in trinav.toml and the TAG blocks (default INS-1,…)"
+    )
+    parser.add_argument(
+        "--tag-blocks",
+        action="store_true",
         help="one combined.nmea with TAG blocks (s: the INS's name, c: its time) instead of a log per INS",
     )
     parser.add_argument(
-        "--interval", default="3600", metavar="S", help="tick interval written to trinav.toml (default 3600 s, as the daemon's)"
+        "--interval",
+        default="3600",
+        metavar="S",
+        help="tick interval written to trinav.toml (default 3600 s, as the daemon's)",
     )
-    parser.add_argument("--position", default="58,9.5", metavar="LAT,LON", help="start position, degrees (default 58,9.5)")
-    parser.add_argument("--speed", default="12", metavar="KN", help="the ship's speed in knots (default 12)")
-    parser.add_argument("--course", default="250", metavar="DEG", help="the ship's course, degrees true (default 250)")
     parser.add_argument(
-        "--weave", default="0", metavar="DEG", help="course swing, ± degrees over 6 h (default 0: a straight course)"
+        "--position", default="58,9.5", metavar="LAT,LON", help="start position, degrees (default 58,9.5)"
+    )
+    parser.add_argument("--speed", default="12", metavar="KN", help="the ship's speed in knots (default 12)")
+    parser.add_argument(
+        "--course", default="250", metavar="DEG", help="the ship's course, degrees true (default 250)"
+    )
+    parser.add_argument(
+        "--weave",
+        default="0",
+        metavar="DEG",
+        help="course swing, ± degrees over 6 h (default 0: a straight course)",
     )
     parser.add_argument("--force", action="store_true", help="overwrite the files already in --out")
 
 
 def main(args: argparse.Namespace) -> int:
     try:
-        logs = run(args)
+        logs, duration, interval = run(args)
     except UsageError as err:
         print(f"trinav simulate: {err}", file=sys.stderr)
         return 2
@@ -358,5 +409,12 @@ def main(args: argparse.Namespace) -> int:
     shown = " ".join(str(p) for p in logs)
     print(f"trinav simulate: {len(logs)} log(s), reference.nmea, trinav.toml and simulation.json in {out}")
     print(f"  trinav analyze --config {out / 'trinav.toml'} --stdout {shown}")
-    print(f"  trinav report --config {out / 'trinav.toml'} --reference {out / 'reference.nmea'} --out {out / 'report'} {shown}")
+    config, reference = out / "trinav.toml", out / "reference.nmea"
+    print(f"  trinav report --config {config} --reference {reference} --out {out / 'report'} {shown}")
+    ticks = math.ceil(duration / interval) - 1  # the first tick comes after the first reading
+    if ticks < MIN_SAMPLES:
+        print(
+            f"  note: trinav.toml ticks every {interval:g} s, {max(ticks, 0)} tick(s) in this voyage and the"
+            f" indices need {MIN_SAMPLES}: give a smaller --interval (e.g. {max(1.0, duration / 100):g})"
+        )
     return 0
