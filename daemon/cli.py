@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 from trinav import __version__
 from trinav.errors import ConfigError, TrinavError
@@ -128,7 +130,41 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from trinav.demo import demo
 
-    return demo(duration=args.duration, interval=args.interval, rate=args.rate, speed=args.speed)
+    return demo(
+        duration=args.duration,
+        interval=args.interval,
+        rate=args.rate,
+        speed=args.speed,
+        ticks=args.ticks,
+        nmea=args.nmea,
+        cold=args.cold,
+        seed=args.seed,
+    )
+
+
+def one_line_errors(parser: argparse.ArgumentParser) -> None:
+    """A usage error of this command in one line on stderr (no usage block), exit status 2."""
+
+    def error(message: str) -> NoReturn:
+        parser.exit(EXIT_CONFIG, f"{parser.prog}: {message} (see --help)\n")
+
+    parser.error = error  # type: ignore[method-assign]  # argparse has no hook for its message
+
+
+def positive(kind: type[float] | type[int]) -> Callable[[str], float]:
+    """An argparse type: a finite number > 0 of ``kind``."""
+
+    def convert(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+        return value
+
+    convert.__name__ = kind.__name__  # argparse names the type in its message
+    return convert
 
 
 # Commands that live in their own module: each has add_arguments(parser) and main(args) -> int.
@@ -190,18 +226,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="the configuration file (TOML)")
     p.set_defaults(func=cmd_check_config)
 
-    p = sub.add_parser("demo", help="three simulated INS on virtual serial ports, the daemon on them")
-    p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
-    p.add_argument(
-        "--interval", type=float, default=60.0, help="tick interval, s of voyage time (default 60)"
+    p = sub.add_parser(
+        "demo",
+        help="three simulated INS on virtual serial ports, the daemon on them, a live table",
+        description="Three simulated INS write NMEA 0183 into ptys and the daemon reads them. At each"
+        " tick a table shows per INS its status, n, the RMSE m and the limiting error L (lat/lon in"
+        " metres, heading in degrees), the fused fix and the active alerts. The windows start full:"
+        " a window of simulated history is replayed first (--cold: start empty).",
     )
-    p.add_argument("--rate", type=float, default=5.0, help="epochs per INS per wall-clock second (default 5)")
+    one_line_errors(p)
+    p.add_argument(
+        "--duration", type=positive(float), default=None, help="seconds to run (default: until Ctrl-C)"
+    )
+    p.add_argument(
+        "--ticks", type=positive(int), default=None, metavar="N", help="stop after N ticks (default: none)"
+    )
+    p.add_argument(
+        "--nmea", action="store_true", help="the emitted NMEA 0183 sentences on stdout instead of the table"
+    )
+    p.add_argument(
+        "--cold", action="store_true", help="start with empty windows (the table says when the indices come)"
+    )
+    p.add_argument(
+        "--interval", type=positive(float), default=60.0, help="tick interval, s of voyage time (default 60)"
+    )
+    p.add_argument(
+        "--rate", type=positive(float), default=5.0, help="epochs per INS per wall-clock second (default 5)"
+    )
     p.add_argument(
         "--speed",
-        type=float,
+        type=positive(float),
         default=60.0,
         help="voyage seconds per wall-clock second (default 60; 1 = real time)",
     )
+    p.add_argument("--seed", type=int, default=None, help="random seed of the voyage (default: the clock's)")
     p.set_defaults(func=cmd_demo)
     _module_commands(sub)
     for p in sub.choices.values():  # also after COMMAND; SUPPRESS keeps a value given before it

@@ -2,8 +2,15 @@
 
 Three simulated INS (trinav.simulator: Schuler and 24 h oscillations, Gauss–Markov drift and
 noise, INS-2 the least precise) write NMEA 0183 in real time into three virtual serial
-ports (ptys); the daemon — the same ``Daemon`` as ``trinav run`` — reads them and prints the
-emitted sentences on stdout.
+ports (ptys); the daemon — the same ``Daemon`` as ``trinav run`` — reads them.  At every
+tick the demo shows a table a person can read (per INS status, n, m and L with their units,
+the fused fix, the active alerts), redrawn in place on a terminal and one block of lines per
+tick otherwise; ``--nmea`` shows the emitted sentences instead.
+
+The voyage starts a window earlier than the wall clock: that history goes through the
+daemon's pipeline at once before the ports open (``warm_up``), the way the daemon restores
+its window from the state database after a restart, so the first tick shown already has a
+full window.  ``--cold`` starts empty, and the table says how long until the indices come.
 """
 
 from __future__ import annotations
@@ -17,24 +24,246 @@ import sys
 import threading
 import time
 import tty
+from collections.abc import Sequence
+from typing import TextIO
 
-from trinav.config import parse
+import numpy as np
+
+from trinav.alerts import AlertKind
+from trinav.config import Config, parse
+from trinav.emitter import status_letter
+from trinav.pipeline import Pipeline, TickResult
+from trinav.records import ChannelIndices, FusedFix, InsIndices, ReadingBlock
 from trinav.service import Daemon
-from trinav.simulator import all_lines, simulate
+from trinav.simulator import Voyage, all_lines, simulate
 from trinav.status import demo_status_path
 
 log = logging.getLogger("trinav.demo")
 
-SIMULATED_HOURS = 6.0
+SIMULATED_HOURS = 6.0  # of live voyage after the history
+WINDOW_TICKS = 300  # the demo's window, in ticks
+HISTORY_TICKS = WINDOW_TICKS + 2  # replayed before the start: the window full from the first tick
+PRIORITY = {"A": "alarm", "W": "warning", "C": "caution"}
+ALERT_LIMIT_M = 2000.0
+CLEAR = "\x1b[H\x1b[J"  # cursor home, clear to the end of the screen
 
 
-def _feed(masters: list[int], rate: float, speed: float, stop: threading.Event) -> None:
-    """Write the voyage's lines at ``rate`` lines per INS per wall second, the voyage's clock
-    running ``speed`` times faster than the wall clock."""
-    wall0 = math.ceil(time.time()) + 1.0
-    start = wall0
-    voyage = simulate(start, SIMULATED_HOURS * 3600.0, rate / speed, seed=int(start) % 100_000)
+def demo_config(ports: Sequence[str], interval: float, rate: float, speed: float, nmea: bool) -> Config:
+    return parse(
+        {
+            # a short interval and window: the defaults are for hourly ticks over a day; the
+            # correlation interval is shortened with them
+            "sampling": {
+                "interval": interval,
+                "window": WINDOW_TICKS * interval,
+                "max_age": 2.0 * speed / rate,  # two epochs of the (accelerated) voyage
+                "min_samples": 10,
+            },
+            "estimator": {"correlation_interval": 10 * interval},
+            "ins": [
+                {"name": f"SIM-{j + 1}", "driver": "nmea0183", "port": port, "baudrate": 115200}
+                for j, port in enumerate(ports)
+            ],
+            # no output: the pipeline then renders (and fuses) everything, which the table shows
+            # the simulated INS are of the paper's class (RMS 100 to 350 m, L up to about 900 m):
+            # above the default alert limit all the time; at 2 km an alert means something
+            "alerts": {"alert_limit_m": ALERT_LIMIT_M},
+            "output": [{"driver": "stdout"}] if nmea else [],
+            "state": {"path": ""},  # never persist the simulation into a real installation
+        },
+        "<demo>",
+    )
+
+
+# --- the warm start ---------------------------------------------------------------------------
+def readings(voyage: Voyage, until: float) -> ReadingBlock:
+    """The voyage's epochs before ``until`` as the readers give them: per epoch and INS a
+    position row (from RMC/GGA), then a heading row (from HDT)."""
+    k = int(np.searchsorted(voyage.t, until, side="left"))
+    shape = (k, voyage.n_ins, 2)  # epoch, INS, (position row, heading row)
+    nan = np.full((k, voyage.n_ins), np.nan)
+
+    def column(position: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        return np.stack([position, heading], axis=2).reshape(-1)
+
+    return ReadingBlock(
+        np.broadcast_to(np.arange(voyage.n_ins, dtype=np.int64)[None, :, None], shape).reshape(-1),
+        np.broadcast_to(voyage.t[:k, None, None], shape).reshape(-1),
+        column(voyage.lat[:, :k].T, nan),
+        column(voyage.lon[:, :k].T, nan),
+        column(nan, voyage.hdg[:, :k].T),
+        np.zeros(k * voyage.n_ins * 2),
+    )
+
+
+def warm_up(pipeline: Pipeline, block: ReadingBlock) -> int:
+    """Feed recorded readings through the pipeline as ``analyze`` does (the data's own clock,
+    the first reading starting the schedules), epoch by epoch; returns the ticks made.  What
+    the ticks emit is dropped: the history is not news."""
+    if not len(block):
+        return 0
+    kinds = pipeline.kinds
+    pipeline.select(())  # nothing rendered, nothing fused: the live epochs fuse from the start
+    first = float(block.time[0])
+    pipeline.sampler.start(first, at_first_reading=True)
+    if pipeline.epochs is not None:
+        pipeline.epochs.start(first, at_first_reading=True)
+    ticks = 0
+    bounds = np.flatnonzero(np.diff(block.time)) + 1  # an epoch's rows end where the time changes
+    for a, b in zip([0, *bounds.tolist()], [*bounds.tolist(), len(block)], strict=True):
+        pipeline.add_block(block.take(slice(a, b)))
+        ticks += sum(isinstance(r, TickResult) for r in pipeline.advance(float(block.time[a])))
+    pipeline.select(kinds)
+    return ticks
+
+
+# --- the table --------------------------------------------------------------------------------
+def _num(value: float | None, digits: int, unit: str, width: int) -> str:
+    text = "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}{unit}"
+    return f"{text:>{width}}"
+
+
+def _dm(value: float, pos: str, neg: str, deg_digits: int) -> str:
+    """58°01.2345'N: degrees and decimal minutes, as a chart shows them."""
+    minutes = round(abs(value) * 60.0, 4)
+    deg, mins = divmod(minutes, 60.0)
+    return f"{int(deg):0{deg_digits}d}°{mins:07.4f}'{pos if value >= 0 else neg}"
+
+
+def _utc(t: float) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(round(t))) + "Z"
+
+
+def ins_row(name: str, ix: InsIndices, mark: str | None, min_samples: int, seconds_per_tick: float) -> str:
+    status = status_letter(ix, mark)
+    channels: tuple[ChannelIndices, ...] = (ix.lat, ix.lon, ix.hdg)
+    shown = status != "V"
+    m = [c.rmse if shown else None for c in channels]
+    lim = [c.limiting_error if shown else None for c in channels]
+    row = (
+        f"{name:<7} {status:<2} {ix.n:>4}"
+        f"  {_num(m[0], 2, ' m', 10)} {_num(m[1], 2, ' m', 10)} {_num(m[2], 3, '°', 7)}"
+        f"  {_num(lim[0], 2, ' m', 10)} {_num(lim[1], 2, ' m', 10)} {_num(lim[2], 3, '°', 7)}"
+    )
+    if status == "V" and ix.n < min_samples:
+        wait = min_samples - ix.n
+        row += f"  warming up: indices in {wait} ticks (~{wait * seconds_per_tick:.0f} s)"
+    elif status == "V":
+        row += "  not valid (integrity, or no data)"
+    return row
+
+
+def fused_row(fix: FusedFix | None) -> str:
+    if fix is None or fix.lat is None or fix.lon is None:
+        return "fused   no fused position yet"
+    clock = time.strftime("%H:%M:%S", time.gmtime(round(fix.time)))
+    text = f"fused   {clock}Z {_dm(fix.lat, 'N', 'S', 2)} {_dm(fix.lon, 'E', 'W', 3)}"
+    if fix.heading is not None:
+        text += f"  hdg {fix.heading:.3f}°"
+    if fix.cov_ne is not None:
+        text += f"  σ north {math.sqrt(fix.cov_ne[0]):.2f} m, east {math.sqrt(fix.cov_ne[1]):.2f} m"
+    used = ",".join(str(j + 1) for j in fix.used_position)
+    return text + f"  from INS {used or '-'}"
+
+
+def alert_rows(active: Sequence[AlertKind]) -> list[str]:
+    if not active:
+        return ["alerts  none"]
+    return [
+        f"alerts  ALR {k.alr_id:03d} {PRIORITY.get(k.priority, k.priority)}: {k.text}"
+        if i == 0
+        else f"        ALR {k.alr_id:03d} {PRIORITY.get(k.priority, k.priority)}: {k.text}"
+        for i, k in enumerate(sorted(active, key=lambda k: k.alr_id))
+    ]
+
+
+def table(
+    result: TickResult,
+    names: Sequence[str],
+    fused: FusedFix | None,
+    active: Sequence[AlertKind],
+    *,
+    probability: float,
+    min_samples: int,
+    interval: float,
+    speed: float,
+) -> list[str]:
+    """The lines shown for one tick."""
+    marks: Sequence[str | None] = result.marks or [None] * len(result.indices)
+    head = (
+        f"{'INS':<7} {'st':<2} {'n':>4}  {'m lat':>10} {'m lon':>10} {'m hdg':>7}"
+        f"  {'L lat':>10} {'L lon':>10} {'L hdg':>7}"
+    )
+    lines = [
+        f"trinav demo  tick {_utc(result.tick)}  (voyage time, {speed:g}x the wall clock;"
+        f" a tick every {interval:g} s of it)",
+        head,
+    ]
+    lines += [
+        ins_row(name, ix, mark, min_samples, interval / speed)
+        for name, ix, mark in zip(names, result.indices, marks, strict=True)
+    ]
+    lines.append(fused_row(fused))
+    lines += alert_rows(active)
+    lines.append(
+        f"st: A valid, P valid from a pair, D doubtful, V not valid; n ticks in the window;"
+        f" m RMSE; L limiting error at P = {probability:g}"
+    )
+    return lines
+
+
+class TableView:
+    """Shows the table at every tick: redrawn in place on a terminal, else one block each."""
+
+    def __init__(self, daemon: Daemon, out: TextIO, speed: float) -> None:
+        self.daemon = daemon
+        self.out = out
+        self.speed = speed
+        self.redraw = out.isatty()
+
+    def tick(self, result: TickResult) -> None:
+        config, pipeline = self.daemon.config, self.daemon.pipeline
+        lines = table(
+            result,
+            [e.name for e in config.ins],
+            pipeline.fused,
+            pipeline.alerts.active(),
+            probability=config.estimator.probability,
+            min_samples=config.sampling.min_samples,
+            interval=config.sampling.interval,
+            speed=self.speed,
+        )
+        text = (CLEAR if self.redraw else "") + "\n".join(lines) + "\n" + ("" if self.redraw else "\n")
+        try:
+            self.out.write(text)
+            self.out.flush()
+        except BrokenPipeError:  # `trinav demo | head`: the reader has seen enough
+            os.dup2(os.open(os.devnull, os.O_WRONLY), self.out.fileno())  # no error again at exit
+            self.daemon.stop.set()
+
+
+def count_ticks(daemon: Daemon, ticks: int) -> None:
+    """Stop the daemon after ``ticks`` live ticks."""
+    seen = 0
+
+    def hook(result: TickResult) -> None:
+        nonlocal seen
+        seen += 1
+        if seen >= ticks:
+            daemon.stop.set()
+
+    daemon.on_tick.append(hook)
+
+
+# --- the feed ----------------------------------------------------------------------------------
+def _feed(masters: list[int], voyage: Voyage, start: float, speed: float, stop: threading.Event) -> None:
+    """Write the voyage's lines from ``start`` on, the voyage's clock running ``speed`` times
+    faster than the wall clock from now on (no burst of what fell due during the warm-up: the
+    readers would get through it at different paces)."""
+    wall0 = time.time()
     for t, ins, line in all_lines(voyage):
+        if t < start:
+            continue  # the history: the pipeline has it already
         delay = wall0 + (t - start) / speed - time.time()
         if delay > 0 and stop.wait(delay):
             return
@@ -46,45 +275,56 @@ def _feed(masters: list[int], rate: float, speed: float, stop: threading.Event) 
 
 
 def demo(
-    duration: float | None = None, interval: float = 60.0, rate: float = 5.0, speed: float = 60.0
+    duration: float | None = None,
+    interval: float = 60.0,
+    rate: float = 5.0,
+    speed: float = 60.0,
+    *,
+    ticks: int | None = None,
+    nmea: bool = False,
+    cold: bool = False,
+    seed: int | None = None,
 ) -> int:
     ptys = [pty.openpty() for _ in range(3)]
     for master, slave in ptys:
         tty.setraw(master)
         tty.setraw(slave)
     ports = [os.ttyname(slave) for _, slave in ptys]
-    config = parse(
-        {
-            # a short interval and window so that indices appear within a minute; the
-            # correlation interval is shortened with them (the defaults are for hourly ticks)
-            "sampling": {
-                "interval": interval,
-                "window": 300 * interval,
-                "max_age": 2.0 * speed / rate,  # two epochs of the (accelerated) voyage
-                "min_samples": 10,
-            },
-            "estimator": {"correlation_interval": 10 * interval},
-            "ins": [
-                {"name": f"SIM-{j + 1}", "driver": "nmea0183", "port": port, "baudrate": 115200}
-                for j, port in enumerate(ports)
-            ],
-            "output": [{"driver": "stdout"}],
-            "state": {"path": ""},  # never persist the simulation into a real installation
-        },
-        "<demo>",
+    config = demo_config(ports, interval, rate, speed, nmea)
+    start = math.ceil(time.time()) + 1.0
+    history = 0.0 if cold else HISTORY_TICKS * interval
+    voyage = simulate(
+        start - history,
+        history + SIMULATED_HOURS * 3600.0,
+        rate / speed,
+        seed=int(start) % 100_000 if seed is None else seed,
     )
-    print(
-        f"trinav demo: simulated INS on {', '.join(ports)}; the voyage runs {speed:g}x faster than the wall"
-        f" clock, a tick every {interval:g} s of voyage time",
-        file=sys.stderr,
-    )
-    print("trinav demo: status A (valid) once 10 ticks are in the window; Ctrl-C stops", file=sys.stderr)
     daemon = Daemon(config)
     daemon.status_file = demo_status_path()  # `trinav status` finds the demo there
+    say = f"trinav demo: simulated INS on {', '.join(ports)}; the voyage runs {speed:g}x the wall clock,"
+    print(f"{say} a tick every {interval:g} s of it ({interval / speed:g} s); Ctrl-C stops", file=sys.stderr)
+    if cold:
+        wait = config.sampling.min_samples * interval / speed
+        print(f"trinav demo: cold start: the first indices in about {wait:.0f} s", file=sys.stderr)
+    else:
+        began = time.perf_counter()
+        made = warm_up(daemon.pipeline, readings(voyage, start))
+        print(
+            f"trinav demo: {made} ticks of simulated history ({history / 3600:.1f} h) replayed in"
+            f" {time.perf_counter() - began:.1f} s: the indices start warm",
+            file=sys.stderr,
+        )
     print(f"trinav demo: `trinav status` reads {daemon.status_file}", file=sys.stderr)
+    if not nmea:
+        daemon.on_tick.append(TableView(daemon, sys.stdout, speed).tick)
+    if ticks is not None:
+        count_ticks(daemon, ticks)
     daemon.install_signal_handlers()
     feeder = threading.Thread(
-        target=_feed, args=([m for m, _ in ptys], rate, speed, daemon.stop), name="demo-feeder", daemon=True
+        target=_feed,
+        args=([m for m, _ in ptys], voyage, start, speed, daemon.stop),
+        name="demo-feeder",
+        daemon=True,
     )
     daemon.start()
     feeder.start()

@@ -26,10 +26,11 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 
+from trinav.cli import one_line_errors
 from trinav.simulator import (
     DEFAULT_MODELS,
     LAWS,
@@ -298,17 +299,8 @@ def run(args: argparse.Namespace) -> tuple[list[Path], float, float]:
 
 
 # --- the command -------------------------------------------------------------------------------------
-def _one_line_errors(parser: argparse.ArgumentParser) -> None:
-    """argparse's own errors (a missing --out, an unknown option) in one line too, exit 2."""
-
-    def error(message: str) -> NoReturn:
-        parser.exit(2, f"{parser.prog}: {message} (see --help)\n")
-
-    parser.error = error  # type: ignore[method-assign]  # argparse offers no hook for the message
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    _one_line_errors(parser)
+    one_line_errors(parser)
     parser.description = (
         "Write simulated INS logs (one NMEA 0183 log per INS, or one TAG-block log), the true "
         "track as reference.nmea, a trinav.toml for them and simulation.json; then run "
