@@ -46,7 +46,7 @@ from trinav.simulator import (
 DEFAULT_START = "2026-01-01T00:00:00Z"
 MIN_SAMPLES = 10  # [sampling] min_samples by default: ticks before the first indices
 MAX_INS = 9  # the alert identifiers have one digit for the INS
-MAX_EPOCHS = 3_000_000  # the voyage is simulated in memory (about 35 days at 1 Hz)
+MAX_EPOCHS = 1_000_000  # simulated in memory, about 0.35 kB an epoch: 11.5 days at 1 Hz, some 450 MB
 FAULT_KINDS = ("step", "ramp", "offset")
 _DURATION = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(s|min|h|d)?\s*$")
 _UNIT_S = {"s": 1.0, "min": 60.0, "h": 3600.0, "d": 86400.0}

@@ -24,7 +24,9 @@ from trinav.simulator import (
     prime_vertical_radius,
     reference_lines,
     simulate,
+    tagged_lines,
     write_logs,
+    write_tagged_log,
 )
 
 START = 1_734_048_000.0  # 2024-12-13 00:00:00 UTC
@@ -408,3 +410,37 @@ def test_write_logs(tmp_path: Path) -> None:
         assert lines == [line for _, line in nmea_lines(v, j, skew=(0.0, 0.25, 0.5)[j])]
         for line in lines:
             _parse(line)
+
+
+def _xor(text: str) -> str:
+    x = 0
+    for ch in text.encode("ascii"):
+        x ^= ch
+    return f"{x:02X}"
+
+
+def test_tagged_lines_put_a_checked_tag_block_before_each_line_in_time_order(tmp_path: Path) -> None:
+    v = simulate(START + 0.5, 4.0, 2.0, seed=3)
+    names = ("ALPHA", "BRAVO", "CHARLIE")
+    tagged = list(tagged_lines(v, names))
+    plain = list(all_lines(v))
+    assert len(tagged) == len(plain) == 3 * 3 * 8
+    for k, ((t, text), (t0, ins, line)) in enumerate(zip(tagged, plain, strict=True)):
+        assert t == t0 and text.endswith(line)
+        block = text[: -len(line)]
+        assert block.startswith("\\") and block.endswith("\\")
+        body, _, given = block[1:-1].partition("*")
+        assert given == _xor(body)  # IEC 61162-450: the XOR of the characters between \\ and *
+        fields = dict(f.split(":", 1) for f in body.split(","))
+        assert fields == {"s": names[ins], "c": str(math.floor(t)), "n": str(k % 999 + 1)}
+    path = write_tagged_log(v, tmp_path / "one" / "combined.nmea", names)
+    assert path.read_bytes() == "".join(text for _, text in tagged).encode("ascii")
+    with pytest.raises(ValueError, match="one name per INS"):
+        list(tagged_lines(v, names[:2]))
+
+
+def test_write_logs_can_write_the_reference_alone(tmp_path: Path) -> None:
+    v = simulate(START, 10.0, 1.0, seed=2)
+    paths = write_logs(v, tmp_path, reference=True, ins_logs=False)
+    assert paths == [tmp_path / "reference.nmea"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["reference.nmea"]
