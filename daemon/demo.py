@@ -56,7 +56,9 @@ def demo_config(ports: Sequence[str], interval: float, rate: float, speed: float
             "sampling": {
                 "interval": interval,
                 "window": WINDOW_TICKS * interval,
-                "max_age": 2.0 * speed / rate,  # two epochs of the (accelerated) voyage
+                # five epochs of the (accelerated) voyage, a second of wall time: an INS whose
+                # reader thread runs late on a loaded machine still has its fix at the tick
+                "max_age": 5.0 * speed / rate,
                 "min_samples": 10,
             },
             "estimator": {"correlation_interval": 10 * interval},
@@ -96,23 +98,28 @@ def readings(voyage: Voyage, until: float) -> ReadingBlock:
     )
 
 
-def warm_up(pipeline: Pipeline, block: ReadingBlock) -> int:
+def warm_up(pipeline: Pipeline, block: ReadingBlock, fuse_last: float) -> int:
     """Feed recorded readings through the pipeline as ``analyze`` does (the data's own clock,
     the first reading starting the schedules), epoch by epoch; returns the ticks made.  What
-    the ticks emit is dropped: the history is not news."""
+    the ticks emit is dropped: the history is not news.  Only the last ``fuse_last`` seconds
+    are fused and rendered (fusing every epoch of the history costs ten times the rest), so
+    that the first tick shown has a fused fix."""
     if not len(block):
         return 0
     kinds = pipeline.kinds
-    pipeline.select(())  # nothing rendered, nothing fused: the live epochs fuse from the start
-    first = float(block.time[0])
-    pipeline.sampler.start(first, at_first_reading=True)
-    if pipeline.epochs is not None:
-        pipeline.epochs.start(first, at_first_reading=True)
+    pipeline.select(())
+    pipeline.sampler.start(float(block.time[0]), at_first_reading=True)
+    fuse_from = float(block.time[-1]) - fuse_last
     ticks = 0
     bounds = np.flatnonzero(np.diff(block.time)) + 1  # an epoch's rows end where the time changes
     for a, b in zip([0, *bounds.tolist()], [*bounds.tolist(), len(block)], strict=True):
+        t = float(block.time[a])
+        if t >= fuse_from and pipeline.kinds != kinds:
+            pipeline.select(kinds)
+            if pipeline.epochs is not None:
+                pipeline.epochs.start(t, at_first_reading=True)
         pipeline.add_block(block.take(slice(a, b)))
-        ticks += sum(isinstance(r, TickResult) for r in pipeline.advance(float(block.time[a])))
+        ticks += sum(isinstance(r, TickResult) for r in pipeline.advance(t))
     pipeline.select(kinds)
     return ticks
 
@@ -308,7 +315,7 @@ def demo(
         print(f"trinav demo: cold start: the first indices in about {wait:.0f} s", file=sys.stderr)
     else:
         began = time.perf_counter()
-        made = warm_up(daemon.pipeline, readings(voyage, start))
+        made = warm_up(daemon.pipeline, readings(voyage, start), fuse_last=2 * interval)
         print(
             f"trinav demo: {made} ticks of simulated history ({history / 3600:.1f} h) replayed in"
             f" {time.perf_counter() - began:.1f} s: the indices start warm",
