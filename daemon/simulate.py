@@ -1,10 +1,11 @@
 """``trinav simulate``: simulated INS logs for ``analyze``, ``replay`` and ``report``.
 
-The voyage and the INS errors are the project's simulator's (daemon/simulator.py): a ship on
-a great-circle-ish track, each INS erring around it with Schuler and Earth-rate oscillations,
-a Gauss–Markov drift and white noise (or one of the pure error laws), faults added to one
-INS's position from a given time.  What this module adds is the command: options checked
-into one-line errors, and the files a user then runs the other commands on:
+The voyage and the INS errors are the project's simulator's (``trinav.simulator``): a ship
+on a constant course (or weaving about it), each INS erring around it with Schuler and
+Earth-rate oscillations, a Gauss–Markov drift and white noise (or one of the pure error
+laws), faults added to one INS's position from a given time.  What this module adds is the
+command: options checked into one-line errors, and the files a user then runs the other
+commands on:
 
 * ``ins1.nmea`` … one raw NMEA 0183 log per INS, CRLF lines as the INS sent them, or with
   ``--tag-blocks`` one ``combined.nmea`` whose lines carry IEC 61162-450 TAG blocks
