@@ -129,7 +129,13 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from trinav.demo import demo
+    from trinav.simulate import UsageError, parse_fault
 
+    try:
+        faults = [parse_fault(text, 3) for text in args.fault or ()]
+    except UsageError as err:
+        print(f"trinav demo: {err}", file=sys.stderr)
+        return EXIT_CONFIG
     return demo(
         duration=args.duration,
         interval=args.interval,
@@ -139,6 +145,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         nmea=args.nmea,
         cold=args.cold,
         seed=args.seed,
+        faults=faults,
     )
 
 
@@ -260,6 +267,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="voyage seconds per wall-clock second (default 60; 1 = real time)",
     )
     p.add_argument("--seed", type=int, default=None, help="random seed of the voyage (default: the clock's)")
+    p.add_argument(
+        "--fault",
+        action="append",
+        metavar="KIND:INS:SIZE[:AT]",
+        help="a fault of one INS's position, AT in voyage time after the start, as in `trinav simulate`:"
+        " step:2:3000:5min; repeatable",
+    )
     p.set_defaults(func=cmd_demo)
     _module_commands(sub)
     for p in sub.choices.values():  # also after COMMAND; SUPPRESS keeps a value given before it

@@ -25,6 +25,7 @@ import threading
 import time
 import tty
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import TextIO
 
 import numpy as np
@@ -35,7 +36,7 @@ from trinav.emitter import status_letter
 from trinav.pipeline import Pipeline, TickResult
 from trinav.records import ChannelIndices, FusedFix, InsIndices, ReadingBlock
 from trinav.service import Daemon
-from trinav.simulator import Voyage, all_lines, simulate
+from trinav.simulator import Fault, Voyage, all_lines, simulate
 from trinav.status import demo_status_path
 
 log = logging.getLogger("trinav.demo")
@@ -291,20 +292,25 @@ def demo(
     nmea: bool = False,
     cold: bool = False,
     seed: int | None = None,
+    faults: Sequence[Fault] = (),
 ) -> int:
+    """Run the demo; ``faults`` start their time after the live start (not the history's)."""
     ptys = [pty.openpty() for _ in range(3)]
     for master, slave in ptys:
         tty.setraw(master)
         tty.setraw(slave)
     ports = [os.ttyname(slave) for _, slave in ptys]
     config = demo_config(ports, interval, rate, speed, nmea)
-    start = math.ceil(time.time()) + 1.0
+    # the live voyage starts on a tick: with a given seed the ticks then sample the same epochs
+    # of the same voyage in every run (the data's time runs ahead of the wall clock anyway)
+    start = math.ceil((time.time() + 1.0) / interval) * interval
     history = 0.0 if cold else HISTORY_TICKS * interval
     voyage = simulate(
         start - history,
         history + SIMULATED_HOURS * 3600.0,
         rate / speed,
         seed=int(start) % 100_000 if seed is None else seed,
+        faults=[replace(f, start=f.start + history) for f in faults],
     )
     daemon = Daemon(config)
     daemon.status_file = demo_status_path()  # `trinav status` finds the demo there

@@ -141,8 +141,25 @@ def test_on_a_terminal_the_table_is_redrawn_in_place(tmp_path: Path) -> None:
     assert text.count("SIM-1 ") == text.count("SIM-2 ") == text.count("SIM-3 ") == 2
 
 
+@pytest.mark.timeout(120)
+def test_a_fault_shows_as_a_mark_and_an_alert_on_its_ins(tmp_path: Path) -> None:
+    """3 km north on INS-2 from 2 min of voyage after the start: before it every INS is A and no
+    alert is active; by the ninth tick INS-2 is V and its alert ALR 012 active, the others not."""
+    res = demo(tmp_path, "--ticks", "9", "--fault", "step:2:3000:2min")
+    shown = blocks(res.stdout)
+    assert len(shown) == 9
+    status = [{row.split()[0]: row.split()[1] for row in b if row.startswith("SIM-")} for b in shown]
+    alerts = ["\n".join(line for line in b if line.startswith(("alerts", "        ALR"))) for b in shown]
+    first = shown[0][0]
+    assert status[0] == {"SIM-1": "A", "SIM-2": "A", "SIM-3": "A"} and alerts[0] == "alerts  none", first
+    assert status[-1]["SIM-2"] == "V" and "ALR 012 warning: INS 2 invalid" in alerts[-1], shown[-1]
+    assert all(s["SIM-1"] in ("A", "P") and s["SIM-3"] in ("A", "P") for s in status)
+    marked = [k for k, s in enumerate(status) if s["SIM-2"] != "A"]
+    assert marked == list(range(marked[0], 9)) and status[marked[0]]["SIM-2"] == "D"  # D, then V
+
+
 def test_a_bad_option_is_one_line_and_exit_status_2() -> None:
-    for args in (["--ticks", "0"], ["--speed", "fast"], ["--interval", "-1"]):
+    for args in (["--ticks", "0"], ["--speed", "fast"], ["--interval", "-1"], ["--fault", "step:4:10"]):
         res = run_trinav("demo", *args)
         assert res.returncode == 2 and len(res.stderr.splitlines()) == 1, res.stderr
-        assert res.stderr.startswith("trinav demo: argument ")
+        assert res.stderr.startswith("trinav demo: ")
