@@ -144,34 +144,35 @@ def _utc(t: float) -> str:
 
 def ins_row(name: str, ix: InsIndices, mark: str | None, min_samples: int, seconds_per_tick: float) -> str:
     status = status_letter(ix, mark)
+    row = f"{name:<7} {status:<2} {ix.n:>4}"
+    if status == "V":
+        if ix.n < min_samples:
+            wait = min_samples - ix.n
+            return row + f"  warming up: indices in {wait} ticks (~{wait * seconds_per_tick:.0f} s)"
+        return row + "  not valid (integrity, or no data)"
     channels: tuple[ChannelIndices, ...] = (ix.lat, ix.lon, ix.hdg)
-    shown = status != "V"
-    m = [c.rmse if shown else None for c in channels]
-    lim = [c.limiting_error if shown else None for c in channels]
-    row = (
-        f"{name:<7} {status:<2} {ix.n:>4}"
-        f"  {_num(m[0], 2, ' m', 10)} {_num(m[1], 2, ' m', 10)} {_num(m[2], 3, '°', 7)}"
-        f"  {_num(lim[0], 2, ' m', 10)} {_num(lim[1], 2, ' m', 10)} {_num(lim[2], 3, '°', 7)}"
+    m = [c.rmse for c in channels]
+    lim = [c.limiting_error for c in channels]
+    return (
+        row + f"  {_num(m[0], 2, ' m', 9)} {_num(m[1], 2, ' m', 9)} {_num(m[2], 3, '°', 7)}"
+        f"  {_num(lim[0], 2, ' m', 9)} {_num(lim[1], 2, ' m', 9)} {_num(lim[2], 3, '°', 7)}"
     )
-    if status == "V" and ix.n < min_samples:
-        wait = min_samples - ix.n
-        row += f"  warming up: indices in {wait} ticks (~{wait * seconds_per_tick:.0f} s)"
-    elif status == "V":
-        row += "  not valid (integrity, or no data)"
-    return row
 
 
-def fused_row(fix: FusedFix | None) -> str:
+def fused_rows(fix: FusedFix | None) -> list[str]:
     if fix is None or fix.lat is None or fix.lon is None:
-        return "fused   no fused position yet"
+        return ["fused   no fused position yet"]
     clock = time.strftime("%H:%M:%S", time.gmtime(round(fix.time)))
     text = f"fused   {clock}Z {_dm(fix.lat, 'N', 'S', 2)} {_dm(fix.lon, 'E', 'W', 3)}"
     if fix.heading is not None:
         text += f"  hdg {fix.heading:.3f}°"
-    if fix.cov_ne is not None:
-        text += f"  σ north {math.sqrt(fix.cov_ne[0]):.2f} m, east {math.sqrt(fix.cov_ne[1]):.2f} m"
     used = ",".join(str(j + 1) for j in fix.used_position)
-    return text + f"  from INS {used or '-'}"
+    rows = [text + f"  INS {used or '-'}"]
+    if fix.cov_ne is not None:
+        rows.append(
+            f"        σ north {math.sqrt(fix.cov_ne[0]):.2f} m, east {math.sqrt(fix.cov_ne[1]):.2f} m"
+        )
+    return rows
 
 
 def alert_rows(active: Sequence[AlertKind]) -> list[str]:
@@ -199,24 +200,21 @@ def table(
     """The lines shown for one tick."""
     marks: Sequence[str | None] = result.marks or [None] * len(result.indices)
     head = (
-        f"{'INS':<7} {'st':<2} {'n':>4}  {'m lat':>10} {'m lon':>10} {'m hdg':>7}"
-        f"  {'L lat':>10} {'L lon':>10} {'L hdg':>7}"
+        f"{'INS':<7} {'st':<2} {'n':>4}  {'m lat':>9} {'m lon':>9} {'m hdg':>7}"
+        f"  {'L lat':>9} {'L lon':>9} {'L hdg':>7}"
     )
     lines = [
-        f"trinav demo  tick {_utc(result.tick)}  (voyage time, {speed:g}x the wall clock;"
-        f" a tick every {interval:g} s of it)",
+        f"trinav demo  tick {_utc(result.tick)}  voyage at {speed:g}x, a tick per {interval:g} s",
         head,
     ]
     lines += [
         ins_row(name, ix, mark, min_samples, interval / speed)
         for name, ix, mark in zip(names, result.indices, marks, strict=True)
     ]
-    lines.append(fused_row(fused))
+    lines += fused_rows(fused)
     lines += alert_rows(active)
-    lines.append(
-        f"st: A valid, P valid from a pair, D doubtful, V not valid; n ticks in the window;"
-        f" m RMSE; L limiting error at P = {probability:g}"
-    )
+    lines.append("st A valid, P valid from a pair, D doubtful, V not valid; n ticks in the window")
+    lines.append(f"m RMSE, L limiting error at P = {probability:g}; lat, lon in metres, hdg in degrees")
     return lines
 
 

@@ -25,8 +25,9 @@ ROW = re.compile(
 )
 FUSED = re.compile(
     r"^fused\s+(\d\d):(\d\d):(\d\d)Z (\d\d)°(\d\d\.\d{4})'([NS]) (\d{3})°(\d\d\.\d{4})'([EW])"
-    r"\s+hdg (\d+\.\d{3})°\s+σ north (\d+\.\d\d) m, east (\d+\.\d\d) m\s+from INS ([1-3,]+)$"
+    r"\s+hdg (\d+\.\d{3})°\s+INS ([1-3,]+)$"
 )
+SIGMA = re.compile(r"^\s+σ north (\d+\.\d\d) m, east (\d+\.\d\d) m$")
 
 
 def demo(tmp_path: Path, *args: str) -> subprocess.CompletedProcess[str]:
@@ -84,8 +85,12 @@ def test_the_table_shows_three_ins_with_units_and_numbers_warm_from_the_first_ti
         lat = int(fused.group(4)) + float(fused.group(5)) / 60
         lon = int(fused.group(7)) + float(fused.group(8)) / 60
         assert 57.0 < lat < 58.1 and 7.0 < lon < 9.6  # the voyage bound WSW from 58° N 9.5° E
-        assert block[6].startswith("alerts  ")
+        assert fused.group(11) == "1,2,3"
+        sigma = SIGMA.match(block[6])
+        assert sigma and all(float(x) > 0 for x in sigma.groups()), block[6]
+        assert block[7].startswith("alerts  ")
         assert "L limiting error at P = 0.95" in block[-1]
+        assert max(len(line) for line in block) <= 80  # an 80-column terminal shows it unwrapped
     assert [b - a for a, b in itertools.pairwise(ticks)] == [60, 60]  # a tick a minute of voyage
 
 
