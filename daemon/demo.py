@@ -68,7 +68,7 @@ def demo_config(ports: Sequence[str], interval: float, rate: float, speed: float
                 for j, port in enumerate(ports)
             ],
             # no output: the pipeline then renders (and fuses) everything, which the table shows
-            # the simulated INS are of the paper's class (RMS 100 to 350 m, L up to about 900 m):
+            # the simulated INS are of the paper's class (RMS about 100 to 250 m, L up to about 900 m):
             # above the default alert limit all the time; at 2 km an alert means something
             "alerts": {"alert_limit_m": ALERT_LIMIT_M},
             "output": [{"driver": "stdout"}] if nmea else [],
