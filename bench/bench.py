@@ -238,27 +238,52 @@ def _proc_status(pid: int, key: str) -> int:
     return 0
 
 
+def _pty() -> tuple[int, int, str]:
+    m, s = pty.openpty()
+    tty.setraw(m)
+    tty.setraw(s)
+    return m, s, os.ttyname(s)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
 def live(seconds: float, tmp: Path) -> dict[str, float]:
-    """trinav run on four ptys: three INS at 20 Hz (RMC+GGA+HDT) in real time, 1 s ticks."""
+    """trinav run on four ptys: three INS at 20 Hz (RMC+GGA+HDT) in real time, 1 s ticks;
+    gpsd (Debian's, foreground, read-only) on three more ptys fed the same bytes at the same
+    moments, so that one run gives both CPU shares and their ratio."""
     from trinav.simulator import nmea_lines, simulate
 
-    masters, paths = [], []
-    for _ in range(4):
-        m, s = pty.openpty()
-        tty.setraw(m)
-        tty.setraw(s)
-        masters.append((m, s))
-        paths.append(os.ttyname(s))
+    ours = [_pty() for _ in range(4)]
+    theirs = [_pty() for _ in range(3)] if shutil.which("gpsd") else []
     cfg = config(
-        tmp / "live.toml", 1, DAY, output=paths[3], max_age=0.2, ports=paths[:3], out_driver="serial"
-    )
+        tmp / "live.toml", 1, DAY, output=ours[3][2], max_age=0.2, ports=[p[2] for p in ours[:3]],
+        out_driver="serial",
+    )  # fmt: skip
     proc = subprocess.Popen(trinav("run", "--config", cfg), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    gpsd = None
+    if theirs:
+        # -N foreground, -n poll the devices without a client, -b read-only (no probes written),
+        # loopback only (no -G) on a free port
+        gpsd = subprocess.Popen(
+            ["gpsd", "-N", "-n", "-b", "-S", str(_free_port()), "-F", str(tmp / "gpsd.sock")]
+            + [p[2] for p in theirs],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    else:
+        print("gpsd not found: apt-get install -y gpsd (the live row has no peer)", file=sys.stderr)
     arrivals: list[tuple[float, str]] = []
     stop = threading.Event()
 
     def read_output() -> None:
         buf = b""
-        out = masters[3][0]
+        out = ours[3][0]
         while not stop.is_set():
             ready, _, _ = select.select([out], [], [], 0.2)
             if not ready:
@@ -271,29 +296,38 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
 
     reader = threading.Thread(target=read_output, name="bench-output", daemon=True)
     reader.start()
-    time.sleep(2.0)  # the daemon opens its ports
+    time.sleep(2.0)  # the daemons open their ports
     rate = 20.0
     start = (int(time.time()) + 2) * 1.0
     voyage = simulate(start, seconds, rate, seed=2)
     feeds = [list(nmea_lines(voyage, j)) for j in range(3)]
     epochs = len(voyage)
+    chunks = [
+        ["".join(line for _, line in feeds[j][3 * i : 3 * i + 3]).encode() for j in range(3)]
+        for i in range(epochs)
+    ]
     cpu0, wall0 = _proc_cpu(proc.pid), time.monotonic()
+    peer0 = _proc_cpu(gpsd.pid) if gpsd else 0.0
     for i in range(epochs):
         due = start + i / rate
         delay = due - time.time()
         if delay > 0:
             time.sleep(delay)
         for j in range(3):
-            chunk = "".join(line for _, line in feeds[j][3 * i : 3 * i + 3]).encode()
-            os.write(masters[j][0], chunk)
+            os.write(ours[j][0], chunks[i][j])
+            if theirs:
+                os.write(theirs[j][0], chunks[i][j])
     cpu1, wall1 = _proc_cpu(proc.pid), time.monotonic()
+    peer1 = _proc_cpu(gpsd.pid) if gpsd else 0.0
     time.sleep(1.5)
     rss_peak = _proc_status(proc.pid, "VmHWM")
-    proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=10)
+    for p in (proc, gpsd):
+        if p is not None:
+            p.send_signal(signal.SIGTERM)
+            p.wait(timeout=10)
     stop.set()
     reader.join(2)
-    for m, s in masters:
+    for m, s, _ in ours + theirs:
         os.close(m)
         os.close(s)
     day0 = (start // DAY) * DAY
@@ -306,9 +340,13 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
         if start < tick <= start + seconds:
             latencies.append(arrived - tick)
     latencies.sort()
+    share = (cpu1 - cpu0) / (wall1 - wall0)
+    peer = (peer1 - peer0) / (wall1 - wall0) if gpsd else float("nan")
     return {
         "seconds": seconds,
-        "cpu share": (cpu1 - cpu0) / (wall1 - wall0),
+        "cpu share": share,
+        "gpsd cpu share": peer,
+        "× gpsd": share / peer if gpsd and peer > 0 else float("nan"),
         "ticks": len(latencies) / 3,
         "latency p50": statistics.median(latencies) if latencies else float("nan"),
         "latency p90": latencies[int(0.90 * (len(latencies) - 1))] if latencies else float("nan"),
@@ -322,7 +360,11 @@ def print_live(res: dict[str, float]) -> None:
     print(
         f"\n3. live: trinav run, three INS at 20 Hz × 3 sentences on ptys, 1 s ticks, {res['seconds']:.0f} s"
     )
-    print(f"   CPU share {res['cpu share'] * 100:.1f}% of one core; {res['ticks']:.0f} ticks received")
+    print(
+        f"   CPU share {res['cpu share'] * 100:.2f}% of one core; gpsd on the same streams "
+        f"{res['gpsd cpu share'] * 100:.2f}%: trinav {res['× gpsd']:.1f}× gpsd; "
+        f"{res['ticks']:.0f} ticks received"
+    )
     print(
         f"   tick-to-emit latency p50 {res['latency p50'] * 1e3:.1f} ms, "
         f"p90 {res['latency p90'] * 1e3:.1f} ms, "

@@ -40,6 +40,7 @@ import numpy as np
 from trinav.drivers.base import RejectCounter, Source, device_identity
 from trinav.errors import DriverError
 from trinav.records import Reading, ReadingBlock
+from trinav.sentences import checksum
 
 if TYPE_CHECKING:
     from trinav.config import InsConfig
@@ -169,26 +170,6 @@ def _valid_date(year: int, month: int, day: int) -> bool:
     return 1 <= month <= 12 and 1 <= day <= calendar.monthrange(year, month)[1]
 
 
-def checksums_ok(lines: Sequence[bytes], bodies: Sequence[tuple[int, int]]) -> np.ndarray:
-    """XOR over ``line[start:end]`` for each line, all lines at once (numpy reduceat).
-
-    ``bodies`` holds (start, end) with end > start; returns the XOR values."""
-    joined = b"".join(lines)
-    arr = np.frombuffer(joined, dtype=np.uint8)
-    offsets = np.zeros(len(lines), dtype=np.int64)
-    if len(lines) > 1:
-        np.cumsum([len(x) for x in lines[:-1]], out=offsets[1:])
-    idx = np.empty(2 * len(lines), dtype=np.int64)
-    b = np.asarray(bodies, dtype=np.int64).reshape(-1, 2)
-    idx[0::2] = offsets + b[:, 0]
-    idx[1::2] = offsets + b[:, 1]
-    if len(arr) == 0:
-        return np.zeros(0, dtype=np.uint8)
-    # reduceat needs indices < len; the last end may equal len(arr)
-    arr = np.append(arr, np.uint8(0))
-    return np.bitwise_xor.reduceat(arr, idx)[0::2]
-
-
 # --- the columnar front: a whole chunk of lines at once ---------------------------------------
 # Lines of the common shape (GGA, RMC, HDT of any talker, no TAG block, fields within the
 # widths below) are framed, checked and converted for the whole chunk in numpy; every other
@@ -205,6 +186,7 @@ _KIND_CODE = {name: int.from_bytes(name.encode(), "big") for name in ("GGA", "RM
 _POW10 = np.array([float(f"1e{k}") for k in range(23)])  # exact: mantissa / 10**k == float(text)
 _WIDTH = 16  # longest numeric field the columnar path converts (mantissa < 2**53)
 _NEUTRAL, _CLAIMED, _PER_LINE = 0, 1, 2
+COLUMNAR_LINES = 128  # lines from which a chunk is converted columnar (measured crossover ≈ 100-190)
 
 
 @dataclass(slots=True)
@@ -332,14 +314,21 @@ class NmeaParser:
     # --- framing ----------------------------------------------------------------------------
     def feed(self, chunk: bytes, received: float) -> list[Reading]:
         """Any bytes in any chunking give the same readings and the same reject counts."""
-        return self.feed_block(chunk, received).readings()
+        whole = self._frame(chunk)
+        if whole.count(b"\n") < COLUMNAR_LINES:
+            return self._few(whole, received, overlong=True)  # live: no column block to build
+        return self._parse(whole, received, overlong=True).readings()
 
     def feed_block(self, chunk: bytes, received: float) -> ReadingBlock:
         """``feed`` as one column block: the form the sampler takes."""
+        return self._lines(self._frame(chunk), received, overlong=True)
+
+    def _frame(self, chunk: bytes) -> bytes:
+        """The whole lines that ``chunk`` completes (each ending in '\n'); the rest is kept."""
         if self._dropping:  # inside an overlong line: nothing is kept until its end
             end = chunk.find(b"\n")
             if end < 0:
-                return ReadingBlock.empty()
+                return b""
             chunk = chunk[end + 1 :]
             self._dropping = False
         data = self._pending + chunk if self._pending else chunk
@@ -349,9 +338,7 @@ class NmeaParser:
             self.rejects.add("too_long")
             self._pending = b""
             self._dropping = True
-        if not cut:
-            return ReadingBlock.empty()
-        return self._parse(data[:cut], received, overlong=True)
+        return data[:cut]
 
     def reset(self) -> None:
         """A reopened port: what was half-read before belongs to no line."""
@@ -364,17 +351,42 @@ class NmeaParser:
 
     def flush_block(self, received: float) -> ReadingBlock:
         rest, self._pending = self._pending, b""
-        block = self._parse(rest + b"\n", received, overlong=False) if rest.strip() else ReadingBlock.empty()
+        block = self._lines(rest + b"\n", received, overlong=False) if rest.strip() else ReadingBlock.empty()
         held = self.release_held()
         return ReadingBlock.concat([block, ReadingBlock.of(held)]) if held else block
 
     def parse_lines(self, lines: Sequence[bytes], received: float) -> list[Reading]:
         """Lines without their '\\n'."""
-        return self._parse(b"\n".join(lines) + b"\n", received, overlong=False).readings()
+        return self._lines(b"\n".join(lines) + b"\n", received, overlong=False).readings()
+
+    def _lines(self, buf: bytes, received: float, *, overlong: bool) -> ReadingBlock:
+        """Whole lines (each ending in '\\n') as a block: columnar when there are many."""
+        if not buf:
+            return ReadingBlock.empty()
+        if buf.count(b"\n") < COLUMNAR_LINES:
+            return ReadingBlock.of(self._few(buf, received, overlong=overlong))
+        return self._parse(buf, received, overlong=overlong)
+
+    def _few(self, buf: bytes, received: float, *, overlong: bool) -> list[Reading]:
+        """A few whole lines through the per-line rules (``_parse`` says why)."""
+        lines = buf.split(b"\n")
+        lines.pop()  # after the last '\n'
+        if overlong:
+            long = [line for line in lines if len(line) > MAX_PENDING]
+            if long:  # as _parse counts them: whatever they start with
+                self.rejects.add("too_long", len(long))
+                lines = [line for line in lines if len(line) <= MAX_PENDING]
+        return self._per_line(lines, received) if lines else []
 
     # --- a chunk of whole lines, columnar ----------------------------------------------------
     def _parse(self, buf: bytes, received: float, *, overlong: bool) -> ReadingBlock:
-        """Every line of ``buf`` (each ending in '\\n'), in order."""
+        """Every line of ``buf`` (each ending in '\\n'), in order.
+
+        The columnar conversion costs about 1 ms a call whatever the number of lines (some
+        hundred numpy calls) and about 3 µs a line; the per-line rules cost about 10-17 µs a
+        line.  So a chunk of fewer than ``COLUMNAR_LINES`` lines (a live read: one epoch of
+        three sentences is 52 µs per-line against 1 ms columnar) goes through the per-line
+        rules, and a log's 1 MiB chunks through this (bench/README.md, the crossover)."""
         arr = np.frombuffer(buf, dtype=np.uint8)
         ends = np.flatnonzero(arr == 10)
         n = ends.size
@@ -676,12 +688,9 @@ class NmeaParser:
 
     # --- lines, one at a time: the rules the columnar path follows ---------------------------
     def _per_line(self, lines: Sequence[bytes], received: float) -> list[Reading]:
-        """Lines without their '\\n'; checksums of all of them computed in one pass."""
+        """Lines without their '\\n'."""
         rejects = self.rejects
-        kept: list[bytes] = []
-        bodies: list[tuple[int, int]] = []
-        given: list[int] = []
-        tags: list[bytes | None] = []
+        out: list[Reading] = []
         for line in self._sentences(lines):
             tag = None
             if line[:1] == b"\\":
@@ -704,23 +713,14 @@ class NmeaParser:
                 rejects.add("no_checksum")
                 continue
             try:
-                given.append(int(line[star + 1 :], 16))
+                want = int(line[star + 1 :], 16)
             except ValueError:
                 rejects.add("no_checksum")
                 continue
             if star < 2:
-                given.pop()
                 rejects.add("malformed")
                 continue
-            kept.append(line)
-            bodies.append((1, star))
-            tags.append(tag)
-        if not kept:
-            return []
-        sums = checksums_ok(kept, bodies)
-        out: list[Reading] = []
-        for line, (_, star), want, got, tag in zip(kept, bodies, given, sums.tolist(), tags, strict=True):
-            if want != got:
+            if want != checksum(line[1:star]):
                 rejects.add("bad_checksum")
                 continue
             ins = self.default_ins
@@ -788,7 +788,7 @@ class NmeaParser:
         if star < 0 or len(text) - star != 3:
             return None
         try:
-            if int(text[star + 1 :], 16) != np.bitwise_xor.reduce(np.frombuffer(tag[:star], np.uint8)):
+            if int(text[star + 1 :], 16) != checksum(tag[:star]):
                 return None
         except ValueError:
             return None
@@ -1046,6 +1046,12 @@ class Nmea0183Source(Source):
         try:
             waiting = self._serial.in_waiting
             chunk = self._serial.read(max(1, min(waiting, 4096)))
+            if len(chunk) == 1 and not waiting:
+                # woken by the first byte of a burst (an epoch's sentences are written at once):
+                # the rest of it is read now, not by another trip through the loop
+                rest = self._serial.in_waiting
+                if rest:
+                    chunk += self._serial.read(min(rest, 4096))
         except (serial.SerialException, OSError, TypeError) as err:
             # pyserial raises TypeError from a closed fd on some paths
             raise DriverError(f"{self.port}: {err}") from err
