@@ -337,7 +337,9 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
             continue
         hhmmss = line.split(",")[1]
         tick = day0 + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
-        if start < tick <= start + seconds:
+        # the feed's last epoch is 1/rate before start + seconds: a tick there has no reading
+        # after it and is resolved by max_age, which says nothing of the daemon
+        if start < tick < start + seconds:
             latencies.append(arrived - tick)
     latencies.sort()
     share = (cpu1 - cpu0) / (wall1 - wall0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from trinav import __version__
 from trinav.errors import ConfigError, TrinavError
@@ -143,22 +143,25 @@ MODULE_COMMANDS = {
 }
 
 
-def _module_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _module_commands(sub: argparse._SubParsersAction, only: Collection[str] | None) -> None:  # type: ignore[type-arg]
+    """The module commands; only those named in ``only`` (None: all) import their module for
+    its arguments: ``trinav --help`` or ``trinav run`` must not import numpy and scipy (0.5 s)
+    for ``report``'s options."""
     import importlib
+    import importlib.util
 
     for name, (module_name, help_text) in MODULE_COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            if err.name != module_name:
-                raise
+        if importlib.util.find_spec(module_name) is None:
             continue  # not built yet
         p = sub.add_parser(name, help=help_text)
-        module.add_arguments(p)
-        p.set_defaults(func=module.main)
+        if only is None or name in only:
+            module = importlib.import_module(module_name)
+            module.add_arguments(p)
+            p.set_defaults(func=module.main)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The whole command line; ``only`` the words of an argv, to set up only the command used."""
     parser = argparse.ArgumentParser(
         prog="trinav", description="Accuracy of three INS from their redundancy, as NMEA 0183 sentences."
     )
@@ -199,14 +202,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="voyage seconds per wall-clock second (default 60; 1 = real time)",
     )
     p.set_defaults(func=cmd_demo)
-    _module_commands(sub)
+    _module_commands(sub, only)
     for p in sub.choices.values():  # also after COMMAND; SUPPRESS keeps a value given before it
         p.add_argument("--log-level", default=argparse.SUPPRESS, choices=LOG_LEVELS, help="as before COMMAND")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(only=set(argv))
     args = parser.parse_args(argv)
     _setup_logging(args.log_level)
     try:

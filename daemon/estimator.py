@@ -33,8 +33,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 from itertools import pairwise
 
-from scipy import special  # type: ignore[import-untyped]  # no stubs; the C inverse CDFs under scipy.stats' ppf: ~1 µs a call, exact
-
 from trinav.config import EstimatorConfig, SamplingConfig
 from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
 
@@ -70,6 +68,9 @@ def pearson_quantile(probability: float, kurtosis: float) -> float:
     """K_P1E: two-sided P-quantile, in units of σ, of the symmetric Pearson law with excess
     kurtosis E (issue 2): E < 0 → beta(a, a), a = (−6/E − 3)/2; E = 0 → normal;
     E > 0 → Student t with ν = 4 + 6/E scaled to unit variance."""
+    # scipy (0.25 s to import) where it is used: the C inverse CDFs under scipy.stats' ppf
+    from scipy import special  # type: ignore[import-untyped]  # no stubs
+
     p = (1.0 + probability) / 2.0
     e = max(kurtosis, KURTOSIS_MIN)
     if abs(e) < 1e-6:
@@ -86,6 +87,8 @@ def pearson_quantile(probability: float, kurtosis: float) -> float:
 def rms_upper_factor(probability: float, dof: float) -> float:
     """K_hm: upper confidence factor of an RMS estimated with ν degrees of freedom,
     √(ν / χ²_{1−P}(ν))."""
+    from scipy import special
+
     nu = max(dof, 1.0)
     return math.sqrt(nu / float(special.chdtri(nu, probability)))  # χ²_{1−P}(ν): survival P
 

@@ -127,6 +127,14 @@ class Pipeline:
         for reading in block.last_of_each_ins():
             self.last_reading[reading.ins] = reading
 
+    def next_due(self) -> float | None:
+        """The earliest clock at which ``advance`` can give a result (None: not scheduled)."""
+        due = self.sampler.next_tick
+        epochs = self.epochs
+        if epochs is not None and (due is None or (epochs.next_tick is not None and epochs.next_tick < due)):
+            due = epochs.next_tick
+        return due
+
     def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
         """The first row of ``block`` after whose addition ``advance(now[row])`` could give a
         result; ``advance`` at the rows before it gives nothing and changes nothing (the data

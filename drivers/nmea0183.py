@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import re
+import select
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -1009,6 +1010,8 @@ class NmeaParser:
 
 # --- the serial Source ------------------------------------------------------------------------
 IDENTITY_CHECK = 0.5  # s of silence between checks that the port's path still names our device
+READ_TIMEOUT = 0.2  # s a read waits for data (the base's ``_read`` contract)
+READ_SIZE = 4096  # bytes at most a read
 
 
 class Nmea0183Source(Source):
@@ -1032,7 +1035,7 @@ class Nmea0183Source(Source):
         import serial  # pyserial, imported by the driver that needs it
 
         try:
-            self._serial = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.2)
+            self._serial = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=READ_TIMEOUT)
         except (serial.SerialException, OSError, ValueError) as err:
             raise DriverError(f"{self.port}: {err}") from err
         self.parser.reset()
@@ -1044,14 +1047,8 @@ class Nmea0183Source(Source):
 
         assert self._serial is not None
         try:
-            waiting = self._serial.in_waiting
-            chunk = self._serial.read(max(1, min(waiting, 4096)))
-            if len(chunk) == 1 and not waiting:
-                # woken by the first byte of a burst (an epoch's sentences are written at once):
-                # the rest of it is read now, not by another trip through the loop
-                rest = self._serial.in_waiting
-                if rest:
-                    chunk += self._serial.read(min(rest, 4096))
+            fd = getattr(self._serial, "fd", None)
+            chunk = self._read_fd(fd) if isinstance(fd, int) else self._read_pyserial()
         except (serial.SerialException, OSError, TypeError) as err:
             # pyserial raises TypeError from a closed fd on some paths
             raise DriverError(f"{self.port}: {err}") from err
@@ -1059,6 +1056,35 @@ class Nmea0183Source(Source):
             self._check_device()
             return ()
         return self.parser.feed(chunk, time.monotonic())
+
+    def _read_fd(self, fd: int) -> bytes:
+        """A device pyserial opened and configured (its descriptor is non-blocking): one select
+        and one read of what is there.  pyserial's ``read`` makes it three or four system calls
+        and some Python a wake-up, 60-70 µs more per read on the benchmark machine, at 20 reads
+        a second per INS most of what the daemon spends (docs/performance.md)."""
+        ready, _, _ = select.select([fd], [], [], READ_TIMEOUT)
+        if not ready:
+            return b""
+        try:
+            chunk = os.read(fd, READ_SIZE)
+        except BlockingIOError:
+            return b""
+        if not chunk:  # what pyserial says of a port that reads ready and empty
+            raise DriverError(f"{self.port}: device reports readiness to read but returned no data")
+        return chunk
+
+    def _read_pyserial(self) -> bytes:
+        """A URL (socket://, rfc2217://, loop://…): pyserial's own read."""
+        assert self._serial is not None
+        waiting = self._serial.in_waiting
+        chunk: bytes = self._serial.read(max(1, min(waiting, READ_SIZE)))
+        if len(chunk) == 1 and not waiting:
+            # woken by the first byte of a burst (an epoch's sentences are written at once):
+            # the rest of it is read now, not by another trip through the loop
+            rest = self._serial.in_waiting
+            if rest:
+                chunk += self._serial.read(min(rest, READ_SIZE))
+        return chunk
 
     def _present(self) -> bool | None:
         return None if "://" in self.port else os.path.exists(self.port)
