@@ -367,7 +367,9 @@ def analyze(
         if clock.latest is None:  # the first reading starts the schedules on its own time
             clock.observe_until(now[0])
             pipeline.add_block(block.take(slice(0, 1)))
-            pipeline.sampler.start(float(block.time[0]))
+            # recorded data: a tick exactly on the first reading is sampled (the daemon's
+            # first tick is after its start, when a reading at that time is already past)
+            pipeline.sampler.start(float(block.time[0]), at_first_reading=True)
             if pipeline.epochs is not None:
                 pipeline.epochs.start(float(block.time[0]))
             emit(pipeline.advance(clock.now()))

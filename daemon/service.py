@@ -44,12 +44,10 @@ from trinav.state import StateKeeper, StateStore, keep_seconds, state_path, stat
 log = logging.getLogger("trinav.service")
 
 LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock again
-# s: the longest readings wait in the queue while no tick is due (the clock learns of a step
-# back, the status of the last reading, within it)
+# the longest readings wait between the clock and the pipeline while no tick is due (the
+# status's last reading is at most this old), in seconds and in readings
 DRAIN_PERIOD = 1.0
-# s: the longest the loop sleeps while no tick is due (an ACK, a reload wait at most this; a
-# stop is at once): each wake-up costs 0.1 ms of CPU on a VM, at LOOP_PERIOD 2.5 ms a second
-IDLE_PERIOD = 0.25
+PENDING_MAX = 4096
 # Readings waiting for the loop, which takes all that wait every LOOP_PERIOD: about 18 s of three
 # INS sending three sentences each at 50 Hz, when the loop stalls
 INPUT_QUEUE = 8192
@@ -298,39 +296,40 @@ class Daemon:
         last_ping = time.monotonic()
         if watchdog is not None:
             self.notifier.watchdog()
-        drained = time.monotonic()
+        pending: list[Reading] = []  # observed by the clock, not yet in the pipeline
+        added = time.monotonic()
         while not self.stop.is_set():
             readings, pipeline = self.readings, self.pipeline  # both change on reload
-            now = clock.now()
-            due = pipeline.next_due()
-            if (
-                due is not None
-                and now < due
-                and time.monotonic() - drained < DRAIN_PERIOD
-                and readings.qsize() < readings.maxsize // 2
-            ):
-                # nothing can be due before ``due``: what arrives meanwhile waits in the queue and
-                # goes in as one block (a numpy block costs about the same for 3 readings as for
-                # 200), instead of waking the loop for every epoch of every INS
-                self.stop.wait(min(due - now, IDLE_PERIOD))
-            else:
+            try:
+                reading = readings.get(timeout=LOOP_PERIOD)
+            except queue.Empty:
+                reading = None
+            while reading is not None:  # what arrived meanwhile
+                clock.observe(reading)
+                pending.append(reading)
                 try:
-                    reading = readings.get(timeout=LOOP_PERIOD)  # a tick waits for readings after it
+                    reading = readings.get_nowait()
                 except queue.Empty:
                     reading = None
-                batch: list[Reading] = []
-                while reading is not None:  # what arrived meanwhile, as one block for the pipeline
-                    clock.observe(reading)
-                    batch.append(reading)
-                    try:
-                        reading = readings.get_nowait()
-                    except queue.Empty:
-                        reading = None
-                drained = time.monotonic()
-                if batch:
-                    pipeline.add_block(ReadingBlock.of(batch))
-                now = clock.now()
-                if clock.stepped_back():
+            now = clock.now()
+            stepped = clock.stepped_back()
+            due = pipeline.next_due()
+            if (
+                stepped
+                or due is None
+                or now >= due
+                or len(pending) >= PENDING_MAX
+                or time.monotonic() - added >= DRAIN_PERIOD
+            ):
+                # Readings go into the pipeline as one block when a tick or an epoch can be
+                # due: before that ``advance`` gives nothing whatever they are, and a numpy
+                # block costs about the same for 3 readings as for 200 (0.3 ms for both
+                # samplers), where the loop wakes for every epoch of every INS (60 a second).
+                if pending:
+                    pipeline.add_block(ReadingBlock.of(pending))
+                    pending = []
+                added = time.monotonic()
+                if stepped:
                     log.warning("the INS clock stepped back; restarting the tick schedule")
                     pipeline.sampler.reset_schedule(now)
                 for result in pipeline.advance(now):

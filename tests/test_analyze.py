@@ -4,6 +4,7 @@ formulas computed here from what was written."""
 from __future__ import annotations
 
 import calendar
+import math
 import time
 from pathlib import Path
 
@@ -68,12 +69,16 @@ def check_against_formulas(out: str, t, lat, lon, hdg, window_ticks: int, interv
         for i in range(lat.shape[1]):
             wl[j, i], wo[j, i] = written(lat[j, i], lon[j, i])
     wh = np.round(hdg, 3)
-    # the first tick is the first multiple of the interval after the first reading
-    exp = expected_indices(wl[:, 1:], wo[:, 1:], wh[:, 1:], interval=interval, window_ticks=window_ticks)
+    # recorded data: the first tick is the first multiple of the interval at or after the first
+    # reading (the readings here are at whole seconds, one tick on each)
+    first = int(np.searchsorted(t, math.ceil(t[0] / interval - 1e-9) * interval))
+    exp = expected_indices(
+        wl[:, first:], wo[:, first:], wh[:, first:], interval=interval, window_ticks=window_ticks
+    )
     rows = parse_tnv(out)
     a_rows = [r for r in rows if r["kind"] == "PTNVA"]
     l_rows = [r for r in rows if r["kind"] == "PTNVL"]
-    assert len(a_rows) == 3 * (len(t) - 1), len(a_rows)
+    assert len(a_rows) == 3 * (len(t) - first), len(a_rows)
     checked = 0
     for k, (a, lim) in enumerate(zip(a_rows, l_rows, strict=True)):
         i, j = divmod(k, 3)
@@ -255,7 +260,8 @@ def test_sentences_cut_short_by_a_restart_lose_only_themselves(tmp_path: Path) -
     expected = run_trinav("analyze", "--config", cfg, "--date", date, *whole)
     res = run_trinav("analyze", "--config", cfg, "--date", date, *cut)
     assert expected.returncode == 0 and res.returncode == 0, res.stderr
-    assert res.stdout == expected.stdout and res.stdout.count("$PTNVA") == 3 * 59
+    # a tick at every epoch, the first reading's included (the logs start on a whole second)
+    assert res.stdout == expected.stdout and res.stdout.count("$PTNVA") == 3 * 60
     assert f"truncated {3 * 60}" in res.stderr, res.stderr
 
 
@@ -318,3 +324,32 @@ def test_no_tick_says_why(tmp_path: Path, case: str, why: str) -> None:
     res = run_trinav("analyze", "--config", config(tmp_path), *logs)
     assert res.returncode == 2, res.stderr
     assert res.stderr.count("\n") == 1 and "no tick" in res.stderr and why in res.stderr, res.stderr
+
+
+@pytest.mark.timeout(120)
+def test_a_log_starting_on_a_tick_is_sampled_at_its_first_reading(tmp_path: Path) -> None:
+    """Recorded data that start exactly on a tick (00:00:00.00 at hourly ticks) give that tick:
+    its sample is the first reading of each INS, and every window holds it."""
+    midnight = float(calendar.timegm((2026, 12, 13, 0, 0, 0)))
+    t = midnight + np.arange(0.0, 3600.0 + 1.0, 10.0)  # 00:00:00 … 01:00:00, every 10 s
+    rng = np.random.default_rng(5)
+    paths = []
+    for j in range(3):
+        p = tmp_path / f"ins{j + 1}.nmea"
+        lat = 59.9 + rng.normal(0.0, 3.0, t.size) / 111_000.0
+        lon = 10.7 + rng.normal(0.0, 3.0, t.size) / 55_000.0
+        p.write_text(
+            "".join(
+                rmc(ti, la, lo) + gga(ti, la, lo) + hdt(90.0) for ti, la, lo in zip(t, lat, lon, strict=True)
+            ),
+            newline="",
+        )
+        paths.append(str(p))
+    res = run_trinav(
+        "analyze", "--config", config(tmp_path, interval=3600.0, window=86400.0), "--stdout", *paths
+    )
+    assert res.returncode == 0, res.stderr
+    rows = [(r["time"], r["ins"], int(r["n"])) for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA"]
+    first = [("000000.00", str(j), 1) for j in (1, 2, 3)]  # main gave only the 01:00 tick, n = 1
+    assert rows == [*first, *(("010000.00", str(j), 2) for j in (1, 2, 3))]
+    assert "trinav analyze: 2 ticks" in res.stderr

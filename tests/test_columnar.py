@@ -214,8 +214,8 @@ def per_reading_analyze(config, paths: list[str]) -> list[str]:
     for reading in merged(read_logs(config.ins, paths, RejectCounter(), None)):
         clock.observe(reading)
         pipeline.add(reading)
-        if first:
-            pipeline.sampler.start(reading.time)
+        if first:  # recorded data: a tick on the first reading is sampled
+            pipeline.sampler.start(reading.time, at_first_reading=True)
             if pipeline.epochs is not None:
                 pipeline.epochs.start(reading.time)
             first = False

@@ -235,8 +235,8 @@ def test_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-unty
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     st2 = [TNVA.parse(x, "TNV")["status"] for x in lines if x.startswith("$PTNVA") and x.split(",")[2] == "2"]
-    # the first tick is START + 1; tick k is index k − 1
-    assert st2[first - 1 : first + 3] == ["D", "D", "V", "V"]
+    # the first tick is START, at the first reading; tick k is index k
+    assert st2[first : first + 4] == ["D", "D", "V", "V"]
 
     fused_north = {
         GGA.parse(x)[1]["time"]: (GGA.parse(x)[1]["lat"] - LAT0) / DEG_N

@@ -104,8 +104,18 @@ def analyze_stdout(tmp: Path, logs: list[str], extra: tuple[str, ...] = ()) -> s
 def test_replay_into_run_gives_the_analyze_sentences(tmp_path: Path, daemon) -> None:
     voyage = simulate(START, 40.0, 1.0, seed=3)
     logs = [str(p) for p in write_logs(voyage, tmp_path / "logs")]
-    offline = tnv_lines(analyze_stdout(tmp_path, logs))
-    assert len(offline) == 2 * 3 * 39  # epochs START … START+39, ticks from START+1
+    assert len(tnv_lines(analyze_stdout(tmp_path, logs))) == 2 * 3 * 40  # a tick at every epoch
+    # The daemon restarts its schedule on the first reading it reads (START), and its first
+    # tick is the one after it (a reading at its start is already past); analyze samples a
+    # tick at the first reading.  So the daemon's windows start one epoch later: they are
+    # analyze's over the logs from the second epoch on (each epoch is RMC, GGA, HDT).
+    later = tmp_path / "from-second-epoch"
+    later.mkdir()
+    for log in logs:
+        lines = Path(log).read_bytes().splitlines(keepends=True)
+        (later / Path(log).name).write_bytes(b"".join(lines[3:]))
+    offline = tnv_lines(analyze_stdout(tmp_path, [str(later / Path(log).name) for log in logs]))
+    assert len(offline) == 2 * 3 * 39 and offline[0].startswith("$PTNVA,100001.00,")  # START+1 …
     live = tnv_lines(replay_into_run(tmp_path, logs, daemon))
     assert contains_block(live, offline), (offline[:6], live[:12])
     # and the values are the formulas' (not two equal wrong answers)
@@ -307,18 +317,39 @@ def three_from_real(
 def test_real_log_three_times_through_analyze_and_replay(tmp_path: Path, daemon) -> None:
     logs, epochs = three_from_real(real_log("gpsd-saab-r4.log"), tmp_path / "logs", seed=11)
     out = analyze_stdout(tmp_path, logs)
-    # every tick is an epoch of the log (1 s); the first tick is the second epoch
-    ticks = sorted(epochs)[1:]
+    # every tick is an epoch of the log (1 s, on whole seconds); analyze's first tick is at the
+    # first reading, the first epoch
+    checked = check_real_ticks(out, epochs, sorted(epochs))
+    assert checked >= 3 * 5
+    # INS-2 carries the largest offsets: the least precise, as the method should find
+    rows = [r for r in parse_tnv(out) if r["kind"] == "PTNVA"]
+    last = {int(a["ins"]): float(a["m_lat"]) for a in rows[-3:]}
+    assert last[2] > last[1] and last[2] > last[3]
+    # and the same logs replayed through ptys into the daemon give the formulas' values too:
+    # the daemon restarts its schedule on the first reading, its first tick the next epoch
+    live = replay_into_run(tmp_path, logs, daemon)
+    assert check_real_ticks(live, epochs, sorted(epochs)[1:]) >= 3 * 5
+
+
+def check_real_ticks(text: str, epochs: dict[int, list[tuple[float, float, float]]], ticks: list[int]) -> int:
+    """The PTNVA/PTNVL rows of ``ticks`` (seconds of day) against the formulas over the values
+    of those ticks alone (the window starts at the first of them); the rows checked.  Rows of
+    other times (a daemon's ticks on the wall clock before the data, n = 0) are left out."""
     values = np.array([[epochs[t][j] for t in ticks] for j in range(3)])
     exp = expected_indices(
         values[:, :, 0], values[:, :, 1], values[:, :, 2], interval=1.0, window_ticks=30, min_samples=5
     )
-    rows = [r for r in parse_tnv(out) if r["kind"] == "PTNVA"]
-    lims = [r for r in parse_tnv(out) if r["kind"] == "PTNVL"]
+
+    def tod(row: dict[str, str]) -> float:
+        return int(row["time"][:2]) * 3600 + int(row["time"][2:4]) * 60 + float(row["time"][4:])
+
+    rows = [r for r in parse_tnv(text) if r["kind"] == "PTNVA" and tod(r) in ticks and int(r["n"]) > 0]
+    lims = {(r["time"], r["ins"]): r for r in parse_tnv(text) if r["kind"] == "PTNVL"}
     assert len(rows) == 3 * len(ticks), (len(rows), len(ticks))
     checked = 0
-    for k, (a, lim) in enumerate(zip(rows, lims, strict=True)):
-        e = exp[k // 3][k % 3]
+    for k, a in enumerate(rows):
+        e, lim = exp[k // 3][k % 3], lims[(a["time"], a["ins"])]
+        assert int(a["ins"]) == k % 3 + 1 and tod(a) == ticks[k // 3]
         assert int(a["n"]) == e.n
         if e.n < 5:
             continue
@@ -327,13 +358,7 @@ def test_real_log_three_times_through_analyze_and_replay(tmp_path: Path, daemon)
         assert close(a["m_hdg"], e.m["hdg"], 3) and close(a["E_lat"], e.e["lat"], 2), (a, e)
         assert close(lim["L_lat"], e.lim["lat"], 2) and close(lim["L_hdg"], e.lim["hdg"], 3), (lim, e)
         checked += 1
-    assert checked >= 3 * 5
-    # INS-2 carries the largest offsets: the least precise, as the method should find
-    last = {int(a["ins"]): float(a["m_lat"]) for a in rows[-3:]}
-    assert last[2] > last[1] and last[2] > last[3]
-    # and the same logs replayed through ptys into the daemon give the same sentences
-    live = tnv_lines(replay_into_run(tmp_path, logs, daemon))
-    assert contains_block(live, tnv_lines(out))
+    return checked
 
 
 @pytest.mark.timeout(60)
