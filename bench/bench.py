@@ -95,6 +95,13 @@ def timed(cmd: list[str], stdin: Path | None = None) -> float:
 
 
 # --- 1. throughput ----------------------------------------------------------------------------
+def _xor(body: str) -> int:
+    x = 0
+    for ch in body.encode("ascii"):
+        x ^= ch
+    return x
+
+
 def pynmea2_floor(combined: Path) -> float:
     """pynmea2.parse(check=True) over every line: the parse-only floor of the Python peer."""
     import pynmea2
@@ -150,8 +157,11 @@ def throughput(runs: int, tmp: Path) -> dict[str, float]:
     res["pynmea2 parse"] = best_of(1, lambda: pynmea2_floor(combined))
     res["trinav driver parse (read_logs)"] = best_of(1, lambda: driver_parse(ins))
     res["trinav driver parse (read_log_blocks)"] = best_of(runs, lambda: driver_block_parse(ins))
-    empty = tmp / "empty.nmea"
-    empty.write_text("")
+    # one RMC between two ticks: analyze reads it and gives no tick (an empty log is a user
+    # error, exit 2), so the row is the interpreter, the imports and the configuration
+    empty = tmp / "one.nmea"
+    body = "INRMC,000000.50,A,5800.000000,N,00930.000000,E,12.0,45.0,010324,,,A"
+    empty.write_text(f"${body}*{_xor(body):02X}\r\n")
     startup = best_of(
         runs,
         lambda: timed(

@@ -387,7 +387,7 @@ class NmeaParser:
         hundred numpy calls) and about 3 µs a line; the per-line rules cost about 10-17 µs a
         line.  So a chunk of fewer than ``COLUMNAR_LINES`` lines (a live read: one epoch of
         three sentences is 52 µs per-line against 1 ms columnar) goes through the per-line
-        rules, and a log's 1 MiB chunks through this (bench/README.md, the crossover)."""
+        rules, and a log's 1 MiB chunks through this (docs/performance.md, the crossover)."""
         arr = np.frombuffer(buf, dtype=np.uint8)
         ends = np.flatnonzero(arr == 10)
         n = ends.size
