@@ -6,7 +6,7 @@ import argparse
 import logging
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from typing import NoReturn
 
 from trinav import __version__
@@ -190,22 +190,27 @@ MODULE_COMMANDS = {
 }
 
 
-def _module_commands(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]  # generic in typeshed only
+def _module_commands(  # type: ignore[type-arg]  # _SubParsersAction is generic in typeshed only
+    sub: argparse._SubParsersAction, only: Collection[str] | None
+) -> None:
+    """The module commands; only those named in ``only`` (None: all) import their module for
+    its arguments: ``trinav --help`` or ``trinav run`` must not import numpy and scipy (0.5 s)
+    for ``report``'s options."""
     import importlib
+    import importlib.util
 
     for name, (module_name, help_text) in MODULE_COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            if err.name != module_name:
-                raise
+        if importlib.util.find_spec(module_name) is None:
             continue  # not built yet
         p = sub.add_parser(name, help=help_text)
-        module.add_arguments(p)
-        p.set_defaults(func=module.main)
+        if only is None or name in only:
+            module = importlib.import_module(module_name)
+            module.add_arguments(p)
+            p.set_defaults(func=module.main)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The whole command line; ``only`` the words of an argv, to set up only the command used."""
     parser = argparse.ArgumentParser(
         prog="trinav", description="Accuracy of three INS from their redundancy, as NMEA 0183 sentences."
     )
@@ -275,14 +280,15 @@ def build_parser() -> argparse.ArgumentParser:
         " step:2:3000:5min; repeatable",
     )
     p.set_defaults(func=cmd_demo)
-    _module_commands(sub)
+    _module_commands(sub, only)
     for p in sub.choices.values():  # also after COMMAND; SUPPRESS keeps a value given before it
         p.add_argument("--log-level", default=argparse.SUPPRESS, choices=LOG_LEVELS, help="as before COMMAND")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(only=set(argv))
     args = parser.parse_args(argv)
     _setup_logging(args.log_level)
     try:

@@ -127,6 +127,14 @@ class Pipeline:
         for reading in block.last_of_each_ins():
             self.last_reading[reading.ins] = reading
 
+    def next_due(self) -> float | None:
+        """The earliest clock at which ``advance`` can give a result (None: not scheduled)."""
+        due = self.sampler.next_tick
+        epochs = self.epochs
+        if epochs is not None and (due is None or (epochs.next_tick is not None and epochs.next_tick < due)):
+            due = epochs.next_tick
+        return due
+
     def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
         """The first row of ``block`` after whose addition ``advance(now[row])`` could give a
         result; ``advance`` at the rows before it gives nothing and changes nothing (the data
@@ -359,7 +367,9 @@ def analyze(
         if clock.latest is None:  # the first reading starts the schedules on its own time
             clock.observe_until(now[0])
             pipeline.add_block(block.take(slice(0, 1)))
-            pipeline.sampler.start(float(block.time[0]))
+            # recorded data: a tick exactly on the first reading is sampled (the daemon's
+            # first tick is after its start, when a reading at that time is already past)
+            pipeline.sampler.start(float(block.time[0]), at_first_reading=True)
             if pipeline.epochs is not None:
                 pipeline.epochs.start(float(block.time[0]))
             emit(pipeline.advance(clock.now()))

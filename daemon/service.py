@@ -44,6 +44,10 @@ from trinav.state import StateKeeper, StateStore, keep_seconds, state_path, stat
 log = logging.getLogger("trinav.service")
 
 LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock again
+# the longest readings wait between the clock and the pipeline while no tick is due (the
+# status's last reading is at most this old), in seconds and in readings
+DRAIN_PERIOD = 1.0
+PENDING_MAX = 4096
 # Readings waiting for the loop, which takes all that wait every LOOP_PERIOD: about 18 s of three
 # INS sending three sentences each at 50 Hz, when the loop stalls
 INPUT_QUEUE = 8192
@@ -292,28 +296,44 @@ class Daemon:
         last_ping = time.monotonic()
         if watchdog is not None:
             self.notifier.watchdog()
+        pending: list[Reading] = []  # observed by the clock, not yet in the pipeline
+        added = time.monotonic()
         while not self.stop.is_set():
             readings, pipeline = self.readings, self.pipeline  # both change on reload
             try:
                 reading = readings.get(timeout=LOOP_PERIOD)
             except queue.Empty:
                 reading = None
-            batch: list[Reading] = []
-            while reading is not None:  # what arrived meanwhile, as one block for the pipeline
+            while reading is not None:  # what arrived meanwhile
                 clock.observe(reading)
-                batch.append(reading)
+                pending.append(reading)
                 try:
                     reading = readings.get_nowait()
                 except queue.Empty:
                     reading = None
-            if batch:
-                pipeline.add_block(ReadingBlock.of(batch))
             now = clock.now()
-            if clock.stepped_back():
-                log.warning("the INS clock stepped back; restarting the tick schedule")
-                pipeline.sampler.reset_schedule(now)
-            for result in pipeline.advance(now):
-                self._tick(result)
+            stepped = clock.stepped_back()
+            due = pipeline.next_due()
+            if (
+                stepped
+                or due is None
+                or now >= due
+                or len(pending) >= PENDING_MAX
+                or time.monotonic() - added >= DRAIN_PERIOD
+            ):
+                # Readings go into the pipeline as one block when a tick or an epoch can be
+                # due: before that ``advance`` gives nothing whatever they are, and a numpy
+                # block costs about the same for 3 readings as for 200 (0.3 ms for both
+                # samplers), where the loop wakes for every epoch of every INS (60 a second).
+                if pending:
+                    pipeline.add_block(ReadingBlock.of(pending))
+                    pending = []
+                added = time.monotonic()
+                if stepped:
+                    log.warning("the INS clock stepped back; restarting the tick schedule")
+                    pipeline.sampler.reset_schedule(now)
+                for result in pipeline.advance(now):
+                    self._tick(result)
             if self.keeper.due(time.monotonic()):
                 self._state_retry()
             while not self.acks.empty():
