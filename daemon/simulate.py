@@ -404,7 +404,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"  trinav analyze --config {out / 'trinav.toml'} --stdout {shown}")
     config, reference = out / "trinav.toml", out / "reference.nmea"
     print(f"  trinav report --config {config} --reference {reference} --out {out / 'report'} {shown}")
-    ticks = math.ceil(duration / interval) - 1  # the first tick comes after the first reading
+    ticks = math.ceil(duration / interval)  # the first at the first reading (the voyage starts on a tick)
     if ticks < MIN_SAMPLES:
         print(
             f"  note: trinav.toml ticks every {interval:g} s, {max(ticks, 0)} tick(s) in this voyage and the"

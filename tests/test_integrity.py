@@ -406,11 +406,11 @@ def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:
             rows.append((float(north), float(east)))
         errors.append(rows)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
-    # the first tick is START + 1: tick k is index k − 1
-    assert st[3][onset - 1 : onset + 2] == ["D", "D", "V"]
-    assert all(s == "V" for s in st[3][onset + 2 :])  # held while the fault lasts
+    # the first tick is START, the log's first reading (analyze samples it): tick k is index k
+    assert st[3][onset : onset + 3] == ["D", "D", "V"]
+    assert all(s == "V" for s in st[3][onset + 3 :])  # held while the fault lasts
     for ins in (1, 2):
-        assert "D" not in st[ins][20:] and "V" not in st[ins][20 : onset - 1], ins
+        assert "D" not in st[ins][20:] and "V" not in st[ins][20:onset], ins
 
 
 @pytest.mark.timeout(180)
@@ -431,9 +431,9 @@ def test_no_healthy_ins_marked_over_a_long_fault_through_trinav_analyze(tmp_path
             rows.append((float(north), float(east)))
         errors.append(rows)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=60)
-    assert st[2][onset - 1 : onset + 2] == ["D", "D", "V"]
+    assert st[2][onset : onset + 3] == ["D", "D", "V"]  # tick k is index k (first tick START)
     for ins in (1, 3):
-        marked = [k for k, s in enumerate(st[ins]) if k >= onset - 1 and s in ("D", "V")]
+        marked = [k for k, s in enumerate(st[ins]) if k >= onset and s in ("D", "V")]
         assert marked == [], (ins, marked[:5])
 
 

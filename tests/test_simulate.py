@@ -77,9 +77,9 @@ def test_analyze_of_simulated_logs_matches_the_formulas_over_what_was_written(tm
     rows = [r for r in parse_tnv(res.stdout) if r["kind"] in ("PTNVA", "PTNVL")]
     a_rows = [r for r in rows if r["kind"] == "PTNVA"]
     l_rows = [r for r in rows if r["kind"] == "PTNVL"]
-    # ticks at every epoch after the first (the first reading starts the schedule)
-    assert len(a_rows) == len(l_rows) == 3 * (len(t) - 1)
-    exp = expected_indices(lat[:, 1:], lon[:, 1:], hdg[:, 1:], interval=1.0, window_ticks=60)
+    # a tick at every epoch: the first reading is on a tick, and analyze samples it
+    assert len(a_rows) == len(l_rows) == 3 * len(t)
+    exp = expected_indices(lat, lon, hdg, interval=1.0, window_ticks=60)
     checked = 0
     for k, (a, lim) in enumerate(zip(a_rows, l_rows, strict=True)):
         i, j = divmod(k, 3)
@@ -93,7 +93,7 @@ def test_analyze_of_simulated_logs_matches_the_formulas_over_what_was_written(tm
             assert float(a[f"m_{c}"]) == pytest.approx(e.m[c], abs=1.5 * 10**-digits), (c, a, e)
             assert float(lim[f"L_{c}"]) == pytest.approx(e.lim[c], abs=1.5 * 10**-digits), (c, lim, e)
         checked += 1
-    assert checked == 3 * (len(t) - 10)
+    assert checked == 3 * (len(t) - 9)  # n = 1 … 9 at the first nine ticks
 
 
 @pytest.mark.timeout(180)
@@ -105,7 +105,7 @@ def test_a_step_fault_is_marked_on_the_ins_it_was_put_on(tmp_path: Path) -> None
     res = run_trinav("analyze", "--config", config(tmp_path / "c.toml", 10.0, 1800.0), "--stdout", *logs)
     assert res.returncode == 0, res.stderr
     ticks = status_by_tick(res.stdout)
-    assert len(ticks) == 719
+    assert len(ticks) == 720  # every 10 s of 2 h, the first at the first reading
     before = [s for tm, s in ticks.items() if 120 <= tm < 3600]  # after the first 10 ticks
     after = [s for tm, s in ticks.items() if tm >= 3600]
     assert len(before) == 348 and len(after) == 360
@@ -140,9 +140,9 @@ def test_the_written_config_and_summary_describe_the_logs(tmp_path: Path) -> Non
     out = tmp_path / "sim"
     logs = simulate(out, "--hours", "2", "--rate", "0.5", "--sigma", "20,40,30", "--law", "white")
     res = run_trinav("analyze", "--config", str(out / "trinav.toml"), "--stdout", *logs)
-    # hourly ticks, the first after the first reading: 07:00 only
-    assert res.returncode == 0 and "trinav analyze: 1 ticks" in res.stderr, res.stderr
-    assert res.stdout.startswith("$PTNVA,070000.00,1,")
+    # hourly ticks, the first at the first reading: 06:00 and 07:00
+    assert res.returncode == 0 and "trinav analyze: 2 ticks" in res.stderr, res.stderr
+    assert res.stdout.startswith("$PTNVA,060000.00,1,")
     summary = json.loads((out / "simulation.json").read_text())
     assert summary["epochs"] == 3600 and summary["rate_hz"] == 0.5 and summary["law"] == "white"
     assert summary["start"] == START and summary["names"] == ["INS-1", "INS-2", "INS-3"]
