@@ -903,11 +903,18 @@ class NmeaParser:
             if abs(utc - jump.time) <= SAME_TIME:  # another sentence of the held epoch
                 jump.readings.append(reading)
                 jump.sentences += 1
+                # the date state the held epoch leaves includes this sentence (an RMC's date)
+                jump.dated = (self._day.get(ins), self._last_tod.get(ins))
                 self._restore_date(ins, dated)
                 return []
             last = self._last_time.get(ins)
             if utc > jump.time:  # the INS's clock did step (or the log has a gap): go on from it
+                current = (self._day.get(ins), self._last_tod.get(ins))  # as this sentence left it
                 out = self._release(ins)
+                self._restore_date(ins, current)
+                # the state before this sentence is now the one the released epoch left: a hold
+                # of this sentence goes back to it, not to the state before the released epoch
+                dated = jump.dated
             elif last is None or utc >= last - SAME_TIME:  # back on the INS's clock: that time was corrupt
                 del self._jumps[ins]
                 self.rejects.add("time_jump", jump.sentences)

@@ -353,3 +353,36 @@ def test_a_log_starting_on_a_tick_is_sampled_at_its_first_reading(tmp_path: Path
     first = [("000000.00", str(j), 1) for j in (1, 2, 3)]  # main gave only the 01:00 tick, n = 1
     assert rows == [*first, *(("010000.00", str(j), 2) for j in (1, 2, 3))]
     assert "trinav analyze: 2 ticks" in res.stderr
+
+
+@pytest.mark.parametrize("order", ["RMC,GGA,HDT", "GGA,RMC,HDT"])
+def test_a_log_across_midnight_at_one_epoch_a_minute_keeps_every_sentence(tmp_path: Path, order: str) -> None:
+    """Epochs a minute apart are more than 2 s ahead of the INS's newest time, so each is held
+    until the next confirms it; the RMC that starts the new day, held, must not leave the GGA
+    of its epoch (or the next ones) on the old day.  Two days of one epoch a minute from
+    00:00: nothing is rejected, and the hourly ticks of both days are all there with every
+    window's n."""
+    midnight = float(calendar.timegm((2026, 10, 25, 0, 0, 0)))
+    t = midnight + np.arange(0.0, 2 * 86400.0, 60.0)
+    writers = {"RMC": rmc, "GGA": gga}
+    paths = []
+    for j in range(3):
+        p = tmp_path / f"ins{j + 1}.nmea"
+        text = []
+        for ti in t:
+            lat, lon = 59.9 + 1e-5 * j, 10.7
+            text += [writers[k](ti, lat, lon) if k in writers else hdt(90.0) for k in order.split(",")]
+        p.write_text("".join(text), newline="")
+        paths.append(str(p))
+    res = run_trinav(
+        "analyze", "--config", config(tmp_path, interval=3600.0, window=86400.0), "--stdout", *paths
+    )
+    assert res.returncode == 0, res.stderr
+    assert "lines rejected or ignored: none" in res.stderr, res.stderr
+    rows = [
+        (r["time"], int(r["n"])) for r in parse_tnv(res.stdout) if r["kind"] == "PTNVA" and r["ins"] == "1"
+    ]
+    # 48 ticks from the first reading, the window (24 h) holding 1 … 24 ticks, then 24 (a
+    # tick exactly 24 h back is out: windows are (t − window, t])
+    assert [n for _, n in rows] == [*range(1, 25), *([24] * 24)], rows
+    assert rows[24][0] == "000000.00"  # the second day's midnight tick
