@@ -225,9 +225,7 @@ def estimator_cost(tmp: Path, runs: int) -> dict[str, float]:
 
 
 def print_estimator(res: dict[str, float]) -> None:
-    print(
-        "\n2. estimator cost per tick (1 s ticks, one simulated day, Estimator.update alone, best of runs)"
-    )
+    print("\n2. estimator cost per tick (1 s ticks, one simulated day, Estimator.update alone, best of runs)")
     base = res["10 min"]
     for label in ("10 min", "24 h", "72 h"):
         per = res[label]

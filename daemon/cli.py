@@ -190,8 +190,9 @@ MODULE_COMMANDS = {
 }
 
 
-def _module_commands(  # type: ignore[type-arg]  # _SubParsersAction is generic in typeshed only
-    sub: argparse._SubParsersAction, only: Collection[str] | None
+def _module_commands(
+    sub: argparse._SubParsersAction,  # type: ignore[type-arg]  # generic in typeshed only
+    only: Collection[str] | None,
 ) -> None:
     """The module commands; only those named in ``only`` (None: all) import their module for
     its arguments: ``trinav --help`` or ``trinav run`` must not import numpy and scipy (0.5 s)

@@ -149,13 +149,13 @@ def _excluding(
     keep_pos = [j for j in pos if j not in excluded]
     keep_hdg = [j for j in hdg if j not in excluded]
     if excluded and len(keep_pos) >= 2 and len(keep_pos) < len(pos):
-        sn = math.fsum(ne[j][0] for j in keep_pos) / len(keep_pos)  # type: ignore[index]
-        se = math.fsum(ne[j][1] for j in keep_pos) / len(keep_pos)  # type: ignore[index]
-        ne = [(ne[j][0] - sn, ne[j][1] - se) if j in keep_pos else None for j in range(len(ne))]  # type: ignore[index]
+        sn = math.fsum(ne[j][0] for j in keep_pos) / len(keep_pos)  # type: ignore[index]  # None ruled out just before; mypy does not narrow indexed or generated values
+        se = math.fsum(ne[j][1] for j in keep_pos) / len(keep_pos)  # type: ignore[index]  # None ruled out just before; mypy does not narrow indexed or generated values
+        ne = [(ne[j][0] - sn, ne[j][1] - se) if j in keep_pos else None for j in range(len(ne))]  # type: ignore[index]  # None ruled out just before; mypy does not narrow indexed or generated values
         pos = keep_pos
     if excluded and len(keep_hdg) >= 2 and len(keep_hdg) < len(hdg):
-        sh = math.fsum(dh[j] for j in keep_hdg) / len(keep_hdg)  # type: ignore[misc]
-        dh = [dh[j] - sh if j in keep_hdg else None for j in range(len(dh))]  # type: ignore[operator]
+        sh = math.fsum(dh[j] for j in keep_hdg) / len(keep_hdg)  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
+        dh = [dh[j] - sh if j in keep_hdg else None for j in range(len(dh))]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
         hdg = keep_hdg
     return ne, dh, len(pos), len(hdg)
 
@@ -400,10 +400,10 @@ class Estimator:
             sig = [self.three_ins_sigma[j][c] or self.apriori[j][c] for j in members]
             if any(x is None or x <= 0.0 for x in sig):
                 continue
-            total = sig[0] ** 2 + sig[1] ** 2  # type: ignore[operator]
+            total = sig[0] ** 2 + sig[1] ** 2  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
             for j, x in zip(members, sig, strict=True):
-                out[j][c] = math.sqrt(2.0 * x * x / total)  # type: ignore[operator]
-        return [tuple(f) for f in out]  # type: ignore[misc]
+                out[j][c] = math.sqrt(2.0 * x * x / total)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+        return [tuple(f) for f in out]  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
 
     def _grubbs_update(
         self,
@@ -421,10 +421,10 @@ class Estimator:
             self.raw_heading[j].expire(t)
         if n_pos == n_ins:
             for j in range(n_ins):
-                self.raw_position[j].push(t, ne[j])  # type: ignore[arg-type]
+                self.raw_position[j].push(t, ne[j])  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
         if n_hdg == n_ins:
             for j in range(n_ins):
-                self.raw_heading[j].push(t, (dh[j],))  # type: ignore[arg-type]
+                self.raw_heading[j].push(t, (dh[j],))  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
         out: list[list[tuple[float, bool] | None]] = [[None, None, None] for _ in range(n_ins)]
         for c, (windows, dim) in enumerate(
             ((self.raw_position, 0), (self.raw_position, 1), (self.raw_heading, 0))

@@ -127,13 +127,13 @@ class Fusion:
         if len(pos) >= MIN_FUSED:
             targets, sigmas = _targets(pos, indices, ("lat", "lon"), self.min_samples)
             w_n, w_e = self._blend(self.position, pos, targets, step)
-            lat = math.fsum(w * fixes[j].lat for w, j in zip(w_n, pos, strict=True))  # type: ignore[operator]
-            lon = wrap180(_weighted_angle([fixes[j].lon for j in pos], w_e))  # type: ignore[misc]
+            lat = math.fsum(w * fixes[j].lat for w, j in zip(w_n, pos, strict=True))  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+            lon = wrap180(_weighted_angle([fixes[j].lon for j in pos], w_e))  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
             if lon == 180.0:
                 lon = -180.0
             if sigmas is not None:
                 s_n, s_e = sigmas
-                r = [indices[j].correlation or 0.0 for j in pos]  # type: ignore[union-attr]
+                r = [indices[j].correlation or 0.0 for j in pos]  # type: ignore[union-attr]  # None ruled out just before; mypy does not narrow indexed or generated values
                 cov = (
                     math.fsum((w * s) ** 2 for w, s in zip(w_n, s_n, strict=True)),
                     math.fsum((w * s) ** 2 for w, s in zip(w_e, s_e, strict=True)),
@@ -146,7 +146,7 @@ class Fusion:
         if len(hdg) >= MIN_FUSED:
             targets, sigmas = _targets(hdg, indices, ("hdg",), self.min_samples)
             (w_h,) = self._blend(self.heading, hdg, targets, step)
-            heading = _weighted_angle([fixes[j].heading for j in hdg], w_h) % 360.0  # type: ignore[misc]
+            heading = _weighted_angle([fixes[j].heading for j in hdg], w_h) % 360.0  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
             if heading >= 360.0:
                 heading = 0.0
             if sigmas is not None:

@@ -171,20 +171,20 @@ def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values
             continue
         if any(w is None for w, _ in terms):
             terms = [(1.0, y) for _, y in terms]
-        total = math.fsum(w for w, _ in terms)  # type: ignore[misc]
-        out.append(math.fsum(w * (x - y) for w, y in terms) / total)  # type: ignore[operator]
-    return tuple(out)  # type: ignore[return-value]
+        total = math.fsum(w for w, _ in terms)  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
+        out.append(math.fsum(w * (x - y) for w, y in terms) / total)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+    return tuple(out)  # type: ignore[return-value]  # None ruled out just before; mypy does not narrow indexed or generated values
 
 
 def _mean(values: list[Values]) -> Values:
-    return tuple(  # type: ignore[return-value]
-        None if any(v[c] is None for v in values) else math.fsum(v[c] for v in values) / len(values)  # type: ignore[misc]
+    return tuple(  # type: ignore[return-value]  # None ruled out just before; mypy does not narrow indexed or generated values
+        None if any(v[c] is None for v in values) else math.fsum(v[c] for v in values) / len(values)  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
         for c in range(N_CHANNELS)
     )
 
 
 def _difference(a: Values, b: Values) -> Values:
-    return tuple(  # type: ignore[return-value]
+    return tuple(  # type: ignore[return-value]  # None ruled out just before; mypy does not narrow indexed or generated values
         None if x is None or y is None else x - y for x, y in zip(a, b, strict=True)
     )
 
@@ -370,7 +370,7 @@ class Integrity:
                 # stops the fused fix, so it takes two ticks in a row (a noise peak, the
                 # more likely cause over a long stretch with one INS out, does not persist)
                 pair = tuple(sorted(failing[0]))
-                self.lone_pairs.add(pair)  # type: ignore[arg-type]
+                self.lone_pairs.add(pair)  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
                 if pair in self.lone_pairs_before:
                     suspects.update(pair)
                 break
@@ -431,8 +431,8 @@ class Integrity:
         out = {a: 0.0, b: 0.0, c: 0.0}
         ready = False
         for ch in range(N_CHANNELS):
-            d1 = None if dev[a][ch] is None or dev[c][ch] is None else dev[a][ch] - dev[c][ch]  # type: ignore[operator]
-            d2 = None if dev[b][ch] is None or dev[c][ch] is None else dev[b][ch] - dev[c][ch]  # type: ignore[operator]
+            d1 = None if dev[a][ch] is None or dev[c][ch] is None else dev[a][ch] - dev[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+            d2 = None if dev[b][ch] is None or dev[c][ch] is None else dev[b][ch] - dev[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
             if d1 is None or d2 is None:
                 continue
             level = self._whitened(self.pairs, (a, b, c), ch, d1, d2, 1.0)
@@ -440,8 +440,8 @@ class Integrity:
                 continue
             chosen = level
             if ref is not None and k >= 1 and None not in (ref[a][ch], ref[b][ch], ref[c][ch]):
-                r1 = ref[a][ch] - ref[c][ch]  # type: ignore[operator]
-                r2 = ref[b][ch] - ref[c][ch]  # type: ignore[operator]
+                r1 = ref[a][ch] - ref[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+                r2 = ref[b][ch] - ref[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
                 v0 = self.pairs[(a, c)].second_moment(ch, self.min_samples)
                 v1 = self.pair_changes[(a, c)].second_moment(ch, self.min_samples)
                 if v0 is not None and v1 is not None:
@@ -518,7 +518,7 @@ class Integrity:
         out: list[Values] = []
         for j in range(self.n_ins):
             w = [self._sigma2(j, c) for c in range(N_CHANNELS)]
-            out.append(tuple(None if v is None or v <= 0.0 else 1.0 / v for v in w))  # type: ignore[arg-type]
+            out.append(tuple(None if v is None or v <= 0.0 else 1.0 / v for v in w))  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
         return out
 
     def _beyond_apriori(self, j: int) -> bool:

@@ -166,6 +166,7 @@ def config_dict(
 
 # --- one voyage through the pipeline ----------------------------------------------------------
 
+
 @dataclass(slots=True)
 class Trace:
     """What the pipeline said at every tick of one voyage (NaN where it said nothing)."""
@@ -234,6 +235,7 @@ def _record_fused(trace: Trace, k: int, fused: FusedFix | None) -> None:
 
 # --- the figures of one run -------------------------------------------------------------------
 
+
 def fused_error(trace: Trace, voyage: Voyage) -> Array:
     """(epochs, 2): the fused fix's true error north and east in metres (NaN without a fix)."""
     lat = voyage.true_lat
@@ -278,8 +280,8 @@ def run_figures(
         out[f"coverage_{ch}"] = float(inside[..., c].sum() / k_c) if k_c else math.nan
     below = cells = 0
     for lo in range(w, ticks - w + 1, w):  # the scored ticks in windows of the window's length
-        k_w = known[lo:lo + w].sum(axis=0)
-        cov_w = inside[lo:lo + w].sum(axis=0) / np.maximum(k_w, 1)
+        k_w = known[lo : lo + w].sum(axis=0)
+        cov_w = inside[lo : lo + w].sum(axis=0) / np.maximum(k_w, 1)
         cells += int((k_w > 0).sum())
         below += int(((cov_w < probability) & (k_w > 0)).sum())
     out["below_p"] = below / cells if cells else math.nan
@@ -358,8 +360,15 @@ def run_voyage(
     def voyage(case: FaultCase) -> Voyage:
         fault = case.fault(rmse, signs, geometry)
         rate = geometry.epochs_per_tick / geometry.interval
-        return simulate(START, duration, rate, seed=seed + run, models=models,
-                        common=setting.rho, faults=() if fault is None else (fault,))
+        return simulate(
+            START,
+            duration,
+            rate,
+            seed=seed + run,
+            models=models,
+            common=setting.rho,
+            faults=() if fault is None else (fault,),
+        )
 
     def pipeline() -> Pipeline:
         return Pipeline(config, kinds=())  # the same numbers; no sentence is rendered
@@ -378,7 +387,7 @@ def run_voyage(
             out[case] = run_figures(trace, clean, case, geometry, probability)
         elif case.kind in ("step", "ramp"):
             v, tr = voyage(case), trace.copy()
-            drive(copy.deepcopy(at_onset), v, onset, geometry.ticks, tr, per)  # type: ignore[arg-type]
+            drive(copy.deepcopy(at_onset), v, onset, geometry.ticks, tr, per)  # type: ignore[arg-type]  # the trace is a copy of the declared type, mypy loses it
             out[case] = run_figures(tr, v, case, geometry, probability)
         else:
             v, tr = voyage(case), Trace.empty(geometry.ticks, n, per)
@@ -388,6 +397,7 @@ def run_voyage(
 
 
 # --- rows: the runs of one setting and case -----------------------------------------------------
+
 
 @dataclass(frozen=True, slots=True)
 class Row:
@@ -466,6 +476,7 @@ def matrix(
 
 # --- the table ----------------------------------------------------------------------------------
 
+
 def _pm(value: float, se: float, fmt: str, scale: float = 1.0) -> str:
     if not math.isfinite(value):
         return "–"
@@ -498,13 +509,21 @@ def markdown(rows: Sequence[Row]) -> str:
         fault = row.case.kind != "none"
         runs = row.runs
         cells = [
-            s.law, s.ratio_name, f"{s.rho:g}", s.method, row.case.name,
-            _bias(row, "lat", n), _bias(row, "lon", n),
+            s.law,
+            s.ratio_name,
+            f"{s.rho:g}",
+            s.method,
+            row.case.name,
+            _bias(row, "lat", n),
+            _bias(row, "lon", n),
             _pm(row.mean("coverage"), row.se("coverage"), ".3f"),
             _pm(row.mean("below_p"), row.se("below_p"), ".2f"),
             _pm(row.mean("false_marks"), row.se("false_marks"), ".2f", 100.0),
-            (_pm(row.mean("misattributed_ticks"), row.se("misattributed_ticks"), ".1f", 100.0)
-             if fault else "–"),
+            (
+                _pm(row.mean("misattributed_ticks"), row.se("misattributed_ticks"), ".1f", 100.0)
+                if fault
+                else "–"
+            ),
             f"{row.count('misattributed_run')}/{runs}" if fault else "–",
             _pm(row.mean("delay"), row.se("delay"), ".1f") if fault else "–",
             f"{row.count('detected')}/{runs} ({row.count('within_3')})" if fault else "–",
@@ -531,8 +550,17 @@ def csv_rows(rows: Sequence[Row]) -> list[list[str]]:
     out = [header]
     for row in rows:
         s, c = row.setting, row.case
-        line = [s.law, s.ratio_name, f"{s.rho:g}", s.method, c.name, c.kind,
-                "" if c.ins is None else str(c.ins + 1), f"{c.size:g}", str(row.runs)]
+        line = [
+            s.law,
+            s.ratio_name,
+            f"{s.rho:g}",
+            s.method,
+            c.name,
+            c.kind,
+            "" if c.ins is None else str(c.ins + 1),
+            f"{c.size:g}",
+            str(row.runs),
+        ]
         for k in keys:
             line += [_num(row.mean(k)), _num(row.se(k))]
         line += [_num(row.maximum("fused_step_ratio")), _num(row.maximum("fused_step_m"))]

@@ -193,7 +193,7 @@ class Pipeline:
         kinds = self.kinds
         sentences: list[Sentence] = []
         if kinds & PROPRIETARY_KINDS:
-            sentences = self.emitter.render(indices, [tuple(a) for a in self.apriori], marks, kinds)  # type: ignore[misc]
+            sentences = self.emitter.render(indices, [tuple(a) for a in self.apriori], marks, kinds)  # type: ignore[misc]  # three floats or None per INS, as render takes
         conditions = self._conditions(sample, indices, marks)
         for kind, text in self.alerts.update(sample.tick, conditions):
             if kind in kinds:
@@ -245,7 +245,7 @@ class Pipeline:
             for c, channel in enumerate((ix.lat, ix.lon, ix.hdg)):
                 if channel.rmse is None or channel.n < min_n:
                     continue
-                if prior[c] is None or channel.rmse > prior[c]:  # type: ignore[operator]
+                if prior[c] is None or channel.rmse > prior[c]:  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
                     prior[c] = channel.rmse
 
 

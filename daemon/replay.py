@@ -486,8 +486,7 @@ def can_messages(path: str) -> Iterator[Any]:
     with open(path, encoding="ascii", errors="replace") as fh:
         # candump -l; the reader wants a file of frames only: '#' comments and blanks dropped
         frames = _FrameLines(line for line in fh if line.strip() and not line.lstrip().startswith("#"))
-        # the reader takes a path or a file; it only iterates, which _FrameLines does
-        yield from can.CanutilsLogReader(frames)  # type: ignore[arg-type]
+        yield from can.CanutilsLogReader(frames)  # type: ignore[arg-type]  # any iterable of lines will do
 
 
 class _FrameLines:

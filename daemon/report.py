@@ -748,9 +748,9 @@ def _utc_axis(ax: Axes) -> None:
     """Dates, or hours within a day, as the span needs (matplotlib's concise formatter)."""
     import matplotlib.dates as mdates
 
-    locator = mdates.AutoDateLocator(minticks=5, maxticks=12)  # type: ignore[no-untyped-call]
+    locator = mdates.AutoDateLocator(minticks=5, maxticks=12)  # type: ignore[no-untyped-call]  # matplotlib.dates has no annotations
     ax.xaxis.set_major_locator(locator)
-    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(locator, show_offset=False))  # type: ignore[no-untyped-call]
+    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(locator, show_offset=False))  # type: ignore[no-untyped-call]  # matplotlib.dates has no annotations
 
 
 def _legend(ax: Axes) -> None:
@@ -802,7 +802,7 @@ def exceeded_expectation(config: Config) -> str:
         "0.965–0.990 of the true errors on white errors, 0.983–1.000 on uniform, 0.996–1.000 on "
         "Gauss–Markov errors: an exceeded share of about 0.01–0.035, and 0 to 0.004 on slowly "
         "varying errors; with errors dominated by a Schuler oscillation common to the INS only "
-        "0.812–0.889 (exceeded 0.11–0.19), and with `method = \"grubbs\"` 1–4 points under P. "
+        '0.812–0.889 (exceeded 0.11–0.19), and with `method = "grubbs"` 1–4 points under P. '
         "A share near 1 − P or above it means L understates."
     )
 

@@ -258,7 +258,7 @@ class Sampler:
         if lag > max(CATCH_UP_TICKS * self.interval, 60.0):
             # the clock jumped ahead (a gap in a log, a stepped clock): no flood of empty ticks
             target = math.floor((now - self.max_age) / self.interval + 1e-9) * self.interval
-            self.skipped_ticks += int(round((target - self.next_tick) / self.interval))
+            self.skipped_ticks += round((target - self.next_tick) / self.interval)
             self.next_tick = target
         samples: list[Sample] = []
         while self._resolved(self.next_tick, now):

@@ -183,7 +183,7 @@ def _fixed(decimals: int) -> Callable[[object], str]:
             return ""
         if isinstance(value, str):
             return value
-        if not isfinite(value):  # type: ignore[arg-type]
+        if not isfinite(value):  # type: ignore[arg-type]  # a number by the renderers' contract
             return ""
         text: str = fmt(value)
         return zero if text == negative_zero else text
@@ -192,8 +192,8 @@ def _fixed(decimals: int) -> Callable[[object], str]:
 
 
 _RENDER: dict[str, Callable[[object], str]] = {
-    "lat": lambda v: render_coordinate(v, 2),  # type: ignore[arg-type]
-    "lon": lambda v: render_coordinate(v, 3),  # type: ignore[arg-type]
+    "lat": lambda v: render_coordinate(v, 2),  # type: ignore[arg-type]  # a number by the renderers' contract
+    "lon": lambda v: render_coordinate(v, 3),  # type: ignore[arg-type]  # a number by the renderers' contract
     "time": _text_or(lambda v: hhmmss(float(v))),
     "date": _text_or(lambda v: ddmmyy(float(v))),
     "int": _text_or(lambda v: str(int(v))),

@@ -66,6 +66,7 @@ _CHUNK = 4096  # epochs rendered at a time: bounds memory for multi-day voyages
 
 # --- geodesy ----------------------------------------------------------------------------------
 
+
 def meridian_radius(lat_deg: npt.ArrayLike) -> Array:
     """M, the WGS-84 radius of curvature in the meridian (metres per radian of latitude)."""
     s = np.sin(np.radians(lat_deg))
@@ -90,6 +91,7 @@ def wrap_hdg(hdg: npt.ArrayLike) -> Array:
 
 
 # --- error models -----------------------------------------------------------------------------
+
 
 @dataclass(frozen=True, slots=True)
 class ErrorModel:
@@ -124,8 +126,17 @@ class ErrorModel:
     df: float = 5.0  # Student-t degrees of freedom for the heavy law (> 2: finite variance)
 
     def __post_init__(self) -> None:
-        amplitudes = (self.schuler_m, self.daily_m, self.gm_sigma_m, self.noise_m, self.east_scale,
-                      self.schuler_deg, self.daily_deg, self.gm_sigma_deg, self.noise_deg)
+        amplitudes = (
+            self.schuler_m,
+            self.daily_m,
+            self.gm_sigma_m,
+            self.noise_m,
+            self.east_scale,
+            self.schuler_deg,
+            self.daily_deg,
+            self.gm_sigma_deg,
+            self.noise_deg,
+        )
         if not all(math.isfinite(a) and a >= 0.0 for a in amplitudes):
             raise ValueError(f"error amplitudes must be finite and >= 0: {self}")
         if not (self.gm_tau_s > 0.0 and self.gm_tau_hdg_s > 0.0):
@@ -141,10 +152,14 @@ class ErrorModel:
         """The same INS type, ``factor`` times less precise in every component."""
         return replace(
             self,
-            schuler_m=self.schuler_m * factor, daily_m=self.daily_m * factor,
-            gm_sigma_m=self.gm_sigma_m * factor, noise_m=self.noise_m * factor,
-            schuler_deg=self.schuler_deg * factor, daily_deg=self.daily_deg * factor,
-            gm_sigma_deg=self.gm_sigma_deg * factor, noise_deg=self.noise_deg * factor,
+            schuler_m=self.schuler_m * factor,
+            daily_m=self.daily_m * factor,
+            gm_sigma_m=self.gm_sigma_m * factor,
+            noise_m=self.noise_m * factor,
+            schuler_deg=self.schuler_deg * factor,
+            daily_deg=self.daily_deg * factor,
+            gm_sigma_deg=self.gm_sigma_deg * factor,
+            noise_deg=self.noise_deg * factor,
         )
 
     def under(self, law: str) -> ErrorModel:
@@ -164,25 +179,61 @@ class ErrorModel:
 
         vm, vh = sin_var(self.schuler_m, self.daily_m), sin_var(self.schuler_deg, self.daily_deg)
         if law == "gaussian":
-            return replace(self, law=law, schuler_m=0.0, daily_m=0.0, schuler_deg=0.0, daily_deg=0.0,
-                           gm_sigma_m=math.sqrt(self.gm_sigma_m**2 + vm),
-                           gm_sigma_deg=math.sqrt(self.gm_sigma_deg**2 + vh))
+            return replace(
+                self,
+                law=law,
+                schuler_m=0.0,
+                daily_m=0.0,
+                schuler_deg=0.0,
+                daily_deg=0.0,
+                gm_sigma_m=math.sqrt(self.gm_sigma_m**2 + vm),
+                gm_sigma_deg=math.sqrt(self.gm_sigma_deg**2 + vh),
+            )
         if law == "schuler":
-            return replace(self, law=law, daily_m=0.0, daily_deg=0.0, gm_sigma_m=0.0, gm_sigma_deg=0.0,
-                           schuler_m=math.sqrt(2.0 * (vm + self.gm_sigma_m**2)),
-                           schuler_deg=math.sqrt(2.0 * (vh + self.gm_sigma_deg**2)))
+            return replace(
+                self,
+                law=law,
+                daily_m=0.0,
+                daily_deg=0.0,
+                gm_sigma_m=0.0,
+                gm_sigma_deg=0.0,
+                schuler_m=math.sqrt(2.0 * (vm + self.gm_sigma_m**2)),
+                schuler_deg=math.sqrt(2.0 * (vh + self.gm_sigma_deg**2)),
+            )
         # the pure laws: the whole variance in one component
         total_m = math.sqrt(vm + self.gm_sigma_m**2 + self.noise_m**2)
         total_deg = math.sqrt(vh + self.gm_sigma_deg**2 + self.noise_deg**2)
         no_sinusoids = {"schuler_m": 0.0, "daily_m": 0.0, "schuler_deg": 0.0, "daily_deg": 0.0}
         if law == "gauss_markov":
-            return replace(self, law=law, **no_sinusoids, noise_m=0.0, noise_deg=0.0,
-                           gm_sigma_m=total_m, gm_sigma_deg=total_deg)
+            return replace(
+                self,
+                law=law,
+                **no_sinusoids,
+                noise_m=0.0,
+                noise_deg=0.0,
+                gm_sigma_m=total_m,
+                gm_sigma_deg=total_deg,
+            )
         if law in ("white", "student", "uniform"):
-            return replace(self, law=law, **no_sinusoids, gm_sigma_m=0.0, gm_sigma_deg=0.0,
-                           noise_m=total_m, noise_deg=total_deg)
-        return replace(self, law=law, schuler_m=0.0, daily_m=0.0, schuler_deg=0.0, daily_deg=0.0,
-                       noise_m=math.sqrt(self.noise_m**2 + vm), noise_deg=math.sqrt(self.noise_deg**2 + vh))
+            return replace(
+                self,
+                law=law,
+                **no_sinusoids,
+                gm_sigma_m=0.0,
+                gm_sigma_deg=0.0,
+                noise_m=total_m,
+                noise_deg=total_deg,
+            )
+        return replace(
+            self,
+            law=law,
+            schuler_m=0.0,
+            daily_m=0.0,
+            schuler_deg=0.0,
+            daily_deg=0.0,
+            noise_m=math.sqrt(self.noise_m**2 + vm),
+            noise_deg=math.sqrt(self.noise_deg**2 + vh),
+        )
 
     def _components(self, channel: str) -> tuple[float, float, float, float]:
         """(schuler, daily, gm_sigma, noise) of ``channel`` after the law is applied."""
@@ -241,6 +292,7 @@ DEFAULT_MODELS: tuple[ErrorModel, ErrorModel, ErrorModel] = (
 
 # --- faults -------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class Fault:
     """A fault of one INS's position: from ``start`` seconds after the voyage's first epoch on,
@@ -270,6 +322,7 @@ class Fault:
 
 
 # --- the voyage -------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Voyage:
@@ -453,11 +506,18 @@ def simulate(
     arrays = (t, true_lat, true_lon, true_hdg, lat, lon, hdg, err_n, err_e, err_h)
     for a in arrays:
         a.flags.writeable = False
-    return Voyage(*arrays, speed_kn=float(speed_kn), rate=float(rate), models=applied,
-                  common=float(common), faults=tuple(faults))
+    return Voyage(
+        *arrays,
+        speed_kn=float(speed_kn),
+        rate=float(rate),
+        models=applied,
+        common=float(common),
+        faults=tuple(faults),
+    )
 
 
 # --- NMEA rendering ---------------------------------------------------------------------------
+
 
 def _shift(t: Array, y: Array, skew: float, period: float | None = None) -> Array:
     """``y`` at ``t + skew`` by linear interpolation (extrapolating past the ends).
@@ -484,10 +544,14 @@ def _coord(x: Array, deg_digits: int, pos: str, neg: str) -> list[str]:
     mins, frac = np.divmod(rest, 1_000_000)
     hemi = np.where((x < 0.0) & (q > 0), neg, pos)
     if deg_digits == 2:
-        return [f"{d:02d}{m:02d}.{f:06d},{h}" for d, m, f, h in
-                zip(deg.tolist(), mins.tolist(), frac.tolist(), hemi.tolist(), strict=True)]
-    return [f"{d:03d}{m:02d}.{f:06d},{h}" for d, m, f, h in
-            zip(deg.tolist(), mins.tolist(), frac.tolist(), hemi.tolist(), strict=True)]
+        return [
+            f"{d:02d}{m:02d}.{f:06d},{h}"
+            for d, m, f, h in zip(deg.tolist(), mins.tolist(), frac.tolist(), hemi.tolist(), strict=True)
+        ]
+    return [
+        f"{d:03d}{m:02d}.{f:06d},{h}"
+        for d, m, f, h in zip(deg.tolist(), mins.tolist(), frac.tolist(), hemi.tolist(), strict=True)
+    ]
 
 
 def _angle(x: Array, decimals: int) -> list[str]:
@@ -507,12 +571,19 @@ def _check(sentences: Sequence[str], talker: str) -> None:
 
 
 def _render(
-    t: Array, lat: Array, lon: Array, hdg: Array, cog: Array, speed_kn: float,
-    sentences: Sequence[str], talker: str, quality: int,
+    t: Array,
+    lat: Array,
+    lon: Array,
+    hdg: Array,
+    cog: Array,
+    speed_kn: float,
+    sentences: Sequence[str],
+    talker: str,
+    quality: int,
 ) -> Iterator[tuple[float, str]]:
     sog = f"{speed_kn:.1f}"
     for i0 in range(0, t.shape[0], _CHUNK):
-        tt = t[i0:i0 + _CHUNK]
+        tt = t[i0 : i0 + _CHUNK]
         times = tt.tolist()
         tms = [hhmmss(x) for x in times]
         # the date of the rounded time, so 23:59:59.996 is 00:00:00.00 of the next day
@@ -520,21 +591,25 @@ def _render(
         days = {int(k): int(k) * 86400.0 for k in np.unique(day)}
         need = set(sentences)
         if need & {"RMC", "GGA", "GLL"}:
-            la = _coord(lat[i0:i0 + _CHUNK], 2, "N", "S")
-            lo = _coord(lon[i0:i0 + _CHUNK], 3, "E", "W")
+            la = _coord(lat[i0 : i0 + _CHUNK], 2, "N", "S")
+            lo = _coord(lon[i0 : i0 + _CHUNK], 3, "E", "W")
         if need & {"HDT", "THS"}:
-            hd = _angle(hdg[i0:i0 + _CHUNK], 3)
+            hd = _angle(hdg[i0 : i0 + _CHUNK], 3)
         columns: list[list[str]] = []
         for kind in sentences:
             if kind == "RMC":
                 ddmm = {k: ddmmyy(v) for k, v in days.items()}
                 dates = [ddmm[k] for k in day.tolist()]
-                cg = _angle(cog[i0:i0 + _CHUNK], 1)
-                bodies = [f"{talker}RMC,{tm},A,{a},{o},{sog},{c},{d},,,A"
-                          for tm, a, o, c, d in zip(tms, la, lo, cg, dates, strict=True)]
+                cg = _angle(cog[i0 : i0 + _CHUNK], 1)
+                bodies = [
+                    f"{talker}RMC,{tm},A,{a},{o},{sog},{c},{d},,,A"
+                    for tm, a, o, c, d in zip(tms, la, lo, cg, dates, strict=True)
+                ]
             elif kind == "GGA":
-                bodies = [f"{talker}GGA,{tm},{a},{o},{quality},08,1.0,0.0,M,0.0,M,,"
-                          for tm, a, o in zip(tms, la, lo, strict=True)]
+                bodies = [
+                    f"{talker}GGA,{tm},{a},{o},{quality},08,1.0,0.0,M,0.0,M,,"
+                    for tm, a, o in zip(tms, la, lo, strict=True)
+                ]
             elif kind == "GLL":
                 bodies = [f"{talker}GLL,{a},{o},{tm},A,A" for tm, a, o in zip(tms, la, lo, strict=True)]
             elif kind == "HDT":
@@ -576,7 +651,10 @@ def nmea_lines(
         wrap_lon(_shift(t, voyage.lon[ins], skew, 360.0)),
         wrap_hdg(_shift(t, voyage.hdg[ins], skew, 360.0)),
         wrap_hdg(_shift(t, voyage.true_hdg, skew, 360.0)),
-        voyage.speed_kn, sentences, talker, quality=1,
+        voyage.speed_kn,
+        sentences,
+        talker,
+        quality=1,
     )
 
 
@@ -594,7 +672,12 @@ def reference_lines(
         t + skew,
         _shift(t, voyage.true_lat, skew),
         wrap_lon(_shift(t, voyage.true_lon, skew, 360.0)),
-        true_hdg, true_hdg, voyage.speed_kn, sentences, talker, quality=1,
+        true_hdg,
+        true_hdg,
+        voyage.speed_kn,
+        sentences,
+        talker,
+        quality=1,
     )
 
 
@@ -646,8 +729,10 @@ def write_logs(
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     skews = _skews(voyage, skews)
-    paths = [_write(nmea_lines(voyage, j, sentences, talker, skews[j]), out / f"ins{j + 1}.nmea")
-             for j in range(voyage.n_ins if ins_logs else 0)]
+    paths = [
+        _write(nmea_lines(voyage, j, sentences, talker, skews[j]), out / f"ins{j + 1}.nmea")
+        for j in range(voyage.n_ins if ins_logs else 0)
+    ]
     if reference:
         paths.append(_write(reference_lines(voyage), out / "reference.nmea"))
     return paths

@@ -72,25 +72,45 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.epilog = EPILOG
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--quick", action="store_true", help="the CI subset (see modes below)")
-    p.add_argument("--runs", type=_positive_int, default=None,
-                   help=f"voyages per row (default {FULL_RUNS}, --quick {QUICK_RUNS})")
-    p.add_argument("--seed", type=int, default=1000,
-                   help="run r of every row uses seed SEED + r (default 1000)")
+    p.add_argument(
+        "--runs",
+        type=_positive_int,
+        default=None,
+        help=f"voyages per row (default {FULL_RUNS}, --quick {QUICK_RUNS})",
+    )
+    p.add_argument(
+        "--seed", type=int, default=1000, help="run r of every row uses seed SEED + r (default 1000)"
+    )
     p.add_argument("--format", choices=("markdown", "csv"), default="markdown", help="default markdown")
     p.add_argument("--laws", type=_list(LAWS), default=None, help="comma-separated subset of the laws")
     p.add_argument("--ratios", type=_list(), default=None, help="e.g. 1:2:4,1:1:1")
     p.add_argument("--rhos", type=_list(), default=None, help="e.g. 0,0.3")
     p.add_argument("--methods", type=_list(("paper", "grubbs")), default=None, help="paper,grubbs")
-    p.add_argument("--faults", type=_list(), default=None,
-                   help="fault cases by name, e.g. 'none,step 5x INS3' (names as in the table)")
-    p.add_argument("--apriori", action="store_true",
-                   help="configure each INS's a priori RMSE (apriori_lat/lon/hdg) as its true RMSE")
-    p.add_argument("--config", metavar="FILE",
-                   help="take [estimator], [integrity], [fusion], [alerts] from FILE "
-                        "(the matrix sets sampling interval/window, method and the INS)")
-    p.add_argument("--epochs-per-tick", type=int, default=1, metavar="N",
-                   help="fusion epochs per 600 s tick (default 1: the fused fix at the ticks only; "
-                        "N > 1 shows a blend shorter than a tick, at N times the fusion cost)")
+    p.add_argument(
+        "--faults",
+        type=_list(),
+        default=None,
+        help="fault cases by name, e.g. 'none,step 5x INS3' (names as in the table)",
+    )
+    p.add_argument(
+        "--apriori",
+        action="store_true",
+        help="configure each INS's a priori RMSE (apriori_lat/lon/hdg) as its true RMSE",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="take [estimator], [integrity], [fusion], [alerts] from FILE "
+        "(the matrix sets sampling interval/window, method and the INS)",
+    )
+    p.add_argument(
+        "--epochs-per-tick",
+        type=int,
+        default=1,
+        metavar="N",
+        help="fusion epochs per 600 s tick (default 1: the fused fix at the ticks only; "
+        "N > 1 shows a blend shorter than a tick, at N times the fusion cost)",
+    )
     p.add_argument("--csv", metavar="FILE", help="also write the CSV table to FILE")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
 
@@ -142,8 +162,13 @@ def main(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise ConfigError("--jobs must be >= 1")
 
-    settings = [mc.Setting(law, ratio, rho, method)
-                for law in laws for ratio in ratios for rho in rhos for method in methods]
+    settings = [
+        mc.Setting(law, ratio, rho, method)
+        for law in laws
+        for ratio in ratios
+        for rho in rhos
+        for method in methods
+    ]
     if args.epochs_per_tick < 1:
         raise ConfigError("--epochs-per-tick must be >= 1")
     geometry = mc.Geometry(epochs_per_tick=args.epochs_per_tick)
@@ -153,8 +178,9 @@ def main(args: argparse.Namespace) -> int:
     parse(mc.config_dict("paper", geometry, 3, sections), args.config or "<validate>")
     started = time.time()
     with Progress(len(settings) * runs, "validate", unit=" voyages") as bar:
-        rows = mc.matrix(settings, cases, runs, args.seed, geometry, sections, args.apriori, args.jobs,
-                         progress=bar.update)
+        rows = mc.matrix(
+            settings, cases, runs, args.seed, geometry, sections, args.apriori, args.jobs, progress=bar.update
+        )
     if args.csv:
         try:
             with open(args.csv, "w", encoding="utf-8", newline="") as fh:
@@ -165,13 +191,15 @@ def main(args: argparse.Namespace) -> int:
         csv.writer(sys.stdout, lineterminator="\n").writerows(mc.csv_rows(rows))
         return 0
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(started))
-    print(f"trinav {__version__} validate{' --quick' if quick else ''}: {stamp}, {runs} runs per row, "
-          f"seed {args.seed}, ticks {geometry.interval:g} s, window {geometry.window / 3600:g} h, "
-          f"voyages {geometry.days:g} d ({geometry.ticks} ticks), warm-up {geometry.warmup} ticks, "
-          f"faults from tick {geometry.onset} (offsets from tick 0), "
-          f"{geometry.epochs_per_tick} fusion epoch{'s' if geometry.epochs_per_tick > 1 else ''} a tick"
-          f"{', a priori RMSE configured' if args.apriori else ''}"
-          f"{', config ' + args.config if args.config else ''}; {time.time() - started:.0f} s")
+    print(
+        f"trinav {__version__} validate{' --quick' if quick else ''}: {stamp}, {runs} runs per row, "
+        f"seed {args.seed}, ticks {geometry.interval:g} s, window {geometry.window / 3600:g} h, "
+        f"voyages {geometry.days:g} d ({geometry.ticks} ticks), warm-up {geometry.warmup} ticks, "
+        f"faults from tick {geometry.onset} (offsets from tick 0), "
+        f"{geometry.epochs_per_tick} fusion epoch{'s' if geometry.epochs_per_tick > 1 else ''} a tick"
+        f"{', a priori RMSE configured' if args.apriori else ''}"
+        f"{', config ' + args.config if args.config else ''}; {time.time() - started:.0f} s"
+    )
     print()
     print(mc.markdown(rows))
     return 0

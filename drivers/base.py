@@ -239,7 +239,7 @@ def read_logs(
 def _log_reader(driver: str) -> Callable[..., Iterable[ReadingBlock]]:
     reader = _lookup(LOG_READERS, driver)
     if driver in BLOCK_LOG_READERS:
-        return reader  # type: ignore[no-any-return]
+        return reader  # type: ignore[no-any-return]  # the registry's factory comes from importlib
     return lambda *args: _in_blocks(reader(*args))
 
 

@@ -34,7 +34,7 @@ import select
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -199,7 +199,8 @@ class _Field:
 
     @property
     def size(self) -> np.ndarray:
-        return self.b - self.a
+        size: np.ndarray = self.b - self.a
+        return size
 
 
 def _decimal(
@@ -277,7 +278,7 @@ class _Lines:
     heading: np.ndarray  # NaN when empty
 
     def take(self, rows: slice) -> _Lines:
-        return _Lines(*(getattr(self, f)[rows] for f in self.__slots__))  # type: ignore[attr-defined]
+        return _Lines(*(getattr(self, f)[rows] for f in self.__slots__))
 
 
 class NmeaParser:
@@ -421,13 +422,15 @@ class NmeaParser:
             inner = starters[(starters > 0) & (before != 10) & (before != 92)]
             convertible[np.searchsorted(ends, inner)] = False
         rows = np.flatnonzero(convertible)
+        converted: tuple[np.ndarray, _Lines] | None
         try:
-            lines = self._convert(arr, starts[rows], stop[rows]) if rows.size else None
+            converted = self._convert(arr, starts[rows], stop[rows]) if rows.size else None
         except (ValueError, IndexError) as err:  # a bug, never a crash: the per-line rules take them
             log.debug("columnar conversion failed: %s", err)
-            lines = None
-        if lines is not None:
-            claimed, lines = lines
+            converted = None
+        lines: _Lines | None = None
+        if converted is not None:
+            claimed, lines = converted
             label[rows[claimed]] = _CLAIMED
         used = np.flatnonzero(label != _NEUTRAL)
         if used.size == 0:
@@ -1028,7 +1031,7 @@ class Nmea0183Source(Source):
         super().__init__(entry.name, (index,))
         self.port: str = entry.port
         self.baudrate: int = entry.baudrate
-        self._serial = None
+        self._serial: Any = None  # a pyserial port (Serial, or what serial_for_url gives for a URL)
         self._identity: tuple[int, int, int] | None = None
         self._checked = 0.0
         self.parser = NmeaParser(

@@ -48,8 +48,17 @@ def test_geometry_of_the_matrix() -> None:
 
 
 def test_figures_of_a_hand_made_trace() -> None:
-    white = ErrorModel(schuler_m=0.0, daily_m=0.0, gm_sigma_m=0.0, noise_m=10.0, schuler_deg=0.0,
-                       daily_deg=0.0, gm_sigma_deg=0.0, noise_deg=0.01, law="white")
+    white = ErrorModel(
+        schuler_m=0.0,
+        daily_m=0.0,
+        gm_sigma_m=0.0,
+        noise_m=10.0,
+        schuler_deg=0.0,
+        daily_deg=0.0,
+        gm_sigma_deg=0.0,
+        noise_deg=0.01,
+        law="white",
+    )
     models = (white, white.scaled(2.0), white.scaled(4.0))
     voyage = simulate(START, SMALL.ticks * 600.0, 1 / 600.0, seed=3, models=models)
     case = FaultCase("step", 2, 5.0)  # INS 3 from tick 17
@@ -102,8 +111,12 @@ def test_fault_cases_equal_separate_runs() -> None:
     # the step and ramp cases continue a copy of the no-fault pipeline from the onset
     geometry = Geometry(days=1.5, window=43_200.0)
     setting = Setting("gauss_markov", (1.0, 2.0, 1.3), 0.3, "paper")
-    cases = (FaultCase("none"), FaultCase("step", 1, 5.0), FaultCase("ramp", 0, 1.0),
-             FaultCase("offset", 2, 5.0))
+    cases = (
+        FaultCase("none"),
+        FaultCase("step", 1, 5.0),
+        FaultCase("ramp", 0, 1.0),
+        FaultCase("offset", 2, 5.0),
+    )
     shortcut = run_voyage(setting, cases, run=2, seed=80, geometry=geometry)
     config = parse(config_dict("paper", geometry))
     models = setting.models()
@@ -111,8 +124,15 @@ def test_fault_cases_equal_separate_runs() -> None:
     signs = np.random.default_rng(np.random.SeedSequence(82, spawn_key=(7,))).choice([-1.0, 1.0], 2)
     for case in cases:
         fault = case.fault(rmse, signs, geometry)
-        voyage = simulate(START, geometry.ticks * geometry.interval, 1 / geometry.interval, seed=82,
-                          models=models, common=0.3, faults=() if fault is None else (fault,))
+        voyage = simulate(
+            START,
+            geometry.ticks * geometry.interval,
+            1 / geometry.interval,
+            seed=82,
+            models=models,
+            common=0.3,
+            faults=() if fault is None else (fault,),
+        )
         trace = Trace.empty(geometry.ticks, 3)
         drive(Pipeline(config, kinds=()), voyage, 0, geometry.ticks, trace)
         alone = run_figures(trace, voyage, case, geometry, 0.95)

@@ -207,9 +207,8 @@ def test_report_on_a_real_log_made_three_ins_against_the_original(tmp_path: Path
 # --- the paper's view: eight days from 25 October, hourly ticks -----------------------------------
 PAPER_START = float(calendar.timegm((2026, 10, 25, 0, 0, 0)))
 PAPER_DAYS = [f"2026-10-{d}" for d in range(25, 32)] + ["2026-11-01"]
-HOURLY = (
-    "[sampling]\ninterval = 3600\nwindow = 86400\nmax_age = 2.0\nmin_samples = 10\n"
-    + "".join(f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "/dev/null"\n' for j in (1, 2, 3))
+HOURLY = "[sampling]\ninterval = 3600\nwindow = 86400\nmax_age = 2.0\nmin_samples = 10\n" + "".join(
+    f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "/dev/null"\n' for j in (1, 2, 3)
 )
 
 

@@ -33,8 +33,16 @@ START = 1_734_048_000.0  # 2024-12-13 00:00:00 UTC
 DAY = 86_400.0
 LAT_TOL = 0.5e-6 / 60.0 + 1e-12  # half the last printed digit of minutes, in degrees
 HDG_TOL = 0.5e-3 + 1e-9
-PERFECT = ErrorModel(schuler_m=0.0, daily_m=0.0, gm_sigma_m=0.0, noise_m=0.0,
-                     schuler_deg=0.0, daily_deg=0.0, gm_sigma_deg=0.0, noise_deg=0.0)
+PERFECT = ErrorModel(
+    schuler_m=0.0,
+    daily_m=0.0,
+    gm_sigma_m=0.0,
+    noise_m=0.0,
+    schuler_deg=0.0,
+    daily_deg=0.0,
+    gm_sigma_deg=0.0,
+    noise_deg=0.0,
+)
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +59,7 @@ def _rms(x: np.ndarray) -> np.ndarray:
 
 
 # --- shape and reproducibility ---------------------------------------------------------------
+
 
 def test_shapes_and_epochs(day_at_tenth_hz: Voyage) -> None:
     v = day_at_tenth_hz
@@ -93,19 +102,31 @@ def test_ins_are_independent() -> None:
         v = simulate(START, DAY, 1 / 60, seed=seed)
         corr.append([np.asarray(np.corrcoef(e))[pairs] for e in (v.err_north_m, v.err_east_m, v.err_hdg_deg)])
     assert np.all(np.abs(np.mean(corr, axis=0)) < 0.12)  # standard error ≈ 0.03
-    short = simulate(START, DAY, 1.0, seed=1, law="gaussian",
-                     models=[replace(m, gm_tau_s=60.0, gm_tau_hdg_s=60.0) for m in DEFAULT_MODELS])
+    short = simulate(
+        START,
+        DAY,
+        1.0,
+        seed=1,
+        law="gaussian",
+        models=[replace(m, gm_tau_s=60.0, gm_tau_hdg_s=60.0) for m in DEFAULT_MODELS],
+    )
     for e in (short.err_north_m, short.err_east_m, short.err_hdg_deg):
         assert np.all(np.abs(np.asarray(np.corrcoef(e))[pairs]) < 0.15)
 
 
 # --- the track and the error conversion ------------------------------------------------------
 
+
 def test_track_speed_and_course() -> None:
     v = simulate(START, 3600.0, 1.0, lat0=10.0, lon0=20.0, speed_kn=12.0, course_deg=45.0)
     north = (v.true_lat[-1] - v.true_lat[0]) * math.pi / 180 * meridian_radius(10.0)
-    east = ((v.true_lon[-1] - v.true_lon[0]) * math.pi / 180
-            * prime_vertical_radius(10.0) * math.cos(math.radians(10.0)))
+    east = (
+        (v.true_lon[-1] - v.true_lon[0])
+        * math.pi
+        / 180
+        * prime_vertical_radius(10.0)
+        * math.cos(math.radians(10.0))
+    )
     dist = 12.0 * 1852.0 * 3599.0 / 3600.0
     assert math.hypot(north, east) == pytest.approx(dist, rel=1e-3)
     assert math.degrees(math.atan2(east, north)) == pytest.approx(45.0, abs=0.1)
@@ -129,6 +150,7 @@ def test_errors_convert_to_degrees_with_m_and_n(day_at_tenth_hz: Voyage) -> None
 
 
 # --- statistics of the errors ----------------------------------------------------------------
+
 
 def test_default_models_realistic_and_ins2_least_precise() -> None:
     for m in DEFAULT_MODELS:
@@ -242,8 +264,11 @@ def test_common_mode_correlates_the_ins_and_keeps_their_rms() -> None:
             assert _rms(err[j]) == pytest.approx(m.rms(ch), rel=0.02)
     # the INS's own part is the error it has without the common mode, scaled by √(1-ρ)
     resid = v.err_north_m - math.sqrt(0.7) * alone.err_north_m
-    np.testing.assert_allclose(resid / resid[0:1] * models[0].rms("north"),
-                               np.array([[m.rms("north")] for m in models]) * np.ones_like(resid), rtol=1e-9)
+    np.testing.assert_allclose(
+        resid / resid[0:1] * models[0].rms("north"),
+        np.array([[m.rms("north")] for m in models]) * np.ones_like(resid),
+        rtol=1e-9,
+    )
     assert v.common == 0.3 and alone.common == 0.0
 
 
@@ -300,6 +325,7 @@ def test_bad_models_and_arguments_are_refused() -> None:
 
 # --- NMEA ------------------------------------------------------------------------------------
 
+
 def _parse(line: str) -> pynmea2.NMEASentence:
     assert line.endswith("\r\n") and line.count("\r\n") == 1 and len(line) <= 82
     return pynmea2.parse(line, check=True)
@@ -311,7 +337,7 @@ def test_lines_parse_and_give_back_the_simulated_values() -> None:
         lines = list(nmea_lines(v, ins, sentences=("RMC", "GGA", "HDT", "GLL", "ZDA", "THS")))
         assert len(lines) == 6 * len(v)
         for i in range(len(v)):
-            rows = lines[6 * i: 6 * i + 6]
+            rows = lines[6 * i : 6 * i + 6]
             assert {tk for tk, _ in rows} == {v.t[i]}
             rmc, gga, hdt, gll, zda = (_parse(line) for _, line in rows[:5])
             for msg in (rmc, gga, gll):
@@ -341,8 +367,11 @@ def test_longitude_wraps_across_the_antimeridian() -> None:
             msg = _parse(line)
             assert abs(_circular_diff(msg.longitude, v.lon[ins, i])) <= LAT_TOL
             assert msg.lat_dir == "S" and msg.lon_dir == ("E" if v.lon[ins, i] >= 0 else "W")
-    east = np.radians(_circular_diff(v.lon, v.true_lon)) * prime_vertical_radius(v.true_lat) * np.cos(
-        np.radians(v.true_lat))
+    east = (
+        np.radians(_circular_diff(v.lon, v.true_lon))
+        * prime_vertical_radius(v.true_lat)
+        * np.cos(np.radians(v.true_lat))
+    )
     np.testing.assert_allclose(east, v.err_east_m, atol=1e-6)
 
 
@@ -354,15 +383,20 @@ def test_heading_wraps_across_north() -> None:
         for i, (_, line) in enumerate(nmea_lines(v, ins, sentences=("HDT",), skew=0.5)):
             heading = _parse(line).heading
             assert Decimal(0) <= heading < Decimal(360)
-            mid = math.degrees(math.atan2(np.sin(np.radians(v.hdg[ins, i:i + 2])).mean(),
-                                          np.cos(np.radians(v.hdg[ins, i:i + 2])).mean()))
+            mid = math.degrees(
+                math.atan2(
+                    np.sin(np.radians(v.hdg[ins, i : i + 2])).mean(),
+                    np.cos(np.radians(v.hdg[ins, i : i + 2])).mean(),
+                )
+            )
             if i < len(v) - 1:  # the half-second state lies between two epochs, across 0/360 too
                 assert abs(_circular_diff(float(heading), mid)) < 0.05
 
 
 def test_rounding_never_prints_360_or_60_minutes() -> None:
-    v = simulate(START, 1.0, 1.0, lat0=10.0 - 1e-9, lon0=-(20.0 - 1e-9), course_deg=359.99999,
-                 models=(PERFECT,))
+    v = simulate(
+        START, 1.0, 1.0, lat0=10.0 - 1e-9, lon0=-(20.0 - 1e-9), course_deg=359.99999, models=(PERFECT,)
+    )
     lines = [line for _, line in nmea_lines(v, 0, sentences=("GGA", "HDT"))]
     assert ",1000.000000,N,02000.000000,W," in lines[0]
     assert lines[1].startswith("$INHDT,0.000,T*")
@@ -384,7 +418,7 @@ def test_reference_lines_are_the_true_track() -> None:
     lines = list(reference_lines(v))
     assert len(lines) == 3 * len(v)
     for i in range(len(v)):
-        rmc, gga, hdt = (_parse(line) for _, line in lines[3 * i: 3 * i + 3])
+        rmc, gga, hdt = (_parse(line) for _, line in lines[3 * i : 3 * i + 3])
         assert rmc.talker == "GP"
         assert abs(gga.latitude - v.true_lat[i]) <= LAT_TOL
         assert abs(_circular_diff(gga.longitude, v.true_lon[i])) <= LAT_TOL

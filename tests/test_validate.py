@@ -18,8 +18,13 @@ COLUMNS = 17
 def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[str], list[dict[str, str]]]:
     """(the markdown lines, the CSV rows) of one ``trinav validate --quick`` run."""
     path = tmp_path_factory.mktemp("validate") / "quick.csv"
-    done = subprocess.run([*TRINAV, "validate", "--quick", "--csv", str(path)],
-                          capture_output=True, text=True, timeout=110, check=False)
+    done = subprocess.run(
+        [*TRINAV, "validate", "--quick", "--csv", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=110,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr
     assert "Traceback" not in done.stderr
     with path.open(encoding="utf-8", newline="") as fh:
@@ -103,24 +108,34 @@ def test_figures_are_in_range_and_the_formats_agree(quick: Quick) -> None:
 
 @pytest.mark.timeout(60)
 def test_help_names_the_modes_and_options() -> None:
-    done = subprocess.run([*TRINAV, "validate", "--help"], capture_output=True, text=True, timeout=50,
-                          check=False)
+    done = subprocess.run(
+        [*TRINAV, "validate", "--help"], capture_output=True, text=True, timeout=50, check=False
+    )
     assert done.returncode == 0
     for option in ("--quick", "--runs", "--seed", "--format", "markdown", "csv", "docs/validation.md"):
         assert option in done.stdout, option
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("argv", [
-    ["--faults", "step 7x INS9"],
-    ["--ratios", "1:2"],
-    ["--rhos", "1.5"],
-    ["--runs", "1"],
-    ["--format", "html"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--faults", "step 7x INS9"],
+        ["--ratios", "1:2"],
+        ["--rhos", "1.5"],
+        ["--runs", "1"],
+        ["--format", "html"],
+    ],
+)
 def test_bad_arguments_are_one_line_and_status_2(argv: list[str], tmp_path: Path) -> None:
-    done = subprocess.run([*TRINAV, "validate", "--quick", *argv], capture_output=True, text=True,
-                          timeout=50, check=False, cwd=tmp_path)
+    done = subprocess.run(
+        [*TRINAV, "validate", "--quick", *argv],
+        capture_output=True,
+        text=True,
+        timeout=50,
+        check=False,
+        cwd=tmp_path,
+    )
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr and done.stdout == ""
     assert len([line for line in done.stderr.splitlines() if line.startswith("trinav")]) == 1
