@@ -34,33 +34,14 @@ from functools import lru_cache
 from itertools import pairwise
 
 from trinav.config import EstimatorConfig, SamplingConfig
+from trinav.geometry import DEG, radii, wrap180
 from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
 
-# WGS-84: deviations in metres use the radii of curvature at the mean latitude of the tick
-WGS84_A = 6378137.0
-WGS84_E2 = 6.69437999014e-3
-DEG = math.pi / 180.0
+# deviations in metres use WGS-84's radii of curvature at the mean latitude of the tick
 
 KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
 RECOMPUTE_EVERY = 4096  # pushes between exact recomputations of the running sums
 GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
-
-
-def radii(lat_deg: float) -> tuple[float, float]:
-    """Meridian (M) and prime-vertical (N) radii of curvature of WGS-84, metres."""
-    s = math.sin(lat_deg * DEG)
-    w = 1.0 - WGS84_E2 * s * s
-    return WGS84_A * (1.0 - WGS84_E2) / (w * math.sqrt(w)), WGS84_A / math.sqrt(w)
-
-
-def wrap180(angle: float) -> float:
-    """Angle in degrees wrapped to (−180, 180]."""
-    a = math.fmod(angle, 360.0)
-    if a <= -180.0:
-        a += 360.0
-    elif a > 180.0:
-        a -= 360.0
-    return a
 
 
 @lru_cache(maxsize=4096)

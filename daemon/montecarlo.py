@@ -26,17 +26,10 @@ import numpy as np
 import numpy.typing as npt
 
 from trinav.config import parse
-from trinav.estimator import DEG
+from trinav.geometry import DEG, meridian_radius, prime_vertical_radius
 from trinav.pipeline import Pipeline
 from trinav.records import DOUBTFUL, INVALID, VALID, FusedFix, InsFix, Sample
-from trinav.simulator import (
-    ErrorModel,
-    Fault,
-    Voyage,
-    meridian_radius,
-    prime_vertical_radius,
-    simulate,
-)
+from trinav.simulator import ErrorModel, Fault, Voyage, simulate
 
 Array = npt.NDArray[np.float64]
 

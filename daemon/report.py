@@ -51,7 +51,8 @@ from trinav.clock import DataClock
 from trinav.config import Config, InsConfig, load
 from trinav.drivers.base import RejectCounter, read_logs
 from trinav.errors import ConfigError
-from trinav.estimator import DEG, deviations, radii
+from trinav.estimator import deviations
+from trinav.geometry import DEG, radii
 from trinav.pipeline import Pipeline, TickResult, merged
 from trinav.progress import Progress, count_lines
 from trinav.records import CHANNELS, InsFix, Reading, ReadingBlock, Sample

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trinav.config import SamplingConfig
-from trinav.estimator import wrap180
+from trinav.geometry import heading360, wrap180
 from trinav.records import InsFix, Reading, ReadingBlock, Sample
 
 MAX_TRACK = 10_000  # readings kept per INS and kind, whatever the input rate
@@ -117,15 +117,6 @@ class _Track:
         for a, b, wraps in zip(v0, v1, angular, strict=True):
             out.append(a + w * (wrap180(b - a) if wraps else b - a))
         return tuple(out)
-
-
-def _normalise_lon(lon: float) -> float:
-    return wrap180(lon)
-
-
-def _normalise_heading(h: float) -> float:
-    h = math.fmod(h, 360.0)
-    return h + 360.0 if h < 0 else h
 
 
 class Sampler:
@@ -290,8 +281,8 @@ class Sampler:
             fixes.append(
                 InsFix(
                     lat=p[0] if p else None,
-                    lon=_normalise_lon(p[1]) if p else None,
-                    heading=_normalise_heading(h[0]) if h else None,
+                    lon=wrap180(p[1]) if p else None,
+                    heading=heading360(h[0]) if h else None,
                 )
             )
         return Sample(tick=tick, fixes=tuple(fixes))

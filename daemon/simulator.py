@@ -42,6 +42,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter  # type: ignore[import-untyped]  # scipy ships no stubs
 
+from trinav.geometry import meridian_radius, prime_vertical_radius, wrap_hdg, wrap_lon
 from trinav.sentences import ddmmyy, frame, hhmmss
 
 Array = npt.NDArray[np.float64]
@@ -52,42 +53,12 @@ SCHULER_PERIOD_S: Final = 84.4 * 60.0  # 2π·sqrt(R/g)
 EARTH_RATE_PERIOD_S: Final = 86_164.1  # the INS "24 h" oscillation runs at Earth rate: a sidereal day
 KNOT_MS: Final = 1852.0 / 3600.0
 
-WGS84_A: Final = 6_378_137.0
-WGS84_F: Final = 1.0 / 298.257223563
-WGS84_E2: Final = WGS84_F * (2.0 - WGS84_F)
-
 LAWS: Final = ("mixed", "gaussian", "schuler", "heavy", "white", "gauss_markov", "student", "uniform")
 _T_NOISE: Final = ("heavy", "student")  # laws whose white noise is Student-t
 COMMON_STREAM: Final = 1_000  # the stream index of the common-mode error (no INS has it)
 SENTENCES: Final = ("RMC", "GGA", "HDT", "GLL", "ZDA", "THS")
 
 _CHUNK = 4096  # epochs rendered at a time: bounds memory for multi-day voyages
-
-
-# --- geodesy ----------------------------------------------------------------------------------
-
-
-def meridian_radius(lat_deg: npt.ArrayLike) -> Array:
-    """M, the WGS-84 radius of curvature in the meridian (metres per radian of latitude)."""
-    s = np.sin(np.radians(lat_deg))
-    return np.asarray(WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s * s) ** 1.5, dtype=np.float64)
-
-
-def prime_vertical_radius(lat_deg: npt.ArrayLike) -> Array:
-    """N, the WGS-84 radius of curvature in the prime vertical (N·cos φ metres per radian of lon)."""
-    s = np.sin(np.radians(lat_deg))
-    return np.asarray(WGS84_A / np.sqrt(1.0 - WGS84_E2 * s * s), dtype=np.float64)
-
-
-def wrap_lon(lon: npt.ArrayLike) -> Array:
-    """Longitude in [-180, 180)."""
-    return np.asarray((np.asarray(lon, dtype=np.float64) + 180.0) % 360.0 - 180.0)
-
-
-def wrap_hdg(hdg: npt.ArrayLike) -> Array:
-    """Heading in [0, 360); a tiny negative value must not come back as 360.0."""
-    h = np.asarray(hdg, dtype=np.float64) % 360.0
-    return np.where(h >= 360.0, 0.0, h)
 
 
 # --- error models -----------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from trinav.config import parse
-from trinav.estimator import radii
+from trinav.geometry import radii
 from trinav.integrity import HOLD, Integrity, Tails, threshold
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, Reading

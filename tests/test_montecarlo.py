@@ -12,6 +12,7 @@ import pytest
 
 from trinav import validate
 from trinav.config import parse
+from trinav.geometry import meridian_radius
 from trinav.montecarlo import (
     CHI2_2DOF_95,
     ERROR_LAWS,
@@ -29,7 +30,7 @@ from trinav.montecarlo import (
     run_voyage,
 )
 from trinav.pipeline import Pipeline
-from trinav.simulator import ErrorModel, meridian_radius, simulate
+from trinav.simulator import ErrorModel, simulate
 
 SMALL = Geometry(interval=600.0, window=6000.0, days=40 * 600.0 / 86_400.0)  # 40 ticks, warm-up 10
 

@@ -11,6 +11,7 @@ import numpy as np
 import pynmea2  # type: ignore[import-untyped]  # ships no py.typed
 import pytest
 
+from trinav.geometry import meridian_radius, prime_vertical_radius
 from trinav.sentences import unframe
 from trinav.simulator import (
     DEFAULT_MODELS,
@@ -19,9 +20,7 @@ from trinav.simulator import (
     Fault,
     Voyage,
     all_lines,
-    meridian_radius,
     nmea_lines,
-    prime_vertical_radius,
     reference_lines,
     simulate,
     tagged_lines,
