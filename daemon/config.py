@@ -102,7 +102,7 @@ ESTIMATOR: dict[str, Key] = {
     "kurtosis_horizon": Key(NUMBER, 259200.0, positive),
     # s; unset: the effective number of samples comes from the deviations' autocorrelation
     "correlation_interval": Key(NUMBER, None, positive),
-    # "paper": m_y = k·m_u (the seed); "grubbs": the three-cornered hat (issue 6)
+    # "paper": m_y = k·m_u (the paper's k); "grubbs": the three-cornered hat (docs/method.md)
     "method": Key(str, "paper", one_of("paper", "grubbs")),
 }
 
@@ -158,7 +158,7 @@ ALERTS: dict[str, Key] = {
 INS_COMMON: dict[str, Key] = {
     "name": Key(str, None),
     "driver": Key(str, _REQUIRED, one_of("nmea0183", "nmea2000")),
-    # a priori RMSE (issue 5): metres, metres, degrees; none until estimated
+    # a priori RMSE: metres, metres, degrees; none until estimated
     "apriori_lat": Key(NUMBER, None, positive),
     "apriori_lon": Key(NUMBER, None, positive),
     "apriori_hdg": Key(NUMBER, None, positive),

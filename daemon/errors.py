@@ -15,9 +15,5 @@ class DriverError(TrinavError, OSError):
     """An input or output lost its device (unplugged, closed, bus error); the owner reopens it."""
 
 
-class DriverTimeout(DriverError, TimeoutError):
-    """A read or open that did not complete in time."""
-
-
 class StateError(TrinavError, RuntimeError):
     """The state database cannot be used (e.g. written by a newer trinav)."""

@@ -1,7 +1,7 @@
 """The seed's method: accuracy indices of each INS from its deviations from the mean of all.
 
 Pure: samples in, indices out; no I/O, no clock, no logging.  Equation numbers refer to
-the seed paper (shared/seed/method-paper.txt) and to issue 2, which fixes the formulas.
+the paper (docs/method.md: the equations, and where we read the paper differently).
 
 Per INS j and channel c (lat, lon in metres on the local plane; hdg in degrees):
     y*  = mean of the valid INS at the tick                                  (1,b)
@@ -11,10 +11,10 @@ Per INS j and channel c (lat, lon in metres on the local plane; hdg in degrees):
     E   = n·Σu⁴ / (Σu²)² − 3                                                 (6)
     r   = Σu_lat·u_lon / √(Σu_lat² · Σu_lon²)                                 (7)
     L   = K_P1E(P, E_h) · K_hm(P) · m_y                                      (8)
-The window stores x = k·u (k of the number of INS valid at that tick, issue 2's two-INS
-rule), so m_y = √(Σx² / (n − 1.45)) whatever the mix of 3- and 2-INS ticks.
+The window stores x = k·u (k of the number of INS valid at that tick, the two-INS
+rule of docs/method.md), so m_y = √(Σx² / (n − 1.45)) whatever the mix of 3- and 2-INS ticks.
 
-``method = "grubbs"`` (issue 6) replaces m_y = k·m_u by Grubbs' three-cornered hat, which
+``method = "grubbs"`` replaces m_y = k·m_u by Grubbs' three-cornered hat, which
 needs no equal-accuracy assumption: with m_uj² = Σu_j² / (n − 1.45) over the ticks at which
 all N INS delivered (N = 3: σ_j² = 3·m_uj² − ½·Σ_k m_uk²; in general, from
 E[u_j²] = (1 − 2/N)·σ_j² + Σσ²/N², σ_j² = (m_uj² − S/N²) / (1 − 2/N), S = Σ_k m_uk² / (1 − 1/N)).
@@ -29,7 +29,6 @@ import math
 from array import array
 from collections import deque
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass
 from functools import lru_cache
 from itertools import pairwise
 
@@ -47,7 +46,7 @@ GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS a
 @lru_cache(maxsize=4096)
 def pearson_quantile(probability: float, kurtosis: float) -> float:
     """K_P1E: two-sided P-quantile, in units of σ, of the symmetric Pearson law with excess
-    kurtosis E (issue 2): E < 0 → beta(a, a), a = (−6/E − 3)/2; E = 0 → normal;
+    kurtosis E (docs/method.md): E < 0 → beta(a, a), a = (−6/E − 3)/2; E = 0 → normal;
     E > 0 → Student t with ν = 4 + 6/E scaled to unit variance."""
     # scipy (0.25 s to import) where it is used: the C inverse CDFs under scipy.stats' ppf
     from scipy import special  # type: ignore[import-untyped]  # no stubs
@@ -274,15 +273,6 @@ class MaxHistory:
         return entries[0][1] if entries else None
 
 
-@dataclass(frozen=True, slots=True)
-class ChannelMoments:
-    """What the indices of one channel follow from (for tests and the report)."""
-
-    n: int
-    s2: float
-    s4: float
-
-
 class Estimator:
     """Per INS: a position window (x_north, x_east) and a heading window (x_hdg), and the
     kurtosis history of each channel over ``kurtosis_horizon``."""
@@ -496,7 +486,7 @@ def grubbs_sigmas(
     mean of all N (same n ticks), as (σ, clamped); None for all while n < min_samples.
 
     E[u_j²] = (1 − 2/N)·σ_j² + S/N² with S = Σσ²; summing, Σ_k E[u_k²] = (1 − 1/N)·S.
-    N = 3: σ_j² = 3·m_uj² − ½·Σ_k m_uk² (issue 6)."""
+    N = 3: σ_j² = 3·m_uj² − ½·Σ_k m_uk² (Grubbs' three-cornered hat, docs/method.md)."""
     count = len(s2)
     dof = n - dof_correction
     if count < 3 or n < min_samples or dof <= 0:

@@ -302,8 +302,7 @@ def collect(
 
     rejects = RejectCounter()
     pipeline = Pipeline(config)
-    if hasattr(pipeline, "select"):  # render nothing, fuse nothing: indices only
-        pipeline.select(())
+    pipeline.select(())  # render nothing, fuse nothing: indices only
     clock = DataClock()  # the INS data's clock, exactly as in analyze
     n_ins = len(config.ins)
     recorder = _Recorder(n_ins, config.sampling.min_samples)

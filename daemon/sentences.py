@@ -67,10 +67,6 @@ def ddmmyy(t: float) -> str:
 # --- field kinds: (render, parse); None renders as an empty field -----------------------------
 
 
-def _parse_float(s: str) -> float | None:
-    return float(s) if s else None
-
-
 def _parse_number(text: str, kind: type) -> object:
     if not text:
         return None
@@ -311,7 +307,7 @@ TNVL = SentenceSpec(
     ),
 )
 
-# $PTNVP,hhmmss.ss,j,m_lat,m_lon,m_hdg,s*hh — the a priori RMSE (issue 5, the seed's conclusion)
+# $PTNVP,hhmmss.ss,j,m_lat,m_lon,m_hdg,s*hh — the a priori RMSE (the paper's conclusion)
 TNVP = SentenceSpec(
     "P",
     (

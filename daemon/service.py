@@ -525,7 +525,3 @@ def run(config: Config) -> int:
         daemon.notifier.stopping()
         daemon.shutdown()
     return 0
-
-
-def wall() -> float:
-    return time.time()

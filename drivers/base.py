@@ -257,7 +257,3 @@ def _in_blocks(readings: Iterable[Reading]) -> Iterator[ReadingBlock]:
 def _one_by_one(blocks: Iterable[ReadingBlock]) -> Iterator[Reading]:
     for block in blocks:
         yield from block.readings()
-
-
-def monotonic() -> float:
-    return time.monotonic()

@@ -113,23 +113,6 @@ SENTENCES = {
 _PATTERNS = {name: s.pattern() for name, s in SENTENCES.items()}
 _TAG_FIELD = re.compile(r"([a-z]):([^,*]*)")
 
-REASONS = (
-    "not_ascii",
-    "no_checksum",
-    "bad_checksum",
-    "too_long",
-    "truncated",
-    "malformed",
-    "out_of_range",
-    "invalid_fix",
-    "no_date",
-    "time_backwards",
-    "time_jump",
-    "unsupported",
-    "bad_tag_block",
-    "comment",
-)
-
 
 def _degrees(value: str, hemisphere: str, deg_digits: int) -> float | None:
     minutes = float(value[deg_digits:])
