@@ -368,11 +368,14 @@ class Daemon:
     def _acknowledge(self, line: str, now: float) -> None:
         """An ACK/ACN line: the alert in its new state goes out at once."""
         kinds = self.pipeline.kinds
-        sentences = [
-            Sentence(k, text, now) for k, text in self.pipeline.alerts.acknowledge(line, now) if k in kinds
-        ]
+        changed = self.pipeline.alerts.acknowledge(line, now)
+        if changed:
+            # persisted and in the status file before the new state goes out: whoever sees
+            # the acknowledged ALR/ALF finds trinav status (and a restart) saying so too
+            self.keeper.save_alerts(self.pipeline.alerts.snapshot())
+            self._write_status()
+        sentences = [Sentence(k, text, now) for k, text in changed if k in kinds]
         if sentences:
-            self.keeper.save_alerts(self.pipeline.alerts.snapshot())  # an ACK survives a restart
             for out in self.outputs:
                 out.send(sentences)
 
