@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from typing import IO, Any
 
 from trinav.config import OutputConfig
-from trinav.drivers.base import backoff_delay, device_identity
+from trinav.drivers.base import Reopening, device_identity
 from trinav.emitter import Sentence
 from trinav.errors import ConfigError, DriverError
 from trinav.sentences import checksum
@@ -125,27 +125,18 @@ class Output(ABC):
                 self.counts["sent"] += 1
 
     def _run(self) -> None:
-        tries = 0
+        reopening = Reopening(self.name, log)
         pending: str | None = None
         while not self._stop.is_set():
             if not self._open_now:
                 try:
                     self._open()
-                    self._open_now = True
-                    if tries:
-                        log.warning("%s: reopened", self.name)
-                    tries = 0
                 except OSError as err:
-                    log.log(
-                        logging.WARNING if tries == 0 else logging.DEBUG,
-                        "%s: cannot open (%s)",
-                        self.name,
-                        err,
-                    )
-                    self._stop.wait(backoff_delay(tries))
-                    tries += 1
+                    self._stop.wait(reopening.failed(err))
                     self._drain_while_closed()
                     continue
+                self._open_now = True
+                reopening.opened()
             if pending is None:
                 try:
                     pending = self._queue.get(timeout=0.2)
@@ -160,7 +151,7 @@ class Output(ABC):
                 pending = None  # written whole, or dropped whole: a lost device keeps it for the next
                 self._idle()
             except OSError as err:
-                log.warning("%s: write failed (%s); reopening", self.name, err)
+                reopening.lost(err, "write failed")
                 self._safe_close()
                 self._open_now = False
 

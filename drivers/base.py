@@ -37,6 +37,50 @@ def backoff_delay(tries: int, base: float = BACKOFF_BASE, maximum: float = BACKO
     return float(min(base * 1.8**tries, maximum))
 
 
+class Reopening:
+    """The reconnect rule every input and output follows, in one place: after a failed open
+    wait ``backoff_delay(tries)``; say the first failure at WARNING and the retries at DEBUG;
+    when the device is back, say after how long and how many failed attempts.  The owner's
+    loop calls ``failed`` (it returns the delay to wait), ``lost`` when an open device goes,
+    and ``opened``."""
+
+    __slots__ = ("_lost_at", "log", "name", "tries")
+
+    def __init__(self, name: str, logger: logging.Logger = log) -> None:
+        self.name = name
+        self.log = logger  # the owner's logger: trinav.drivers or trinav.outputs
+        self.tries = 0  # failed opens since the device was last open
+        self._lost_at: float | None = None  # monotonic time it was lost (or first failed)
+
+    def failed(self, err: BaseException) -> float:
+        self.log.log(
+            logging.WARNING if self.tries == 0 else logging.DEBUG,
+            "%s: cannot open (%s); retrying",
+            self.name,
+            err,
+        )
+        if self._lost_at is None:
+            self._lost_at = time.monotonic()
+        delay = backoff_delay(self.tries)
+        self.tries += 1
+        return delay
+
+    def lost(self, err: BaseException, what: str = "device lost") -> None:
+        self.log.warning("%s: %s (%s); reopening", self.name, what, err)
+        self._lost_at = time.monotonic()
+
+    def opened(self) -> None:
+        if self._lost_at is not None:
+            self.log.warning(
+                "%s: reopened, %.1f s after it was lost (%d failed attempts)",
+                self.name,
+                time.monotonic() - self._lost_at,
+                self.tries,
+            )
+        self.tries = 0
+        self._lost_at = None
+
+
 def device_identity(port: str) -> tuple[int, int, int] | None:
     """(device, inode, rdev) a port's path leads to, symlinks followed; None for a URL or no
     file.  A /dev/serial/by-id link re-pointed at a re-plugged adapter changes it."""
@@ -99,29 +143,15 @@ class Source(ABC):
 
     # --- the policy ----------------------------------------------------------------------
     def run(self, sink: ReadingSink, stop: threading.Event) -> None:
-        tries = 0
-        lost_at: float | None = None  # monotonic time the device was lost (or first failed)
+        reopening = Reopening(self.name)
         while not stop.is_set():
             try:
                 self._open()
             except (OSError, ValueError) as err:
-                level = logging.WARNING if tries == 0 else logging.DEBUG
-                log.log(level, "%s: cannot open (%s); retrying", self.name, err)
                 self.first_open_tried.set()
-                if lost_at is None:
-                    lost_at = time.monotonic()
-                self._wait_to_retry(stop, backoff_delay(tries))
-                tries += 1
+                self._wait_to_retry(stop, reopening.failed(err))
                 continue
-            if lost_at is not None:
-                log.warning(
-                    "%s: reopened, %.1f s after it was lost (%d failed attempts)",
-                    self.name,
-                    time.monotonic() - lost_at,
-                    tries,
-                )
-            tries = 0
-            lost_at = None
+            reopening.opened()
             self.connected = True
             self.first_open_tried.set()
             try:
@@ -129,9 +159,8 @@ class Source(ABC):
                     for reading in self._read():
                         sink(reading)
             except (OSError, ValueError) as err:  # DriverError is an OSError
-                log.warning("%s: device lost (%s); reopening", self.name, err)
+                reopening.lost(err)
                 self.rejects.add("device_lost")
-                lost_at = time.monotonic()
             finally:
                 self.connected = False
                 self._safe_close()
