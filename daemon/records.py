@@ -30,15 +30,20 @@ class Reading:
     lon: float | None = None  # degrees, east positive
     heading: float | None = None  # degrees true, [0, 360)
     received: float = 0.0
+    sog: float | None = None  # speed over ground, knots
+    cog: float | None = None  # course over ground, degrees true, [0, 360)
 
 
 @dataclass(frozen=True, slots=True)
 class InsFix:
-    """One INS at one tick time: interpolated position and heading (None = missing)."""
+    """One INS at one tick time: interpolated position and heading, the latest speed and
+    course over ground (None = missing)."""
 
     lat: float | None
     lon: float | None
     heading: float | None
+    sog: float | None = None  # knots
+    cog: float | None = None  # degrees true
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +104,8 @@ class FusedFix:
     used_heading: tuple[int, ...]
     cov_ne: tuple[float, float, float] | None = None
     var_hdg: float | None = None
+    sog: float | None = None  # knots, of the INS used for the position that give it
+    cog: float | None = None  # degrees true
 
 
 # A frozen dataclass of numpy columns rather than one Reading per line: building 777,600
@@ -107,7 +114,8 @@ class FusedFix:
 @dataclass(frozen=True, slots=True)
 class ReadingBlock:
     """Readings in time order of arrival, as columns: one row per reading, NaN where a
-    Reading has None (a position row has no heading, a heading row no position)."""
+    Reading has None (a position row has no heading, a heading row no position).  The
+    speed and course columns may be left out (None): a block of rows without them."""
 
     ins: np.ndarray  # int64, 0-based [[ins]] index
     time: np.ndarray  # float64, UTC seconds
@@ -115,6 +123,13 @@ class ReadingBlock:
     lon: np.ndarray  # float64, degrees east, NaN = none
     heading: np.ndarray  # float64, degrees true, NaN = none
     received: np.ndarray  # float64, monotonic reception time
+    sog: np.ndarray = None  # type: ignore[assignment]  # float64, knots, NaN = none
+    cog: np.ndarray = None  # type: ignore[assignment]  # float64, degrees true, NaN = none
+
+    def __post_init__(self) -> None:
+        for name in ("sog", "cog"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(self.time.size, math.nan))
 
     def __len__(self) -> int:
         return int(self.time.size)
@@ -137,6 +152,8 @@ class ReadingBlock:
             np.array([nan if r.lon is None else r.lon for r in readings], np.float64),
             np.array([nan if r.heading is None else r.heading for r in readings], np.float64),
             np.array([r.received for r in readings], np.float64),
+            np.array([nan if r.sog is None else r.sog for r in readings], np.float64),
+            np.array([nan if r.cog is None else r.cog for r in readings], np.float64),
         )
 
     @staticmethod
@@ -169,17 +186,19 @@ class ReadingBlock:
             return [None if v != v else v for v in values.tolist()]  # NaN → None
 
         return [
-            Reading(i, t, la, lo, h, rc)
-            for i, t, la, lo, h, rc in zip(
+            Reading(i, t, la, lo, h, rc, sg, cg)
+            for i, t, la, lo, h, rc, sg, cg in zip(
                 self.ins.tolist(),
                 self.time.tolist(),
                 opt(self.lat),
                 opt(self.lon),
                 opt(self.heading),
                 self.received.tolist(),
+                opt(self.sog),
+                opt(self.cog),
                 strict=True,
             )
         ]
 
 
-_BLOCK_FIELDS = ("ins", "time", "lat", "lon", "heading", "received")
+_BLOCK_FIELDS = ("ins", "time", "lat", "lon", "heading", "received", "sog", "cog")

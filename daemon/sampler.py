@@ -9,7 +9,9 @@ could be due, so that a day at hourly ticks is a few dozen blocks, not 777,600 c
 For each INS and each of position and heading: interpolate between the INS's last reading at
 or before the tick and its first after it (waiting for the latter at most ``max_age``);
 else take the latest reading not older than ``max_age``; else the INS is missing at this
-tick.  A tick is resolved when every INS has a reading after it or the clock is past
+tick.  Speed and course over ground are not interpolated and hold no tick back: a tick
+takes each INS's latest SOG/COG at or before it, not older than ``max_age`` (which has
+always arrived when the positions after the tick that resolve it have).  A tick is resolved when every INS has a reading after it or the clock is past
 tick + ``max_age``.  An INS with nothing recent before the tick is waited for too: live,
 its reading of the tick may still be on its way (each INS has its own line and thread), and
 only the clock says when it is too late.
@@ -31,12 +33,13 @@ from trinav.estimator import wrap180
 from trinav.records import InsFix, Reading, ReadingBlock, Sample
 
 MAX_TRACK = 10_000  # readings kept per INS and kind, whatever the input rate
+KINDS = 3  # tracks per INS: position, heading, motion (SOG/COG)
 CATCH_UP_TICKS = 10  # a clock this many intervals (and ≥ 60 s) ahead skips the ticks between
 
 
 @dataclass(slots=True)
 class _Track:
-    """Readings of one INS of one kind (position or heading), in time order."""
+    """Readings of one INS of one kind (position, heading or motion), in time order."""
 
     times: deque[float]
     values: deque[tuple[float, ...]]
@@ -118,6 +121,17 @@ class _Track:
             out.append(a + w * (wrap180(b - a) if wraps else b - a))
         return tuple(out)
 
+    def latest(self, tick: float, max_age: float) -> tuple[float, ...] | None:
+        """The last reading at or before ``tick``, not older than ``max_age``."""
+        found = None
+        for t, value in zip(self.times, self.values, strict=True):  # short: pruned to the tick
+            if t > tick:
+                break
+            found = (t, value)
+        if found is None or tick - found[0] > max_age:
+            return None
+        return found[1]
+
 
 def _normalise_lon(lon: float) -> float:
     return wrap180(lon)
@@ -137,6 +151,7 @@ class Sampler:
         self.max_age = sampling.max_age
         self.positions = [_Track(deque(), deque()) for _ in range(n_ins)]
         self.headings = [_Track(deque(), deque()) for _ in range(n_ins)]
+        self.motions = [_Track(deque(), deque()) for _ in range(n_ins)]  # (SOG, COG), NaN = none
         self.next_tick: float | None = None
         self.skipped_ticks = 0
         self._waiting: list[Reading] = []  # added one by one, not yet in the tracks
@@ -177,10 +192,12 @@ class Sampler:
         tick = self.next_tick  # memory stays bounded between hourly ticks
         position = np.flatnonzero(~(np.isnan(block.lat) | np.isnan(block.lon)))
         heading = np.flatnonzero(~np.isnan(block.heading))
-        # one track per INS and kind (2·ins: position, 2·ins + 1: heading), arrival order kept
-        rows = np.concatenate((position, heading))
-        key = 2 * block.ins[rows]
-        key[position.size :] += 1
+        motion = np.flatnonzero(~(np.isnan(block.sog) & np.isnan(block.cog)))
+        # one track per INS and kind (3·ins: position, + 1: heading, + 2: motion), arrival order kept
+        rows = np.concatenate((position, heading, motion))
+        key = KINDS * block.ins[rows]
+        key[position.size : position.size + heading.size] += 1
+        key[position.size + heading.size :] += 2
         order = np.argsort(key, kind="stable")
         rows, key = rows[order], key[order]
         times = block.time[rows]
@@ -189,21 +206,24 @@ class Sampler:
         if same.any():
             last = np.flatnonzero(np.append(~same, True))
             rows, key, times = rows[last], key[last], times[last]
-        bounds = np.searchsorted(key, np.arange(2 * self.n_ins + 1))
+        bounds = np.searchsorted(key, np.arange(KINDS * self.n_ins + 1))
         # the common case, for every track at once: each track's readings increase
         increasing = bool(np.all((times[1:] > times[:-1]) | (key[1:] != key[:-1])))
         if tick is not None:
             at_or_before = np.concatenate(([0], np.cumsum(times <= tick)))[bounds]
             counts = (at_or_before[1:] - at_or_before[:-1]).tolist()
         else:
-            counts = [0] * (2 * self.n_ins)
+            counts = [0] * (KINDS * self.n_ins)
         lat, lon, hdg = block.lat[rows], block.lon[rows], block.heading[rows]
+        sog, cog = block.sog[rows], block.cog[rows]
         listed = times.tolist()
+        kinds = (self.positions, self.headings, self.motions)
         for k, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True)):
             if a == b:
                 continue
-            track = self.headings[k // 2] if k % 2 else self.positions[k // 2]
-            columns = (hdg[a:b],) if k % 2 else (lat[a:b], lon[a:b])
+            ins, kind = divmod(k, KINDS)
+            track = kinds[kind][ins]
+            columns = ((lat[a:b], lon[a:b]), (hdg[a:b],), (sog[a:b], cog[a:b]))[kind]
             newest = track.times[-1] if track.times else -math.inf
             if not increasing or listed[a] < newest:
                 track.add_block(times[a:b], columns, tick)
@@ -282,16 +302,20 @@ class Sampler:
     def _sample(self, tick: float) -> Sample:
         self._take_waiting()
         fixes = []
-        for pos, hdg in zip(self.positions, self.headings, strict=True):
+        for pos, hdg, motion in zip(self.positions, self.headings, self.motions, strict=True):
             p = pos.at(tick, self.max_age, (False, True))
             h = hdg.at(tick, self.max_age, (True,))
+            v = motion.latest(tick, self.max_age)
             pos.prune(tick)
             hdg.prune(tick)
+            motion.prune(tick)
             fixes.append(
                 InsFix(
                     lat=p[0] if p else None,
                     lon=_normalise_lon(p[1]) if p else None,
                     heading=_normalise_heading(h[0]) if h else None,
+                    sog=None if v is None or math.isnan(v[0]) else v[0],
+                    cog=None if v is None or math.isnan(v[1]) else v[1],
                 )
             )
         return Sample(tick=tick, fixes=tuple(fixes))

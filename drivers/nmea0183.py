@@ -7,7 +7,7 @@ gives no reading is counted by reason; nothing here raises on bad input.
 
 Time rule (README, "Time of a reading"): a reading carries the UTC time of its own
 sentence (hhmmss.ss) on the INS's current date (from RMC or ZDA; a time of day more than
-12 h before the previous one rolls the date over).  HDT and THS carry no time: they take the
+12 h before the previous one rolls the date over).  HDT, THS and VTG carry no time: they take the
 time of the same INS's last timed sentence when that was received less than 0.5 s ago (the
 same epoch), else that time plus the monotonic time elapsed since it when it was received
 less than 10 s ago (the INS's own clock carried on, whatever the computer's clock says),
@@ -33,7 +33,7 @@ import re
 import select
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -105,6 +105,8 @@ SENTENCES = {
         # time, lat, N/S, lon, E/W, mode
         SentenceType("GNS", ("time", "lat", "ns", "lon", "ew", "mode")),
         SentenceType("HDT", ("angle", "T")),
+        # COG true, T, COG magnetic, M, SOG knots, N, SOG km/h, K [, mode]
+        SentenceType("VTG", ("any", "T", "any", "any", "any", "any", "any", "any"), ("mode",)),
         SentenceType("THS", ("angle", "mode")),
         # time, day, month, year
         SentenceType("ZDA", ("time", "int", "int", "int")),
@@ -112,6 +114,12 @@ SENTENCES = {
 }
 _PATTERNS = {name: s.pattern() for name, s in SENTENCES.items()}
 _TAG_FIELD = re.compile(r"([a-z]):([^,*]*)")
+# SOG and COG fields: a field of another shape gives no value (the position stays); the
+# columnar path takes the same shapes (``_decimal`` with these digit counts)
+SOG_DIGITS, COG_DIGITS, MOTION_DECIMALS = 4, 3, 8
+_SOG = re.compile(rf"\d{{1,{SOG_DIGITS}}}(?:\.\d{{1,{MOTION_DECIMALS}}})?")
+_COG = re.compile(rf"\d{{1,{COG_DIGITS}}}(?:\.\d{{1,{MOTION_DECIMALS}}})?")
+KMH_PER_KNOT = 1.852
 
 REASONS = (
     "not_ascii",
@@ -137,6 +145,16 @@ def _degrees(value: str, hemisphere: str, deg_digits: int) -> float | None:
         return None
     deg = int(value[:deg_digits]) + minutes / 60.0
     return -deg if hemisphere in ("S", "W") else deg
+
+
+def _motion(sog: str, cog: str) -> tuple[float | None, float | None]:
+    """(SOG knots, COG degrees true in [0, 360)) of RMC's or VTG's fields, None where empty
+    or of another shape."""
+    speed = float(sog) if _SOG.fullmatch(sog) else None
+    course = float(cog) if _COG.fullmatch(cog) else None
+    if course is not None and course >= 360.0:
+        course = None
+    return speed, course
 
 
 def _seconds_of_day(text: str) -> float | None:
@@ -275,6 +293,8 @@ class _Lines:
     day: np.ndarray  # RMC date: 00:00 UTC, NaN impossible date
     has_date: np.ndarray
     heading: np.ndarray  # NaN when empty
+    sog: np.ndarray  # RMC's SOG, knots, NaN when none
+    cog: np.ndarray  # RMC's COG, degrees true, NaN when none
 
     def take(self, rows: slice) -> _Lines:
         return _Lines(*(getattr(self, f)[rows] for f in self.__slots__))  # type: ignore[attr-defined]
@@ -552,6 +572,12 @@ class NmeaParser:
             p,
             False,
         )
+        # RMC's SOG and COG (fields 7, 8): a field of another shape is none, as per line
+        f_sog, f_cog = sub(field(7), r), sub(field(8), r)
+        ok_sog, _, sog_r = _decimal(arr, f_sog, 1, SOG_DIGITS, MOTION_DECIMALS, 0)
+        ok_cog, _, cog_r = _decimal(arr, f_cog, 1, COG_DIGITS, MOTION_DECIMALS, 0)
+        sog = spread(np.where(ok_sog, sog_r, math.nan), r, math.nan)
+        cog = spread(np.where(ok_cog & (cog_r < 360.0), cog_r, math.nan), r, math.nan)
         has_date = rmc & (f_date.size > 0)
         day = np.full(n, math.nan)
         if has_date.any():
@@ -577,6 +603,8 @@ class NmeaParser:
             day[keep],
             has_date[keep],
             heading[keep],
+            sog[keep],
+            cog[keep],
         )
 
     def _run(self, lines: _Lines, received: float) -> ReadingBlock | None:
@@ -685,6 +713,8 @@ class NmeaParser:
             np.where(heading_rows, math.nan, lines.lon[events]),
             np.where(heading_rows, lines.heading[events], math.nan),
             np.full(events.size, float(received)),
+            np.where(heading_rows, math.nan, lines.sog[events]),
+            np.where(heading_rows, math.nan, lines.cog[events]),
         )
 
     # --- lines, one at a time: the rules the columnar path follows ---------------------------
@@ -824,7 +854,8 @@ class NmeaParser:
             if g[8] and not self._set_date(ins, g[8]):
                 return []
             ok = g[1] == "A" and (g[11] or "A") != "N"
-            return self._position(ins, g[0], g[2], g[3], g[4], g[5], ok, received, dated)
+            sog, cog = _motion(g[6], g[7])
+            return self._position(ins, g[0], g[2], g[3], g[4], g[5], ok, received, dated, sog, cog)
         if kind == "GLL":
             ok = g[5] == "A" and (g[6] or "A") != "N"
             return self._position(ins, g[4], g[0], g[1], g[2], g[3], ok, received, dated)
@@ -833,6 +864,8 @@ class NmeaParser:
             return self._position(ins, g[0], g[1], g[2], g[3], g[4], ok, received, dated)
         if kind == "HDT":
             return self._heading(ins, g[0], True, received, tag_time)
+        if kind == "VTG":
+            return self._course(ins, g, received, tag_time)
         if kind == "THS":
             # A autonomous, E estimated (dead reckoning) are headings; M manual, S simulator, V invalid
             return self._heading(ins, g[0], g[1] in ("A", "E"), received, tag_time)
@@ -877,6 +910,8 @@ class NmeaParser:
         ok: bool,
         received: float,
         dated: tuple[float | None, float | None],
+        sog: float | None = None,
+        cog: float | None = None,
     ) -> list[Reading]:
         if not ok or not lat or not lon or not ns or not ew:
             self.rejects.add("invalid_fix")
@@ -891,7 +926,7 @@ class NmeaParser:
         if utc is None:
             self.rejects.add("no_date")
             return []
-        return self._timed(ins, Reading(ins, utc, la, lo, None, received), dated)
+        return self._timed(ins, Reading(ins, utc, la, lo, None, received, sog, cog), dated)
 
     def _timed(self, ins: int, reading: Reading, dated: tuple[float | None, float | None]) -> list[Reading]:
         """A timed reading through the time rule (the module's docstring); ``dated`` is the
@@ -964,9 +999,26 @@ class NmeaParser:
         if not 0.0 <= heading < 360.0:
             self.rejects.add("out_of_range")
             return []
+        return self._untimed(Reading(ins, 0.0, None, None, heading, received), tag_time)
+
+    def _course(self, ins: int, g: Sequence[str], received: float, tag_time: float | None) -> list[Reading]:
+        """VTG: COG true and SOG in knots (in km/h when the knots are empty); a field of
+        another shape is none, a VTG with neither (or mode N) gives no reading."""
+        sog, cog = _motion(g[4], g[0])
+        if sog is None:
+            kmh, _ = _motion(g[6], "")
+            sog = None if kmh is None else kmh / KMH_PER_KNOT
+        if (g[8] or "A") == "N" or (sog is None and cog is None):
+            self.rejects.add("invalid_fix")
+            return []
+        return self._untimed(Reading(ins, 0.0, None, None, None, received, sog, cog), tag_time)
+
+    def _untimed(self, reading: Reading, tag_time: float | None) -> list[Reading]:
+        """A reading of a sentence without time (HDT, THS, VTG) on the time rule's time."""
+        ins, received = reading.ins, reading.received
         jump = self._jumps.get(ins)
         if jump is not None and tag_time is None and abs(received - jump.received) <= EPOCH_GAP:
-            jump.readings.append(Reading(ins, jump.time, None, None, heading, received))  # of the held epoch
+            jump.readings.append(replace(reading, time=jump.time))  # of the held epoch
             jump.sentences += 1
             return []
         utc = self._untimed_utc(ins, received, tag_time)
@@ -975,12 +1027,12 @@ class NmeaParser:
             return []
         if not self._forward(ins, utc, strict=False):
             return []
-        return [Reading(ins, utc, None, None, heading, received)]
+        return [replace(reading, time=utc)]
 
     def _untimed_utc(
         self, ins: int, received: float, tag_time: float | None, wall: bool = True
     ) -> float | None:
-        """The time of an HDT/THS (the module's time rule); None when it has none (or, with
+        """The time of an HDT/THS/VTG (the module's time rule); None when it has none (or, with
         ``wall`` false, when it would be the system clock's: each line reads it anew)."""
         last = self._last_timed.get(ins)
         if last is not None and abs(received - last[1]) <= EPOCH_GAP:
