@@ -178,7 +178,7 @@ INS_BY_DRIVER: dict[str, dict[str, Key]] = {
     },
 }
 
-SENTENCE_KINDS = ("GGA", "RMC", "HDT", "THS", "GST", "TNVA", "TNVL", "TNVP", "ALR", "ALF")
+SENTENCE_KINDS = ("GGA", "RMC", "VTG", "HDT", "THS", "GST", "TNVA", "TNVL", "TNVP", "ALR", "ALF")
 DEFAULT_SENTENCES = ("TNVA", "TNVL", "TNVP")
 
 

@@ -1,5 +1,5 @@
 """Indices → sentences: $PTNVA, $PTNVL and $PTNVP per INS per tick (issue 2's interface),
-and the fused fix → GGA, RMC, HDT, THS, GST (issue 6), in that order within an epoch.
+and the fused fix → GGA, RMC, VTG, HDT, THS, GST, in that order within an epoch.
 
 The order and GGA's filled fields are what real consumers take (docs/sentences.md):
 gpsd 3.22 writes a GST's values into its ATT report (invalid JSON) when GST comes between
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from trinav.fusion import ellipse
 from trinav.records import DOUBTFUL, INVALID, FusedFix, InsIndices
-from trinav.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP
+from trinav.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP, VTG
 
 Apriori = tuple[float | None, float | None, float | None]
 
@@ -35,13 +35,14 @@ class Sentence:
 
 
 PROPRIETARY_KINDS = frozenset({"TNVA", "TNVL", "TNVP"})
-FUSED_KINDS = frozenset({"GGA", "RMC", "HDT", "THS", "GST"})
+FUSED_KINDS = frozenset({"GGA", "RMC", "VTG", "HDT", "THS", "GST"})
 ALERT_KINDS = frozenset({"ALR", "ALF"})
 
 GGA_QUALITY = 6  # estimated (dead reckoning): what an inertial position is, to IEC 61162-1
 GGA_SATELLITES = "00"  # satellites in use: none (an inertial fix)
 GGA_HDOP = 99.9  # the top of HDOP's range: no satellite geometry (the accuracy is in GST)
-RMC_MODE = "E"  # estimated (dead reckoning)
+RMC_MODE = "E"  # estimated (dead reckoning), RMC's and VTG's mode indicator
+KMH_PER_KNOT = 1.852
 
 
 def status_letter(ix: InsIndices, mark: str | None) -> str:
@@ -76,8 +77,8 @@ class Emitter:
         return out
 
     def render_fused(self, fix: FusedFix, kinds: Collection[str] = FUSED_KINDS) -> list[Sentence]:
-        """GGA, RMC (position), HDT, THS (heading), then GST (position accuracy) of the fused
-        fix, those asked for."""
+        """GGA, RMC (position, SOG/COG), VTG (SOG/COG), HDT, THS (heading), then GST (position
+        accuracy) of the fused fix, those asked for."""
         t, talker = fix.time, self.talker
         out: list[Sentence] = []
         if fix.lat is not None:  # GGA before RMC: gpsd 3.22 loses the fix mode the other way round
@@ -97,10 +98,20 @@ class Emitter:
                     "status": "A",
                     "lat": fix.lat,
                     "lon": fix.lon,
+                    "sog": fix.sog,
+                    "cog": fix.cog,
                     "date": t,
                     "mode": RMC_MODE,
                 }
                 out.append(Sentence("RMC", RMC.render(talker, values), t))
+            if "VTG" in kinds and (fix.sog is not None or fix.cog is not None):
+                values = {
+                    "cog": fix.cog,
+                    "sog": fix.sog,
+                    "sog_kmh": None if fix.sog is None else fix.sog * KMH_PER_KNOT,
+                    "mode": RMC_MODE,
+                }
+                out.append(Sentence("VTG", VTG.render(talker, values), t))
         if fix.heading is not None:
             if "HDT" in kinds:
                 out.append(Sentence("HDT", HDT.render(talker, {"heading": fix.heading}), t))

@@ -8,7 +8,12 @@ Per channel c (north, east, heading) and INS j used (delivering and marked valid
     σ²  = Σ w_j²·m_y,jc²                    (independent INS errors, as the method assumes;
                                              1 / Σ m⁻² at the target weights)
 Until every INS used has valid estimates, the target weights are equal and the covariance
-unknown.  Fewer than two INS usable: no fused fix (the alerts say why).
+unknown.  Speed and course over ground, of the INS used for the position that give them, with
+w_j = (w_N,j + w_E,j) / 2 renormalised over them:
+    SOG = Σ w_j·SOG_j
+    COG = atan2(Σ w_j·SOG_j·sin COG_j, Σ w_j·SOG_j·cos COG_j)   (the mean velocity's direction:
+                                             a ship at rest, Σ w·SOG = 0, has none)
+Fewer than two INS usable: no fused fix (the alerts say why).
 """
 
 from __future__ import annotations
@@ -28,6 +33,28 @@ def _weighted_angle(values: Sequence[float], weights: Sequence[float]) -> float:
     total = math.fsum(weights)
     mean = ref + math.fsum(w * wrap180(v - ref) for v, w in zip(values, weights, strict=True)) / total
     return mean
+
+
+def motion(
+    fixes: Sequence[InsFix], used: Sequence[int], w_n: Sequence[float], w_e: Sequence[float]
+) -> tuple[float | None, float | None]:
+    """(SOG knots, COG degrees true) of the fused fix (the module's formulas); None where no
+    INS used gives it."""
+    speeds = [(fixes[j].sog, (a + b) / 2.0) for j, a, b in zip(used, w_n, w_e, strict=True)]
+    given = [(v, w) for v, w in speeds if v is not None]
+    total = math.fsum(w for _, w in given)
+    sog = math.fsum(v * w for v, w in given) / total if given and total > 0 else None
+    tracks = [
+        (fixes[j].sog * w, math.radians(fixes[j].cog))  # type: ignore[operator, arg-type]
+        for j, (v, w) in zip(used, speeds, strict=True)
+        if v is not None and fixes[j].cog is not None
+    ]
+    north = math.fsum(s * math.cos(c) for s, c in tracks)
+    east = math.fsum(s * math.sin(c) for s, c in tracks)
+    cog = math.degrees(math.atan2(east, north)) % 360.0 if north or east else None
+    if cog is not None and cog >= 360.0:
+        cog = 0.0
+    return sog, cog
 
 
 def ellipse(cov_ne: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -122,7 +149,7 @@ class Fusion:
             self.heading.clear()
         if len(pos) < MIN_FUSED and len(hdg) < MIN_FUSED:
             return None
-        lat = lon = heading = var_hdg = None
+        lat = lon = heading = var_hdg = sog = cog = None
         cov: tuple[float, float, float] | None = None
         if len(pos) >= MIN_FUSED:
             targets, sigmas = _targets(pos, indices, ("lat", "lon"), self.min_samples)
@@ -131,6 +158,7 @@ class Fusion:
             lon = wrap180(_weighted_angle([fixes[j].lon for j in pos], w_e))  # type: ignore[misc]
             if lon == 180.0:
                 lon = -180.0
+            sog, cog = motion(fixes, pos, w_n, w_e)
             if sigmas is not None:
                 s_n, s_e = sigmas
                 r = [indices[j].correlation or 0.0 for j in pos]  # type: ignore[union-attr]
@@ -162,6 +190,8 @@ class Fusion:
             used_heading=tuple(hdg),
             cov_ne=cov,
             var_hdg=var_hdg,
+            sog=sog,
+            cog=cog,
         )
 
 

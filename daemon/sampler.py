@@ -11,10 +11,11 @@ or before the tick and its first after it (waiting for the latter at most ``max_
 else take the latest reading not older than ``max_age``; else the INS is missing at this
 tick.  Speed and course over ground are not interpolated and hold no tick back: a tick
 takes each INS's latest SOG/COG at or before it, not older than ``max_age`` (which has
-always arrived when the positions after the tick that resolve it have).  A tick is resolved when every INS has a reading after it or the clock is past
-tick + ``max_age``.  An INS with nothing recent before the tick is waited for too: live,
-its reading of the tick may still be on its way (each INS has its own line and thread), and
-only the clock says when it is too late.
+always arrived when the positions after the tick that resolve it have).  A tick is
+resolved when every INS has a reading after it or the clock is past tick + ``max_age``.
+An INS with nothing recent before the tick is waited for too: live, its reading of the
+tick may still be on its way (each INS has its own line and thread), and only the clock
+says when it is too late.
 
 The clock is passed in (``due(now)``): the data's own time in ``analyze``, the data-anchored
 wall clock in ``run`` (daemon/clock.py).  Nothing here reads the system time.

@@ -1,7 +1,7 @@
 """NMEA 0183 framing and the sentences trinav emits, declared as data.
 
 One sentence writer: every emitted line goes through :func:`frame`; every proprietary
-sentence is a :class:`SentenceSpec`, every standard one (GGA, RMC, HDT, THS, GST, ALR, ALF)
+sentence is a :class:`SentenceSpec`, every standard one (GGA, RMC, VTG, HDT, THS, GST, ALR, ALF…)
 a :class:`StandardSpec`, and for both ``render`` and ``parse`` round-trip
 (``render(parse(line)) == line``).  A field that does not parse raises SentenceError:
 a bad field never becomes a number.
@@ -366,6 +366,22 @@ RMC = StandardSpec(
     ),
 )
 
+# VTG: COG degrees true, T, COG magnetic, M, SOG knots, N, SOG km/h, K, mode indicator
+VTG = StandardSpec(
+    "VTG",
+    (
+        Field("cog", "a1"),
+        Field("cog_true", "str", "T"),
+        Field("cog_magnetic", "a1"),
+        Field("cog_magnetic_ref", "str", "M"),
+        Field("sog", "f1"),
+        Field("sog_knots", "str", "N"),
+        Field("sog_kmh", "f1"),
+        Field("sog_kmh_unit", "str", "K"),
+        Field("mode", "str"),
+    ),
+)
+
 # HDT: heading degrees true, T
 HDT = StandardSpec("HDT", (Field("heading", "a3"), Field("true", "str", "T")))
 
@@ -506,6 +522,7 @@ def parse_alc(line: str) -> tuple[str, dict[str, object]]:
 STANDARD_SPECS = {
     "GGA": GGA,
     "RMC": RMC,
+    "VTG": VTG,
     "HDT": HDT,
     "THS": THS,
     "GST": GST,

@@ -177,3 +177,34 @@ def test_fused_fix_does_not_step_when_the_estimates_turn_valid(tmp_path) -> None
 
     assert max(steps(0.0)) > 3.0 * own  # the jump that blending removes (the test can fail)
     assert max(steps(600.0)) <= own
+
+
+def test_sog_cog_with_the_position_weights_by_hand() -> None:
+    """w_j = (w_N + w_E)/2: w_N = (2/3, 1/6, 1/6) from m_lat (1, 2, 2), w_E = (4/9, 4/9, 1/9)
+    from m_lon (2, 2, 4), so w = (5/9, 11/36, 5/36); SOG = Σ w·SOG = 372/36 kn; COG the
+    direction of Σ w·SOG·(cos, sin) COG: north 9.0821, east 0.7831 → 4.9282°."""
+    indices = [ix(0, 1.0, 2.0, 0.1), ix(1, 2.0, 2.0, 0.2), ix(2, 2.0, 4.0, 0.2)]
+    moving = [
+        InsFix(f.lat, f.lon, f.heading, sog, cog)
+        for f, sog, cog in zip(FIXES, (10.0, 12.0, 8.0), (350.0, 10.0, 90.0), strict=True)
+    ]
+    fix = fuse(10.0, moving, [VALID] * 3, indices, 10)
+    assert fix is not None
+    assert fix.sog == pytest.approx(372.0 / 36.0, abs=1e-12)
+    assert fix.cog == pytest.approx(4.92816, abs=1e-5)
+    # an INS without SOG: the others' weights renormalised, (5/9·10 + 11/36·12) / (31/36)
+    partial = [moving[0], moving[1], InsFix(58.0, 9.5, 2.0)]
+    fix = fuse(10.0, partial, [VALID] * 3, indices, 10)
+    assert fix is not None and fix.sog == pytest.approx(332.0 / 31.0, abs=1e-12)
+    # a ship at rest has a speed of 0 and no course (its INS' courses are noise)
+    resting = [
+        InsFix(f.lat, f.lon, f.heading, 0.0, c) for f, c in zip(FIXES, (1.0, 120.0, 250.0), strict=True)
+    ]
+    fix = fuse(10.0, resting, [VALID] * 3, indices, 10)
+    assert fix is not None and fix.sog == 0.0 and fix.cog is None
+    # no INS gives them: none; an INS not used for the position does not count
+    fix = fuse(10.0, FIXES, [VALID] * 3, indices, 10)
+    assert fix is not None and fix.sog is None and fix.cog is None
+    # INS 3 invalid: w_N = (4/5, 1/5), w_E = (1/2, 1/2), w = (0.65, 0.35)
+    fix = fuse(10.0, moving, [VALID, VALID, INVALID], indices, 10)
+    assert fix is not None and fix.sog == pytest.approx(0.65 * 10.0 + 0.35 * 12.0, abs=1e-12)

@@ -179,6 +179,33 @@ def test_fused_epoch_order_and_gga_fields() -> None:
     assert [s.kind for s in Emitter("TNV", 0.95, 5).render_fused(no_heading)] == ["GGA", "RMC", "GST"]
 
 
+def test_fused_sog_cog_in_rmc_and_vtg() -> None:
+    """SOG (kn, one decimal) and COG (°, one decimal) fill RMC's fields 7 and 8; VTG after RMC,
+    before the heading, with km/h = 1.852 kn and mode E."""
+    from trinav.emitter import FUSED_KINDS, Emitter
+    from trinav.records import FusedFix
+    from trinav.sentences import RMC, VTG
+
+    fix = FusedFix(
+        T, -33.8568, 151.2153, 45.5, (0, 1, 2), (0, 1, 2), (100.0, 56.25, 0.0), sog=12.34, cog=359.97
+    )
+    out = Emitter("TNV", 0.95, 5).render_fused(fix, FUSED_KINDS)
+    assert [s.kind for s in out] == ["GGA", "RMC", "VTG", "HDT", "THS", "GST"]
+    rmc = "INRMC,100000.25,A,3351.408000,S,15112.918000,E,12.3,0.0,131225,,,E"
+    assert out[1].text == f"${rmc}*{cks(rmc)}\r\n"
+    vtg = "INVTG,0.0,T,,M,12.3,N,22.9,K,E"
+    assert out[2].text == f"${vtg}*{cks(vtg)}\r\n" and out[2].time == T
+    assert VTG.render(*VTG.parse(out[2].text)) == out[2].text
+    assert VTG.parse(out[2].text)[1]["sog_kmh"] == 22.9  # 12.34 x 1.852 = 22.85
+    assert RMC.parse(out[1].text)[1]["sog"] == 12.3
+    # a course without a speed or a speed alone: VTG with the other field empty; neither: no VTG
+    (vtg_only,) = Emitter("TNV", 0.95, 5).render_fused(
+        FusedFix(T, 1.0, 2.0, None, (0, 1), (), sog=0.0), {"VTG"}
+    )
+    assert vtg_only.text.startswith("$INVTG,,T,,M,0.0,N,0.0,K,E*")
+    assert Emitter("TNV", 0.95, 5).render_fused(FusedFix(T, 1.0, 2.0, None, (0, 1), ()), {"VTG"}) == []
+
+
 def test_alert_command_sentences_golden_and_round_trip() -> None:
     """ACK/ACN as an ECDIS sends them, ARC and ALC as trinav does (checksums by hand above)."""
     from trinav.sentences import ACK, ACN, ARC, parse_alc, render_alc
