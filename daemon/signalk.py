@@ -8,6 +8,8 @@ says, read back with trinav's own sentence specs, in Signal K's units (radians, 
 sentence   paths (``$source``)
 =========  =======================================================================
 GGA, RMC   ``navigation.position`` (``trinav.<talker>``)
+RMC, VTG   ``navigation.speedOverGround`` m/s, ``navigation.courseOverGroundTrue`` rad
+           (when the sentence has them)
 HDT, THS   ``navigation.headingTrue``, rad
 GST        ``navigation.trinav.fused.{semiMajorAxis,semiMinorAxis}`` m,
            ``.orientation`` rad, ``.{latitude,longitude}StandardDeviation`` m
@@ -39,6 +41,7 @@ from trinav.outputs import UdpOutput
 from trinav.sentences import SPECS, STANDARD_SPECS, SentenceError, unframe
 
 SOURCE = "trinav"
+METRES_PER_KNOT = 1852.0 / 3600.0
 STATE_BY_PRIORITY = {"E": "emergency", "A": "alarm", "W": "warn", "C": "alert"}
 CHANNELS = (("lat", "latitude"), ("lon", "longitude"), ("hdg", "heading"))
 FUSED = "navigation.trinav.fused"
@@ -72,6 +75,17 @@ def _rad(value: object) -> float | None:
 
 def _num(value: object) -> float | None:
     return float(value) if isinstance(value, (int, float)) else None
+
+
+def _motion(v: Mapping[str, object]) -> dict[str, Any]:
+    """SOG (knots → m/s) and COG (degrees → rad) of an RMC or VTG, those given."""
+    out: dict[str, Any] = {}
+    sog = _num(v["sog"])
+    if sog is not None:
+        out["navigation.speedOverGround"] = sog * METRES_PER_KNOT
+    if v["cog"] is not None:
+        out["navigation.courseOverGroundTrue"] = _rad(v["cog"])
+    return out
 
 
 def delta_values(sentence: Sentence) -> tuple[str, dict[str, Any]] | None:
@@ -110,7 +124,11 @@ def delta_values(sentence: Sentence) -> tuple[str, dict[str, Any]] | None:
     if sentence.kind in ("GGA", "RMC"):
         if v["lat"] is None or v["lon"] is None:
             return None
-        return source, {"navigation.position": {"latitude": v["lat"], "longitude": v["lon"]}}
+        position = {"navigation.position": {"latitude": v["lat"], "longitude": v["lon"]}}
+        return source, position if sentence.kind == "GGA" else {**position, **_motion(v)}
+    if sentence.kind == "VTG":
+        motion = _motion(v)
+        return (source, motion) if motion else None
     if sentence.kind in ("HDT", "THS"):
         return source, {"navigation.headingTrue": _rad(v["heading"])}
     if sentence.kind == "GST":

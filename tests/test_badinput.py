@@ -272,12 +272,19 @@ def test_positions_and_headings_agree_with_pynmea2(name: str) -> None:
             "RMC": lambda m: m.status == "A" and m.lat != "",
             "GLL": lambda m: m.status == "A" and m.lat != "",
             "HDT": lambda m: m.heading not in (None, ""),
+            "VTG": lambda m: m.faa_mode != "N" and (m.true_track is not None or m.spd_over_grnd_kts),
         }.get(kind)
         if theirs_valid is None:
-            assert ours == [], (kind, line)  # PASHR, VTG, ZDA, AIVDM…: no reading
+            assert ours == [], (kind, line)  # PASHR, ZDA, AIVDM…: no reading
             continue
         if not theirs_valid(msg):
             assert ours == [], line
+            continue
+        if kind == "VTG":  # timed as HDT; SOG and COG as pynmea2 reads them
+            assert len(ours) == 1, line
+            assert ours[0].cog == (None if msg.true_track is None else pytest.approx(msg.true_track, abs=1e-12))
+            assert ours[0].sog == pytest.approx(float(msg.spd_over_grnd_kts), abs=1e-12), line
+            compared["motion"] = compared.get("motion", 0) + 1
             continue
         if kind == "HDT":
             # a log has no reception time: HDT takes the time of the INS's last timed sentence
