@@ -282,7 +282,8 @@ def test_positions_and_headings_agree_with_pynmea2(name: str) -> None:
             continue
         if kind == "VTG":  # timed as HDT; SOG and COG as pynmea2 reads them
             assert len(ours) == 1, line
-            assert ours[0].cog == (None if msg.true_track is None else pytest.approx(msg.true_track, abs=1e-12))
+            cog = msg.true_track
+            assert ours[0].cog == (None if cog is None else pytest.approx(cog, abs=1e-12)), line
             assert ours[0].sog == pytest.approx(float(msg.spd_over_grnd_kts), abs=1e-12), line
             compared["motion"] = compared.get("motion", 0) + 1
             continue
