@@ -7,12 +7,12 @@ needs, checked here → Reading.
 
 Decoded PGNs: 129025 Position Rapid Update and 129029 GNSS Position Data give lat/lon,
 127250 Vessel Heading gives the heading when its reference is true (a magnetic heading is
-counted and dropped).  129026 COG/SOG is not read: a course over ground is not a heading,
-and a Reading has no field for it.
+counted and dropped), 129026 COG & SOG Rapid Update the speed and course over ground (a
+magnetic course is counted and dropped; a speed with a course not available is a speed).
 
 Time rule (README, "Input: NMEA 2000"): 129029 carries its own date and time (days since 1970,
-seconds since midnight to 0.1 ms) and a reading of it is stamped with them; 129025 and
-127250 carry none and take the CAN frame's timestamp (UNIX time: the host clock at
+seconds since midnight to 0.1 ms) and a reading of it is stamped with them; 129025, 129026
+and 127250 carry none and take the CAN frame's timestamp (UNIX time: the host clock at
 reception on a live bus, the recorded time in a log).
 
 Not-available values (a field's highest value, for signed fields the highest positive)
@@ -47,10 +47,12 @@ if TYPE_CHECKING:
 
 PGN_VESSEL_HEADING = 127250
 PGN_POSITION_RAPID = 129025
+PGN_COG_SOG_RAPID = 129026
 PGN_GNSS_POSITION = 129029
-WANTED_PGNS = frozenset({PGN_VESSEL_HEADING, PGN_POSITION_RAPID, PGN_GNSS_POSITION})
+WANTED_PGNS = frozenset({PGN_VESSEL_HEADING, PGN_POSITION_RAPID, PGN_COG_SOG_RAPID, PGN_GNSS_POSITION})
 
-HEADING_TRUE = 0  # 127250 "reference": 0 true, 1 magnetic, 2 error, 3 not available
+HEADING_TRUE = 0  # 127250 "reference" and 129026 "cogReference": 0 true, 1 magnetic, 2 error, 3 n/a
+KNOTS_PER_METRE_SECOND = 3600.0 / 1852.0
 GNSS_NO_FIX = 0  # 129029 "method": 0 no GNSS fix (6, dead reckoning, is what an INS may say)
 RECV_TIMEOUT = 0.2  # s: the base's bound on one _read
 REORDER_HORIZON = 2.0  # s: 129029's own time may run a little behind the frames' time in a log
@@ -95,6 +97,8 @@ class FrameDecoder:
         try:
             if pgn == PGN_VESSEL_HEADING:
                 return self._heading(ins, message, frame.timestamp, received)
+            if pgn == PGN_COG_SOG_RAPID:
+                return self._motion(ins, message, frame.timestamp, received)
             return self._position(ins, message, frame.timestamp, received)
         except ValueError:  # a field id the installed nmea2000 does not have (get_field_by_id)
             self._rejects.add("undecodable")
@@ -113,6 +117,29 @@ class FrameDecoder:
             self._rejects.add("out_of_range")
             return None
         return Reading(ins=ins, time=stamp, heading=math.degrees(heading) % 360.0, received=received)
+
+    def _motion(self, ins: int, message: NMEA2000Message, stamp: float, received: float) -> Reading | None:
+        """129026: SOG (m/s → knots) and COG true (rad → degrees)."""
+        sog = _number(message, "sog", "m/s")
+        cog = _number(message, "cog", "rad")
+        if cog is not None:
+            reference = _field(message, "cogReference").raw_value
+            if reference != HEADING_TRUE:
+                self._rejects.add("magnetic_course" if reference == 1 else "not_available")
+                return None
+            if not 0.0 <= cog <= TWO_PI + HEADING_SLACK:
+                self._rejects.add("out_of_range")
+                return None
+        if sog is None and cog is None:
+            self._rejects.add("not_available")
+            return None
+        return Reading(
+            ins=ins,
+            time=stamp,
+            received=received,
+            sog=None if sog is None else sog * KNOTS_PER_METRE_SECOND,
+            cog=None if cog is None else math.degrees(cog) % 360.0,
+        )
 
     def _position(self, ins: int, message: NMEA2000Message, stamp: float, received: float) -> Reading | None:
         lat = _number(message, "latitude", "deg")

@@ -270,7 +270,7 @@ def test_other_devices_pgns_and_frames_are_ignored(decoder: n2k.FrameDecoder, re
     frames = [
         frame(129025, 0x20, position_rapid(10.0, 10.0)),  # another device
         frame(130306, 0x10, bytes(8)),  # wind data from an INS address
-        frame(129026, 0x10, bytes.fromhex("FFFC1027E803FFFF")),  # COG/SOG: not a heading
+        frame(130312, 0x10, bytes(8)),  # temperature from an INS address
         can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False, timestamp=T0),
         can.Message(is_error_frame=True, timestamp=T0),
         frame(129025, 0x10, position_rapid(10.0, 11.0)),
@@ -278,6 +278,34 @@ def test_other_devices_pgns_and_frames_are_ignored(decoder: n2k.FrameDecoder, re
     readings = decode_all(decoder, frames)
     assert [(r.ins, r.lat, r.lon) for r in readings] == [(0, 10.0, 11.0)]  # exact in 1e-7 degree
     assert rejects.snapshot() == {"other_source": 1, "other_pgn": 2, "not_nmea2000": 1, "bus_error": 1}
+
+
+def cog_sog_rapid(cog_rad: int, sog_cm_s: int, reference: int = 0, sid: int = 0xFF) -> bytes:
+    """129026: SID, COG reference 2 bits + 6 reserved bits of 1, COG uint16 1e-4 rad, SOG
+    uint16 0.01 m/s, 16 reserved bits of 1 (raw values: 0xFFFF is not available)."""
+    return struct.pack("<BBHHH", sid, 0xFC | reference, cog_rad, sog_cm_s, 0xFFFF)
+
+
+def test_cog_sog_rapid_golden_bytes_by_hand(decoder: n2k.FrameDecoder, rejects: RejectCounter) -> None:
+    # COG 1.0000 rad = 10000 = 0x2710 true (reference 0 under 0xFC), SOG 10.00 m/s = 0x03E8
+    data = bytes.fromhex("FFFC1027E803FFFF")
+    assert data == cog_sog_rapid(10000, 1000)
+    (reading,) = decode_all(decoder, [frame(129026, 0x11, data)])
+    assert (reading.ins, reading.time, reading.lat, reading.heading) == (1, T0, None, None)
+    assert reading.cog == pytest.approx(57.29577951308232, abs=1e-9)  # 1 rad in degrees
+    assert reading.sog == pytest.approx(10.0 * 3600.0 / 1852.0, abs=1e-12)  # 19.4384 kn
+    # a speed without a course is a speed; magnetic or nothing at all is no reading
+    (still,) = decode_all(decoder, [frame(129026, 0x10, cog_sog_rapid(0xFFFF, 0))])
+    assert (still.sog, still.cog) == (0.0, None)
+    assert decode_all(decoder, [frame(129026, 0x10, cog_sog_rapid(10000, 1000, reference=1))]) == []
+    assert decode_all(decoder, [frame(129026, 0x10, cog_sog_rapid(0xFFFF, 0xFFFF))]) == []
+    assert rejects.snapshot() == {"magnetic_course": 1, "not_available": 1}
+    from nmea2000 import backend  # type: ignore[import-untyped]  # ships no py.typed marker
+
+    theirs = backend.DATABASE.encode(
+        "cogSogRapidUpdate", {"sid": 1, "cogReference": 0, "cog": 1.2345, "sog": 6.17}
+    )
+    assert theirs == cog_sog_rapid(12345, 617, sid=1)  # canboat's layout agrees with the packer
 
 
 # --- open_sources --------------------------------------------------------------------------------
