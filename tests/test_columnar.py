@@ -18,7 +18,7 @@ from trinav.drivers.nmea0183 import NmeaParser
 from trinav.records import Reading, ReadingBlock
 
 DAY = float(calendar.timegm((2024, 3, 1, 0, 0, 0)))
-FIELDS = ("ins", "time", "lat", "lon", "heading", "received")
+FIELDS = ("ins", "time", "lat", "lon", "heading", "received", "sog", "cog")
 
 
 def simulated_log(
@@ -99,15 +99,21 @@ def test_simulator_output_agrees_with_pynmea2(tmp_path: Path) -> None:
     for line in data.decode("ascii").splitlines():
         msg = pynmea2.parse(line, check=True)
         if type(msg).__name__ == "HDT":
-            expected.append((None, None, float(msg.heading)))
+            expected.append((None, None, float(msg.heading), None))
+        elif type(msg).__name__ == "RMC":
+            expected.append((msg.latitude, msg.longitude, None, (msg.spd_over_grnd, msg.true_course)))
         else:
-            expected.append((msg.latitude, msg.longitude, None))
+            expected.append((msg.latitude, msg.longitude, None, (None, None)))
     assert len(expected) == len(ours)
-    for (lat, lon, heading), r in zip(expected, ours.readings(), strict=True):
+    motions = 0
+    for (lat, lon, heading, motion), r in zip(expected, ours.readings(), strict=True):
         if heading is None:
             assert r.lat == pytest.approx(lat, abs=1e-12) and r.lon == pytest.approx(lon, abs=1e-12)
+            assert (r.sog, r.cog) == motion  # RMC's SOG and COG, as pynmea2 reads them
+            motions += motion[0] is not None
         else:
             assert r.heading == pytest.approx(heading, abs=1e-12)
+    assert motions == len(ours) // 3
 
 
 def test_mixed_lines_keep_their_order_and_state() -> None:
@@ -142,6 +148,36 @@ def test_mixed_lines_keep_their_order_and_state() -> None:
     assert ours_rej["time_backwards"] == 1
 
 
+def test_rmc_sog_cog_fields_in_both_paths() -> None:
+    """RMC's SOG/COG of every shape, in a columnar chunk and line by line: the same readings;
+    a field of another shape is no value and the position stays."""
+    t = DAY + 3600.0
+    cases = {  # (SOG, COG) fields → (sog, cog)
+        ("12.0", "45.0"): (12.0, 45.0),
+        ("0", "359.99"): (0.0, 359.99),
+        ("", ""): (None, None),
+        ("1234.5", "360.0"): (1234.5, None),  # 360 is not a course
+        ("12345", "1.123456789"): (None, None),  # five integer digits, nine decimals
+        ("1.", ".5"): (None, None),
+        ("-1.0", "1e2"): (None, None),
+        ("0.05", "0.12345678"): (0.05, 0.12345678),
+    }
+    lines = []
+    for k in range(2 * 128):  # enough lines for the columnar path
+        (sog, cog) = list(cases)[k % len(cases)]
+        fields = rmc(t + k, 59.9, 10.7)[1:-5].split(",")
+        fields[7], fields[8] = sog, cog
+        body = ",".join(fields)
+        lines.append(f"${body}*{cks(body)}\r\n")
+    data = "".join(lines).encode()
+    ours, ours_rej = columnar(data)
+    ref, ref_rej = per_line(data)
+    assert same(ours, ref) and ours_rej == ref_rej == {}
+    assert len(ours) == len(lines)
+    want = [cases[key] for key in (list(cases)[k % len(cases)] for k in range(len(lines)))]
+    assert [(r.sog, r.cog) for r in ours.readings()] == want
+
+
 def test_midnight_without_a_date_and_no_date_yet() -> None:
     day_end = DAY + 86400.0
     data = (gga(day_end - 0.5, 59.9, 10.7) + hdt(1.0) + gga(day_end + 0.5, 59.9, 10.7) + hdt(2.0)).encode()
@@ -160,11 +196,21 @@ def random_readings(rng: random.Random, n: int, n_ins: int = 3) -> list[Reading]
     for _ in range(n):
         j = rng.randrange(n_ins)
         t[j] += rng.choice([0.0, 0.0, 0.25, 0.5, 1.0, 1.0, -0.5, 3.0, 70.0 if rng.random() < 0.02 else 1.0])
-        if rng.random() < 0.5:
-            out.append(Reading(j, t[j], 59.0 + rng.random(), rng.uniform(-180, 180), None))
-        else:
+        kind = rng.random()
+        if kind < 0.4:
+            sog = rng.choice([None, rng.uniform(0, 30)])
+            out.append(Reading(j, t[j], 59.0 + rng.random(), rng.uniform(-180, 180), None, 0.0, sog, None))
+        elif kind < 0.8:
             out.append(Reading(j, t[j], None, None, rng.uniform(0, 360)))
+        else:  # a VTG: speed and course, either may be absent
+            sog, cog = rng.choice([(None, 1.0), (2.0, None), (rng.uniform(0, 30), rng.uniform(0, 360))])
+            out.append(Reading(j, t[j], None, None, None, 0.0, sog, cog))
     return out
+
+
+def nan_none(values: tuple[float, ...]) -> tuple[float | None, ...]:
+    """A motion track's NaN (no SOG or no COG) as None, which compares equal to itself."""
+    return tuple(None if v != v else v for v in values)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -190,7 +236,8 @@ def test_sampler_blocks_of_any_size_equal_reading_by_reading(seed: int) -> None:
                     s.add_block(ReadingBlock.of([r]))
             else:
                 s.add_block(ReadingBlock.of(part))
-            out.append([(list(tr.times), list(tr.values)) for tr in (*s.positions, *s.headings)])
+            tracks = (*s.positions, *s.headings, *s.motions)
+            out.append([(list(tr.times), [nan_none(v) for v in tr.values]) for tr in tracks])
             out.extend(s.due(max(r.time for r in part)))
         out.extend(s.due(max(r.time for r in readings) + 1.0))
         return out
