@@ -23,22 +23,23 @@ from typing import Any
 import pynmea2
 import pytest
 from conftest import REPO, run_trinav
-from test_analyze import make_track, write_logs
+from test_sogcog import write_motion_logs
 
-from trinav.sentences import ALF, ALR, GGA, GST, HDT, RMC, SPECS, THS, parse_alc, unframe
+from trinav.sentences import ALF, ALR, GGA, GST, HDT, RMC, SPECS, THS, VTG, parse_alc, unframe
 
 NODE_MODULES = Path(os.environ.get("TRINAV_NODE_MODULES", REPO / ".ci" / "node" / "node_modules"))
 SIGNALK_PARSE = REPO / "tests" / "node" / "signalk_parse.js"
 SECONDS = 300  # one epoch a second; ticks every 10 s, the window full after 50 s
-FUSED = ["GGA", "RMC", "HDT", "THS", "GST"]
-STANDARD = {"GGA": GGA, "RMC": RMC, "HDT": HDT, "THS": THS, "GST": GST, "ALR": ALR, "ALF": ALF}
+FUSED = ["GGA", "RMC", "VTG", "HDT", "THS", "GST"]
+STANDARD = {"GGA": GGA, "RMC": RMC, "VTG": VTG, "HDT": HDT, "THS": THS, "GST": GST, "ALR": ALR, "ALF": ALF}
+KNOT = 1852.0 / 3600.0  # m/s
 
 
 def run_analyze(tmp: Path, alert_format: str) -> list[str]:
     """The emitted lines of a 300 s run with every sentence kind (alerts through alert_limit_m
-    = 5 m, which the noisiest INS's limiting error exceeds)."""
-    t, lat, lon, hdg = make_track(SECONDS, seed=5)
-    paths = write_logs(tmp, t, lat, lon, hdg)
+    = 5 m, which the noisiest INS's limiting error exceeds; SOG and COG in two INS's RMC and
+    the third's VTG)."""
+    paths = write_motion_logs(tmp, SECONDS, seed=5)[0]
     out = tmp / "fused.nmea"
     ins = "".join(f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea0183"\nport = "/dev/null"\n' for j in (1, 2, 3))
     kinds = [*FUSED, "TNVA", "TNVL", "TNVP", alert_format]
@@ -84,7 +85,7 @@ def day_seconds(hhmmss: str) -> float:
 
 def test_the_run_has_every_kind(emitted: list[str], emitted_alf: list[str]) -> None:
     counts = Counter(kind_of(line) for line in emitted)
-    assert counts["GGA"] == counts["RMC"] == counts["HDT"] == counts["THS"] >= SECONDS - 2
+    assert counts["GGA"] == counts["RMC"] == counts["VTG"] == counts["HDT"] == counts["THS"] >= SECONDS - 2
     assert counts["GST"] >= 200 and counts["TNVA"] >= 20 and counts["ALR"] >= 1
     alf_kinds = Counter(kind_of(line) for line in emitted_alf)
     assert alf_kinds["ALF"] >= 1 and alf_kinds["ALC"] >= 10  # the alert list every repeat_interval
@@ -111,6 +112,7 @@ def test_gpsdecode_reports_valid_json_att_equal_to_hdt_tpv_equal_to_gga(emitted:
         assert report["heading"] == pytest.approx(float(heading), abs=5e-4)
 
     gga = {day_seconds(v["time"]): v for v in (ours(line) for line in emitted if kind_of(line) == "GGA")}
+    rmc = {day_seconds(v["time"]): v for v in (ours(line) for line in emitted if kind_of(line) == "RMC")}
     tpv = [r for r in records if r["class"] == "TPV" and "time" in r]
     matched = 0
     for report in tpv:
@@ -120,6 +122,9 @@ def test_gpsdecode_reports_valid_json_att_equal_to_hdt_tpv_equal_to_gga(emitted:
         assert report["lon"] == pytest.approx(fix["lon"], abs=1e-9)
         assert report["status"] == 5 and report["mode"] == 2  # dead reckoning, 2D
         assert report["eph"] == pytest.approx(1898.1)  # gpsd's HDOP 99.9 x 19 m, not our accuracy
+        motion = rmc[day_seconds(fix["time"])]
+        assert report["speed"] == pytest.approx(motion["sog"] * KNOT, abs=1e-3)  # gpsd's 3 decimals
+        assert report["track"] == pytest.approx(motion["cog"], abs=1e-4)
         matched += 1
     assert matched >= len(gga) - 2
 
@@ -166,10 +171,12 @@ def test_gpsdecode_breaks_on_the_other_orders(emitted: list[str]) -> None:
             ["gpsdecode", "-j"], input="".join(lines), capture_output=True, text=True, timeout=30, check=True
         ).stdout.splitlines()
 
-    gst_first = decode(reordered(emitted, ["GGA", "RMC", "GST", "HDT", "THS"]))
+    gst_first = decode(reordered(emitted, ["GGA", "RMC", "VTG", "GST", "HDT", "THS"]))
     broken = [line for line in gst_first if '"class":"ATT"' in line and not is_json(line)]
     assert broken and '""heading"' in broken[0]
-    rmc_first = [json.loads(line) for line in decode(reordered(emitted, ["RMC", "GGA", "HDT", "THS", "GST"]))]
+    rmc_first = [
+        json.loads(line) for line in decode(reordered(emitted, ["RMC", "GGA", "VTG", "HDT", "THS", "GST"]))
+    ]
     modes = Counter(r["mode"] for r in rmc_first if r["class"] == "TPV")
     assert set(modes) == {1} and sum(modes.values()) >= SECONDS - 2  # never a fix
     assert reordered(emitted, FUSED) == emitted
@@ -211,12 +218,12 @@ def values_of(delta: dict[str, Any]) -> dict[str, Any]:
 
 
 @pytest.mark.timeout(90)
-def test_signalk_parser_gives_every_fused_gga_rmc_hdt(emitted: list[str]) -> None:
+def test_signalk_parser_gives_every_fused_gga_rmc_vtg_hdt(emitted: list[str]) -> None:
     deltas = signalk_deltas(emitted)
     taken: Counter[str] = Counter()
     for line, delta in zip(emitted, deltas, strict=True):
         kind, mine = kind_of(line), ours(line)
-        if kind not in ("GGA", "RMC", "HDT"):
+        if kind not in ("GGA", "RMC", "VTG", "HDT"):
             assert delta is None, line  # THS, GST, PTNV*, ALR: no hook in the parser
             continue
         assert delta is not None, line
@@ -225,6 +232,9 @@ def test_signalk_parser_gives_every_fused_gga_rmc_hdt(emitted: list[str]) -> Non
             # the parser's degree is 0.0174532925 rad (rounded): 2e-9 rad at 360°
             heading = pytest.approx(math.radians(mine["heading"]), abs=1e-8)
             assert got == {"navigation.headingTrue": heading}
+        elif kind == "VTG":  # its magnetic course is our empty field
+            assert got.pop("navigation.courseOverGroundMagnetic") is None
+            assert set(got) == {"navigation.speedOverGround", "navigation.courseOverGroundTrue"}
         else:
             position = got["navigation.position"]
             assert position["latitude"] == pytest.approx(mine["lat"], abs=1e-12)
@@ -237,13 +247,20 @@ def test_signalk_parser_gives_every_fused_gga_rmc_hdt(emitted: list[str]) -> Non
             assert got["navigation.gnss.horizontalDilution"] == 99.9
             empty = ("antennaAltitude", "geoidalSeparation", "differentialAge", "differentialReference")
             assert [got[f"navigation.gnss.{name}"] for name in empty] == [0, 0, 0, 0]  # its 0 for empty
+        if kind in ("RMC", "VTG"):  # the parser's knot is 0.514444 m/s (rounded), its degree as above
+            speed = got["navigation.speedOverGround"]
+            if kind == "RMC":
+                assert speed == pytest.approx(mine["sog"] * KNOT, rel=1e-6)
+            else:  # from VTG's km/h, not its knots: both one decimal, they agree to the rounding
+                assert speed == pytest.approx(mine["sog_kmh"] / 3.6, rel=1e-12)
+                assert speed == pytest.approx(mine["sog"] * KNOT, abs=0.05 * KNOT + 0.05 / 3.6)
+            assert got["navigation.courseOverGroundTrue"] == pytest.approx(
+                math.radians(mine["cog"]), abs=1e-8
+            )
         if kind == "RMC":
             assert got["navigation.datetime"].startswith("2026-12-13T")
-            assert (
-                got["navigation.speedOverGround"] is None and got["navigation.courseOverGroundTrue"] is None
-            )
         taken[kind] += 1
-    assert taken["GGA"] == taken["RMC"] == taken["HDT"] >= SECONDS - 2
+    assert taken["GGA"] == taken["RMC"] == taken["VTG"] == taken["HDT"] >= SECONDS - 2
     print(f"Signal K parser: {dict(taken)} deltas with our values; other lines none")
 
 
@@ -324,7 +341,15 @@ def test_pynmea2_parses_every_sentence_to_our_values(emitted: list[str], emitted
         elif kind == "RMC":
             assert (msg.latitude, msg.longitude) == pytest.approx((mine["lat"], mine["lon"]), abs=1e-12)
             assert msg.datestamp.strftime("%d%m%y") == mine["date"] and msg.mode_indicator == "E"
-            assert msg.spd_over_grnd is None and msg.true_course is None
+            assert (msg.spd_over_grnd, msg.true_course) == (mine["sog"], mine["cog"])
+        elif kind == "VTG":
+            assert (msg.true_track, float(msg.spd_over_grnd_kts)) == (mine["cog"], mine["sog"])
+            assert (msg.spd_over_grnd_kmph, msg.faa_mode) == (mine["sog_kmh"], "E")
+            assert (msg.true_track_sym, msg.spd_over_grnd_kts_sym, msg.spd_over_grnd_kmph_sym) == (
+                "T",
+                "N",
+                "K",
+            )
         elif kind == "HDT":
             assert float(msg.heading) == pytest.approx(mine["heading"], abs=1e-12) and msg.hdg_true == "T"
         elif kind == "GST":

@@ -25,11 +25,11 @@ SOG_BIAS = (0.0, 1.5, 0.8)  # kn: the INS disagree, so that the weights show
 COG_BIAS = (0.0, 6.0, 4.0)  # degrees
 
 
-def motion_of(seed: int) -> tuple[np.ndarray, np.ndarray]:
+def motion_of(seed: int, seconds: int) -> tuple[np.ndarray, np.ndarray]:
     """(SOG kn, COG °) per INS and epoch as written (two decimals)."""
     rng = np.random.default_rng(seed)
-    sog = np.array([TRUE_SOG + b + rng.normal(0, 0.1, SECONDS) for b in SOG_BIAS])
-    cog = np.array([(TRUE_COG + b + rng.normal(0, 1.0, SECONDS)) % 360.0 for b in COG_BIAS])
+    sog = np.array([TRUE_SOG + b + rng.normal(0, 0.1, seconds) for b in SOG_BIAS])
+    cog = np.array([(TRUE_COG + b + rng.normal(0, 1.0, seconds)) % 360.0 for b in COG_BIAS])
     return np.round(sog, 2), np.round(cog, 2)
 
 
@@ -40,15 +40,17 @@ def rmc_with(t: float, lat: float, lon: float, sog: str, cog: str) -> str:
     return line(",".join(fields))
 
 
-def write_motion_logs(tmp: Path, seed: int = 5) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+def write_motion_logs(
+    tmp: Path, seconds: int = SECONDS, seed: int = 5
+) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
     """The three logs, their epoch times and the SOG/COG written."""
-    t, lat, lon, hdg = make_track(SECONDS, seed=seed)
-    sog, cog = motion_of(seed)
+    t, lat, lon, hdg = make_track(seconds, seed=seed)
+    sog, cog = motion_of(seed, seconds)
     paths = []
     for j in range(3):
         path = tmp / f"ins{j + 1}.nmea"
         with open(path, "w", newline="") as fh:
-            for i in range(SECONDS):
+            for i in range(seconds):
                 s, c = f"{sog[j, i]:.2f}", f"{cog[j, i]:.2f}"
                 if j < 2:
                     fh.write(rmc_with(t[i], lat[j, i], lon[j, i], s, c))
