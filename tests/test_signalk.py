@@ -31,10 +31,11 @@ import pytest
 from conftest import REPO, run_trinav, stop_process, wait_for
 from test_analyze import make_track, write_logs
 
-from trinav.sentences import GGA, HDT, RMC, unframe
+from trinav.sentences import GGA, HDT, RMC, VTG, unframe
 
 NODE_MODULES = Path(os.environ.get("TRINAV_NODE_MODULES", REPO / ".ci" / "node" / "node_modules"))
 SERVER = NODE_MODULES / ".bin" / "signalk-server"
+KNOT = 1852.0 / 3600.0  # m/s
 
 pytestmark = [
     pytest.mark.skipif(shutil.which("node") is None, reason="needs node (apt-get install nodejs npm)"),
@@ -209,7 +210,10 @@ def test_signalk_server_shows_the_fused_position_and_heading(
     assert gnss["methodQuality"]["value"] == "Estimated (DR) mode"  # GGA reached it (quality 6)
     assert gnss["satellites"]["value"] == 0 and gnss["horizontalDilution"]["value"] == 99.9
     assert nav["datetime"]["value"].startswith("2026-12-13T10:00:19")  # the last RMC
-    assert nav["speedOverGround"]["value"] is None  # RMC's SOG is empty (not fused yet)
+    # the logs' RMC say 12.0 kn, 45.0°: so does the fused RMC, and the server in m/s and rad
+    assert (last["RMC"]["sog"], last["RMC"]["cog"]) == (12.0, 45.0)
+    assert nav["speedOverGround"]["value"] == pytest.approx(12.0 * KNOT, rel=1e-6)
+    assert nav["courseOverGroundTrue"]["value"] == pytest.approx(math.radians(45.0), abs=1e-8)
 
 
 @pytest.mark.timeout(120)
@@ -226,7 +230,7 @@ def test_signalk_output_deltas_reach_the_server(tmp_path: Path, three_ins, daemo
 
     server, _, delta_port = signalk
     sent = tmp_path / "sent.nmea"
-    kinds = json.dumps(["GGA", "HDT", "GST", "TNVA", "TNVL", "TNVP", "ALR"])
+    kinds = json.dumps(["GGA", "RMC", "VTG", "HDT", "GST", "TNVA", "TNVL", "TNVP", "ALR"])
     cfg = write_config(
         tmp_path / "trinav.toml",
         "[sampling]\ninterval = 0.5\nwindow = 10\nmax_age = 0.3\nmin_samples = 5\n"
@@ -250,10 +254,10 @@ def test_signalk_output_deltas_reach_the_server(tmp_path: Path, three_ins, daemo
             last[f"{kind}{values['ins']}"] = values
         else:
             kind = body[2:5]
-            spec = {"GGA": GGA, "HDT": HDT, "GST": GST, "ALR": ALR}[kind]
+            spec = {"GGA": GGA, "RMC": RMC, "VTG": VTG, "HDT": HDT, "GST": GST, "ALR": ALR}[kind]
             values = spec.parse(line)[1]
             last[f"ALR{values['id']}" if kind == "ALR" else kind] = values
-    assert {"GGA", "HDT", "GST", "TNVA1", "TNVL3", "TNVP2", "ALR31"} <= set(last), sorted(last)
+    assert {"GGA", "RMC", "VTG", "HDT", "GST", "TNVA1", "TNVL3", "TNVP2", "ALR31"} <= set(last), sorted(last)
 
     def mismatches() -> list[str]:
         """What the server does not show yet as the last sentences say (it takes the
@@ -267,6 +271,8 @@ def test_signalk_output_deltas_reach_the_server(tmp_path: Path, three_ins, daemo
                 wrong.append(f"{what}: {got!r} != {want!r}")
 
         check("heading", nav.get("headingTrue", {}).get("value"), math.radians(last["HDT"]["heading"]))
+        check("sog", nav.get("speedOverGround", {}).get("value"), last["VTG"]["sog"] * KNOT)
+        check("cog", nav.get("courseOverGroundTrue", {}).get("value"), math.radians(last["VTG"]["cog"]))
         check(
             "position",
             nav.get("position", {}).get("value"),
@@ -297,7 +303,8 @@ def test_signalk_output_deltas_reach_the_server(tmp_path: Path, three_ins, daemo
         time.sleep(0.05)
     assert not wrong, wrong
     nav = server.get("navigation")
-    assert nav["position"]["$source"] == "trinav.IN"
+    assert nav["position"]["$source"] == "trinav.IN" and nav["speedOverGround"]["$source"] == "trinav.IN"
+    assert (last["VTG"]["sog"], last["VTG"]["cog"]) == (12.0, 45.0)  # what feed's RMC say
     assert nav["trinav"]["fused"]["latitudeStandardDeviation"]["meta"]["units"] == "m"
     for j in (1, 2, 3):
         ins = nav["trinav"]["ins"][str(j)]
