@@ -147,9 +147,9 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
         '[state]\npath = ""\n[fusion]\nposition_rate = 1\n'
         + ins_block([p.path for p in three_ins])
         + f'[[output]]\ndriver = "serial"\nport = "{gw_port}"\nbaudrate = 115200\n'
-        + 'sentences = ["RMC", "GGA", "GST", "HDT", "THS"]\n'
+        + 'sentences = ["RMC", "GGA", "VTG", "GST", "HDT", "THS"]\n'
         + f'[[output]]\ndriver = "file"\npath = "{fused_log}"\n'
-        + 'sentences = ["RMC", "GGA", "GST", "HDT", "THS"]\n',
+        + 'sentences = ["RMC", "GGA", "VTG", "GST", "HDT", "THS"]\n',
     )
     proc = daemon(cfg)
     time.sleep(1.0)  # the daemon opens its ports (as test_run does)
@@ -173,6 +173,10 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
             fix["lon"], abs=2e-9
         )
         assert r["status"] == 5  # gpsd's "dead reckoning": what GGA quality 6 / RMC mode E say
+        motion = epoch["RMC"]  # feed's RMC say 12.0 kn, 45.0°: the fused RMC and VTG too
+        assert (motion["sog"], motion["cog"]) == (12.0, 45.0)
+        assert r["speed"] == pytest.approx(12.0 * 1852.0 / 3600.0, abs=1e-3)  # gpsd's m/s, 3 decimals
+        assert r["track"] == pytest.approx(45.0, abs=1e-4)
         matched += 1
     assert matched >= 8, (len(tpv), len(ours), watcher.lines[:40])
 
