@@ -116,7 +116,7 @@ STATE: dict[str, Key] = {
 }
 
 FUSION: dict[str, Key] = {
-    "position_rate": Key(NUMBER, 1.0, positive),  # Hz of the fused GGA/RMC/HDT/THS/GST
+    "position_rate": Key(NUMBER, 1.0, positive),  # Hz of the fused GGA/RMC/VTG/HDT/THS/GST
     "talker": Key(str, "IN", talker),
     # s over which a fusion weight moves to its new value (0: at once); exclusions are at once
     "blend_time": Key(NUMBER, 600.0, non_negative),
