@@ -11,6 +11,7 @@ import struct
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -657,6 +658,18 @@ def test_candump_sample_headings_decode_when_marked_true(tmp_path: Path) -> None
     assert max(abs(b - a) for a, b in itertools.pairwise(headings)) < 0.1
 
 
+def test_candump_sample_cog_sog_of_a_ship_moored() -> None:
+    """The GPS's 66 129026 frames (FF 00 0000 nn00 0000: reference true, COG 0, SOG nn of
+    0.00-0.06 m/s, a moored GPS's jitter; counted by hand from the sample)."""
+    rejects = RejectCounter()
+    readings = list(n2k.read_logs([(0, ins_entry(GPS))], str(CANDUMP_SAMPLE), rejects, None))
+    motion = [r for r in readings if r.sog is not None]
+    assert len(motion) == 66 and all(r.lat is None and r.heading is None for r in motion)
+    assert all(r.cog == 0.0 for r in motion)
+    raw = Counter(round(r.sog * 1852.0 / 3600.0 * 100.0, 9) for r in motion if r.sog is not None)
+    assert raw == {0: 4, 1: 25, 2: 19, 3: 11, 4: 4, 6: 3}
+
+
 # --- the whole daemon: three INS on one slcan bus, sentences on stdout --------------------------
 TICK = 0.5  # [sampling] interval
 FRAME_STEP = 0.1  # s: the INS send at 10 Hz
@@ -815,6 +828,40 @@ def test_analyze_a_recorded_bus(tmp_path: Path, suffix: str) -> None:
     assert f"magnetic_heading {3 * steps}, other_source {steps}" in done.stderr
     # 40 s at 0.5 s: 80 ticks x 3 INS, the window (60 ticks) full for the last 20
     assert check_ticks(done.stdout, values, min_samples=3) >= 3 * 78
+
+
+@pytest.mark.timeout(60)
+def test_analyze_a_recorded_bus_sends_its_cog_sog(tmp_path: Path) -> None:
+    """129026 of each INS (COG 1 rad, SOG 10.00 m/s, after each position) through a candump
+    log, `trinav analyze` and the fusion: RMC and VTG say 19.4 kn (10 m/s) and 57.3°."""
+    frames, _ = recorded_bus(20.0, seed=3)
+    motion = [
+        frame(129026, m.arbitration_id & 0xFF, cog_sog_rapid(10000, 1000), m.timestamp + 0.0005)
+        for m in frames
+        if (m.arbitration_id >> 8) & 0x3FFFF == 129025 and m.arbitration_id & 0xFF in INS_SOURCES
+    ]
+    both = sorted(frames + motion, key=lambda m: m.timestamp)
+    log_path = tmp_path / "bus.txt"
+    lines = [f"({m.timestamp:.6f}) can0 {m.arbitration_id:08X}#{m.data.hex().upper()}" for m in both]
+    log_path.write_text("\n".join(lines) + "\n")
+    ins = "".join(
+        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "socketcan"\n'
+        f'channel = "can0"\nsource = {address}\n'
+        for j, address in enumerate(INS_SOURCES, start=1)
+    )
+    config = write_config(
+        tmp_path / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n"
+        + ins
+        + '[[output]]\ndriver = "stdout"\nsentences = ["RMC", "VTG"]\n',
+    )
+    done = run_trinav("analyze", "--config", config, str(log_path))
+    assert done.returncode == 0, done.stderr
+    rmc = [x.split(",") for x in done.stdout.splitlines() if x.startswith("$INRMC")]
+    vtg = [x.split(",") for x in done.stdout.splitlines() if x.startswith("$INVTG")]
+    assert len(rmc) == len(vtg) >= 19
+    assert {(f[7], f[8]) for f in rmc} == {("19.4", "57.3")}
+    assert {(f[1], f[5], f[7]) for f in vtg} == {("57.3", "19.4", "36.0")}  # 19.438 kn x 1.852
 
 
 @pytest.mark.timeout(120)
