@@ -123,8 +123,9 @@ class ReadingBlock:
     lon: np.ndarray  # float64, degrees east, NaN = none
     heading: np.ndarray  # float64, degrees true, NaN = none
     received: np.ndarray  # float64, monotonic reception time
-    sog: np.ndarray = None  # type: ignore[assignment]  # float64, knots, NaN = none
-    cog: np.ndarray = None  # type: ignore[assignment]  # float64, degrees true, NaN = none
+    # float64, knots / degrees true, NaN = none; None only until __post_init__ fills NaN
+    sog: np.ndarray = None  # type: ignore[assignment]  # a block of rows without them
+    cog: np.ndarray = None  # type: ignore[assignment]  # a block of rows without them
 
     def __post_init__(self) -> None:
         for name in ("sog", "cog"):
