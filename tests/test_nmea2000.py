@@ -11,6 +11,7 @@ import struct
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -270,7 +271,7 @@ def test_other_devices_pgns_and_frames_are_ignored(decoder: n2k.FrameDecoder, re
     frames = [
         frame(129025, 0x20, position_rapid(10.0, 10.0)),  # another device
         frame(130306, 0x10, bytes(8)),  # wind data from an INS address
-        frame(129026, 0x10, bytes.fromhex("FFFC1027E803FFFF")),  # COG/SOG: not a heading
+        frame(130312, 0x10, bytes(8)),  # temperature from an INS address
         can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False, timestamp=T0),
         can.Message(is_error_frame=True, timestamp=T0),
         frame(129025, 0x10, position_rapid(10.0, 11.0)),
@@ -278,6 +279,34 @@ def test_other_devices_pgns_and_frames_are_ignored(decoder: n2k.FrameDecoder, re
     readings = decode_all(decoder, frames)
     assert [(r.ins, r.lat, r.lon) for r in readings] == [(0, 10.0, 11.0)]  # exact in 1e-7 degree
     assert rejects.snapshot() == {"other_source": 1, "other_pgn": 2, "not_nmea2000": 1, "bus_error": 1}
+
+
+def cog_sog_rapid(cog_rad: int, sog_cm_s: int, reference: int = 0, sid: int = 0xFF) -> bytes:
+    """129026: SID, COG reference 2 bits + 6 reserved bits of 1, COG uint16 1e-4 rad, SOG
+    uint16 0.01 m/s, 16 reserved bits of 1 (raw values: 0xFFFF is not available)."""
+    return struct.pack("<BBHHH", sid, 0xFC | reference, cog_rad, sog_cm_s, 0xFFFF)
+
+
+def test_cog_sog_rapid_golden_bytes_by_hand(decoder: n2k.FrameDecoder, rejects: RejectCounter) -> None:
+    # COG 1.0000 rad = 10000 = 0x2710 true (reference 0 under 0xFC), SOG 10.00 m/s = 0x03E8
+    data = bytes.fromhex("FFFC1027E803FFFF")
+    assert data == cog_sog_rapid(10000, 1000)
+    (reading,) = decode_all(decoder, [frame(129026, 0x11, data)])
+    assert (reading.ins, reading.time, reading.lat, reading.heading) == (1, T0, None, None)
+    assert reading.cog == pytest.approx(57.29577951308232, abs=1e-9)  # 1 rad in degrees
+    assert reading.sog == pytest.approx(10.0 * 3600.0 / 1852.0, abs=1e-12)  # 19.4384 kn
+    # a speed without a course is a speed; magnetic or nothing at all is no reading
+    (still,) = decode_all(decoder, [frame(129026, 0x10, cog_sog_rapid(0xFFFF, 0))])
+    assert (still.sog, still.cog) == (0.0, None)
+    assert decode_all(decoder, [frame(129026, 0x10, cog_sog_rapid(10000, 1000, reference=1))]) == []
+    assert decode_all(decoder, [frame(129026, 0x10, cog_sog_rapid(0xFFFF, 0xFFFF))]) == []
+    assert rejects.snapshot() == {"magnetic_course": 1, "not_available": 1}
+    from nmea2000 import backend  # type: ignore[import-untyped]  # ships no py.typed marker
+
+    theirs = backend.DATABASE.encode(
+        "cogSogRapidUpdate", {"sid": 1, "cogReference": 0, "cog": 1.2345, "sog": 6.17}
+    )
+    assert theirs == cog_sog_rapid(12345, 617, sid=1)  # canboat's layout agrees with the packer
 
 
 # --- open_sources --------------------------------------------------------------------------------
@@ -629,6 +658,18 @@ def test_candump_sample_headings_decode_when_marked_true(tmp_path: Path) -> None
     assert max(abs(b - a) for a, b in itertools.pairwise(headings)) < 0.1
 
 
+def test_candump_sample_cog_sog_of_a_ship_moored() -> None:
+    """The GPS's 66 129026 frames (FF 00 0000 nn00 0000: reference true, COG 0, SOG nn of
+    0.00-0.06 m/s, a moored GPS's jitter; counted by hand from the sample)."""
+    rejects = RejectCounter()
+    readings = list(n2k.read_logs([(0, ins_entry(GPS))], str(CANDUMP_SAMPLE), rejects, None))
+    motion = [r for r in readings if r.sog is not None]
+    assert len(motion) == 66 and all(r.lat is None and r.heading is None for r in motion)
+    assert all(r.cog == 0.0 for r in motion)
+    raw = Counter(round(r.sog * 1852.0 / 3600.0 * 100.0, 9) for r in motion if r.sog is not None)
+    assert raw == {0: 4, 1: 25, 2: 19, 3: 11, 4: 4, 6: 3}
+
+
 # --- the whole daemon: three INS on one slcan bus, sentences on stdout --------------------------
 TICK = 0.5  # [sampling] interval
 FRAME_STEP = 0.1  # s: the INS send at 10 Hz
@@ -787,6 +828,40 @@ def test_analyze_a_recorded_bus(tmp_path: Path, suffix: str) -> None:
     assert f"magnetic_heading {3 * steps}, other_source {steps}" in done.stderr
     # 40 s at 0.5 s: 80 ticks x 3 INS, the window (60 ticks) full for the last 20
     assert check_ticks(done.stdout, values, min_samples=3) >= 3 * 78
+
+
+@pytest.mark.timeout(60)
+def test_analyze_a_recorded_bus_sends_its_cog_sog(tmp_path: Path) -> None:
+    """129026 of each INS (COG 1 rad, SOG 10.00 m/s, after each position) through a candump
+    log, `trinav analyze` and the fusion: RMC and VTG say 19.4 kn (10 m/s) and 57.3°."""
+    frames, _ = recorded_bus(20.0, seed=3)
+    motion = [
+        frame(129026, m.arbitration_id & 0xFF, cog_sog_rapid(10000, 1000), m.timestamp + 0.0005)
+        for m in frames
+        if (m.arbitration_id >> 8) & 0x3FFFF == 129025 and m.arbitration_id & 0xFF in INS_SOURCES
+    ]
+    both = sorted(frames + motion, key=lambda m: m.timestamp)
+    log_path = tmp_path / "bus.txt"
+    lines = [f"({m.timestamp:.6f}) can0 {m.arbitration_id:08X}#{m.data.hex().upper()}" for m in both]
+    log_path.write_text("\n".join(lines) + "\n")
+    ins = "".join(
+        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "socketcan"\n'
+        f'channel = "can0"\nsource = {address}\n'
+        for j, address in enumerate(INS_SOURCES, start=1)
+    )
+    config = write_config(
+        tmp_path / "trinav.toml",
+        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n"
+        + ins
+        + '[[output]]\ndriver = "stdout"\nsentences = ["RMC", "VTG"]\n',
+    )
+    done = run_trinav("analyze", "--config", config, str(log_path))
+    assert done.returncode == 0, done.stderr
+    rmc = [x.split(",") for x in done.stdout.splitlines() if x.startswith("$INRMC")]
+    vtg = [x.split(",") for x in done.stdout.splitlines() if x.startswith("$INVTG")]
+    assert len(rmc) == len(vtg) >= 19
+    assert {(f[7], f[8]) for f in rmc} == {("19.4", "57.3")}
+    assert {(f[1], f[5], f[7]) for f in vtg} == {("57.3", "19.4", "36.0")}  # 19.438 kn x 1.852
 
 
 @pytest.mark.timeout(120)
