@@ -149,17 +149,18 @@ class ErrorModel:
             return s * s / 2.0 + d * d / 2.0
 
         vm, vh = sin_var(self.schuler_m, self.daily_m), sin_var(self.schuler_deg, self.daily_deg)
-        if law == "gaussian":
-            return replace(
-                self,
-                law=law,
-                schuler_m=0.0,
-                daily_m=0.0,
-                schuler_deg=0.0,
-                daily_deg=0.0,
-                gm_sigma_m=math.sqrt(self.gm_sigma_m**2 + vm),
-                gm_sigma_deg=math.sqrt(self.gm_sigma_deg**2 + vh),
-            )
+
+        def pooled(into: str, drop: tuple[str, ...]) -> ErrorModel:
+            """The sinusoids' variance, and that of the components in ``drop``, folded into
+            the component ``into`` (gm_sigma or noise): the others are zero."""
+            fields = {f"{c}_{u}": 0.0 for c in ("schuler", "daily", *drop) for u in ("m", "deg")}
+            for u, v in (("m", vm), ("deg", vh)):
+                for c in ("gm_sigma", "noise"):  # in this order, as the RMS is defined
+                    if c == into or c in drop:
+                        v += getattr(self, f"{c}_{u}") ** 2
+                fields[f"{into}_{u}"] = math.sqrt(v)
+            return replace(self, law=law, **fields)
+
         if law == "schuler":
             return replace(
                 self,
@@ -171,40 +172,13 @@ class ErrorModel:
                 schuler_m=math.sqrt(2.0 * (vm + self.gm_sigma_m**2)),
                 schuler_deg=math.sqrt(2.0 * (vh + self.gm_sigma_deg**2)),
             )
-        # the pure laws: the whole variance in one component
-        total_m = math.sqrt(vm + self.gm_sigma_m**2 + self.noise_m**2)
-        total_deg = math.sqrt(vh + self.gm_sigma_deg**2 + self.noise_deg**2)
-        no_sinusoids = {"schuler_m": 0.0, "daily_m": 0.0, "schuler_deg": 0.0, "daily_deg": 0.0}
-        if law == "gauss_markov":
-            return replace(
-                self,
-                law=law,
-                **no_sinusoids,
-                noise_m=0.0,
-                noise_deg=0.0,
-                gm_sigma_m=total_m,
-                gm_sigma_deg=total_deg,
-            )
+        if law == "gaussian":
+            return pooled("gm_sigma", ())
+        if law == "gauss_markov":  # the pure laws: the whole variance in one component
+            return pooled("gm_sigma", ("noise",))
         if law in ("white", "student", "uniform"):
-            return replace(
-                self,
-                law=law,
-                **no_sinusoids,
-                gm_sigma_m=0.0,
-                gm_sigma_deg=0.0,
-                noise_m=total_m,
-                noise_deg=total_deg,
-            )
-        return replace(
-            self,
-            law=law,
-            schuler_m=0.0,
-            daily_m=0.0,
-            schuler_deg=0.0,
-            daily_deg=0.0,
-            noise_m=math.sqrt(self.noise_m**2 + vm),
-            noise_deg=math.sqrt(self.noise_deg**2 + vh),
-        )
+            return pooled("noise", ("gm_sigma",))
+        return pooled("noise", ())  # heavy: the sinusoids' variance into the Student-t noise
 
     def _components(self, channel: str) -> tuple[float, float, float, float]:
         """(schuler, daily, gm_sigma, noise) of ``channel`` after the law is applied."""
