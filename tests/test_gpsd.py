@@ -152,7 +152,7 @@ def test_gpsd_reports_the_fused_fix_heading_and_gst(
         + 'sentences = ["RMC", "GGA", "VTG", "GST", "HDT", "THS"]\n',
     )
     proc = daemon(cfg)
-    time.sleep(1.0)  # the daemon opens its ports (as test_run does)
+    proc.wait_ready()  # READY=1: the daemon has opened its ports
     values = feed(three_ins, 12.0, seed=8)
     wait_for(lambda: len(watcher.reports("TPV")) >= 8 and watcher.reports("GST"), 10.0, "gpsd's reports")
     proc.send_signal(signal.SIGTERM)
