@@ -943,7 +943,7 @@ def report(
 ) -> tuple[Ticks, list[Row]]:
     ticks = collect(config, logs, reference, default_date, progress, with_trace=with_figures)
     if ticks.tick.size == 0:
-        from trinav.cli import why_no_tick
+        from trinav.usage import why_no_tick
 
         read_any = ticks.readings > 0
         why = why_no_tick(ticks.rejects, len(logs), len(config.ins), read_any, config.sampling.interval)
@@ -999,7 +999,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from trinav.cli import EXIT_CONFIG, unreadable_log
+    from trinav.usage import EXIT_CONFIG, unreadable_log
 
     config = load(args.config)
     if not args.window > 0:

@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 
-from trinav.cli import one_line_errors
 from trinav.simulator import (
     DEFAULT_MODELS,
     LAWS,
@@ -43,6 +42,7 @@ from trinav.simulator import (
     write_logs,
     write_tagged_log,
 )
+from trinav.usage import one_line_errors
 
 DEFAULT_START = "2026-01-01T00:00:00Z"
 MIN_SAMPLES = 10  # [sampling] min_samples by default: ticks before the first indices
