@@ -10,7 +10,9 @@ Per INS j and channel c (lat, lon in metres on the local plane; hdg in degrees):
     m_y = k·m_u, k = 1.32 lat, 1.49 lon and hdg                              (5,b) and conclusions
     E   = n·Σu⁴ / (Σu²)² − 3                                                 (6)
     r   = Σu_lat·u_lon / √(Σu_lat² · Σu_lon²)                                 (7)
-    L   = K_P1E(P, E_h) · K_hm(P) · m_y                                      (8)
+    L   = K_P1E(P, E_h) · T(P, ν) · m_y                                      (8)
+with T = t_ν((1 + P)/2) / z((1 + P)/2), ν the effective degrees of freedom of m_y
+(docs/method.md: L is a P-content bound on average, a β-expectation tolerance bound).
 The window stores x = k·u (k of the number of INS valid at that tick, the two-INS
 rule of docs/method.md), so m_y = √(Σx² / (n − 1.45)) whatever the mix of 3- and 2-INS ticks.
 
@@ -32,6 +34,8 @@ from collections.abc import Collection, Sequence
 from functools import lru_cache
 from itertools import pairwise
 
+import numpy as np
+
 from trinav.config import EstimatorConfig, SamplingConfig
 from trinav.geometry import DEG, radii, wrap180
 from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
@@ -41,6 +45,7 @@ from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
 KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
 RECOMPUTE_EVERY = 4096  # pushes between exact recomputations of the running sums
 GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
+DOF_REFRESH = 256  # ν from the autocorrelation is recomputed once the window took n/256 new samples
 
 
 @lru_cache(maxsize=4096)
@@ -64,13 +69,57 @@ def pearson_quantile(probability: float, kurtosis: float) -> float:
 
 
 @lru_cache(maxsize=4096)
-def rms_upper_factor(probability: float, dof: float) -> float:
-    """K_hm: upper confidence factor of an RMS estimated with ν degrees of freedom,
-    √(ν / χ²_{1−P}(ν))."""
+def prediction_factor(probability: float, dof: float) -> float:
+    """T = t_ν((1 + P)/2) / z((1 + P)/2), ν at least 1: how much wider than its known-σ
+    value a two-sided P bound must be when σ is an RMS estimated with ν degrees of freedom,
+    for its content to be P on average (for a normal error e and s² ~ σ²·χ²_ν/ν, e/s ~ t_ν)."""
     from scipy import special
 
-    nu = max(dof, 1.0)
-    return math.sqrt(nu / float(special.chdtri(nu, probability)))  # χ²_{1−P}(ν): survival P
+    p = (1.0 + probability) / 2.0
+    return float(special.stdtrit(max(dof, 1.0), p)) / float(special.ndtri(p))
+
+
+def autocorrelation_dof(values: Sequence[float]) -> float:
+    """ν = n / D: the degrees of freedom of Σx² over a window of correlated values (the
+    variance of a sum of squares: D = 1 + 2·Σ_k (1 − k/n)·ρ_k², n/(1 + 2Σρ_k) being that of
+    a mean), between 1 and n.
+
+    ρ_k from the autocovariance about zero c_k = Σ_i x_i·x_{i+k} (all lags, by FFT):
+    (1 − k/n)·ρ_k² is estimated by (c_k/c_0)²/(1 − k/n).  Its sampling noise (about 1/n a
+    lag on independent values, so D ≈ 3 and ν ≈ n/3 there) is not subtracted: subtracting it
+    also removes the real correlation of a coherent (Schuler) error, and leaves L short of P
+    there (docs/method.md)."""
+    n = len(values)
+    x = np.asarray(values, dtype=np.float64)
+    c0 = float(np.dot(x, x))
+    if n < 3 or c0 <= 0.0:
+        return float(max(n, 1))
+    spectrum = np.fft.rfft(x, 2 * n)
+    c = np.fft.irfft(spectrum.real**2 + spectrum.imag**2, 2 * n)[1:n] / c0
+    lags = np.arange(1, n, dtype=np.float64)
+    d = 1.0 + 2.0 * float(np.sum(c * c / (1.0 - lags / n)))
+    return n / max(d, 1.0)
+
+
+def hat_dof_factor(variances: Sequence[float], j: int) -> float:
+    """g_j: the share of the window's degrees of freedom left to Grubbs' σ_j² (N INS).
+
+    σ̂_j² = S_jj − Σ_{i≠j} 2·S_ij/(N − 1) + Σ_{i<l; i,l≠j} 2·S_il/((N − 1)(N − 2)) in the
+    sample cross-products S_il of the INS's errors, which are uncorrelated, with variances
+    2σ_i⁴/ν and σ_i²σ_l²/ν; so Var σ̂_j² = (2σ_j⁴ + 4σ_j²Σ_{i≠j}σ_i²/(N − 1)²
+    + 4Σ_{i<l≠j}σ_i²σ_l²/((N − 1)²(N − 2)²))/ν and g_j = 2σ_j⁴ / that·ν.  N = 3:
+    g_j = 2σ_j⁴ / (2σ_j⁴ + σ_j²(σ_k² + σ_l²) + σ_k²σ_l²), 0.4 for equal INS and 0.023 for
+    the best of σ 1 : 2 : 4."""
+    count = len(variances)
+    vj = variances[j]
+    others = [v for i, v in enumerate(variances) if i != j]
+    cross = math.fsum(a * b for i, a in enumerate(others) for b in others[i + 1 :])
+    var = (
+        2.0 * vj * vj
+        + 4.0 * vj * math.fsum(others) / (count - 1) ** 2
+        + 4.0 * cross / ((count - 1) ** 2 * (count - 2) ** 2)
+    )
+    return 2.0 * vj * vj / var if var > 0.0 else 1.0
 
 
 def effective_dof(n: int, interval: float, correlation_interval: float) -> float:
@@ -150,8 +199,8 @@ class MomentWindow:
     ~400 bytes each (318 MiB for three INS, bench/README.md)."""
 
     __slots__ = (
-        "_capacity", "_dims", "_head", "_pushes", "_times", "_values", "count", "lag", "lagged", "s2", "s4",
-        "sxy", "width",
+        "_capacity", "_changes", "_dims", "_dof", "_head", "_pushes", "_times", "_values", "count", "lag",
+        "lagged", "s2", "s4", "sxy", "width",
     )  # fmt: skip
 
     def __init__(self, width: float, dims: int, lagged: bool = False) -> None:
@@ -169,6 +218,8 @@ class MomentWindow:
         self.lagged = lagged
         self.lag = [0.0] * dims
         self._pushes = 0
+        self._changes = 0  # samples pushed or expired ever; ν per dimension with the count it is of
+        self._dof: list[tuple[int, float] | None] = [None] * dims
 
     @property
     def entries(self) -> list[tuple[float, tuple[float, ...]]]:
@@ -205,6 +256,7 @@ class MomentWindow:
         if self._dims == 2:
             self.sxy += values[0] * values[1]
         self._pushes += 1
+        self._changes += 1
         if self._pushes >= max(RECOMPUTE_EVERY, self.count):  # once per window turnover: O(1) amortised
             self.recompute()
 
@@ -225,6 +277,7 @@ class MomentWindow:
                     self.lag[d] -= buf[i] * buf[nxt]
             self._head = (i + 1) % cap
             self.count -= 1
+            self._changes += 1
         if self.count == 0:
             self._head = 0
             self.s2 = [0.0] * self._dims
@@ -237,6 +290,18 @@ class MomentWindow:
         if end <= self._capacity:
             return buf[self._head : end].tolist()
         return buf[self._head :].tolist() + buf[: end - self._capacity].tolist()
+
+    def dof(self, dim: int = 0) -> float:
+        """ν of the window's Σx² from its autocorrelation (:func:`autocorrelation_dof`),
+        recomputed once ⌈n/DOF_REFRESH⌉ samples came or went since: at every change of a
+        window of up to DOF_REFRESH samples, amortised O(log n) per tick above (a 72 h window
+        of 1 s ticks recomputes about every 8 min)."""
+        cached = self._dof[dim]
+        if cached is not None and self._changes - cached[0] < math.ceil(self.count / DOF_REFRESH):
+            return cached[1]
+        nu = autocorrelation_dof(self._live(self._values[dim]))
+        self._dof[dim] = (self._changes, nu)
+        return nu
 
     def recompute(self) -> None:
         self._pushes = 0
@@ -328,8 +393,10 @@ class Estimator:
             if h is not None:
                 hw.push(t, (k_hdg * f[2] * h,))
         hat: list[list[tuple[float, bool] | None]] | None = None
+        shares: list[tuple[float, float, float]] | None = None
         if self.grubbs:
             hat = self._grubbs_update(t, ne, dh, n_pos, n_hdg)
+            shares = _hat_shares(hat)
         out = [
             self._indices(
                 j,
@@ -340,6 +407,7 @@ class Estimator:
                 all_dh[j],
                 hat[j] if hat else None,
                 pair,
+                shares[j] if shares else (1.0, 1.0, 1.0),
             )
             for j in range(self.n_ins)
         ]
@@ -421,13 +489,14 @@ class Estimator:
         dh: float | None,
         hat: list[tuple[float, bool] | None] | None = None,
         pair: bool = False,
+        shares: tuple[float, float, float] = (1.0, 1.0, 1.0),
     ) -> InsIndices:
         pw, hw = self.position[j], self.heading[j]
         min_n = self.sampling.min_samples
         h = hat or (None, None, None)
-        lat = self._channel(j, "lat", t, pw, 0, has_position, h[0])
-        lon = self._channel(j, "lon", t, pw, 1, has_position, h[1])
-        hdg = self._channel(j, "hdg", t, hw, 0, has_heading, h[2])
+        lat = self._channel(j, "lat", t, pw, 0, has_position, h[0], shares[0])
+        lon = self._channel(j, "lon", t, pw, 1, has_position, h[1], shares[1])
+        hdg = self._channel(j, "hdg", t, hw, 0, has_heading, h[2], shares[2])
         r = None
         if pw.count >= min_n and pw.s2[0] > 0 and pw.s2[1] > 0:
             r = max(-1.0, min(1.0, pw.sxy / math.sqrt(pw.s2[0] * pw.s2[1])))
@@ -454,6 +523,7 @@ class Estimator:
         dim: int,
         present: bool,
         hat: tuple[float, bool] | None = None,
+        dof_share: float = 1.0,
     ) -> ChannelIndices:
         cfg = self.cfg
         n, s2, s4 = window.count, window.s2[dim], window.s4[dim]
@@ -467,16 +537,37 @@ class Estimator:
         if present and kurtosis is not None and n >= self.sampling.min_samples:
             history.push(t, kurtosis)
         bound = history.maximum(t)
-        limiting = None
+        limiting = nu = None
         if rmse is not None and bound is not None:
             if cfg.correlation_interval is not None:
                 nu = effective_dof(n, self.sampling.interval, cfg.correlation_interval)
             else:
-                nu = effective_samples(window, dim)
-            limiting = pearson_quantile(cfg.probability, bound) * rms_upper_factor(cfg.probability, nu) * rmse
+                nu = window.dof(dim)
+            nu *= dof_share
+            widening = prediction_factor(cfg.probability, nu)
+            limiting = pearson_quantile(cfg.probability, bound) * widening * rmse
         return ChannelIndices(
-            n=n, rmse=rmse, kurtosis=kurtosis, kurtosis_bound=bound, limiting_error=limiting, clamped=clamped
+            n=n,
+            rmse=rmse,
+            kurtosis=kurtosis,
+            kurtosis_bound=bound,
+            limiting_error=limiting,
+            clamped=clamped,
+            dof=nu,
         )
+
+
+def _hat_shares(hat: list[list[tuple[float, bool] | None]]) -> list[tuple[float, float, float]]:
+    """g_j per INS and channel (:func:`hat_dof_factor`) where the hat gave every INS a σ, else 1
+    (k·m_u stands: its ν is the window's)."""
+    out = [[1.0, 1.0, 1.0] for _ in hat]
+    for c in range(3):
+        sigmas = [row[c] for row in hat]
+        if all(x is not None for x in sigmas):
+            variances = [x[0] * x[0] for x in sigmas]  # type: ignore[index]  # None ruled out just before; mypy does not narrow indexed or generated values
+            for j in range(len(hat)):
+                out[j][c] = hat_dof_factor(variances, j)
+    return [(a, b, c) for a, b, c in out]
 
 
 def grubbs_sigmas(

@@ -64,6 +64,7 @@ class ChannelIndices:
     kurtosis_bound: float | None  # E_h, max E over the kurtosis horizon
     limiting_error: float | None  # L at probability P
     clamped: bool = False  # Grubbs: the variance estimate came out below the floor and was raised to it
+    dof: float | None = None  # ν, the effective degrees of freedom of rmse (L's and GST's widening)
 
 
 @dataclass(frozen=True, slots=True)

@@ -84,17 +84,21 @@ def k_pearson(p: float, e: float) -> float:
 
 
 def k_hm(p: float, n: int, interval: float, corr: float | None, window: np.ndarray | None = None) -> float:
-    """K_hm with ν from correlation_interval, or (unset) from the window's lag-one
-    autocorrelation about zero: n_eff = n(1 − ρ₁)/(1 + ρ₁), ρ₁ clamped to [0, 0.999]."""
+    """L's widening T = t_ν((1 + p)/2) / z((1 + p)/2), ν from correlation_interval, or (unset)
+    from the window's autocorrelation about zero: ν = n / D, D = 1 + 2 Σ_k r_k²/(1 − k/n),
+    r_k = Σ x_i x_{i+k} / Σ x² over every lag (the tests' windows are at most 256 samples,
+    so the estimator recomputes ν at every tick)."""
     if corr is not None:
         nu = max(1.0, min(n, n * interval / corr))
     elif window is None or n < 3 or float(np.sum(window**2)) <= 0.0:
         nu = float(max(n, 1))
     else:
-        rho = (float(np.sum(window[:-1] * window[1:])) / (n - 1)) / (float(np.sum(window**2)) / n)
-        rho = min(max(rho, 0.0), 0.999)
-        nu = max(1.0, n * (1.0 - rho) / (1.0 + rho))
-    return math.sqrt(nu / stats.chi2.ppf(1 - p, nu))
+        c0 = float(np.sum(window**2))
+        r = [float(np.sum(window[:-k] * window[k:])) / c0 for k in range(1, n)]
+        d = 1.0 + 2.0 * sum(rk * rk / (1 - k / n) for k, rk in enumerate(r, start=1))
+        nu = n / max(d, 1.0)
+    q = (1 + p) / 2
+    return float(stats.t.ppf(q, max(nu, 1.0)) / stats.norm.ppf(q))
 
 
 @dataclass

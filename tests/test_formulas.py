@@ -11,12 +11,15 @@ from trinav.estimator import (
     Estimator,
     MaxHistory,
     MomentWindow,
+    autocorrelation_dof,
     deviations,
     effective_dof,
     effective_samples,
+    grubbs_sigmas,
+    hat_dof_factor,
     pearson_quantile,
+    prediction_factor,
     radii,
-    rms_upper_factor,
     wrap180,
 )
 from trinav.records import InsFix, Sample
@@ -56,12 +59,57 @@ def test_pearson_quantile_closed_forms() -> None:
     assert 1.0 < pearson_quantile(0.95, -5.0) < 1.05
 
 
-def test_rms_upper_factor_by_hand() -> None:
-    # χ²₀.₀₅(1) = 0.00393214 → √(1/0.00393214) = 15.94724
-    assert rms_upper_factor(0.95, 1.0) == pytest.approx(15.94724, abs=1e-5)
-    # χ²₀.₀₅(24) = 13.84843 → √(24/13.84843) = 1.316453
-    assert rms_upper_factor(0.95, 24.0) == pytest.approx(1.316453, abs=1e-6)
-    assert rms_upper_factor(0.95, 0.2) == rms_upper_factor(0.95, 1.0)  # ν ≥ 1
+def test_prediction_factor_by_hand() -> None:
+    # T = t_ν(0.975) / z(0.975), z = 1.959964: t₁ = 12.706205, t₆ = 2.446912, t₁₄₄ = 1.976575
+    assert prediction_factor(0.95, 1.0) == pytest.approx(12.706205 / 1.959964, abs=1e-5)
+    assert prediction_factor(0.95, 6.0) == pytest.approx(2.446912 / 1.959964, abs=1e-6)
+    assert prediction_factor(0.95, 144.0) == pytest.approx(1.976575 / 1.959964, abs=1e-6)
+    assert prediction_factor(0.95, 0.2) == prediction_factor(0.95, 1.0)  # ν ≥ 1
+    assert prediction_factor(0.95, 1e9) == pytest.approx(1.0, abs=1e-6)  # σ known: K_P1E alone
+
+
+def test_prediction_factor_gives_content_p_on_average() -> None:
+    # the β-expectation reading: for a normal error and s² ~ σ²χ²_ν/ν, the mean over s of
+    # P(|e| ≤ z·T·s) is P; here by quadrature over the χ² law of s, ν = 4
+    from scipy import integrate, special, stats
+
+    nu, z = 4.0, 1.959964
+    k = z * prediction_factor(0.95, nu)
+    content = integrate.quad(
+        lambda q: stats.chi2.pdf(q, nu) * (2.0 * special.ndtr(k * math.sqrt(q / nu)) - 1.0), 0.0, math.inf
+    )[0]
+    assert content == pytest.approx(0.95, abs=1e-6)
+
+
+def test_autocorrelation_dof_by_hand() -> None:
+    # x = 1, 0, 2, −1: c₀ = 6, c₁ = −2, c₂ = 2, c₃ = −1; Σ (c_k/c₀)²/(1 − k/4)
+    # = (1/9)/(3/4) + (1/9)/(1/2) + (1/36)/(1/4) = 13/27, D = 1 + 26/27, ν = 4/D = 108/53
+    assert autocorrelation_dof([1.0, 0.0, 2.0, -1.0]) == pytest.approx(108 / 53, rel=1e-12)
+    assert autocorrelation_dof([3.0, 0.0, 6.0, -3.0]) == pytest.approx(108 / 53, rel=1e-12)  # scale-free
+    # a constant: ρ_k = 1 at every lag, D = 1 + 2·Σ (1 − k/n) = n, ν = 1
+    assert autocorrelation_dof([2.0] * 5) == pytest.approx(5 / (1 + 2 * (4 + 3 + 2 + 1) / 5))
+    assert autocorrelation_dof([0.0, 0.0, 0.0]) == 3.0 and autocorrelation_dof([1.0, 2.0]) == 2.0
+
+
+def test_autocorrelation_dof_of_white_and_correlated_values() -> None:
+    import numpy as np
+
+    rng = np.random.default_rng(5)
+    # independent values: the noise of the squared autocorrelations, about 1/n a lag, gives ν ≈ n/3
+    white = [autocorrelation_dof(rng.standard_normal(144).tolist()) for _ in range(50)]
+    assert 40.0 < float(np.mean(white)) < 60.0
+    # a sinusoid of random phase: ρ_k = cos ωk, Σ (1 − k/n)·cos² ωk ≈ n/4, ν ≈ 2
+    t = np.arange(144)
+    assert autocorrelation_dof(np.sin(2 * math.pi * t / 8.44 + 1.0).tolist()) == pytest.approx(2.0, abs=0.1)
+
+
+def test_hat_dof_factor_by_hand() -> None:
+    # N = 3: g_j = 2σ_j⁴ / (2σ_j⁴ + σ_j²(σ_k² + σ_l²) + σ_k²σ_l²)
+    assert hat_dof_factor([1.0, 1.0, 1.0], 0) == pytest.approx(2 / 5)
+    assert hat_dof_factor([1.0, 4.0, 16.0], 0) == pytest.approx(2 / (2 + 20 + 64))
+    assert hat_dof_factor([1.0, 4.0, 16.0], 2) == pytest.approx(512 / (512 + 16 * 5 + 4))
+    # N = 4, equal: 2 / (2 + 4·3/9 + 4·3/(9·4)) = 2 / (2 + 4/3 + 1/3)
+    assert hat_dof_factor([1.0] * 4, 1) == pytest.approx(2 / (2 + 4 / 3 + 1 / 3))
 
 
 def test_effective_dof() -> None:
@@ -127,9 +175,10 @@ def test_estimator_heading_by_hand() -> None:
     # Σu⁴ = 18: E = 4·18/36 − 3 = −1
     assert ix.hdg.kurtosis == pytest.approx(-1.0, abs=1e-12)
     assert ix.hdg.kurtosis_bound == pytest.approx(-1.0, abs=1e-12)
-    # x = 1.49·(1, 0, 2, −1): Σx·x_next < 0, ρ₁ clamped to 0, ν = n_eff = 4:
-    # L = 1.756679 · √(4 / χ²_0.05(4) = 0.710723) · 2.285556 = 1.756679 · 2.372330 · 2.285556
-    assert ix.hdg.limiting_error == pytest.approx(9.524978, abs=1e-5)
+    # x = 1.49·(1, 0, 2, −1): ν = 108/53 (test_autocorrelation_dof_by_hand), t_ν(0.975) = 4.227192:
+    # L = 1.756679 · (4.227192 / 1.959964) · 2.285556 = 8.659407
+    assert ix.hdg.dof == pytest.approx(108 / 53, rel=1e-9)
+    assert ix.hdg.limiting_error == pytest.approx(8.659407, abs=1e-5)
     assert ix.valid is True and ix.lat.rmse == 0.0  # equal positions: zero deviations, still valid
     assert ix.n == 4
 
@@ -142,8 +191,42 @@ def test_correlation_interval_overrides_the_effective_samples() -> None:
     }
     cfg = parse(raw)
     ix = _run(Estimator(3, cfg.estimator, cfg.sampling), HAND)[0]
-    # ν = min(4, 4·3600/18000) → 1: L = 1.756679 · 15.947239 · 2.285556 = 64.02797
-    assert ix.hdg.limiting_error == pytest.approx(64.02797, abs=1e-4)
+    # ν = min(4, 4·3600/18000) → 1: L = 1.756679 · (12.706205 / 1.959964) · 2.285556 = 26.02867
+    assert ix.hdg.dof == 1.0
+    assert ix.hdg.limiting_error == pytest.approx(26.02867, abs=1e-4)
+
+
+def test_window_dof_is_refreshed_at_every_change_of_a_small_window() -> None:
+    w = MomentWindow(3.5, 1)
+    for t, x in enumerate((5.0, 1.0, 0.0, 2.0, -1.0)):
+        w.expire(float(t))
+        w.push(float(t), (x,))
+    # (1, 4]: 1, 0, 2, −1 is the window; the ν of those values, not a stale one
+    assert w.count == 4 and w.dof(0) == pytest.approx(108 / 53, rel=1e-12)
+    w.expire(4.6)  # 1 leaves: 0, 2, −1
+    assert w.dof(0) == pytest.approx(autocorrelation_dof([0.0, 2.0, -1.0]), rel=1e-12)
+
+
+def test_grubbs_limiting_error_takes_the_hat_s_degrees_of_freedom() -> None:
+    raw = {
+        "sampling": {"interval": 3600.0, "window": 4 * 3600.0, "max_age": 2.0, "min_samples": 4},
+        "estimator": {"method": "grubbs"},
+        "ins": [{"driver": "nmea0183", "port": f"/dev/ttyUSB{i}"} for i in range(3)],
+    }
+    cfg = parse(raw)
+    ix = _run(Estimator(3, cfg.estimator, cfg.sampling), HAND)
+    # headings' deviations u of INS 1..3 over the four ticks, and Grubbs' σ² from them
+    u = [[1.0, 0.0, 2.0, -1.0], [0.0, 0.0, -1.0, 1.0], [-1.0, 0.0, -1.0, 0.0]]
+    s2 = [math.fsum(x * x for x in row) for row in u]
+    hat = grubbs_sigmas(s2, 4, 1.45, 4)
+    variances = [h[0] ** 2 for h in hat]
+    for j in range(3):
+        x = [1.49 * v for v in u[j]]  # the window stores k·u
+        nu = autocorrelation_dof(x) * hat_dof_factor(variances, j)
+        assert ix[j].hdg.dof == pytest.approx(nu, rel=1e-9)
+        assert ix[j].hdg.rmse == pytest.approx(hat[j][0], rel=1e-12)
+        expected = pearson_quantile(0.95, ix[j].hdg.kurtosis_bound) * prediction_factor(0.95, nu) * hat[j][0]
+        assert ix[j].hdg.limiting_error == pytest.approx(expected, rel=1e-9)
 
 
 def test_effective_samples_by_hand() -> None:
