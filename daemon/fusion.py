@@ -8,7 +8,14 @@ Per channel c (north, east, heading) and INS j used (delivering and marked valid
     σ²  = Σ w_j²·m_y,jc²                    (independent INS errors, as the method assumes;
                                              1 / Σ m⁻² at the target weights)
 Until every INS used has valid estimates, the target weights are equal and the covariance
-unknown.  Speed and course over ground, of the INS used for the position that give them, with
+unknown.  The m_y are estimates with ν_j degrees of freedom (ChannelIndices.dof), so the
+covariance is widened to a predictive one, per channel c with ν_c = (Σ v_j)² / Σ v_j²/ν_j,
+v_j = w_j²·m_y,j² (Satterthwaite):
+    σ²_N, σ²_E × c₂(P, ν) = ν·((1 − P)^(−2/ν) − 1) / (−2·ln(1 − P))
+                          (the P-quantile of eᵀĈ⁻¹e = 2·F(2, ν) over that of χ²₂: the
+                           P-ellipse covers the fused error with probability P)
+    cov_NE × √(c₂(ν_N)·c₂(ν_E)),  σ²_hdg × T(P, ν)²  (T as for L, docs/method.md)
+Speed and course over ground, of the INS used for the position that give them, with
 w_j = (w_N,j + w_E,j) / 2 renormalised over them:
     SOG = Σ w_j·SOG_j
     COG = atan2(Σ w_j·SOG_j·sin COG_j, Σ w_j·SOG_j·cos COG_j)   (the mean velocity's direction:
@@ -21,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from trinav.estimator import prediction_factor
 from trinav.geometry import wrap180
 from trinav.records import VALID, FusedFix, InsFix, InsIndices
 
@@ -69,12 +77,32 @@ def ellipse(cov_ne: tuple[float, float, float]) -> tuple[float, float, float]:
     return major, minor, theta
 
 
+def ellipse_factor(probability: float, dof: float) -> float:
+    """c₂(P, ν) = ν·((1 − P)^(−2/ν) − 1) / (−2·ln(1 − P)), ν at least 1; 1 for ν = ∞: the
+    widening of a 2-D covariance estimated with ν degrees of freedom for its P-ellipse to
+    hold the error with probability P (eᵀĈ⁻¹e = 2·F(2, ν), whose P-quantile is the
+    numerator; χ²₂'s is the denominator)."""
+    if math.isinf(dof):
+        return 1.0
+    nu = max(dof, 1.0)
+    tail = -math.log1p(-probability)
+    return nu * math.expm1(2.0 * tail / nu) / (2.0 * tail)
+
+
+def pooled_dof(variances: Sequence[float], dofs: Sequence[float]) -> float:
+    """Satterthwaite's ν of Σ v_j when each v_j has ν_j degrees of freedom: (Σ v)² / Σ v²/ν."""
+    spread = math.fsum(v * v / d for v, d in zip(variances, dofs, strict=True) if not math.isinf(d))
+    return math.fsum(variances) ** 2 / spread if spread > 0.0 else math.inf
+
+
 def _targets(
     used: Sequence[int], indices: Sequence[InsIndices | None], channels: Sequence[str], min_samples: int
-) -> tuple[list[list[float]], list[list[float]] | None]:
-    """Normalised inverse-variance weights per channel over ``used`` and the σ they come
-    from; equal weights and no σ until every INS used has a valid estimate."""
+) -> tuple[list[list[float]], list[list[float]] | None, list[list[float]]]:
+    """Normalised inverse-variance weights per channel over ``used``, the σ they come from
+    and their degrees of freedom (∞ where not known); equal weights and no σ until every INS
+    used has a valid estimate."""
     sigmas: list[list[float]] = [[] for _ in channels]
+    dofs: list[list[float]] = [[] for _ in channels]
     for j in used:
         ix = indices[j]
         if ix is None or not ix.valid:
@@ -84,15 +112,16 @@ def _targets(
             break
         for c, ch in enumerate(chans):
             sigmas[c].append(float(ch.rmse))
+            dofs[c].append(math.inf if ch.dof is None else float(ch.dof))
     else:
         weights = []
         for sig in sigmas:
             inv = [1.0 / (x * x) for x in sig]
             total = math.fsum(inv)
             weights.append([w / total for w in inv])
-        return weights, sigmas
+        return weights, sigmas, dofs
     equal = [1.0 / len(used)] * len(used)
-    return [list(equal) for _ in channels], None
+    return [list(equal) for _ in channels], None, dofs
 
 
 class Fusion:
@@ -103,10 +132,13 @@ class Fusion:
     or an INS returns (it starts at weight 0).  The one step allowed is an exclusion: an
     INS marked doubtful or invalid, or not delivering, leaves at once and the others'
     weights are renormalised.  The covariance is that of the weights actually used:
-    σ² = Σ w_j²·σ_j² (weights summing to 1), cov_NE = Σ w_N,j·w_E,j·r_j·σ_N,j·σ_E,j."""
+    σ² = Σ w_j²·σ_j² (weights summing to 1), cov_NE = Σ w_N,j·w_E,j·r_j·σ_N,j·σ_E,j, widened
+    for the σ_j being estimates so that its ``probability`` ellipse is predictive (module
+    docstring)."""
 
-    def __init__(self, n_ins: int, blend_time: float, min_samples: int) -> None:
+    def __init__(self, n_ins: int, blend_time: float, min_samples: int, probability: float = 0.95) -> None:
         self.n_ins = n_ins
+        self.probability = probability
         self.blend_time = blend_time
         self.min_samples = min_samples
         self.position: dict[int, list[float]] = {}  # INS → (w_N, w_E), normalised
@@ -152,7 +184,7 @@ class Fusion:
         lat = lon = heading = var_hdg = sog = cog = None
         cov: tuple[float, float, float] | None = None
         if len(pos) >= MIN_FUSED:
-            targets, sigmas = _targets(pos, indices, ("lat", "lon"), self.min_samples)
+            targets, sigmas, dofs = _targets(pos, indices, ("lat", "lon"), self.min_samples)
             w_n, w_e = self._blend(self.position, pos, targets, step)
             lat = math.fsum(w * fixes[j].lat for w, j in zip(w_n, pos, strict=True))  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
             lon = wrap180(_weighted_angle([fixes[j].lon for j in pos], w_e))  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
@@ -162,23 +194,31 @@ class Fusion:
             if sigmas is not None:
                 s_n, s_e = sigmas
                 r = [indices[j].correlation or 0.0 for j in pos]  # type: ignore[union-attr]  # None ruled out just before; mypy does not narrow indexed or generated values
+                v_n = [(w * s) ** 2 for w, s in zip(w_n, s_n, strict=True)]
+                v_e = [(w * s) ** 2 for w, s in zip(w_e, s_e, strict=True)]
+                c_n = ellipse_factor(self.probability, pooled_dof(v_n, dofs[0]))
+                c_e = ellipse_factor(self.probability, pooled_dof(v_e, dofs[1]))
                 cov = (
-                    math.fsum((w * s) ** 2 for w, s in zip(w_n, s_n, strict=True)),
-                    math.fsum((w * s) ** 2 for w, s in zip(w_e, s_e, strict=True)),
-                    math.fsum(
+                    c_n * math.fsum(v_n),
+                    c_e * math.fsum(v_e),
+                    math.sqrt(c_n * c_e)
+                    * math.fsum(
                         a * b * rj * x * y for a, b, rj, x, y in zip(w_n, w_e, r, s_n, s_e, strict=True)
                     ),
                 )
         else:
             pos = []
         if len(hdg) >= MIN_FUSED:
-            targets, sigmas = _targets(hdg, indices, ("hdg",), self.min_samples)
+            targets, sigmas, dofs = _targets(hdg, indices, ("hdg",), self.min_samples)
             (w_h,) = self._blend(self.heading, hdg, targets, step)
             heading = _weighted_angle([fixes[j].heading for j in hdg], w_h) % 360.0  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
             if heading >= 360.0:
                 heading = 0.0
             if sigmas is not None:
-                var_hdg = math.fsum((w * s) ** 2 for w, s in zip(w_h, sigmas[0], strict=True))
+                v_h = [(w * s) ** 2 for w, s in zip(w_h, sigmas[0], strict=True)]
+                nu = pooled_dof(v_h, dofs[0])
+                widening = 1.0 if math.isinf(nu) else prediction_factor(self.probability, nu) ** 2
+                var_hdg = widening * math.fsum(v_h)
         else:
             hdg = []
         return FusedFix(
@@ -201,6 +241,7 @@ def fuse(
     marks: Sequence[str],
     indices: Sequence[InsIndices | None],
     min_samples: int,
+    probability: float = 0.95,
 ) -> FusedFix | None:
     """One epoch with nothing to blend from: the target weights at once."""
-    return Fusion(len(fixes), 0.0, min_samples).update(t, fixes, marks, indices)
+    return Fusion(len(fixes), 0.0, min_samples, probability).update(t, fixes, marks, indices)

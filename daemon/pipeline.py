@@ -77,7 +77,9 @@ class Pipeline:
             config.sampling.min_samples,
             configured,
         )
-        self.fusion = Fusion(n, config.fusion.blend_time, config.sampling.min_samples)
+        self.fusion = Fusion(
+            n, config.fusion.blend_time, config.sampling.min_samples, config.estimator.probability
+        )
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
         self.last: TickResult | None = None
         self.last_reading: list[Reading | None] = [None] * n

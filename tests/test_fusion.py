@@ -7,15 +7,24 @@ from itertools import pairwise
 
 import pytest
 
-from trinav.fusion import ellipse, fuse
+from trinav.fusion import ellipse, ellipse_factor, fuse, pooled_dof
 from trinav.records import INVALID, VALID, ChannelIndices, InsFix, InsIndices
 
 LAT0, LON0 = 58.0, 9.5
 
 
-def ix(j: int, m_lat: float, m_lon: float, m_hdg: float, r: float = 0.0, valid: bool = True, n: int = 50):
+def ix(
+    j: int,
+    m_lat: float,
+    m_lon: float,
+    m_hdg: float,
+    r: float = 0.0,
+    valid: bool = True,
+    n: int = 50,
+    dof: float | None = None,
+):
     def ch(m: float) -> ChannelIndices:
-        return ChannelIndices(n=n, rmse=m, kurtosis=0.0, kurtosis_bound=0.0, limiting_error=2 * m)
+        return ChannelIndices(n=n, rmse=m, kurtosis=0.0, kurtosis_bound=0.0, limiting_error=2 * m, dof=dof)
 
     return InsIndices(
         ins=j, tick=0.0, n=n, valid=valid, lat=ch(m_lat), lon=ch(m_lon), hdg=ch(m_hdg), correlation=r
@@ -49,6 +58,50 @@ def test_inverse_variance_weights_and_covariance() -> None:
     assert cov == pytest.approx((0.25 - 0.0625) / (1.5 * 0.5625))
     assert fix.heading == pytest.approx((100 * -1 + 25 * 1 + 25 * 2) / 150 % 360.0)
     assert fix.var_hdg == pytest.approx(1 / 150)
+
+
+def test_ellipse_factor_is_the_f_law_over_chi_square() -> None:
+    from scipy import stats
+
+    # eᵀĈ⁻¹e = 2·F(2, ν) when Ĉ = C·χ²_ν/ν: its 0.95-quantile over χ²₂'s, 5.991465
+    for nu in (1.0, 3.0, 8.0, 144.0):
+        assert ellipse_factor(0.95, nu) == pytest.approx(
+            2 * stats.f.ppf(0.95, 2, nu) / stats.chi2.ppf(0.95, 2), rel=1e-9
+        )
+    assert ellipse_factor(0.95, 8.0) == pytest.approx(8 * (0.05 ** (-2 / 8) - 1) / (-2 * math.log(0.05)))
+    assert ellipse_factor(0.95, math.inf) == 1.0 and ellipse_factor(0.95, 0.5) == ellipse_factor(0.95, 1.0)
+    assert pooled_dof([1.0, 1.0], [4.0, 4.0]) == pytest.approx(8.0)  # (Σv)²/Σv²/ν
+    assert pooled_dof([1.0, 3.0], [math.inf, 6.0]) == pytest.approx(16 / (9 / 6))
+    assert pooled_dof([1.0], [math.inf]) == math.inf
+
+
+def test_covariance_is_widened_by_the_estimates_degrees_of_freedom() -> None:
+    from scipy import stats
+
+    plain = [ix(0, 1.0, 2.0, 0.1, r=0.5), ix(1, 2.0, 2.0, 0.2), ix(2, 2.0, 4.0, 0.2, r=-0.5)]
+    given = [
+        ix(0, 1.0, 2.0, 0.1, r=0.5, dof=4.0),
+        ix(1, 2.0, 2.0, 0.2, dof=4.0),
+        ix(2, 2.0, 4.0, 0.2, r=-0.5, dof=4.0),
+    ]
+    before = fuse(10.0, FIXES, [VALID] * 3, plain, 10)
+    after = fuse(10.0, FIXES, [VALID] * 3, given, 10)
+    assert before is not None and after is not None and before.cov_ne and after.cov_ne
+    assert after.lat == before.lat and after.lon == before.lon  # the weights do not change
+    # north: v = w²σ² = (1/1.5)²·1, (0.25/1.5)²·4 twice = 4/9, 1/9, 1/9: ν = (2/3)² / (18/81 / 4) = 8
+    # east: w = 0.25, 0.25, 1/16 over 0.5625, σ 2, 2, 4
+    v_e = [(0.25 / 0.5625 * 2) ** 2, (0.25 / 0.5625 * 2) ** 2, (0.0625 / 0.5625 * 4) ** 2]
+    nu_e = sum(v_e) ** 2 / (sum(v * v for v in v_e) / 4.0)
+    c_n = 2 * stats.f.ppf(0.95, 2, 8.0) / stats.chi2.ppf(0.95, 2)
+    c_e = 2 * stats.f.ppf(0.95, 2, nu_e) / stats.chi2.ppf(0.95, 2)
+    (a0, b0, x0), (a1, b1, x1) = before.cov_ne, after.cov_ne
+    assert a1 == pytest.approx(c_n * a0, rel=1e-9) and b1 == pytest.approx(c_e * b0, rel=1e-9)
+    assert x1 == pytest.approx(math.sqrt(c_n * c_e) * x0, rel=1e-9)
+    # heading: 1-D, σ² × (t_ν(0.975)/z(0.975))², v = w²σ² with w 100, 25, 25 over 150, σ 0.1, 0.2, 0.2
+    v_h = [(100 / 150 * 0.1) ** 2, (25 / 150 * 0.2) ** 2, (25 / 150 * 0.2) ** 2]
+    nu_h = sum(v_h) ** 2 / (sum(v * v for v in v_h) / 4.0)
+    t = stats.t.ppf(0.975, nu_h) / stats.norm.ppf(0.975)
+    assert after.var_hdg == pytest.approx(t * t * before.var_hdg, rel=1e-9)  # type: ignore[operator]
 
 
 def test_invalid_ins_is_excluded_and_one_left_is_no_fusion() -> None:
