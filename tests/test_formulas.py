@@ -81,6 +81,16 @@ def test_prediction_factor_gives_content_p_on_average() -> None:
     assert content == pytest.approx(0.95, abs=1e-6)
 
 
+def test_confidence_of_the_rms_bound_in_the_docs() -> None:
+    # docs/method.md: T·m_y bounds the RMS from above with confidence γ = P(χ²_ν/ν ≥ 1/T²)
+    from scipy import stats
+
+    table = {1: 0.88, 2: 0.81, 3: 0.77, 4: 0.74, 6: 0.70, 10: 0.65, 30: 0.59, 144: 0.54}
+    for nu, gamma in table.items():
+        t = prediction_factor(0.95, float(nu))
+        assert round(float(stats.chi2.sf(nu / t**2, nu)), 2) == gamma, nu
+
+
 def test_autocorrelation_dof_by_hand() -> None:
     # x = 1, 0, 2, −1: c₀ = 6, c₁ = −2, c₂ = 2, c₃ = −1; Σ (c_k/c₀)²/(1 − k/4)
     # = (1/9)/(3/4) + (1/9)/(1/2) + (1/36)/(1/4) = 13/27, D = 1 + 26/27, ν = 4/D = 108/53

@@ -148,7 +148,24 @@ def test_fault_cases_equal_separate_runs() -> None:
 def test_coverage_of_the_limiting_error_on_gaussian_laws(law: str) -> None:
     rows = matrix([Setting(law, (1.0, 2.0, 1.3), 0.0, "paper")], [FaultCase("none")], runs=8, seed=50_000)
     row = rows[0]
-    assert row.mean("coverage") + 3.0 * row.se("coverage") >= 0.95, (row.mean("coverage"), row.se("coverage"))
+    mean, se = row.mean("coverage"), row.se("coverage")
+    assert mean + 3.0 * se >= 0.95, (mean, se)
+    if law == "white":  # content P on average: not the 0.99+ of an upper confidence factor on the RMS
+        assert mean - 3.0 * se <= 0.985, (mean, se)
+
+
+@pytest.mark.timeout(120)
+def test_grubbs_limiting_error_and_gst_are_calibrated_on_unequal_white_ins() -> None:
+    # the best of σ 1 : 2 : 4 has a Grubbs σ of few degrees of freedom (g = 0.023 of the
+    # window's): L and the fused covariance widen by them, where an L from the window's ν
+    # covered 0.94 and the GST ellipse 0.83
+    (row,) = matrix(
+        [Setting("white", (1.0, 2.0, 4.0), 0.0, "grubbs")], [FaultCase("none")], runs=8, seed=60_000
+    )
+    mean, se = row.mean("coverage"), row.se("coverage")
+    assert mean + 3.0 * se >= 0.95 and mean - 3.0 * se <= 0.985, (mean, se)
+    gst, gse = row.mean("gst_coverage"), row.se("gst_coverage")
+    assert gst + 3.0 * gse >= 0.95, (gst, gse)
 
 
 @pytest.mark.timeout(120)

@@ -139,3 +139,18 @@ def test_bad_arguments_are_one_line_and_status_2(argv: list[str], tmp_path: Path
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr and done.stdout == ""
     assert len([line for line in done.stderr.splitlines() if line.startswith("trinav")]) == 1
+
+
+@pytest.mark.timeout(120)
+def test_white_rows_have_a_calibrated_limiting_error_and_gst(quick: Quick) -> None:
+    # docs/validation.md, "Calibrated limiting error": on white errors the mean share of true
+    # errors within L is P to P + 0.035 for both methods, and the GST 95 % ellipse holds the
+    # fused error at least 95 % of the time (over the quick rows' 4 runs, within 3 standard errors)
+    _, rows = quick
+    white = [r for r in rows if r["law"] == "white" and r["fault"] == "none"]
+    assert {r["method"] for r in white} == {"paper", "grubbs"}
+    for r in white:
+        mean, se = float(r["coverage"]), float(r["coverage_se"])
+        assert mean + 3.0 * se >= 0.95 and mean - 3.0 * se <= 0.985, (r["method"], mean, se)
+        gst, gse = float(r["gst_coverage"]), float(r["gst_coverage_se"])
+        assert gst + 3.0 * gse >= 0.95, (r["method"], gst, gse)
