@@ -35,6 +35,7 @@ from functools import lru_cache
 from itertools import pairwise
 
 import numpy as np
+import numpy.typing as npt
 
 from trinav.config import EstimatorConfig, SamplingConfig
 from trinav.geometry import DEG, radii, wrap180
@@ -45,7 +46,7 @@ from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
 KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
 RECOMPUTE_EVERY = 4096  # pushes between exact recomputations of the running sums
 GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
-DOF_REFRESH = 256  # ν from the autocorrelation is recomputed once the window took n/256 new samples
+DOF_REFRESH = 32  # ν from the autocorrelation is recomputed once n/32 samples came or went
 
 
 @lru_cache(maxsize=4096)
@@ -79,7 +80,7 @@ def prediction_factor(probability: float, dof: float) -> float:
     return float(special.stdtrit(max(dof, 1.0), p)) / float(special.ndtri(p))
 
 
-def autocorrelation_dof(values: Sequence[float]) -> float:
+def autocorrelation_dof(values: Sequence[float] | npt.NDArray[np.float64]) -> float:
     """ν = n / D: the degrees of freedom of Σx² over a window of correlated values (the
     variance of a sum of squares: D = 1 + 2·Σ_k (1 − k/n)·ρ_k², n/(1 + 2Σρ_k) being that of
     a mean), between 1 and n.
@@ -293,13 +294,20 @@ class MomentWindow:
 
     def dof(self, dim: int = 0) -> float:
         """ν of the window's Σx² from its autocorrelation (:func:`autocorrelation_dof`),
-        recomputed once ⌈n/DOF_REFRESH⌉ samples came or went since: at every change of a
-        window of up to DOF_REFRESH samples, amortised O(log n) per tick above (a 72 h window
-        of 1 s ticks recomputes about every 8 min)."""
+        recomputed once ⌈n/DOF_REFRESH⌉ samples came or went since: at every tick while the
+        window holds up to 2·DOF_REFRESH samples (a tick pushes one and expires one), then
+        every n/64 ticks, an FFT of the window each time: about 0.15 ms a tick for nine
+        channels whatever n (a 24 h window of 1 s ticks recomputes every 22 min)."""
         cached = self._dof[dim]
         if cached is not None and self._changes - cached[0] < math.ceil(self.count / DOF_REFRESH):
             return cached[1]
-        nu = autocorrelation_dof(self._live(self._values[dim]))
+        buf = np.frombuffer(self._values[dim], dtype=np.float64)
+        end = self._head + self.count
+        if end <= self._capacity:
+            live = buf[self._head : end]
+        else:
+            live = np.concatenate((buf[self._head :], buf[: end - self._capacity]))
+        nu = autocorrelation_dof(live)
         self._dof[dim] = (self._changes, nu)
         return nu
 
