@@ -46,7 +46,7 @@ from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
 KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
 RECOMPUTE_EVERY = 4096  # pushes between exact recomputations of the running sums
 GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
-DOF_REFRESH = 32  # ν from the autocorrelation is recomputed once n/32 samples came or went
+DOF_REFRESH = 64  # ν from the autocorrelation is recomputed once n/64 samples came or went
 
 
 @lru_cache(maxsize=4096)
@@ -294,12 +294,13 @@ class MomentWindow:
 
     def dof(self, dim: int = 0) -> float:
         """ν of the window's Σx² from its autocorrelation (:func:`autocorrelation_dof`),
-        recomputed once ⌈n/DOF_REFRESH⌉ samples came or went since: at every tick while the
-        window holds up to 2·DOF_REFRESH samples (a tick pushes one and expires one), then
-        every n/64 ticks, an FFT of the window each time: about 0.15 ms a tick for nine
-        channels whatever n (a 24 h window of 1 s ticks recomputes every 22 min)."""
+        recomputed once ⌊n/DOF_REFRESH⌋ samples (at least one) came or went since: at every
+        change while the window holds fewer than 2·DOF_REFRESH samples, and at every tick of a
+        full window (one pushed, one expired) up to 3·DOF_REFRESH, then every n/128 ticks, an
+        FFT of the window each time: about 0.3 ms a tick for nine channels whatever n (a 24 h
+        window of 1 s ticks recomputes every 11 min)."""
         cached = self._dof[dim]
-        if cached is not None and self._changes - cached[0] < math.ceil(self.count / DOF_REFRESH):
+        if cached is not None and self._changes - cached[0] < max(1, self.count // DOF_REFRESH):
             return cached[1]
         buf = np.frombuffer(self._values[dim], dtype=np.float64)
         end = self._head + self.count

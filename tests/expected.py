@@ -86,7 +86,7 @@ def k_pearson(p: float, e: float) -> float:
 def k_hm(p: float, n: int, interval: float, corr: float | None, window: np.ndarray | None = None) -> float:
     """L's widening T = t_ν((1 + p)/2) / z((1 + p)/2), ν from correlation_interval, or (unset)
     from the window's autocorrelation about zero: ν = n / D, D = 1 + 2 Σ_k r_k²/(1 − k/n),
-    r_k = Σ x_i x_{i+k} / Σ x² over every lag (the tests' windows are at most 64 samples,
+    r_k = Σ x_i x_{i+k} / Σ x² over every lag (the tests' windows are at most 127 samples,
     so the estimator recomputes ν at every tick)."""
     if corr is not None:
         nu = max(1.0, min(n, n * interval / corr))
