@@ -795,15 +795,16 @@ def exceeded_expectation(config: Config) -> str:
     p = config.estimator.probability
     return (
         f"*exceeded* is the share of the ticks with status A whose |error| exceeded the limiting error L. "
-        f"It is not expected to be about 1 − P = {1 - p:.2f}: L = K_P1E(P, E_h)·K_hm(P, ν)·m_y is the "
-        "P-quantile of a law whose RMS is m_y raised to its upper P-confidence limit (K_hm > 1) and whose "
-        "kurtosis is the largest over the last kurtosis horizon (E_h), so when m_y is right far fewer "
-        "errors exceed it. On simulated voyages (docs/validation-after.md, `paper` method) L covered "
-        "0.965–0.990 of the true errors on white errors, 0.983–1.000 on uniform, 0.996–1.000 on "
-        "Gauss–Markov errors: an exceeded share of about 0.01–0.035, and 0 to 0.004 on slowly "
-        "varying errors; with errors dominated by a Schuler oscillation common to the INS only "
-        '0.812–0.889 (exceeded 0.11–0.19), and with `method = "grubbs"` 1–4 points under P. '
-        "A share near 1 − P or above it means L understates."
+        f"It should be about 1 − P = {1 - p:.2f} or a little less: L = K_P1E(P, E_h)·T(P, ν)·m_y holds P "
+        "of the errors on average when m_y is right (T widens it for m_y being estimated from ν effective "
+        "samples, docs/method.md), and E_h, the largest kurtosis over the kurtosis horizon, can widen it "
+        "more. On simulated voyages (docs/validation.md, “Calibrated limiting error”, no common "
+        "mode) L covered 0.965–0.983 of the true errors on white errors, 0.959–0.979 on Student-t, "
+        "0.992–0.995 on Gauss–Markov and 0.999–1.000 on uniform errors: an exceeded share of 0.02–0.04, "
+        "under 0.01 on slowly varying or bounded errors; on errors dominated by a Schuler oscillation "
+        '0.940–0.982 with `method = "paper"` and 0.893–0.926 with `"grubbs"`. A share well above 1 − P '
+        "means L understates: m_y is too small, e.g. for an error common to the INS, which their "
+        "deviations do not show."
     )
 
 

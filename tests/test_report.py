@@ -259,7 +259,7 @@ def test_paper_voyage_has_a_row_a_day_and_the_chosen_days_figures(paper_voyage) 
         assert round(image.info["dpi"][0]) == 150
     page = (out / "report.md").read_text(encoding="utf-8")
     assert "Figure 1 drawn every 300 s (the readings' own period)" in page
-    assert "not expected to be about 1 − P = 0.05" in page and "0.965–0.990" in page
+    assert "should be about 1 − P = 0.05 or a little less" in page and "0.965–0.983" in page
     assert "weights each period by its n" in page
     assert "Left out" not in page  # no short period here
 
