@@ -246,6 +246,23 @@ def _proc_status(pid: int, key: str) -> int:
     return 0
 
 
+def _threads(pid: int) -> dict[int, tuple[float, int]]:
+    """Each thread of a process: (CPU seconds, voluntary context switches, i.e. wake-ups)."""
+    out: dict[int, tuple[float, int]] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            switches = next(
+                int(line.split()[1])
+                for line in (task / "status").read_text().splitlines()
+                if line.startswith("voluntary_ctxt_switches:")
+            )
+        except (OSError, StopIteration):
+            continue
+        out[int(task.name)] = ((int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), switches)
+    return out
+
+
 def _pty() -> tuple[int, int, str]:
     m, s = pty.openpty()
     tty.setraw(m)
@@ -316,6 +333,7 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
     ]
     cpu0, wall0 = _proc_cpu(proc.pid), time.monotonic()
     peer0 = _proc_cpu(gpsd.pid) if gpsd else 0.0
+    threads0, peer_threads0 = _threads(proc.pid), _threads(gpsd.pid) if gpsd else {}
     for i in range(epochs):
         due = start + i / rate
         delay = due - time.time()
@@ -327,6 +345,7 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
                 os.write(theirs[j][0], chunks[i][j])
     cpu1, wall1 = _proc_cpu(proc.pid), time.monotonic()
     peer1 = _proc_cpu(gpsd.pid) if gpsd else 0.0
+    threads1, peer_threads1 = _threads(proc.pid), _threads(gpsd.pid) if gpsd else {}
     time.sleep(1.5)
     rss_peak = _proc_status(proc.pid, "VmHWM")
     for p in (proc, gpsd):
@@ -351,6 +370,20 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
             latencies.append(arrived - tick)
     latencies.sort()
     share = (cpu1 - cpu0) / (wall1 - wall0)
+
+    def per_thread(
+        before: dict[int, tuple[float, int]], after: dict[int, tuple[float, int]]
+    ) -> list[list[float]]:
+        """[CPU share, wake-ups a second] of each thread that did anything, the busiest first."""
+        rows = [
+            [
+                (cpu - before.get(tid, (0.0, 0))[0]) / (wall1 - wall0),
+                (sw - before.get(tid, (0.0, 0))[1]) / (wall1 - wall0),
+            ]
+            for tid, (cpu, sw) in after.items()
+        ]
+        return sorted((r for r in rows if r[0] > 0 or r[1] > 0.5), reverse=True)
+
     peer = (peer1 - peer0) / (wall1 - wall0) if gpsd else float("nan")
     return {
         "seconds": seconds,
@@ -363,6 +396,8 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
         "latency p99": latencies[int(0.99 * (len(latencies) - 1))] if latencies else float("nan"),
         "latency max": latencies[-1] if latencies else float("nan"),
         "rss peak MiB": rss_peak / 1024,
+        "threads": per_thread(threads0, threads1),  # type: ignore[dict-item]  # a list among the floats
+        "gpsd threads": per_thread(peer_threads0, peer_threads1),  # type: ignore[dict-item]
     }
 
 
@@ -383,6 +418,10 @@ def print_live(res: dict[str, float]) -> None:
         " reading after the tick)"
     )
     print(f"   peak RSS of the daemon {res['rss peak MiB']:.1f} MiB")
+    for who in ("threads", "gpsd threads"):
+        rows = res.get(who) or []
+        text = ", ".join(f"{cpu * 100:.2f}% / {wakes:.0f} a s" for cpu, wakes in rows)  # type: ignore[union-attr]
+        print(f"   {who} (CPU share / wake-ups a second): {text}")
 
 
 def rss_72h() -> dict[str, float]:
