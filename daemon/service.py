@@ -24,15 +24,15 @@ import signal
 import sqlite3
 import threading
 import time
-from collections import Counter
-from collections.abc import Callable
+from collections import Counter, deque
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
 
 from trinav.acknowledge import make_ack_input
 from trinav.clock import LiveClock
 from trinav.config import SENTENCE_KINDS, Config, load
-from trinav.drivers.base import ReadingSink, Source, open_sources, wait_first_opens
+from trinav.drivers.base import BatchSink, SelectLoop, Source, open_sources, wait_first_opens
 from trinav.emitter import Sentence
 from trinav.errors import ConfigError
 from trinav.notify import Notifier
@@ -55,6 +55,38 @@ DROP_LOG_INTERVAL = 30.0  # s between two warnings of dropped readings (the firs
 FIRST_OPEN_WAIT = 5.0  # s: the longest READY waits for the inputs' first open
 
 LOAD_SPAN_TICKS = 5  # ticks of emitted text measured before a line is judged too slow
+
+
+class InputQueue:
+    """The bounded queue of readings between the input threads and the loop.  A batch (what
+    the select loop read from every port in one wake-up) goes in with one lock and one
+    notify, and the loop takes everything waiting at once: an epoch of all the INS wakes the
+    loop once, not once a reading.  What does not fit is dropped and its count returned."""
+
+    def __init__(self, maxsize: int) -> None:
+        self.maxsize = maxsize
+        self._readings: deque[Reading] = deque()
+        self._ready = threading.Condition(threading.Lock())
+
+    def put(self, batch: Sequence[Reading]) -> list[Reading]:
+        """Add ``batch``; the readings that did not fit (the newest)."""
+        with self._ready:
+            room = self.maxsize - len(self._readings)
+            self._readings.extend(batch[:room] if room < len(batch) else batch)
+            self._ready.notify()
+        return list(batch[max(room, 0) :]) if room < len(batch) else []
+
+    def take(self, timeout: float) -> list[Reading]:
+        """Everything waiting, after waiting up to ``timeout`` for something (maybe nothing)."""
+        with self._ready:
+            if not self._readings:
+                self._ready.wait(timeout)
+            taken = list(self._readings)
+            self._readings.clear()
+        return taken
+
+    def qsize(self) -> int:
+        return len(self._readings)
 
 
 class LineLoad:
@@ -146,7 +178,7 @@ class Daemon:
         self.pipeline = pipeline if pipeline is not None else Pipeline(config)
         self.sources: list[Source] = sources if sources is not None else open_sources(config.ins)
         self.outputs = outputs if outputs is not None else make_outputs(config.outputs)
-        self.readings: queue.Queue[Reading] = queue.Queue(maxsize=self.input_queue)
+        self.readings = InputQueue(self.input_queue)
         self.ack_input = make_ack_input(config.alerts)  # ACK/ACN from outside, or None
         self.acks: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._io_stop = threading.Event()  # stops this generation's input threads (reload)
@@ -223,46 +255,55 @@ class Daemon:
         ]
         for out in self.outputs:
             out.start()
-        sink = self._sink(self.readings)
+        batches = self._sink(self.readings)
+
+        def one(reading: Reading) -> None:
+            batches((reading,))
+
+        # the serial ports in one select loop; a CAN bus or a port URL on a thread of its own,
+        # blocking in its library's receive (python-can's recv, pyserial's URL handlers)
+        ports = [src for src in self.sources if src.selectable]
+        if ports:
+            self._thread("ports", SelectLoop(ports).run, batches)
         for src in self.sources:
-            t = threading.Thread(
-                target=src.run, args=(sink, self._io_stop), name=f"input:{src.name}", daemon=True
-            )
-            t.start()
-            self._threads.append(t)
+            if not src.selectable:
+                self._thread(src.name, src.run, one)
         # READY only once every input has tried its first open: pyserial drops what arrived
         # before the open, so a port opened after READY loses the first sentences (a device
         # that is absent has tried, and does not hold READY back)
         wait_first_opens(self.sources, FIRST_OPEN_WAIT)
         if self.ack_input is not None:
-            t = threading.Thread(
-                target=self.ack_input.run_lines,
-                args=(self.acks.put, self._io_stop),
-                name=f"input:{self.ack_input.name}",
-                daemon=True,
+            self._thread(self.ack_input.name, self.ack_input.run_lines, self.acks.put)
+
+    def _thread(
+        self,
+        name: str,
+        body: Callable[[Callable[..., None], threading.Event], None],
+        sink: Callable[..., None],
+    ) -> None:
+        t = threading.Thread(target=body, args=(sink, self._io_stop), name=f"input:{name}", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def _sink(self, readings: InputQueue) -> BatchSink:
+        """What the input threads hand readings to: never blocks; a full queue drops the newest."""
+
+        def put(batch: Sequence[Reading]) -> None:
+            dropped = readings.put(batch)
+            if not dropped:
+                return
+            with self._drops_lock:
+                self.input_drops.update(reading.ins for reading in dropped)
+                now = time.monotonic()
+                if self._drop_logged_at is not None and now - self._drop_logged_at < DROP_LOG_INTERVAL:
+                    return
+                self._drop_logged_at = now
+                total = sum(self.input_drops.values())
+            log.warning(
+                "the loop is behind the inputs: %d readings wait; dropping new ones (%d so far)",
+                readings.qsize(),
+                total,
             )
-            t.start()
-            self._threads.append(t)
-
-    def _sink(self, readings: queue.Queue[Reading]) -> ReadingSink:
-        """What the input threads hand readings to: never blocks; a full queue drops the reading."""
-
-        def put(reading: Reading) -> None:
-            try:
-                readings.put_nowait(reading)
-            except queue.Full:
-                with self._drops_lock:
-                    self.input_drops[reading.ins] += 1
-                    now = time.monotonic()
-                    if self._drop_logged_at is not None and now - self._drop_logged_at < DROP_LOG_INTERVAL:
-                        return
-                    self._drop_logged_at = now
-                    total = sum(self.input_drops.values())
-                log.warning(
-                    "the loop is behind the inputs: %d readings wait; dropping new ones (%d so far)",
-                    readings.qsize(),
-                    total,
-                )
 
         return put
 
@@ -300,17 +341,10 @@ class Daemon:
         added = time.monotonic()
         while not self.stop.is_set():
             readings, pipeline = self.readings, self.pipeline  # both change on reload
-            try:
-                reading = readings.get(timeout=LOOP_PERIOD)
-            except queue.Empty:
-                reading = None
-            while reading is not None:  # what arrived meanwhile
+            arrived = readings.take(LOOP_PERIOD)
+            for reading in arrived:
                 clock.observe(reading)
-                pending.append(reading)
-                try:
-                    reading = readings.get_nowait()
-                except queue.Empty:
-                    reading = None
+            pending += arrived
             now = clock.now()
             stepped = clock.stepped_back()
             due = pipeline.next_due()

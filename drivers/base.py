@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import selectors
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -27,6 +28,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("trinav.drivers")
 
 ReadingSink = Callable[[Reading], None]
+BatchSink = Callable[[Sequence[Reading]], None]  # what one wake-up of the select loop read
 
 BACKOFF_BASE = 0.1  # s; a port that comes back is reopened within ~2 s (BACKOFF_MAX)
 BACKOFF_MAX = 1.5
@@ -141,6 +143,22 @@ class Source(ABC):
     def _close(self) -> None:
         """Release the device; called once per successful ``_open``."""
 
+    # --- what a driver whose device has a descriptor implements as well ------------------------
+    selectable = False  # True: read by ``SelectLoop`` beside the other ports, not by ``run``
+
+    def descriptor(self) -> int:
+        """The open device's file descriptor, for a selector."""
+        raise NotImplementedError
+
+    def read_ready(self) -> Iterable[Reading]:
+        """What the descriptor holds once it selected readable, decoded, without blocking;
+        raise DriverError (or OSError) when the device is lost."""
+        raise NotImplementedError
+
+    def idle(self) -> None:
+        """The device has said nothing for a read timeout: raise when it is lost."""
+        return  # most devices cannot tell: a silent one is only silent
+
     # --- the policy ----------------------------------------------------------------------
     def run(self, sink: ReadingSink, stop: threading.Event) -> None:
         reopening = Reopening(self.name)
@@ -195,6 +213,96 @@ class Source(ABC):
             if self.connected:
                 self._safe_close()
                 self.connected = False
+
+
+READ_TIMEOUT = 0.2  # s the select loop waits before it looks at its stop event and retries
+
+
+class SelectLoop:
+    """Every selectable source read by one thread with one selector, the way gpsd reads all
+    its devices in one select loop: an epoch the INS send together costs one wake-up of this
+    thread, not one per INS (a Python thread's wake-up is most of what a live read costs,
+    docs/performance.md).  The policy is ``Source.run``'s, per source: ``Reopening`` after a
+    failed open (an absent path retried as soon as it appears), ``backoff_delay(0)`` after a
+    lost device, ``idle`` after a read timeout of silence."""
+
+    def __init__(self, sources: Sequence[Source]) -> None:
+        self.sources = list(sources)
+        self.name = "ports: " + ", ".join(src.name for src in self.sources)
+        self._selector: selectors.BaseSelector | None = None
+        self._reopening = {src: Reopening(src.name) for src in self.sources}
+        self._closed: dict[Source, tuple[float, bool]] = {}  # a closed source → (retry at, path absent)
+        self._heard: dict[Source, float] = {}  # an open source → when it last gave data (or opened)
+        self._fds: dict[Source, int] = {}
+
+    def run(self, sink: BatchSink, stop: threading.Event) -> None:
+        self._selector = selector = selectors.DefaultSelector()
+        self._closed = {src: (0.0, False) for src in self.sources}
+        try:
+            while not stop.is_set():
+                now = time.monotonic()
+                for src, (retry_at, absent) in list(self._closed.items()):
+                    if now >= retry_at or (absent and src._present()):
+                        self._open(src)
+                wait = READ_TIMEOUT
+                if self._closed:
+                    soonest = min(retry_at for retry_at, _ in self._closed.values())
+                    wait = min(wait, max(0.0, soonest - now))
+                    if any(absent for _, absent in self._closed.values()):
+                        wait = min(wait, PRESENCE_POLL)
+                ready = selector.select(wait)
+                now = time.monotonic()
+                batch: list[Reading] = []
+                for key, _ in ready:
+                    src = key.data
+                    try:
+                        batch.extend(src.read_ready())
+                    except (OSError, ValueError) as err:  # DriverError is an OSError
+                        self._lost(src, err)
+                        continue
+                    self._heard[src] = now
+                if batch:
+                    sink(batch)
+                for src, last in list(self._heard.items()):
+                    if now - last >= READ_TIMEOUT:
+                        try:
+                            src.idle()
+                        except (OSError, ValueError) as err:
+                            self._lost(src, err)
+        finally:
+            for src in list(self._heard):
+                self._close(src)
+            selector.close()
+
+    def _open(self, src: Source) -> None:
+        assert self._selector is not None
+        try:
+            src._open()
+            fd = src.descriptor()
+        except (OSError, ValueError) as err:
+            src.first_open_tried.set()
+            self._closed[src] = (time.monotonic() + self._reopening[src].failed(err), src._present() is False)
+            return
+        self._selector.register(fd, selectors.EVENT_READ, src)
+        self._fds[src] = fd
+        del self._closed[src]
+        self._heard[src] = time.monotonic()
+        self._reopening[src].opened()
+        src.connected = True
+        src.first_open_tried.set()
+
+    def _lost(self, src: Source, err: BaseException) -> None:
+        self._reopening[src].lost(err)
+        src.rejects.add("device_lost")
+        self._close(src)
+        self._closed[src] = (time.monotonic() + backoff_delay(0), False)
+
+    def _close(self, src: Source) -> None:
+        assert self._selector is not None
+        self._selector.unregister(self._fds.pop(src))
+        del self._heard[src]
+        src.connected = False
+        src._safe_close()
 
 
 def wait_first_opens(sources: Iterable[Source], timeout: float) -> bool:

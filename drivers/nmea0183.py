@@ -30,7 +30,6 @@ import logging
 import math
 import os
 import re
-import select
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -1055,7 +1054,7 @@ class NmeaParser:
 
 # --- the serial Source ------------------------------------------------------------------------
 IDENTITY_CHECK = 0.5  # s of silence between checks that the port's path still names our device
-READ_TIMEOUT = 0.2  # s a read waits for data (the base's ``_read`` contract)
+READ_TIMEOUT = 0.2  # s a URL's read waits for data (the base's ``_read`` contract)
 READ_SIZE = 4096  # bytes at most a read
 
 
@@ -1087,36 +1086,50 @@ class Nmea0183Source(Source):
         self._identity = device_identity(self.port)
         self._checked = time.monotonic()
 
+    @property
+    def selectable(self) -> bool:  # type: ignore[override]  # a device path, known from the config
+        """A device path is read by the daemon's select loop beside the other ports; a URL
+        (socket://, rfc2217://, loop://…) keeps a thread of its own, because pyserial's URL
+        handlers buffer and negotiate inside their own ``read``."""
+        return "://" not in self.port
+
+    def descriptor(self) -> int:
+        fd = getattr(self._serial, "fd", None)
+        if not isinstance(fd, int):
+            raise DriverError(f"{self.port}: no file descriptor to select on")
+        return fd
+
     def _read(self) -> Iterable[Reading]:
+        """A URL's read, on the source's own thread (``Source.run``)."""
         import serial
 
         assert self._serial is not None
         try:
-            fd = getattr(self._serial, "fd", None)
-            chunk = self._read_fd(fd) if isinstance(fd, int) else self._read_pyserial()
+            chunk = self._read_pyserial()
         except (serial.SerialException, OSError, TypeError) as err:
             # pyserial raises TypeError from a closed fd on some paths
             raise DriverError(f"{self.port}: {err}") from err
         if not chunk:
-            self._check_device()
             return ()
         return self.parser.feed(chunk, time.monotonic())
 
-    def _read_fd(self, fd: int) -> bytes:
-        """A device pyserial opened and configured (its descriptor is non-blocking): one select
-        and one read of what is there.  pyserial's ``read`` makes it three or four system calls
-        and some Python a wake-up, 60-70 µs more per read on the benchmark machine, at 20 reads
-        a second per INS most of what the daemon spends (docs/performance.md)."""
-        ready, _, _ = select.select([fd], [], [], READ_TIMEOUT)
-        if not ready:
-            return b""
+    def read_ready(self) -> Iterable[Reading]:
+        """A device pyserial opened and configured (its descriptor is non-blocking) that selected
+        readable: one ``os.read`` of what is there.  pyserial's ``read`` makes it three or four
+        system calls and some Python, 60-70 µs more per read on the benchmark machine
+        (docs/performance.md)."""
         try:
-            chunk = os.read(fd, READ_SIZE)
+            chunk = os.read(self.descriptor(), READ_SIZE)
         except BlockingIOError:
-            return b""
+            return ()
+        except OSError as err:
+            raise DriverError(f"{self.port}: {err}") from err
         if not chunk:  # what pyserial says of a port that reads ready and empty
             raise DriverError(f"{self.port}: device reports readiness to read but returned no data")
-        return chunk
+        return self.parser.feed(chunk, time.monotonic())
+
+    def idle(self) -> None:
+        self._check_device()
 
     def _read_pyserial(self) -> bytes:
         """A URL (socket://, rfc2217://, loop://…): pyserial's own read."""
