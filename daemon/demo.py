@@ -33,7 +33,7 @@ import numpy as np
 from trinav.alerts import AlertKind
 from trinav.config import Config, parse
 from trinav.emitter import status_letter
-from trinav.pipeline import Pipeline, TickResult
+from trinav.pipeline import OfflineRun, Pipeline, TickResult
 from trinav.records import ChannelIndices, FusedFix, InsIndices, ReadingBlock
 from trinav.service import Daemon
 from trinav.simulator import Fault, Voyage, all_lines, simulate
@@ -100,28 +100,22 @@ def readings(voyage: Voyage, until: float) -> ReadingBlock:
 
 
 def warm_up(pipeline: Pipeline, block: ReadingBlock, fuse_last: float) -> int:
-    """Feed recorded readings through the pipeline as ``analyze`` does (the data's own clock,
-    the first reading starting the schedules), epoch by epoch; returns the ticks made.  What
-    the ticks emit is dropped: the history is not news.  Only the last ``fuse_last`` seconds
-    are fused and rendered (fusing every epoch of the history costs ten times the rest), so
-    that the first tick shown has a fused fix."""
+    """Feed recorded readings through the pipeline as ``analyze`` does (``OfflineRun``: the
+    data's own clock, the first reading starting the schedules); returns the ticks made.
+    What the ticks emit is dropped: the history is not news.  Only the last ``fuse_last``
+    seconds are fused and rendered (fusing every epoch of the history costs ten times the
+    rest), so that the first tick shown has a fused fix."""
     if not len(block):
         return 0
     kinds = pipeline.kinds
     pipeline.select(())
-    pipeline.sampler.start(float(block.time[0]), at_first_reading=True)
-    fuse_from = float(block.time[-1]) - fuse_last
-    ticks = 0
-    bounds = np.flatnonzero(np.diff(block.time)) + 1  # an epoch's rows end where the time changes
-    for a, b in zip([0, *bounds.tolist()], [*bounds.tolist(), len(block)], strict=True):
-        t = float(block.time[a])
-        if t >= fuse_from and pipeline.kinds != kinds:
-            pipeline.select(kinds)
-            if pipeline.epochs is not None:
-                pipeline.epochs.start(t, at_first_reading=True)
-        pipeline.add_block(block.take(slice(a, b)))
-        ticks += sum(isinstance(r, TickResult) for r in pipeline.advance(t))
+    run = OfflineRun(pipeline, pipeline.config.sampling.max_age)
+    cut = int(np.searchsorted(block.time, float(block.time[-1]) - fuse_last, side="left"))
+    ticks = sum(isinstance(r, TickResult) for r in run.feed(block.take(slice(0, cut))))
     pipeline.select(kinds)
+    if pipeline.epochs is not None and cut < len(block):
+        pipeline.epochs.start(float(block.time[cut]), at_first_reading=True)
+    ticks += sum(isinstance(r, TickResult) for r in run.feed(block.take(slice(cut, None))))
     return ticks
 
 

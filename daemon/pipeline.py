@@ -11,6 +11,7 @@ import logging
 import math
 from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -110,6 +111,13 @@ class Pipeline:
                 )
         else:
             self.epochs = None
+
+    def begin(self, t: float) -> None:
+        """Recorded data: the first reading's time ``t`` starts the schedules; a tick
+        exactly on it is sampled (the daemon's first tick is after its start instead)."""
+        self.sampler.start(t, at_first_reading=True)
+        if self.epochs is not None:
+            self.epochs.start(t)
 
     def add(self, reading: Reading) -> None:
         """One reading (the samplers put what is added one by one in as blocks)."""
@@ -329,6 +337,68 @@ def _merge_rest(sources: list[Iterator[ReadingBlock]], pending: list[ReadingBloc
         yield ReadingBlock.of(batch)
 
 
+R = TypeVar("R")
+
+
+class Schedule(Protocol[R]):
+    """What ``OfflineRun`` drives: a pipeline (its results) or a bare sampler (its samples)."""
+
+    def begin(self, t: float) -> None: ...
+    def add_block(self, block: ReadingBlock) -> None: ...
+    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int: ...
+    def advance(self, now: float) -> list[R]: ...
+
+
+class OfflineRun(Generic[R]):
+    """Recorded readings through a schedule on the data's own clock, as ``analyze`` runs them.
+
+    Reading by reading this is: the clock observes it, the schedule adds it (the first one
+    starts the schedules, ``begin``) and advances to the clock; the end of the data resolves
+    the ticks still waiting (``finish``: the clock moved on by ``max_age``).  ``feed`` adds a
+    block at once up to the first row at which ``advance`` could give a result
+    (``resolution_bound``), which gives the same results from the same data at a fraction of
+    the cost.  ``start`` starts the schedules at a given time instead of the first reading's
+    (a reference track scheduled with the INS it is compared with)."""
+
+    def __init__(self, schedule: Schedule[R], max_age: float, start: float | None = None) -> None:
+        self.schedule = schedule
+        self.max_age = max_age
+        self.clock = DataClock()
+        self._start = start
+
+    def feed(self, block: ReadingBlock) -> list[R]:
+        if not len(block):
+            return []
+        schedule, clock = self.schedule, self.clock
+        now = clock.running(block.time)
+        results: list[R] = []
+        start = 0
+        if clock.latest is None:  # the first reading starts the schedules
+            clock.observe_until(float(now[0]))
+            schedule.add_block(block.take(slice(0, 1)))
+            schedule.begin(float(block.time[0]) if self._start is None else self._start)
+            results += schedule.advance(clock.now())
+            start = 1
+        n = len(block)
+        while start < n:
+            row = schedule.resolution_bound(block, now, start)
+            if row >= n:
+                schedule.add_block(block.take(slice(start, n)))
+                clock.observe_until(float(now[-1]))
+                break
+            schedule.add_block(block.take(slice(start, row + 1)))
+            clock.observe_until(float(now[row]))
+            results += schedule.advance(clock.now())
+            start = row + 1
+        return results
+
+    def finish(self) -> list[R]:
+        """The end of the data resolves the ticks still waiting."""
+        if self.clock.latest is None:
+            return []
+        return self.schedule.advance(self.clock.latest + self.max_age)
+
+
 def analyze(
     config: Config,
     paths: Sequence[str],
@@ -336,17 +406,13 @@ def analyze(
     default_date: str | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> tuple[int, RejectCounter]:
-    """The pipeline over recorded logs, clocked by the data's own time, as fast as it goes.
-
-    Reading by reading, this is: the clock observes it, the pipeline adds it (the first one
-    starts the schedules) and advances to the clock.  Here a block of readings is added at
-    once up to the first row at which ``advance`` could give a result (``resolution_bound``),
-    which gives the same ticks from the same data.  ``progress`` is told the lines consumed
+    """The pipeline over recorded logs, clocked by the data's own time, as fast as it goes
+    (``OfflineRun``).  ``progress`` is told the lines consumed
     so far (readings and rejects) after every block.  Returns the number of ticks and the
     counts of rejected lines."""
     rejects = RejectCounter()
     pipeline = Pipeline(config, kinds={k for out in outputs for k in out.kinds})
-    clock = DataClock()
+    run = OfflineRun(pipeline, config.sampling.max_age)
     ticks = 0
 
     def emit(results: list[Result]) -> None:
@@ -362,29 +428,6 @@ def analyze(
         if progress is not None:
             consumed += len(block)
             progress(consumed + sum(rejects.counts.values()))
-        now = clock.running(block.time)
-        start = 0
-        if clock.latest is None:  # the first reading starts the schedules on its own time
-            clock.observe_until(now[0])
-            pipeline.add_block(block.take(slice(0, 1)))
-            # recorded data: a tick exactly on the first reading is sampled (the daemon's
-            # first tick is after its start, when a reading at that time is already past)
-            pipeline.sampler.start(float(block.time[0]), at_first_reading=True)
-            if pipeline.epochs is not None:
-                pipeline.epochs.start(float(block.time[0]))
-            emit(pipeline.advance(clock.now()))
-            start = 1
-        n = len(block)
-        while start < n:
-            row = pipeline.resolution_bound(block, now, start)
-            if row >= n:
-                pipeline.add_block(block.take(slice(start, n)))
-                clock.observe_until(now[-1])
-                break
-            pipeline.add_block(block.take(slice(start, row + 1)))
-            clock.observe_until(now[row])
-            emit(pipeline.advance(clock.now()))
-            start = row + 1
-    if clock.latest is not None:  # the end of the data resolves the ticks still waiting
-        emit(pipeline.advance(clock.latest + config.sampling.max_age))
+        emit(run.feed(block))
+    emit(run.finish())
     return ticks, rejects

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import heapq
 import io
 import itertools
 import logging
@@ -39,7 +38,7 @@ import shlex
 import sys
 import time
 from array import array
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -47,13 +46,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from trinav.clock import DataClock
 from trinav.config import Config, InsConfig, load
-from trinav.drivers.base import RejectCounter, read_logs
+from trinav.drivers.base import RejectCounter, read_log_blocks
 from trinav.errors import ConfigError
 from trinav.estimator import deviations
 from trinav.geometry import DEG, radii
-from trinav.pipeline import Pipeline, TickResult, merged
+from trinav.pipeline import EpochResult, OfflineRun, Pipeline, TickResult, merged_blocks
 from trinav.progress import Progress, count_lines
 from trinav.records import CHANNELS, InsFix, Reading, ReadingBlock, Sample
 from trinav.sampler import Sampler
@@ -69,9 +67,7 @@ UNITS = {"lat": "m", "lon": "m", "hdg": "°"}
 NAMES = {"lat": "latitude", "lon": "longitude", "hdg": "heading"}
 AXES = {"lat": "north error, m", "lon": "east error, m", "hdg": "heading error, °"}
 WHAT = {"lat": "north (latitude)", "lon": "east (longitude)", "hdg": "heading"}
-PROGRESS_EVERY = 4096  # readings between progress updates
 PERIOD_PROBE = 256  # readings looked at to find the logs' own reading period
-FEED_BATCH = 8192  # readings a block into the trace's samplers
 TRACE_MIN_INTERVAL = 10.0  # s: a day is 1500 pixels wide (58 s a pixel): finer logs are drawn every 10 s
 WEIGHTED = "weighted average"
 EQUAL = "equal-weight mean"
@@ -205,47 +201,6 @@ def _aligned(t: Array, ref_t: Array, ref: Array) -> Array:
     return out
 
 
-class _BlockFeed:
-    """Readings into a sampler a block at a time, as ``analyze`` feeds the pipeline's: each
-    block is added up to the row at which a tick could be due (``resolution_bound``), the
-    ticks due taken, and on; the same samples as reading by reading, at a fraction of the
-    cost (the trace has a tick every few readings)."""
-
-    def __init__(self, sampler: Sampler, take: Callable[[Sample], None]) -> None:
-        self.sampler = sampler
-        self.take = take
-        self.clock = DataClock()
-        self.waiting: list[Reading] = []
-
-    def add(self, reading: Reading) -> None:
-        self.waiting.append(reading)
-        if len(self.waiting) >= FEED_BATCH and self.sampler.next_tick is not None:
-            self.flush()
-
-    def flush(self, final: bool = False) -> None:
-        sampler = self.sampler
-        if sampler.next_tick is None:  # not started: the schedule starts on the INS' first reading
-            return
-        block, self.waiting = ReadingBlock.of(self.waiting), []
-        n = len(block)
-        now = self.clock.running(block.time)
-        start = 0
-        while start < n:
-            row = sampler.resolution_bound(block, now, start)
-            if row >= n:
-                sampler.add_block(block.take(slice(start, n)))
-                break
-            sampler.add_block(block.take(slice(start, row + 1)))
-            for sample in sampler.due(float(now[row])):
-                self.take(sample)
-            start = row + 1
-        if n:
-            self.clock.observe_until(float(now[-1]))
-        if final and self.clock.latest is not None:
-            for sample in sampler.due(self.clock.latest + sampler.max_age):
-                self.take(sample)
-
-
 _RADII = np.vectorize(radii, otypes=[np.float64, np.float64])
 
 
@@ -271,11 +226,6 @@ def _wrap180(angle: Array) -> Array:
     return 180.0 - np.mod(180.0 - angle, 360.0)
 
 
-def _tagged(stream: Iterable[Reading], tag: int) -> Iterator[tuple[float, int, Reading]]:
-    for r in stream:
-        yield r.time, tag, r
-
-
 def reading_period(readings: Sequence[Reading], fallback: float) -> float:
     """The logs' own period: the median spacing of one INS's successive position times."""
     times: dict[int, list[float]] = {}
@@ -297,89 +247,70 @@ def collect(
     with_trace: bool = True,
 ) -> Ticks:
     """Run the pipeline over the logs (as ``analyze`` does) and record every tick, and, with
-    ``with_trace``, the INS at the readings' own period for Figure 1."""
-    from trinav.drivers.nmea0183 import read_logs as read_nmea_log
+    ``with_trace``, the INS at the readings' own period for Figure 1.  The INS readings go
+    through the pipeline and the trace's sampler; the reference through its own samplers,
+    scheduled from the INS' first reading and clocked by the reference's own time."""
+    from trinav.drivers.nmea0183 import read_log_blocks as read_nmea_blocks
 
     rejects = RejectCounter()
     pipeline = Pipeline(config)
     pipeline.select(())  # render nothing, fuse nothing: indices only
-    clock = DataClock()  # the INS data's clock, exactly as in analyze
+    max_age = config.sampling.max_age
     n_ins = len(config.ins)
     recorder = _Recorder(n_ins, config.sampling.min_samples)
-    ins_stream: Iterator[Reading] = iter(merged(read_logs(config.ins, logs, rejects, default_date)))
-    head = list(itertools.islice(ins_stream, PERIOD_PROBE))
-    ins_stream = itertools.chain(head, ins_stream)
-    samplers: list[Sampler] = []  # started together, on the first INS reading
+    blocks: Iterator[ReadingBlock] = iter(
+        merged_blocks(read_log_blocks(config.ins, logs, rejects, default_date))
+    )
+    head: list[ReadingBlock] = []  # the first PERIOD_PROBE readings, for the logs' own period
+    while sum(len(b) for b in head) < PERIOD_PROBE and (block := next(blocks, None)) is not None:
+        head.append(block)
+    ins_blocks = itertools.chain(head, blocks)
+    first = next((float(b.time[0]) for b in head if len(b)), None)
+    runs: list[OfflineRun[TickResult | EpochResult]] = [OfflineRun(pipeline, max_age)]
     trace: _TraceRecorder | None = None
-    feeds: list[tuple[_BlockFeed, bool]] = []  # (feed, of the reference)
+    trace_run: OfflineRun[Sample] | None = None
+    fine = config.sampling
     if with_trace:
-        period = reading_period(head, config.sampling.interval)
+        probe = [r for b in head for r in b.take(slice(0, PERIOD_PROBE)).readings()][:PERIOD_PROBE]
+        period = reading_period(probe, config.sampling.interval)
         interval = min(max(period, TRACE_MIN_INTERVAL), config.sampling.interval)
         # wait for the next reading across one reading period: sparse logs interpolate too
         fine = replace(config.sampling, interval=interval, max_age=max(config.sampling.max_age, 1.5 * period))
         trace = _TraceRecorder(n_ins, interval)
-        feeds.append((_BlockFeed(Sampler(n_ins, fine), trace.add), False))
-        if reference is not None:
-            feeds.append((_BlockFeed(Sampler(1, fine), trace.add_reference), True))
-        samplers += [feed.sampler for feed, _ in feeds]
-    ref_sampler: Sampler | None = None
-    ref_fix: dict[float, InsFix] = {}
-    if reference is not None:
-        ref_sampler = Sampler(1, config.sampling)
-        samplers.append(ref_sampler)
-        ref_entry = InsConfig(name="reference", driver="nmea0183", options={"port": reference})
-        ref_rejects = RejectCounter()
-        ref_stream = read_nmea_log([(0, ref_entry)], reference, ref_rejects, default_date)
-        events: Iterable[tuple[float, int, Reading]] = heapq.merge(
-            _tagged(ins_stream, 0), _tagged(ref_stream, 1), key=lambda e: e[0]
-        )
-    else:
-        events = _tagged(ins_stream, 0)
-
-    def reference_due(now: float) -> None:
-        if ref_sampler is not None:
-            for sample in ref_sampler.due(now):
-                ref_fix[sample.tick] = sample.fixes[0]
-
-    ref_latest: float | None = None
-    started = False
+        trace_run = OfflineRun(Sampler(n_ins, fine), fine.max_age)
     readings = 0
-    for count, (_, is_ref, reading) in enumerate(events, start=1):
-        if progress is not None and count % PROGRESS_EVERY == 0:
-            progress.update(count + sum(rejects.counts.values()))
-        if is_ref:
-            ref_latest = reading.time if ref_latest is None else max(ref_latest, reading.time)
-            if ref_sampler is not None:
-                ref_sampler.add(reading)
-            for feed, of_reference in feeds:
-                if of_reference:
-                    feed.add(reading)
-            if started:  # clocked by the reference's own time, as the pipeline by the INS'
-                reference_due(reading.time)
-        else:
-            readings += 1
-            clock.observe(reading)
-            pipeline.add(reading)
-            for feed, of_reference in feeds:
-                if not of_reference:
-                    feed.add(reading)
-            if not started:
-                # recorded data start at their first reading, which a tick exactly on it samples
-                pipeline.sampler.start(reading.time, at_first_reading=True)
-                for sampler in samplers:
-                    sampler.start(reading.time, at_first_reading=True)  # the same schedules
-                started = True
-            for result in pipeline.advance(clock.now()):
-                if isinstance(result, TickResult):
-                    recorder.add(result)
-    if clock.latest is not None:  # the end of the data resolves the ticks still waiting
-        for result in pipeline.advance(clock.latest + config.sampling.max_age):
+    for block in ins_blocks:
+        readings += len(block)
+        if progress is not None:
+            progress.update(readings + sum(rejects.counts.values()))
+        for result in runs[0].feed(block):
             if isinstance(result, TickResult):
                 recorder.add(result)
-    if ref_latest is not None and started:
-        reference_due(ref_latest + config.sampling.max_age)
-    for feed, _ in feeds:
-        feed.flush(final=True)
+        if trace_run is not None and trace is not None:
+            for sample in trace_run.feed(block):
+                trace.add(sample)
+    for result in runs[0].finish():
+        if isinstance(result, TickResult):
+            recorder.add(result)
+    if trace_run is not None and trace is not None:
+        for sample in trace_run.finish():
+            trace.add(sample)
+    ref_fix: dict[float, InsFix] = {}
+    if reference is not None and first is not None:
+        ref_entry = InsConfig(name="reference", driver="nmea0183", options={"port": reference})
+        ref_run = OfflineRun(Sampler(1, config.sampling), max_age, start=first)
+        ref_trace = OfflineRun(Sampler(1, fine), fine.max_age, start=first) if trace is not None else None
+        for block in read_nmea_blocks([(0, ref_entry)], reference, RejectCounter(), default_date):
+            for sample in ref_run.feed(block):
+                ref_fix[sample.tick] = sample.fixes[0]
+            if ref_trace is not None and trace is not None:
+                for sample in ref_trace.feed(block):
+                    trace.add_reference(sample)
+        for sample in ref_run.finish():
+            ref_fix[sample.tick] = sample.fixes[0]
+        if ref_trace is not None and trace is not None:
+            for sample in ref_trace.finish():
+                trace.add_reference(sample)
     tick, fix, dev, rmse, lim = recorder.arrays()
     if reference is not None:
         ref = np.full((3, tick.size), np.nan)

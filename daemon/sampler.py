@@ -165,6 +165,10 @@ class Sampler:
                 self.first_tick_at_or_after(now) if at_first_reading else self.first_tick_after(now)
             )
 
+    def begin(self, t: float) -> None:
+        """Recorded data start at their first reading, at ``t`` (``OfflineRun``)."""
+        self.start(t, at_first_reading=True)
+
     def add(self, reading: Reading) -> None:
         """One reading: it waits with the others added since the tracks were last looked at,
         and they go in as one block (the same as one at a time: a block is its readings in
@@ -277,6 +281,10 @@ class Sampler:
             samples.append(self._sample(self.next_tick))
             self.next_tick += self.interval
         return samples
+
+    def advance(self, now: float) -> list[Sample]:
+        """``due``, by the name ``OfflineRun`` gives a schedule's results."""
+        return self.due(now)
 
     def reset_schedule(self, now: float) -> None:
         """The clock stepped backwards: start the schedule again from ``now``."""

@@ -248,26 +248,36 @@ def test_sampler_blocks_of_any_size_equal_reading_by_reading(seed: int) -> None:
         assert any(isinstance(x, type(got[-1])) for x in got)
 
 
-def per_reading_analyze(config, paths: list[str]) -> list[str]:
-    """analyze as it was, reading by reading (the reference of the block loop)."""
-    from trinav.clock import DataClock
-    from trinav.drivers.base import read_logs
-    from trinav.pipeline import Pipeline, merged
+class EveryRow:
+    """A pipeline advanced after every reading: ``resolution_bound`` never lets a row go by."""
 
-    pipeline = Pipeline(config)
-    clock = DataClock()
+    def __init__(self, pipeline) -> None:
+        self.pipeline = pipeline
+
+    def begin(self, t: float) -> None:
+        self.pipeline.begin(t)
+
+    def add_block(self, block: ReadingBlock) -> None:
+        self.pipeline.add_block(block)
+
+    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
+        return start
+
+    def advance(self, now: float) -> list:
+        return self.pipeline.advance(now)
+
+
+def per_reading_analyze(config, paths: list[str]) -> list[str]:
+    """analyze reading by reading (the reference of the block loop): the offline runner on a
+    pipeline advanced after every reading, the logs merged one reading at a time."""
+    from trinav.drivers.base import read_logs
+    from trinav.pipeline import OfflineRun, Pipeline, merged
+
+    run = OfflineRun(EveryRow(Pipeline(config)), config.sampling.max_age)
     out: list[str] = []
-    first = True
     for reading in merged(read_logs(config.ins, paths, RejectCounter(), None)):
-        clock.observe(reading)
-        pipeline.add(reading)
-        if first:  # recorded data: a tick on the first reading is sampled
-            pipeline.sampler.start(reading.time, at_first_reading=True)
-            if pipeline.epochs is not None:
-                pipeline.epochs.start(reading.time)
-            first = False
-        out.extend(s.text for r in pipeline.advance(clock.now()) for s in r.sentences)
-    out.extend(s.text for r in pipeline.advance(clock.latest + config.sampling.max_age) for s in r.sentences)
+        out.extend(s.text for r in run.feed(ReadingBlock.of([reading])) for s in r.sentences)
+    out.extend(s.text for r in run.finish() for s in r.sentences)
     return out
 
 
