@@ -484,11 +484,15 @@ class NmeaParser:
         count = np.searchsorted(commas, star) - first  # commas in the body: fields after the type
         last_comma = commas.size - 1
 
-        def field(k: int) -> _Field:
-            i0 = np.minimum(first + k - 1, last_comma)
-            a = commas[i0] + 1
-            b = np.where(k < count, commas[np.minimum(i0 + 1, last_comma)], star)
-            return _Field(a, np.maximum(b, a))
+        fields: dict[int, _Field] = {}
+
+        def field(k: int) -> _Field:  # each once: GGA's field k is RMC's k - 1 (``shifted``)
+            if k not in fields:
+                i0 = np.minimum(first + k - 1, last_comma)
+                a = commas[i0] + 1
+                b = np.where(k < count, commas[np.minimum(i0 + 1, last_comma)], star)
+                fields[k] = _Field(a, np.maximum(b, a))
+            return fields[k]
 
         n = rows.size
         gga, rmc, hdt = (code == _KIND_CODE[k] for k in ("GGA", "RMC", "HDT"))
