@@ -203,7 +203,10 @@ class Sampler:
             last = np.flatnonzero(np.append(~same, True))
             rows, key, times = rows[last], key[last], times[last]
         bounds = np.searchsorted(key, np.arange(KINDS * self.n_ins + 1))
-        # the common case, for every track at once: each track's readings increase
+        # the common case, for every track at once: each track's readings increase.  Two shapes
+        # of one rule: ``_Track.add_block`` is the whole rule, this its increasing case without
+        # its dozen numpy calls per track, which a live block or a 1 s tick's block of a few
+        # readings would pay nine times (tests/test_columnar.py holds the two equal)
         increasing = bool(np.all((times[1:] > times[:-1]) | (key[1:] != key[:-1])))
         if tick is not None:
             at_or_before = np.concatenate(([0], np.cumsum(times <= tick)))[bounds]
