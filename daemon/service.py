@@ -6,9 +6,10 @@ status file (daemon/status.py) and the one-line STATUS= for systemd.  It pings t
 watchdog itself, so a hung loop (not only a dead process) gets the service restarted.
 
 State problems never stop it (daemon/state.py's StateKeeper): it runs without persistence
-and tries again.  Between the input threads and the loop, readings wait in a bounded queue
-(INPUT_QUEUE): a loop that falls behind drops the newest readings, counted per INS, rather
-than let memory grow without bound.
+and tries again.  The serial ports are read by one thread (drivers/base.py's SelectLoop), a
+CAN bus or a port URL by a thread each.  Between those input threads and the loop, readings
+wait in a bounded queue (INPUT_QUEUE): a loop that falls behind drops the newest readings,
+counted per INS, rather than let memory grow without bound.
 
 Signals: SIGTERM/SIGINT stop (exit 0, STOPPING=1); SIGHUP reloads the configuration
 in-process (RELOADING=1 … READY=1): the new file is validated first and a broken one is

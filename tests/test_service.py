@@ -350,3 +350,69 @@ def test_line_too_slow_warned_once(
         wait_for(lambda: len(tnva(reader)) >= 3 * 12, 30, "twelve ticks")
     assert svc.stop() == 0
     assert svc.stderr().count("the line is too slow") == (1 if too_slow else 0), svc.stderr()
+
+
+@pytest.mark.timeout(60)
+def test_one_select_loop_reads_every_port_and_reopens_a_lost_one(tmp_path: Path) -> None:
+    """drivers.base.SelectLoop: the serial ports of every INS are read by one thread; a port
+    that is lost is counted and reopened when its path comes back, the other read meanwhile."""
+    from trinav.config import parse
+    from trinav.drivers.base import SelectLoop, open_sources, wait_first_opens
+    from trinav.records import Reading
+
+    first, second, replacement = PtyPair(), PtyPair(), PtyPair()
+    link = tmp_path / "usb-INS-1"  # a by-id-like name, so that the path can come back
+    os.symlink(first.path, link)
+    config = parse(
+        {
+            "state": {"path": ""},
+            "ins": [
+                {"name": f"INS-{j + 1}", "driver": "nmea0183", "port": port, "baudrate": 115200}
+                for j, port in enumerate((str(link), second.path))
+            ],
+        },
+        str(tmp_path / "trinav.toml"),
+    )
+    sources = open_sources(config.ins)
+    assert all(src.selectable for src in sources)
+    got: list[tuple[str, Reading]] = []
+    arrived = threading.Condition()
+
+    def sink(batch: list[Reading]) -> None:
+        with arrived:
+            got.extend((threading.current_thread().name, r) for r in batch)
+            arrived.notify_all()
+
+    def wait_reading(ins: int, t: float, what: str) -> None:
+        with arrived:
+            assert arrived.wait_for(lambda: any(r.ins == ins and r.time == t for _, r in got), 10), what
+
+    stop = threading.Event()
+    loop = threading.Thread(target=SelectLoop(sources).run, args=(sink, stop), name="ports", daemon=True)
+    loop.start()
+    try:
+        assert wait_first_opens(sources, 10)
+        t0 = float(int(time.time()))
+        first.write(gga(t0, 59.9, 10.7))
+        second.write(gga(t0, 60.9, 10.7))
+        wait_reading(0, t0, "INS-1's reading")
+        wait_reading(1, t0, "INS-2's reading")
+        first.close()  # INS-1's adapter is pulled
+        link.unlink()
+        wait_for(lambda: sources[0].rejects.counts["device_lost"] == 1, 10, "INS-1 lost")
+        assert not sources[0].connected
+        second.write(gga(t0 + 1, 60.9, 10.7))
+        wait_reading(1, t0 + 1, "INS-2 read while INS-1 is away")
+        os.symlink(replacement.path, link)  # plugged in again
+        wait_for(lambda: sources[0].connected, 10, "INS-1 reopened")
+        replacement.write(gga(t0 + 2, 59.9, 10.7))
+        wait_reading(0, t0 + 2, "INS-1's reading after the reopen")
+        assert {name for name, _ in got} == {"ports"}  # one thread read both ports
+        assert sources[1].rejects.counts["device_lost"] == 0
+    finally:
+        stop.set()
+        loop.join(5)
+        for pair in (first, second, replacement):
+            pair.close()
+    assert not loop.is_alive()
+    assert not any(src.connected for src in sources)  # the loop closed what it opened
