@@ -165,6 +165,10 @@ class Sampler:
                 self.first_tick_at_or_after(now) if at_first_reading else self.first_tick_after(now)
             )
 
+    def begin(self, t: float) -> None:
+        """Recorded data start at their first reading, at ``t`` (``OfflineRun``)."""
+        self.start(t, at_first_reading=True)
+
     def add(self, reading: Reading) -> None:
         """One reading: it waits with the others added since the tracks were last looked at,
         and they go in as one block (the same as one at a time: a block is its readings in
@@ -199,7 +203,10 @@ class Sampler:
             last = np.flatnonzero(np.append(~same, True))
             rows, key, times = rows[last], key[last], times[last]
         bounds = np.searchsorted(key, np.arange(KINDS * self.n_ins + 1))
-        # the common case, for every track at once: each track's readings increase
+        # the common case, for every track at once: each track's readings increase.  Two shapes
+        # of one rule: ``_Track.add_block`` is the whole rule, this its increasing case without
+        # its dozen numpy calls per track, which a live block or a 1 s tick's block of a few
+        # readings would pay nine times (tests/test_columnar.py holds the two equal)
         increasing = bool(np.all((times[1:] > times[:-1]) | (key[1:] != key[:-1])))
         if tick is not None:
             at_or_before = np.concatenate(([0], np.cumsum(times <= tick)))[bounds]
@@ -277,6 +284,10 @@ class Sampler:
             samples.append(self._sample(self.next_tick))
             self.next_tick += self.interval
         return samples
+
+    def advance(self, now: float) -> list[Sample]:
+        """``due``, by the name ``OfflineRun`` gives a schedule's results."""
+        return self.due(now)
 
     def reset_schedule(self, now: float) -> None:
         """The clock stepped backwards: start the schedule again from ``now``."""
