@@ -137,8 +137,8 @@ def test_fused_position_across_the_antimeridian() -> None:
 
 def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
     from trinav.config import parse
-    from trinav.pipeline import EpochResult, Pipeline, TickResult
-    from trinav.records import Reading
+    from trinav.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
+    from trinav.records import Reading, ReadingBlock
 
     cfg = parse(
         {
@@ -148,21 +148,25 @@ def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
             "output": [{"driver": "stdout", "sentences": ["GGA", "HDT", "TNVA"]}],
         }
     )
-    pipeline = Pipeline(cfg)
+    run = OfflineRun(Pipeline(cfg), cfg.sampling.max_age)  # as analyze runs recorded data
     t0 = 1765620000.0
     results = []
     for k in range(80):  # 20 s of readings at 4 Hz
         t = t0 + k * 0.25
-        for j in range(3):
-            pipeline.add(Reading(j, t, LAT0 + 1e-5 * j, LON0, 10.0 + j))
-        results.extend(pipeline.advance(t))
+        results.extend(
+            run.feed(ReadingBlock.of([Reading(j, t, LAT0 + 1e-5 * j, LON0, 10.0 + j) for j in range(3)]))
+        )
+    results.extend(run.finish())
     epochs = [r for r in results if isinstance(r, EpochResult)]
     ticks = [r for r in results if isinstance(r, TickResult)]
     assert [r.tick - t0 for r in epochs] == [0.5 * i for i in range(1, len(epochs) + 1)]
-    assert len(epochs) >= 38 and [r.tick - t0 for r in ticks] == [5.0, 10.0, 15.0]
+    # a tick on the first reading is sampled (recorded data); none at 20 s, after the last reading
+    assert len(epochs) >= 38 and [r.tick - t0 for r in ticks] == [0.0, 5.0, 10.0, 15.0]
     assert [r.tick for r in results] == sorted(r.tick for r in results)  # one time order
     at_tick = [i for i, r in enumerate(results) if isinstance(r, TickResult)]
-    assert all(results[i + 1].tick == results[i].tick for i in at_tick)  # the tick before its epoch
+    # each tick comes before its epoch; the first, on the first reading, has none (the epochs
+    # start after the first reading, as the daemon's do after its start)
+    assert at_tick[0] == 0 and all(results[i + 1].tick == results[i].tick for i in at_tick[1:])
     kinds = [s.kind for s in epochs[3].sentences]
     assert kinds == ["GGA", "HDT"]  # what the outputs take, nothing else rendered
     assert epochs[3].fused is not None and epochs[3].fused.lat == pytest.approx(LAT0 + 1e-5, abs=1e-12)

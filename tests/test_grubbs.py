@@ -9,8 +9,8 @@ import pytest
 
 from trinav.config import parse
 from trinav.estimator import GRUBBS_FLOOR, Estimator, grubbs_sigmas
-from trinav.pipeline import Pipeline
-from trinav.records import InsFix, Reading, Sample
+from trinav.pipeline import OfflineRun, Pipeline
+from trinav.records import InsFix, Reading, ReadingBlock, Sample
 from trinav.sentences import ALR
 from trinav.simulator import ErrorModel, Voyage, simulate
 
@@ -115,20 +115,18 @@ def test_clamped_estimate_is_flagged_and_alerted() -> None:
     voyage = simulate(START, 120.0, 1.0, seed=13, models=(white(0.05), white(3.0), white(3.0)), speed_kn=0.0)
     cfg = estimator_config("grubbs", 200)
     cfg["output"] = [{"driver": "stdout", "sentences": ["TNVA", "ALR"]}]
-    pipeline = Pipeline(parse(cfg))
+    config = parse(cfg)
+    pipeline = Pipeline(config)
+    run = OfflineRun(pipeline, config.sampling.max_age)  # as analyze runs recorded data
     results = []
     for i in range(len(voyage)):
-        for j in range(3):
-            pipeline.add(
-                Reading(
-                    j,
-                    float(voyage.t[i]),
-                    float(voyage.lat[j, i]),
-                    float(voyage.lon[j, i]),
-                    float(voyage.hdg[j, i]),
-                )
-            )
-        results.extend(pipeline.advance(float(voyage.t[i])))
+        t = float(voyage.t[i])
+        epoch = [
+            Reading(j, t, float(voyage.lat[j, i]), float(voyage.lon[j, i]), float(voyage.hdg[j, i]))
+            for j in range(3)
+        ]
+        results.extend(run.feed(ReadingBlock.of(epoch)))
+    results.extend(run.finish())
     last = pipeline.last
     assert last is not None and last.indices[0].lat.clamped and not last.indices[1].lat.clamped
     alr = [ALR.parse(s.text)[1] for r in results for s in r.sentences if s.kind == "ALR"]
