@@ -20,6 +20,7 @@ its settings changed (then the window is restored from the state database).
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import signal
 import sqlite3
@@ -29,18 +30,20 @@ from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 from trinav.acknowledge import make_ack_input
 from trinav.clock import LiveClock
 from trinav.config import SENTENCE_KINDS, Config, load
 from trinav.drivers.base import BatchSink, SelectLoop, Source, open_sources, wait_first_opens
-from trinav.emitter import Sentence
+from trinav.emitter import Sentence, status_letter
 from trinav.errors import ConfigError
 from trinav.notify import Notifier
-from trinav.outputs import Output, make_outputs
+from trinav.outputs import Output, UdpOutput, make_outputs
 from trinav.pipeline import Pipeline, Result, TickResult
-from trinav.records import INVALID, Reading, ReadingBlock
+from trinav.records import CHANNELS, INVALID, Reading, ReadingBlock
 from trinav.state import StateKeeper, StateStore, keep_seconds, state_path, status_path, writable_dir
+from trinav.status import FORMAT, alert_rows, channel_values, json_number, write_status
 
 log = logging.getLogger("trinav.service")
 
@@ -206,10 +209,87 @@ class Daemon:
         self._started = True
         self._write_status()
 
-    def _write_status(self) -> None:
-        from trinav.status import write_status  # the status file's format lives with its reader
+    def snapshot(self) -> dict[str, Any]:
+        """Everything ``trinav status`` prints, as plain JSON values (the status file)."""
+        config, pipeline = self.config, self.pipeline
+        mono = time.monotonic()
+        last = pipeline.last
+        by_ins: dict[int, Any] = {}
+        for src in self.sources:
+            for j in src.ins:
+                by_ins[j] = src
+        ins = []
+        for j, entry in enumerate(config.ins):
+            source = by_ins.get(j)
+            reading = pipeline.last_reading[j]
+            ix = last.indices[j] if last is not None and j < len(last.indices) else None
+            mark = last.marks[j] if last is not None and j < len(getattr(last, "marks", ())) else None
+            row: dict[str, Any] = {
+                "index": j + 1,
+                "name": entry.name,
+                "port": entry.options.get("port") or entry.options.get("channel"),
+                "connected": bool(source.connected) if source is not None else None,
+                "last_reading_age_s": json_number(mono - reading.received) if reading is not None else None,
+                "valid": ix.valid if ix is not None else None,
+                "status": status_letter(ix, mark) if ix is not None else None,  # as in $PTNVA
+                "integrity": mark,
+                "n": ix.n if ix is not None else 0,
+                "rmse": channel_values(ix, "rmse") if ix is not None else None,
+                "kurtosis": channel_values(ix, "kurtosis") if ix is not None else None,
+                "limiting_error": channel_values(ix, "limiting_error") if ix is not None else None,
+                "correlation": json_number(ix.correlation) if ix is not None else None,
+                "apriori": dict(zip(CHANNELS, (json_number(v) for v in pipeline.apriori[j]), strict=True)),
+                # a source shared by several INS (one CAN bus) reports its rejects on each of them
+                "rejects": source.rejects.snapshot() if source is not None else {},
+            }
+            ins.append(row)
+        state = self.state
+        return {
+            "format": FORMAT,
+            "written": time.time(),
+            "pid": os.getpid(),
+            "phase": self.phase,  # starting (no tick yet), running, stopped
+            "config": config.path,
+            "interval": config.sampling.interval,
+            "probability": config.estimator.probability,
+            "first_tick": self.first_tick,
+            "last_tick": last.tick if last is not None else None,
+            "skipped_ticks": pipeline.sampler.skipped_ticks,
+            "input": {
+                "queue": self.input_queue,
+                "waiting": self.readings.qsize(),
+                "dropped": {config.ins[j].name: n for j, n in sorted(self.input_drops.items())},
+            },
+            "state": {
+                "path": str(state.path) if state is not None else None,
+                "problem": self.keeper.problem,  # why it is not persisting now (retried with backoff)
+                "restored_samples": self.restored,
+                "ticks_written": state.ticks_written if state is not None else 0,
+                "mean_write_ms": (
+                    json_number(1000.0 * state.write_seconds / state.ticks_written)
+                    if state and state.ticks_written
+                    else None
+                ),
+                "failures": self.state_failures,
+            },
+            "ins": ins,
+            "rejects": self.rejects(),
+            "outputs": [
+                {
+                    "name": out.name,
+                    "sent": out.counts.get("sent", 0),
+                    "dropped": out.counts.get("dropped", 0),  # whole sentences, never part of one
+                    "dropped_by_reason": dict(out.drops),
+                    **({"discarded_received": out.discarded} if isinstance(out, UdpOutput) else {}),
+                }
+                for out in self.outputs
+            ],
+            "alerts": alert_rows(pipeline.alerts),
+            "status_line": self.status_line(),
+        }
 
-        write_status(self)
+    def _write_status(self) -> None:
+        write_status(self.status_file, self.snapshot)
 
     def _state_retry(self) -> None:
         """The loop's turn to retry the state store; before the first tick the window is

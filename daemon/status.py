@@ -39,20 +39,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from trinav.alerts import NORMAL, Alerts
-from trinav.emitter import status_letter
-from trinav.outputs import UdpOutput
+from trinav.records import CHANNELS
 from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from trinav.records import ChannelIndices, InsIndices
-    from trinav.service import Daemon
 
 FORMAT = 1
-CHANNELS = ("lat", "lon", "hdg")
 _warned: set[str] = set()
 
 
-def _num(value: Any) -> float | None:
+def json_number(value: Any) -> float | None:
     """JSON has no NaN: non-finite numbers are null."""
     if value is None or isinstance(value, bool):
         return None
@@ -60,92 +59,12 @@ def _num(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _channels(ix: InsIndices, attr: str) -> dict[str, float | None]:
+def channel_values(ix: InsIndices, attr: str) -> dict[str, float | None]:
     chans: tuple[ChannelIndices, ...] = (ix.lat, ix.lon, ix.hdg)
-    return {c: _num(getattr(ch, attr)) for c, ch in zip(CHANNELS, chans, strict=True)}
+    return {c: json_number(getattr(ch, attr)) for c, ch in zip(CHANNELS, chans, strict=True)}
 
 
-# --- the daemon's side -----------------------------------------------------------------------
-def snapshot(daemon: Daemon) -> dict[str, Any]:
-    """Everything ``trinav status`` prints, as plain JSON values."""
-    config, pipeline = daemon.config, daemon.pipeline
-    mono = time.monotonic()
-    last = pipeline.last
-    by_ins: dict[int, Any] = {}
-    for src in daemon.sources:
-        for j in src.ins:
-            by_ins[j] = src
-    ins = []
-    for j, entry in enumerate(config.ins):
-        source = by_ins.get(j)
-        reading = pipeline.last_reading[j]
-        ix = last.indices[j] if last is not None and j < len(last.indices) else None
-        mark = last.marks[j] if last is not None and j < len(getattr(last, "marks", ())) else None
-        row: dict[str, Any] = {
-            "index": j + 1,
-            "name": entry.name,
-            "port": entry.options.get("port") or entry.options.get("channel"),
-            "connected": bool(source.connected) if source is not None else None,
-            "last_reading_age_s": _num(mono - reading.received) if reading is not None else None,
-            "valid": ix.valid if ix is not None else None,
-            "status": status_letter(ix, mark) if ix is not None else None,  # as in $PTNVA
-            "integrity": mark,
-            "n": ix.n if ix is not None else 0,
-            "rmse": _channels(ix, "rmse") if ix is not None else None,
-            "kurtosis": _channels(ix, "kurtosis") if ix is not None else None,
-            "limiting_error": _channels(ix, "limiting_error") if ix is not None else None,
-            "correlation": _num(ix.correlation) if ix is not None else None,
-            "apriori": dict(zip(CHANNELS, (_num(v) for v in pipeline.apriori[j]), strict=True)),
-            # a source shared by several INS (one CAN bus) reports its rejects on each of them
-            "rejects": source.rejects.snapshot() if source is not None else {},
-        }
-        ins.append(row)
-    state = daemon.state
-    return {
-        "format": FORMAT,
-        "written": time.time(),
-        "pid": os.getpid(),
-        "phase": daemon.phase,  # starting (no tick yet), running, stopped
-        "config": config.path,
-        "interval": config.sampling.interval,
-        "probability": config.estimator.probability,
-        "first_tick": daemon.first_tick,
-        "last_tick": last.tick if last is not None else None,
-        "skipped_ticks": pipeline.sampler.skipped_ticks,
-        "input": {
-            "queue": daemon.input_queue,
-            "waiting": daemon.readings.qsize(),
-            "dropped": {config.ins[j].name: n for j, n in sorted(daemon.input_drops.items())},
-        },
-        "state": {
-            "path": str(state.path) if state is not None else None,
-            "problem": daemon.keeper.problem,  # why it is not persisting now (retried with backoff)
-            "restored_samples": daemon.restored,
-            "ticks_written": state.ticks_written if state is not None else 0,
-            "mean_write_ms": (
-                _num(1000.0 * state.write_seconds / state.ticks_written)
-                if state and state.ticks_written
-                else None
-            ),
-            "failures": daemon.state_failures,
-        },
-        "ins": ins,
-        "rejects": daemon.rejects(),
-        "outputs": [
-            {
-                "name": out.name,
-                "sent": out.counts.get("sent", 0),
-                "dropped": out.counts.get("dropped", 0),  # whole sentences, never part of one
-                "dropped_by_reason": dict(out.drops),
-                **({"discarded_received": out.discarded} if isinstance(out, UdpOutput) else {}),
-            }
-            for out in daemon.outputs
-        ],
-        "alerts": alert_rows(pipeline.alerts),
-        "status_line": daemon.status_line(),
-    }
-
-
+# --- the daemon's side (the daemon builds its snapshot: trinav.service.Daemon.snapshot) ---------
 def alert_rows(alerts: Alerts) -> list[dict[str, Any]]:
     """Every alert that is not normal, with its state (as in ALR/ALF)."""
     return [
@@ -156,20 +75,20 @@ def alert_rows(alerts: Alerts) -> list[dict[str, Any]]:
             "priority": kind.priority,
             "text": kind.text,
             "state": alerts.state(kind),
-            "since": _num(state.changed),  # data time of the condition's last change
+            "since": json_number(state.changed),  # data time of the condition's last change
         }
         for kind, state in sorted(alerts.states.items(), key=lambda ks: ks[0].alr_id)
         if alerts.state(kind) != NORMAL
     ]
 
 
-def write_status(daemon: Daemon) -> bool:
-    """Rewrite the status file atomically; False (and one warning) if it cannot be written."""
-    path = daemon.status_file
+def write_status(path: Path | None, snapshot: Callable[[], dict[str, Any]]) -> bool:
+    """Rewrite the status file at ``path`` atomically with what ``snapshot`` gives; False (and
+    one warning) if it cannot be built or written."""
     if path is None:
         return False
     try:
-        data = json.dumps(snapshot(daemon), separators=(",", ":"))
+        data = json.dumps(snapshot(), separators=(",", ":"))
     except Exception:  # a bug here must not stop the navigation data: said once, loudly
         if "snapshot" not in _warned:
             _warned.add("snapshot")
@@ -263,11 +182,11 @@ def from_database(db_path: Path, config_path: str | None) -> dict[str, Any] | No
                 "last_reading_age_s": None,
                 "valid": ix.valid if ix is not None else None,
                 "n": ix.n if ix is not None else None,
-                "rmse": _channels(ix, "rmse") if ix is not None else None,
-                "kurtosis": _channels(ix, "kurtosis") if ix is not None else None,
-                "limiting_error": _channels(ix, "limiting_error") if ix is not None else None,
-                "correlation": _num(ix.correlation) if ix is not None else None,
-                "apriori": dict(zip(CHANNELS, (_num(v) for v in prior), strict=True)),
+                "rmse": channel_values(ix, "rmse") if ix is not None else None,
+                "kurtosis": channel_values(ix, "kurtosis") if ix is not None else None,
+                "limiting_error": channel_values(ix, "limiting_error") if ix is not None else None,
+                "correlation": json_number(ix.correlation) if ix is not None else None,
+                "apriori": dict(zip(CHANNELS, (json_number(v) for v in prior), strict=True)),
                 "rejects": {},
             }
         )
@@ -299,7 +218,7 @@ def _stored_alerts(saved: dict[str, Any]) -> list[dict[str, Any]]:
                 "priority": kind["priority"],
                 "text": kind["text"],
                 "state": entry["state"],
-                "since": _num(entry["changed"]),
+                "since": json_number(entry["changed"]),
             }
         )
     return sorted(rows, key=lambda row: int(row["id"]))

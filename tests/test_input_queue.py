@@ -16,7 +16,6 @@ from test_service import wait_for
 from trinav.config import parse
 from trinav.notify import Notifier
 from trinav.service import Daemon
-from trinav.status import snapshot
 
 
 @pytest.mark.timeout(60)
@@ -45,7 +44,7 @@ def test_a_stalled_loop_drops_readings_counted_per_ins(tmp_path: Path, three_ins
         assert daemon.readings.qsize() == 40
         assert set(daemon.input_drops) == {1}  # all of INS-2, the only one that spoke
         dropped = daemon.input_drops[1]
-        data = snapshot(daemon)
+        data = daemon.snapshot()
         assert data["input"] == {"queue": 40, "waiting": 40, "dropped": {"INS-2": dropped}}
         assert f"{dropped} readings dropped" in daemon.status_line()
 
