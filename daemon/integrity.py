@@ -72,7 +72,16 @@ HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above th
 TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
 SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
 TAIL_SAMPLES = 500  # standardised values a pool of tails needs before it replaces the window's
+DYNAMICS = 50  # triplets of pair differences before their AR(2) law replaces the plain change
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
+
+
+def isolation_margin(false_alarm: float) -> float:
+    """How far the summed w² of the most likely faulty INS must exceed every other INS's
+    before it is marked: 2·ln(1/false_alarm), Wald's sequential test of the two hypotheses
+    (a fault on this INS or on that one) at error probability ``false_alarm``, the sum
+    of w² over the episode being twice the log-likelihood ratio."""
+    return 2.0 * math.log(1.0 / false_alarm)
 
 
 @lru_cache(maxsize=4096)
@@ -114,6 +123,68 @@ class Tails:
         if n < TAIL_SAMPLES or self.s2[g] <= 0.0:
             return None
         return n * self.s4[g] / (self.s2[g] * self.s2[g]) - 3.0
+
+
+class Dynamics:
+    """The AR(2) law of the differences between INS per channel, x_t = φ₁x_{t−1} + φ₂x_{t−2}
+    + e_t, from Yule–Walker on their lag-0/1/2 moments pooled over every pair and the
+    voyage (each difference divided by its pair's spread): the errors of INS of one type
+    share their dynamics.  The change test predicts a statistic from its last two
+    consistent values with it: white errors give φ ≈ 0 (the prediction is 0, the test is
+    the level's), Gauss–Markov φ₁ ≈ e^(−Δ/τ) (the change since the last tick), a Schuler
+    oscillation of period T φ₁ = 2cos(2πΔ/T), φ₂ = −1, which predicts the oscillation
+    exactly: what is left is the INS's white noise, independent between INS, so a step
+    is seen at once and on the right INS even where the oscillations of the INS are
+    nearly in phase."""
+
+    __slots__ = ("count", "s00", "s01", "s02")
+
+    def __init__(self) -> None:
+        self.count = [0] * N_CHANNELS
+        self.s00 = [0.0] * N_CHANNELS
+        self.s01 = [0.0] * N_CHANNELS
+        self.s02 = [0.0] * N_CHANNELS
+
+    def add(self, c: int, x0: float, x1: float, x2: float) -> None:
+        """One triplet of a difference at consecutive consistent ticks, x0 the newest."""
+        self.count[c] += 1
+        self.s00[c] += (x0 * x0 + x1 * x1 + x2 * x2) / 3.0
+        self.s01[c] += (x0 * x1 + x1 * x2) / 2.0
+        self.s02[c] += x0 * x2
+
+    def coefficients(self, c: int) -> tuple[float, float]:
+        """(φ₁, φ₂) of channel c; (1, 0), the change since the last tick, until DYNAMICS
+        triplets are in.  Clamped to the stable (or, at φ₂ = −1, the oscillating) region."""
+        if self.count[c] < DYNAMICS or self.s00[c] <= 0.0:
+            return 1.0, 0.0
+        return yule_walker(self.s01[c] / self.s00[c], self.s02[c] / self.s00[c])
+
+
+def yule_walker(rho1: float, rho2: float) -> tuple[float, float]:
+    """AR(2) coefficients from the lag-one and lag-two autocorrelations:
+    φ₁ = ρ₁(1 − ρ₂)/(1 − ρ₁²), φ₂ = (ρ₂ − ρ₁²)/(1 − ρ₁²), clamped to the triangle
+    φ₂ ≥ −1, φ₂ ≤ 1 − |φ₁| (no explosive prediction)."""
+    den = max(1.0 - rho1 * rho1, 1e-6)
+    phi1 = rho1 * (1.0 - rho2) / den
+    phi2 = (rho2 - rho1 * rho1) / den
+    phi2 = min(max(phi2, -1.0), 1.0)
+    phi1 = min(max(phi1, -(1.0 - phi2)), 1.0 - phi2)
+    return phi1, phi2
+
+
+def prediction(ref: float, prev: float, k: int, phi: tuple[float, float]) -> tuple[float, float]:
+    """(the k-tick prediction of an AR(2) series from its last two values ``ref``, ``prev``
+    (``prev`` one tick before ``ref``), Σ_{i<k} ψ_i² the growth of its error variance over
+    one tick's, ψ₀ = 1, ψ₁ = φ₁, ψ_i = φ₁ψ_{i−1} + φ₂ψ_{i−2})."""
+    phi1, phi2 = phi
+    p1, p0 = prev, ref
+    s1, s0 = 0.0, 1.0
+    growth = 0.0
+    for _ in range(k):
+        growth += s0 * s0
+        p1, p0 = p0, phi1 * p0 + phi2 * p1
+        s1, s0 = s0, phi1 * s0 + phi2 * s1
+    return p0, growth
 
 
 class Statistic:
@@ -213,6 +284,7 @@ class Integrity:
         self.suspect: list[bool] = [False] * n_ins  # suspect at the last tick (for status)
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.fired = [False] * n_ins  # its own test failed in the current episode
+        self.undecided: set[int] = set()  # failed a test at this tick, no INS blamed yet
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.tails = {kind: Tails() for kind in ("residual", "change", "short", "pair")}
         self.leave_one_out = [Statistic(width, self.tails["residual"]) for _ in range(n_ins)]
@@ -220,7 +292,9 @@ class Integrity:
         # consecutive consistent ticks, and the residual at the INS's last consistent tick
         self.change = [Statistic(width, self.tails["change"]) for _ in range(n_ins)]
         self.reference: list[Values | None] = [None] * n_ins
+        self.reference_prev: list[Values | None] = [None] * n_ins  # one tick before the reference
         self.reference_tick = [0] * n_ins
+        self.dynamics = Dynamics()
         self.tick_count = 0
         # the short mean: its spread, and each INS's last residuals (with the INS they were
         # taken against and whether the tick was consistent); the residual of this tick
@@ -238,6 +312,7 @@ class Integrity:
         # deviations at the last consistent tick: the covariance the isolation whitens with
         self.pair_changes = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
         self.reference_dev: list[Values] | None = None
+        self.reference_dev_prev: list[Values] | None = None
         self.reference_dev_tick = 0
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
@@ -290,11 +365,14 @@ class Integrity:
             # an INS is back: the residuals' references were of another set of INS (a fault
             # it carried is in the others' references), so the change tests start afresh
             self.reference = [None] * n
+            self.reference_prev = [None] * n
             self.reference_dev = None
+            self.reference_dev_prev = None
         self.exceedance = q
         self.lone_pairs_before, self.lone_pairs = self.lone_pairs, set()
         self.suspect = [j in suspects for j in range(n)]
-        self.quiet = [0 if self.suspect[j] else self.quiet[j] + 1 for j in range(n)]
+        self.quiet = [0 if self.suspect[j] or j in self.undecided else self.quiet[j] + 1 for j in range(n)]
+        self.undecided = set()
         if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
             self.evidence = [0.0] * n
             self.fired = [False] * n
@@ -348,8 +426,15 @@ class Integrity:
                         (j for j in ranked if self._consistent(dev, [k for k in members if k != j])),
                         ranked[0],
                     )
-                    suspects.add(worst)
-                    rest.remove(worst)
+                    rival = max((self.evidence[k] for k in members if k != worst), default=0.0)
+                    if self.marks[worst] == DOUBTFUL or self.evidence[worst] - rival >= isolation_margin(pfa):
+                        suspects.add(worst)
+                        rest.remove(worst)
+                    else:
+                        # which INS is at fault is not yet clear: nobody is marked (a healthy
+                        # INS would be), and no statistic learns from the tick
+                        self.undecided.update(members)
+                        return suspects
 
         pairs = list(combinations(sorted(rest), 2))
         if not pairs or (tested and not suspects):
@@ -398,17 +483,25 @@ class Integrity:
             short = self.short_mean[j].exceedance(_mean([*recent, residual]), alpha, min_n)
             if short is not None:
                 level = short if level is None else max(level, short)
-        ref = self.reference[j]
+        ref, prev = self.reference[j], self.reference_prev[j]
         k = self.tick_count - self.reference_tick[j]
-        if ref is None or k < 1:
+        if ref is None or prev is None or k < 1:
             return level
         inflation: list[float] = []
+        innovation: list[float | None] = []
         for c in range(N_CHANNELS):
+            x, r, p = residual[c], ref[c], prev[c]
+            if x is None or r is None or p is None:
+                innovation.append(None)
+                inflation.append(1.0)
+                continue
+            predicted, growth = prediction(r, p, k, self.dynamics.coefficients(c))
+            innovation.append(x - predicted)
             v1 = self.change[j].second_moment(c, min_n)
             v0 = self.leave_one_out[j].second_moment(c, min_n)
-            cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else float(k)
-            inflation.append(max(1.0, min(float(k), cap)))
-        step = self.change[j].exceedance(_difference(residual, ref), alpha, min_n, inflation)
+            cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else growth
+            inflation.append(max(1.0, min(growth, cap)))
+        step = self.change[j].exceedance(tuple(innovation), alpha, min_n, inflation)  # type: ignore[arg-type]  # a Values: three floats or None
         if step is None:
             return level
         return step if level is None else max(level, step)
@@ -426,7 +519,7 @@ class Integrity:
         window by the cosine of their phase difference; independent errors make w the
         normalised leave-one-out residual)."""
         a, b, c = sorted(members)
-        ref = self.reference_dev
+        ref, prev = self.reference_dev, self.reference_dev_prev
         k = self.tick_count - self.reference_dev_tick
         out = {a: 0.0, b: 0.0, c: 0.0}
         ready = False
@@ -439,13 +532,16 @@ class Integrity:
             if level is None:
                 continue
             chosen = level
-            if ref is not None and k >= 1 and None not in (ref[a][ch], ref[b][ch], ref[c][ch]):
-                r1 = ref[a][ch] - ref[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
-                r2 = ref[b][ch] - ref[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+            last = None if ref is None or k < 1 else [ref[j][ch] for j in (a, b, c)]
+            first = None if prev is None else [prev[j][ch] for j in (a, b, c)]
+            if last is not None and first is not None and None not in last and None not in first:
+                phi = self.dynamics.coefficients(ch)
+                r1, growth = prediction(last[0] - last[2], first[0] - first[2], k, phi)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+                r2, _ = prediction(last[1] - last[2], first[1] - first[2], k, phi)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
                 v0 = self.pairs[(a, c)].second_moment(ch, self.min_samples)
                 v1 = self.pair_changes[(a, c)].second_moment(ch, self.min_samples)
                 if v0 is not None and v1 is not None:
-                    growth = max(1.0, min(float(k), 2.0 * v0 / v1))  # as in _residual_test
+                    growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
                     change = self._whitened(self.pair_changes, (a, b, c), ch, d1 - r1, d2 - r2, growth)
                     # the more precise of the two observations of a fault: the change where
                     # the errors vary slowly (its variance below the level's), else the level
@@ -567,15 +663,28 @@ class Integrity:
                 recent = self._recent(j, tuple(k for k in clean if k != j), clean_only=True)
                 if recent is not None:
                     self.short_mean[j].learn(t, _mean([*recent, residual]))
-                ref = self.reference[j]
-                if ref is not None and self.tick_count - self.reference_tick[j] == 1:
-                    self.change[j].learn(t, _difference(residual, ref))
+                ref, prev = self.reference[j], self.reference_prev[j]
+                consecutive = ref is not None and self.tick_count - self.reference_tick[j] == 1
+                if consecutive and prev is not None:
+                    self.change[j].learn(t, self._innovation(residual, ref, prev))  # type: ignore[arg-type]  # ref is not None when consecutive
+                self.reference_prev[j] = ref if consecutive else None
                 self.reference[j] = residual
                 self.reference_tick[j] = self.tick_count
-            before = self.reference_dev
-            if before is not None and self.tick_count - self.reference_dev_tick == 1:
+            before, earlier = self.reference_dev, self.reference_dev_prev
+            consecutive = before is not None and self.tick_count - self.reference_dev_tick == 1
+            if consecutive and earlier is not None:
                 for (a, b), stat in self.pair_changes.items():
-                    stat.learn(t, _difference(_difference(dev[a], dev[b]), _difference(before[a], before[b])))
+                    now = _difference(dev[a], dev[b])
+                    last = _difference(before[a], before[b])  # type: ignore[index]  # before is not None when consecutive
+                    first = _difference(earlier[a], earlier[b])
+                    stat.learn(t, self._innovation(now, last, first))
+                    for c in range(N_CHANNELS):
+                        spread = self.pairs[(a, b)].second_moment(c, self.min_samples)
+                        x0, x1, x2 = now[c], last[c], first[c]
+                        if spread is not None and x0 is not None and x1 is not None and x2 is not None:
+                            s = math.sqrt(spread)
+                            self.dynamics.add(c, x0 / s, x1 / s, x2 / s)
+            self.reference_dev_prev = before if consecutive else None
             self.reference_dev = list(dev)
             self.reference_dev_tick = self.tick_count
         self._remember(clean)
@@ -583,6 +692,17 @@ class Integrity:
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
         for a, b in combinations(sorted(present), 2):
             self.spreads[(a, b)].learn(t, _difference(dev[a], dev[b]))
+
+    def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
+        """x less its one-tick AR(2) prediction from the two consistent values before it."""
+        out: list[float | None] = []
+        for c in range(N_CHANNELS):
+            v, r, p = x[c], ref[c], prev[c]
+            if v is None or r is None or p is None:
+                out.append(None)
+                continue
+            out.append(v - prediction(r, p, 1, self.dynamics.coefficients(c))[0])
+        return tuple(out)  # type: ignore[return-value]  # three channels
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:
         cfg = self.cfg

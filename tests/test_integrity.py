@@ -167,7 +167,9 @@ def test_a_step_is_blamed_on_its_own_ins_whichever_the_precision(faulty: int, si
         for row in step:
             row[faulty] = (row[faulty][0] + size * spread, row[faulty][1], row[faulty][2])
         seen = [ticks(integ, [row], t0=400 + i) for i, row in enumerate(step)]
-        assert [m[faulty] for m in seen] == [DOUBTFUL, DOUBTFUL, INVALID], seed
+        # marked at its first or second tick (once the evidence names it beyond the
+        # isolation margin), then doubtful until fail_after doubtful ticks make it invalid
+        assert [m[faulty] for m in seen] in ([DOUBTFUL, DOUBTFUL, INVALID], [VALID, DOUBTFUL, DOUBTFUL]), seed
         assert all(m[k] == VALID for m in seen for k in range(3) if k != faulty), seed
 
 
