@@ -285,6 +285,9 @@ class Integrity:
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.fired = [False] * n_ins  # its own test failed in the current episode
         self.undecided: set[int] = set()  # failed a test at this tick, no INS blamed yet
+        # the w-tests of the last SHORT_MEAN − 1 ticks (with their INS) and of this tick
+        self.w_recent: list[tuple[tuple[int, ...], dict[int, float] | None]] = []
+        self.w_pending: tuple[tuple[int, ...], dict[int, float] | None] | None = None
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.tails = {kind: Tails() for kind in ("residual", "change", "short", "pair")}
         self.leave_one_out = [Statistic(width, self.tails["residual"]) for _ in range(n_ins)]
@@ -373,6 +376,8 @@ class Integrity:
         self.suspect = [j in suspects for j in range(n)]
         self.quiet = [0 if self.suspect[j] or j in self.undecided else self.quiet[j] + 1 for j in range(n)]
         self.undecided = set()
+        recent = [*self.w_recent, self.w_pending] if self.w_pending is not None else []
+        self.w_recent, self.w_pending = recent[-(SHORT_MEAN - 1) :], None
         if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
             self.evidence = [0.0] * n
             self.fired = [False] * n
@@ -407,11 +412,21 @@ class Integrity:
                 # hysteresis: a doubtful INS stays suspect while its statistic is above HOLD
                 # of the threshold, so a fault near the threshold does not flicker D, A, D
                 holding = any(self.marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members)
+                w = self._w_tests(dev, members) if len(members) == 3 else None
+                key = tuple(members)
+                self.w_pending = (key, w)
                 if holding or max(v or 0.0 for v in loo.values()) > 1.0:
                     # a fault persists and noise does not: over the ticks of one episode the
                     # squared statistics add up, which separates an INS from a neighbour whose
-                    # statistic is correlated with its own (three INS of unequal accuracy)
-                    w = self._w_tests(dev, members) if len(members) == 3 else None
+                    # statistic is correlated with its own (three INS of unequal accuracy);
+                    # an episode that opens takes in the w-tests of the SHORT_MEAN − 1 ticks
+                    # before it, as the short mean does (a step found at its third tick has
+                    # three ticks of evidence)
+                    if not any(self.evidence):
+                        for past_key, past in self.w_recent:
+                            if past_key == key and past is not None:
+                                for j in members:
+                                    self.evidence[j] += past[j]
                     for j, v in loo.items():
                         self.evidence[j] += (v or 0.0) ** 2 if w is None else w[j]
                     # only an INS whose own test failed in this episode (or holds) may be
