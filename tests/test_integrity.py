@@ -10,7 +10,17 @@ import pytest
 
 from trinav.config import parse
 from trinav.geometry import radii
-from trinav.integrity import HOLD, Integrity, Tails, threshold
+from trinav.integrity import (
+    DYNAMICS,
+    HOLD,
+    Dynamics,
+    Integrity,
+    Tails,
+    isolation_margin,
+    prediction,
+    threshold,
+    yule_walker,
+)
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, Reading
 from trinav.sentences import ALR, GGA, TNVA
@@ -481,3 +491,83 @@ def test_w_test_by_hand() -> None:
     assert slow[0] == pytest.approx((wa / 2, wb / 2, wc / 2)) and slow[1] == 74.0
     singular = {(0, 2): Moments(1.0), (1, 2): Moments(1.0), (0, 1): Moments(0.0)}  # d1 ≡ d2
     assert integ._whitened(singular, (0, 1, 2), 0, 1.0, 1.0, 1.0) is None  # type: ignore[arg-type]
+
+
+Errors = list[list[tuple[float, float]]]
+
+
+def _schuler_errors(seed: int, faulty: int, size: float, seconds: int, onset: int) -> Errors:
+    """Three INS whose errors are one oscillation of a common period (60 s at 1 s ticks, the
+    Schuler oscillation scaled down) of amplitude 10 : 20 : 40 m, north and east in
+    quadrature, phases within ±0.4 rad of each other (nearly in phase), plus 0.2 m of white
+    noise; from ``onset`` a step of ``size`` × its RMSE on INS ``faulty`` in north and east."""
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0.0, 2.0 * math.pi)
+    errors = []
+    for j, amp in enumerate((10.0, 20.0, 40.0)):
+        ph = phase + rng.uniform(-0.4, 0.4)
+        rows = []
+        for k in range(seconds):
+            w = 2.0 * math.pi * k / 60.0 + ph
+            north, east = amp * math.sin(w) + rng.normal(0.0, 0.2), amp * math.cos(w) + rng.normal(0.0, 0.2)
+            if j == faulty and k >= onset:
+                north, east = north + size * amp / math.sqrt(2.0), east + size * amp / math.sqrt(2.0)
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    return errors
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("seed", [0, 5])
+def test_step_on_the_best_of_in_phase_oscillating_ins_through_trinav_analyze(tmp_path, seed: int) -> None:  # type: ignore[no-untyped-def]
+    """A 5 × RMSE step on the most precise of three INS whose errors oscillate with one
+    period, nearly in phase: the plain change since the last tick keeps the shared
+    oscillation, and at these seeds a healthy INS was marked from the 103rd (seed 0) and
+    138th (seed 5) fault tick on, by the two left tested against each other.  The AR(2)
+    prediction of the differences removes the oscillation: the step is INS-1's at its first
+    tick (D, D, V), and neither other INS is ever marked."""
+    seconds, onset = 900, 600
+    errors = _schuler_errors(seed, faulty=0, size=5.0, seconds=seconds, onset=onset)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
+    assert st[1][onset : onset + 3] == ["D", "D", "V"], st[1][onset - 2 : onset + 5]
+    for ins in (2, 3):
+        marked = [k for k, s in enumerate(st[ins]) if k >= 20 and s in ("D", "V")]
+        assert marked == [], (ins, marked[:5])
+
+
+def test_isolation_margin_by_hand() -> None:
+    """2·ln(1/false_alarm): 2·ln 1000 = 13.8155 at the default 10⁻³, 2·ln 10⁴ = 18.4207."""
+    assert isolation_margin(1e-3) == pytest.approx(13.815511, abs=1e-6)
+    assert isolation_margin(1e-4) == pytest.approx(18.420681, abs=1e-6)
+
+
+def test_yule_walker_and_prediction_by_hand() -> None:
+    """A sinusoid sampled at θ = π/3 a tick has ρ₁ = cos θ = 0.5, ρ₂ = cos 2θ = −0.5:
+    φ₁ = 0.5·1.5/0.75 = 1, φ₂ = (−0.5 − 0.25)/0.75 = −1 (x_t = 2cos θ·x_{t−1} − x_{t−2}).
+    A Gauss–Markov series, ρ₂ = ρ₁² = 0.81: φ₁ = 0.9·0.19/0.19 = 0.9, φ₂ = 0.  White: 0, 0."""
+    assert yule_walker(0.5, -0.5) == pytest.approx((1.0, -1.0))
+    assert yule_walker(0.9, 0.81) == pytest.approx((0.9, 0.0))
+    assert yule_walker(0.0, 0.0) == pytest.approx((0.0, 0.0))
+    # sin(kθ) from sin 0 = 0 and sin θ = 0.866: two ticks on, sin 3θ = 0; ψ = 1, 1: growth 2;
+    # three ticks on, sin 4θ = −0.866, ψ₂ = 1·1 − 1·1 = 0: growth still 2
+    s60 = math.sin(math.pi / 3)
+    assert prediction(s60, 0.0, 2, (1.0, -1.0)) == pytest.approx((0.0, 2.0), abs=1e-12)
+    assert prediction(s60, 0.0, 3, (1.0, -1.0)) == pytest.approx((-s60, 2.0))
+    # Gauss–Markov: 0.9² of the last value two ticks on, growth 1 + 0.81
+    assert prediction(10.0, 3.0, 2, (0.9, 0.0)) == pytest.approx((8.1, 1.81))
+    # the clamp: no explosive law (φ₂ ≤ 1 − |φ₁|)
+    phi1, phi2 = yule_walker(0.99, 0.5)
+    assert phi2 >= -1.0 and abs(phi1) <= 1.0 - phi2 + 1e-12
+
+
+def test_dynamics_until_enough_triplets_is_the_change() -> None:
+    """Fewer than DYNAMICS triplets: (1, 0), the plain change since the last tick; then the
+    pooled Yule–Walker of the triplets of a sinusoid at θ = π/3."""
+    dyn = Dynamics()
+    x = [math.sin(k * math.pi / 3) for k in range(DYNAMICS + 2)]
+    for k in range(2, DYNAMICS + 1):
+        dyn.add(0, x[k], x[k - 1], x[k - 2])
+    assert dyn.coefficients(0) == (1.0, 0.0)  # DYNAMICS − 1 triplets
+    dyn.add(0, x[DYNAMICS + 1], x[DYNAMICS], x[DYNAMICS - 1])
+    assert dyn.coefficients(0) == pytest.approx((1.0, -1.0), abs=0.05)
+    assert dyn.coefficients(1) == (1.0, 0.0)  # each channel apart
