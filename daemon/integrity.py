@@ -68,6 +68,7 @@ from trinav.records import DOUBTFUL, INVALID, VALID, InsIndices
 Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg deg
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
 N_CHANNELS = 3
+GROUPS = ((0, 1), (2,))  # channels tested together: the position (north, east), the heading
 HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above this
 TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
 SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
@@ -93,6 +94,17 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     t = float(special.stdtrit(max(n_eff, 1.0), p))
     tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(p))
     return t * max(tails, 1.0)
+
+
+@lru_cache(maxsize=4096)
+def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
+    """|z| = √(z_N² + z_E²) above which a pair of channels is suspect at probability
+    ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
+    each s from n_eff samples; √(−2 ln alpha), the χ² with 2 degrees of freedom, for many
+    samples), times the heavy-tail widening of one channel at the same ``alpha``."""
+    t2 = math.sqrt(2.0 * float(special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(1.0 - alpha / 2.0))
+    return t2 * max(tails, 1.0)
 
 
 class Tails:
@@ -216,17 +228,28 @@ class Statistic:
     def exceedance(
         self, values: Values, alpha: float, min_samples: int, inflation: Sequence[float] | None = None
     ) -> float | None:
-        """max over channels of |x| / (threshold · s), s² times ``inflation`` of the channel
-        where given; None when no channel is ready."""
+        """max over the groups of channels (north and east together, heading) of |z| / K,
+        z the values over their spreads s (s² times ``inflation`` of the channel where
+        given), K the threshold at ``alpha`` for as many dimensions as channels are ready;
+        None when no channel is ready.  A position fault moves north and east: tested
+        together they need a step √2 × smaller than either alone."""
         q: float | None = None
-        for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
-            if x is None or w.count < min_samples or w.s2[0] <= 0.0:
+        for group in GROUPS:
+            z2, n_eff, kurts = 0.0, math.inf, []
+            for c in group:
+                w, x = self.windows[c], values[c]
+                if x is None or w.count < min_samples or w.s2[0] <= 0.0:
+                    continue
+                s2 = w.s2[0] / w.count * (1.0 if inflation is None else inflation[c])
+                z2 += x * x / s2
+                n_eff = min(n_eff, effective_samples(w))
+                pooled = None if self.tails is None else self.tails.kurtosis(c)
+                kurts.append(w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0 if pooled is None else pooled)
+            if not kurts:
                 continue
-            s = math.sqrt(w.s2[0] / w.count * (1.0 if inflation is None else inflation[c]))
-            pooled = None if self.tails is None else self.tails.kurtosis(c)
-            kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0 if pooled is None else pooled
-            k = threshold(alpha, round(effective_samples(w), 1), round(kurt, 1))
-            q = max(q or 0.0, abs(x) / (k * s))
+            kurt = round(sum(kurts) / len(kurts), 1)
+            k = (threshold if len(kurts) == 1 else threshold_2d)(alpha, round(n_eff, 1), kurt)
+            q = max(q or 0.0, math.sqrt(z2) / k)
         return q
 
 
@@ -285,6 +308,8 @@ class Integrity:
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.fired = [False] * n_ins  # its own test failed in the current episode
         self.undecided: set[int] = set()  # failed a test at this tick, no INS blamed yet
+        self.leader: int | None = None  # the most likely faulty INS of this tick's episode
+        self.leader_before: int | None = None  # and of the last tick's
         # the w-tests of the last SHORT_MEAN − 1 ticks (with their INS) and of this tick
         self.w_recent: list[tuple[tuple[int, ...], dict[int, float] | None]] = []
         self.w_pending: tuple[tuple[int, ...], dict[int, float] | None] | None = None
@@ -347,7 +372,7 @@ class Integrity:
         suspects = self._isolate(dev, trusted, weights, q)
         reference = [j for j in trusted if j not in suspects]
         if candidates and len(reference) >= 2:
-            alpha = self.cfg.false_alarm / (TESTS * n * N_CHANNELS)
+            alpha = self.cfg.false_alarm / (TESTS * n * len(GROUPS))
             for c in candidates:
                 v = self._residual_test(c, _residual(dev, c, reference, weights), alpha, reference)
                 q[c] = v or 0.0
@@ -376,6 +401,7 @@ class Integrity:
         self.suspect = [j in suspects for j in range(n)]
         self.quiet = [0 if self.suspect[j] or j in self.undecided else self.quiet[j] + 1 for j in range(n)]
         self.undecided = set()
+        self.leader_before, self.leader = self.leader, None
         recent = [*self.w_recent, self.w_pending] if self.w_pending is not None else []
         self.w_recent, self.w_pending = recent[-(SHORT_MEAN - 1) :], None
         if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
@@ -395,7 +421,7 @@ class Integrity:
         rest = list(members)
         tested = False
         if len(members) >= 3:
-            alpha = pfa / (TESTS * n * N_CHANNELS)  # level, change and short mean per INS and channel
+            alpha = pfa / (TESTS * n * len(GROUPS))  # level, change and short mean per INS and group
             loo = {
                 j: self._residual_test(
                     j,
@@ -442,7 +468,11 @@ class Integrity:
                         ranked[0],
                     )
                     rival = max((self.evidence[k] for k in members if k != worst), default=0.0)
-                    if self.marks[worst] == DOUBTFUL or self.evidence[worst] - rival >= isolation_margin(pfa):
+                    # marked when the evidence names it beyond the margin at the second tick
+                    # in a row it leads: a fault persists, one noise peak (heavy tails) does not
+                    self.leader = worst
+                    named = self.evidence[worst] - rival >= isolation_margin(pfa)
+                    if self.marks[worst] == DOUBTFUL or (named and self.leader_before == worst):
                         suspects.add(worst)
                         rest.remove(worst)
                     else:
@@ -454,7 +484,7 @@ class Integrity:
         pairs = list(combinations(sorted(rest), 2))
         if not pairs or (tested and not suspects):
             return suspects
-        alpha = pfa / (len(pairs) * N_CHANNELS)
+        alpha = pfa / (len(pairs) * len(GROUPS))
         pq: dict[tuple[int, int], float] = {}
         for a, b in pairs:
             v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, min_n)
@@ -600,7 +630,7 @@ class Integrity:
     def _consistent(self, dev: list[Values], members: list[int]) -> bool:
         """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
         pairs = list(combinations(sorted(members), 2))
-        alpha = self.cfg.false_alarm / (max(len(pairs), 1) * N_CHANNELS)
+        alpha = self.cfg.false_alarm / (max(len(pairs), 1) * len(GROUPS))
         for a, b in pairs:
             v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, self.min_samples)
             if v is not None and v > 1.0:

@@ -79,15 +79,16 @@ def test_fault_marks_doubtful_then_invalid_excludes_and_alerts() -> None:
     results = run(220, (first, last, 100.0))
     st2 = statuses(results, 2)
     fault_ticks = [START + k for k in range(first, last + 1)]
-    # doubtful at the first faulty tick, invalid (V) after fail_after = 3 in a row
-    assert [st2[t] for t in fault_ticks[:4]] == ["D", "D", "V", "V"]
-    assert all(st2[t] == "V" for t in fault_ticks[2:])  # held against its pre-fault limits
+    # doubtful at the second faulty tick (a fault persists, a noise peak does not), invalid
+    # (V) after fail_after = 3 in a row
+    assert [st2[t] for t in fault_ticks[:5]] == ["A", "D", "D", "V", "V"]
+    assert all(st2[t] == "V" for t in fault_ticks[3:])  # held against its pre-fault limits
     # the two good INS are not dragged into doubt by the fault's third in the mean; once
     # INS-2 is invalid they are a pair (P), the estimator's mean taken without it
     for ins in (1, 3):
         st = statuses(results, ins)
-        assert [st[t] for t in fault_ticks[:3]] == ["A", "A", "A"], ins
-        assert all(st[t] == "P" for t in fault_ticks[3:]), ins
+        assert [st[t] for t in fault_ticks[:4]] == ["A", "A", "A", "A"], ins
+        assert all(st[t] == "P" for t in fault_ticks[4:]), ins
     # excluded from the fused position while invalid
     epochs = {r.tick: r for r in results if isinstance(r, EpochResult)}
     for t in fault_ticks[3:]:
@@ -173,13 +174,13 @@ def test_a_step_is_blamed_on_its_own_ins_whichever_the_precision(faulty: int, si
         integ = integrity()
         rows = healthy(rng, 400, sigma)
         assert ticks(integ, rows) == [VALID] * 3
-        step = [list(r) for r in healthy(rng, 3, sigma)]
+        step = [list(r) for r in healthy(rng, 4, sigma)]
         for row in step:
             row[faulty] = (row[faulty][0] + size * spread, row[faulty][1], row[faulty][2])
         seen = [ticks(integ, [row], t0=400 + i) for i, row in enumerate(step)]
-        # marked at its first or second tick (once the evidence names it beyond the
-        # isolation margin), then doubtful until fail_after doubtful ticks make it invalid
-        assert [m[faulty] for m in seen] in ([DOUBTFUL, DOUBTFUL, INVALID], [VALID, DOUBTFUL, DOUBTFUL]), seed
+        # marked at its second tick (a fault persists, a noise peak does not), then doubtful
+        # until fail_after doubtful ticks make it invalid
+        assert [m[faulty] for m in seen] == [VALID, DOUBTFUL, DOUBTFUL, INVALID], seed
         assert all(m[k] == VALID for m in seen for k in range(3) if k != faulty), seed
 
 
@@ -250,7 +251,7 @@ def test_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-unty
     lines = res.stdout.splitlines()
     st2 = [TNVA.parse(x, "TNV")["status"] for x in lines if x.startswith("$PTNVA") and x.split(",")[2] == "2"]
     # the first tick is START, at the first reading; tick k is index k
-    assert st2[first : first + 4] == ["D", "D", "V", "V"]
+    assert st2[first : first + 5] == ["A", "D", "D", "V", "V"]
 
     fused_north = {
         GGA.parse(x)[1]["time"]: (GGA.parse(x)[1]["lat"] - LAT0) / DEG_N
@@ -279,15 +280,15 @@ def test_a_failed_ins_needs_recover_after_consistent_ticks() -> None:
     integ = integrity()
     ticks(integ, healthy(rng, 200))
     marks = []
-    for i, row in enumerate(healthy(rng, 3)):
+    for i, row in enumerate(healthy(rng, 4)):
         row[1] = (row[1][0] + 40.0, row[1][1], row[1][2])
         marks.append(ticks(integ, [row], t0=200 + i)[1])
-    assert marks == [DOUBTFUL, DOUBTFUL, INVALID]  # fail_after = 3
+    assert marks == [VALID, DOUBTFUL, DOUBTFUL, INVALID]  # marked at its second tick; fail_after = 3
     # back to its healthy errors: valid at the 10th tick in a row (recover_after) at which its
     # statistic is below HOLD of the threshold (the hysteresis of a failed INS), not before
     run, recovered = 0, None
     for i, row in enumerate(healthy(rng, 60)):
-        mark = ticks(integ, [row], t0=203 + i)[1]
+        mark = ticks(integ, [row], t0=204 + i)[1]
         run = run + 1 if integ.exceedance[1] <= HOLD else 0
         if run < 10:
             assert mark == INVALID, i
@@ -401,8 +402,8 @@ def _analyze_statuses(tmp_path, paths: list[str], window: int) -> dict[int, list
 def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """Gauss–Markov errors (τ = 600 s, σ 5 m) at 1 s ticks with a 300 s window: the window
     holds about one effective sample, so the level of an INS's residual cannot be judged; a
-    step of 10 σ on INS-3 is marked at once by the tick-to-tick change (D, D, V), and the
-    two others stay valid throughout."""
+    step of 10 σ on INS-3 is found at once by the tick-to-tick change and marked at its
+    second tick (A, D, D, V), and the two others stay valid throughout."""
     rng = np.random.default_rng(7)
     seconds, onset, sigma, tau = 900, 600, 5.0, 600.0
     a = math.exp(-1.0 / tau)
@@ -419,8 +420,8 @@ def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:
         errors.append(rows)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
     # the first tick is START, the log's first reading (analyze samples it): tick k is index k
-    assert st[3][onset : onset + 3] == ["D", "D", "V"]
-    assert all(s == "V" for s in st[3][onset + 3 :])  # held while the fault lasts
+    assert st[3][onset : onset + 4] == ["A", "D", "D", "V"]
+    assert all(s == "V" for s in st[3][onset + 4 :])  # held while the fault lasts
     for ins in (1, 2):
         assert "D" not in st[ins][20:] and "V" not in st[ins][20:onset], ins
 
@@ -443,7 +444,7 @@ def test_no_healthy_ins_marked_over_a_long_fault_through_trinav_analyze(tmp_path
             rows.append((float(north), float(east)))
         errors.append(rows)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=60)
-    assert st[2][onset : onset + 3] == ["D", "D", "V"]  # tick k is index k (first tick START)
+    assert st[2][onset : onset + 4] == ["A", "D", "D", "V"]  # tick k is index k (first tick START)
     for ins in (1, 3):
         marked = [k for k, s in enumerate(st[ins]) if k >= onset and s in ("D", "V")]
         assert marked == [], (ins, marked[:5])
@@ -524,12 +525,12 @@ def test_step_on_the_best_of_in_phase_oscillating_ins_through_trinav_analyze(tmp
     period, nearly in phase: the plain change since the last tick keeps the shared
     oscillation, and at these seeds a healthy INS was marked from the 103rd (seed 0) and
     138th (seed 5) fault tick on, by the two left tested against each other.  The AR(2)
-    prediction of the differences removes the oscillation: the step is INS-1's at its first
-    tick (D, D, V), and neither other INS is ever marked."""
+    prediction of the differences removes the oscillation: the step is INS-1's, marked at its
+    second tick (A, D, D, V), and neither other INS is ever marked."""
     seconds, onset = 900, 600
     errors = _schuler_errors(seed, faulty=0, size=5.0, seconds=seconds, onset=onset)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
-    assert st[1][onset : onset + 3] == ["D", "D", "V"], st[1][onset - 2 : onset + 5]
+    assert st[1][onset : onset + 4] == ["A", "D", "D", "V"], st[1][onset - 2 : onset + 5]
     for ins in (2, 3):
         marked = [k for k, s in enumerate(st[ins]) if k >= 20 and s in ("D", "V")]
         assert marked == [], (ins, marked[:5])
