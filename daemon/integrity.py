@@ -6,26 +6,32 @@ Fault detection and isolation on statistics whose no-fault distribution is obser
 assumed, and which are the same whatever ``[estimator] method`` is:
 
 * **Leave-one-out.**  INS j's residual from the weighted mean of the others, r_j, is
-  tested per channel (north, east, heading) three ways, each against its own spread
-  learnt from consistent ticks: its level; its change since the INS's last consistent
-  tick (a step inside a slowly varying error shows at once, where the level's few
-  effective samples give a wide threshold); and its mean over the last ``SHORT_MEAN``
-  ticks (a persistent step √3 × clearer by its third tick).
+  tested three ways, each against its own spread learnt from consistent ticks, north and
+  east together (a χ² of two channels), heading alone: its level; its innovation, r_j
+  less its prediction from its last two consistent values by the AR(2) law of the
+  differences between INS (``Dynamics``: a step inside a slowly varying or a Schuler
+  oscillating error shows at once, where the level's few effective samples give a wide
+  threshold and the shared oscillation hides which INS stepped); and its mean over the
+  last ``SHORT_MEAN`` ticks (a persistent step √3 × clearer by its third tick).
 * **Isolation.**  Over a fault episode each INS collects Baarda's w-test of a fault on it,
   w_i² = (a_i'S⁻¹d)² / a_i'S⁻¹a_i on the pairs' full covariance S (``_w_tests``): the
   likelihood ratio of a fault on that INS, right also where the INS's errors are
   correlated (a shared Schuler frequency).  Only an INS whose own test failed in the
-  episode may be excluded.
+  episode may be excluded, and only once its summed w² leads every other INS's by
+  ``isolation_margin`` (Wald's test of one hypothesis against the other) at two ticks in
+  a row (a fault persists, a noise peak does not); until then nobody is marked and
+  nothing is learnt.
 * **Pairs.**  d_jk = y_j − y_k, with its spread learnt the same way, tests what is left
   once the worst INS is set aside (a second fault), and is the only test with two INS:
   a pair that disagrees at two ticks in a row marks both (which one is wrong cannot be
   told, and a single noise peak over a long stretch is the likelier cause).
-* **Threshold** from ``false_alarm``, the probability per tick that healthy INS get a
-  doubtful mark: each of the T statistics of the tick gets α = false_alarm / T, two-sided,
-  at the Student-t quantile for the effective number of samples behind s (n_eff from the
-  lag-one autocorrelation of the statistic, so slowly varying errors count as fewer
-  samples), widened for heavy tails (the Pearson quantile of the kurtosis pooled over
-  every INS and the voyage, ``Tails``, never narrowed below the normal law).
+* **Threshold** from ``false_alarm``, the probability per tick that a test of healthy INS
+  fails: each of the T statistics of the tick gets α = false_alarm / T, at the Student-t
+  quantile (heading, two-sided) or its two-channel form (``threshold_2d``, the position)
+  for the effective number of samples behind s (n_eff from the lag-one autocorrelation of
+  the statistic, so slowly varying errors count as fewer samples), widened for heavy
+  tails (the Pearson quantile of the kurtosis pooled over every INS and the voyage,
+  ``Tails``, never narrowed below the normal law).
 * **Learning only from consistent ticks.**  A tick at which an INS is suspect, was suspect
   within the last ``recover_after`` ticks (quarantine) or is invalid adds nothing to the
   statistics it enters, so a fault never widens its own threshold nor its kurtosis.  A

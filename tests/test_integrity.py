@@ -19,6 +19,7 @@ from trinav.integrity import (
     isolation_margin,
     prediction,
     threshold,
+    threshold_2d,
     yule_walker,
 )
 from trinav.pipeline import EpochResult, Pipeline, TickResult
@@ -572,3 +573,15 @@ def test_dynamics_until_enough_triplets_is_the_change() -> None:
     dyn.add(0, x[DYNAMICS + 1], x[DYNAMICS], x[DYNAMICS - 1])
     assert dyn.coefficients(0) == pytest.approx((1.0, -1.0), abs=0.05)
     assert dyn.coefficients(1) == (1.0, 0.0)  # each channel apart
+
+
+def test_two_channel_threshold_by_hand() -> None:
+    """P(F₂,ν > f) = (1 + 2f/ν)^(−ν/2), so K₂ = √(2f) with f = (ν/2)(α^(−2/ν) − 1): at
+    α = 10⁻⁴, ν = 10: f = 5·(10^0.8 − 1) = 26.548, K₂ = 7.2867; many samples: the χ² with
+    two degrees of freedom, √(−2 ln 10⁻⁴) = 4.2919.  Heavy tails widen it, a bounded law
+    does not narrow it."""
+    assert threshold_2d(1e-4, 10.0, 0.0) == pytest.approx(math.sqrt(10.0 * (10**0.8 - 1.0)), rel=1e-6)
+    assert threshold_2d(1e-4, 10.0, 0.0) == pytest.approx(7.2867, abs=1e-4)
+    assert threshold_2d(1e-4, 1e9, 0.0) == pytest.approx(math.sqrt(-2.0 * math.log(1e-4)), rel=1e-5)
+    assert threshold_2d(1e-4, 1e9, -1.2) == threshold_2d(1e-4, 1e9, 0.0)
+    assert threshold_2d(1e-4, 1e9, 3.0) > threshold_2d(1e-4, 1e9, 0.0)
