@@ -315,6 +315,16 @@ class Integrity:
         self.fired = [False] * n_ins  # its own test failed in the current episode
         self.undecided: set[int] = set()  # failed a test at this tick, no INS blamed yet
         self.leader: int | None = None  # the most likely faulty INS of this tick's episode
+        # a failed INS comes back once its fault is seen to end: the innovation at which it
+        # failed (the fault), its residuals since (with the INS they were taken against),
+        # whether a step back has been seen, when it failed; this tick's innovations
+        self.width = width
+        self.fault_step: list[Values | None] = [None] * n_ins
+        self.track: list[tuple[tuple[int, ...], int, list[Values]]] = [((), 0, []) for _ in range(n_ins)]
+        self.returned = [True] * n_ins
+        self.failed_at = [0.0] * n_ins
+        self.innovations: list[Values | None] = [None] * n_ins
+        self.growths: list[list[float]] = [[1.0] * N_CHANNELS for _ in range(n_ins)]
         self.leader_before: int | None = None  # and of the last tick's
         # the w-tests of the last SHORT_MEAN − 1 ticks (with their INS) and of this tick
         self.w_recent: list[tuple[tuple[int, ...], dict[int, float] | None]] = []
@@ -380,12 +390,15 @@ class Integrity:
         if candidates and len(reference) >= 2:
             alpha = self.cfg.false_alarm / (TESTS * n * len(GROUPS))
             for c in candidates:
-                v = self._residual_test(c, _residual(dev, c, reference, weights), alpha, reference)
+                residual = _residual(dev, c, reference, weights)
+                v = self._residual_test(c, residual, alpha, reference)
                 q[c] = v or 0.0
                 # hysteresis as for a doubtful INS: one that failed is consistent again only
                 # below HOLD of the threshold, so a fault that fades into the INS's own
                 # drift is not re-admitted at the first tick it is within the threshold
                 if v is not None and v > (HOLD if self.failed[c] else 1.0):
+                    suspects.add(c)
+                if self.failed[c] and not self._returned(c, t, residual, tuple(reference)):
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
@@ -395,6 +408,10 @@ class Integrity:
         before = list(self.marks)
         for j in range(n):
             self._step(j, delivering[j], j in suspects)
+            if self.marks[j] == INVALID and before[j] != INVALID and self.failed[j]:
+                self.fault_step[j], self.returned[j] = self.innovations[j], self.innovations[j] is None
+                self.track[j], self.failed_at[j] = ((), 0, []), t
+        self.innovations = [None] * n
         if any(b == INVALID and m != INVALID for b, m in zip(before, self.marks, strict=True)):
             # an INS is back: the residuals' references were of another set of INS (a fault
             # it carried is in the others' references), so the change tests start afresh
@@ -552,6 +569,8 @@ class Integrity:
             v0 = self.leave_one_out[j].second_moment(c, min_n)
             cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else growth
             inflation.append(max(1.0, min(growth, cap)))
+        self.innovations[j] = tuple(innovation)  # type: ignore[assignment]  # a Values: three floats or None
+        self.growths[j] = inflation
         step = self.change[j].exceedance(tuple(innovation), alpha, min_n, inflation)  # type: ignore[arg-type]  # a Values: three floats or None
         if step is None:
             return level
@@ -743,6 +762,43 @@ class Integrity:
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
         for a, b in combinations(sorted(present), 2):
             self.spreads[(a, b)].learn(t, _difference(dev[a], dev[b]))
+
+    def _returned(self, j: int, t: float, residual: Values, key: tuple[int, ...]) -> bool:
+        """Whether the fault of failed INS j is seen to have ended, in units of the
+        innovation's spread s, f the innovation at which it failed (the fault): at some tick
+        since, either the innovation of its residual from its own last two (its one-tick
+        AR(2) prediction) was nearer −f than 0 (a step back: Σ (2·i·f + f²)/s² < 0), or,
+        while the prediction from before the fault still holds (its variance grown less
+        than twice, white errors), its innovation from that prediction was nearer 0 than f
+        (Σ (f² − 2·i·f)/s² > 0).  A fault inside a slowly varying error decorrelates from
+        the reference before the fault, so the level alone would re-admit it after about
+        τ; its end is a step back.  A window after it failed the INS is judged by the level
+        alone again (its old statistics describe it no more)."""
+        if self.returned[j] or t - self.failed_at[j] >= self.width:
+            self.returned[j] = True
+            return True
+        fault = self.fault_step[j]
+        last_key, last_tick, track = self.track[j]
+        following = last_key == key and last_tick == self.tick_count - 1  # consecutive, same INS
+        back = ended = 0.0
+        since = self.innovations[j]
+        for c in range(N_CHANNELS):
+            f = None if fault is None else fault[c]
+            v1 = self.change[j].second_moment(c, self.min_samples)
+            if f is None or v1 is None:
+                continue
+            x = residual[c]
+            if following and len(track) == 2 and x is not None:
+                r, p = track[1][c], track[0][c]
+                if r is not None and p is not None:
+                    i = x - prediction(r, p, 1, self.dynamics.coefficients(c))[0]
+                    back += (2.0 * i * f + f * f) / v1
+            i0 = None if since is None else since[c]
+            if i0 is not None and self.growths[j][c] <= 2.0:
+                ended += (f * f - 2.0 * i0 * f) / v1
+        self.returned[j] = back < 0.0 or ended > 0.0
+        self.track[j] = (key, self.tick_count, [*track[-1:], residual] if following else [residual])
+        return self.returned[j]
 
     def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
         """x less its one-tick AR(2) prediction from the two consistent values before it."""
