@@ -585,3 +585,33 @@ def test_two_channel_threshold_by_hand() -> None:
     assert threshold_2d(1e-4, 1e9, 0.0) == pytest.approx(math.sqrt(-2.0 * math.log(1e-4)), rel=1e-5)
     assert threshold_2d(1e-4, 1e9, -1.2) == threshold_2d(1e-4, 1e9, 0.0)
     assert threshold_2d(1e-4, 1e9, 3.0) > threshold_2d(1e-4, 1e9, 0.0)
+
+
+@pytest.mark.timeout(240)
+def test_a_step_on_slowly_varying_errors_is_held_until_it_ends_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Gauss–Markov errors (τ = 200 s, σ 5 m) at 1 s ticks, a 1200 s window, a 5 σ step on
+    INS-3 for the last 1200 s.  The prediction from before the fault decorrelates over τ,
+    and the level's threshold is wide (the window holds a few effective samples): judged by
+    the level alone, INS-3 was valid again 302 s into the fault.  It comes back only once
+    its fault is seen to end, a step back: V to the end, and the others are never marked."""
+    rng = np.random.default_rng(0)
+    seconds, onset, sigma, tau = 2500, 1300, 5.0, 200.0
+    a = math.exp(-1.0 / tau)
+    errors = []
+    for j in range(3):
+        x = rng.normal(0.0, sigma, 2)
+        rows = []
+        for k in range(seconds):
+            x = a * x + sigma * math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, 2)
+            north, east = x + rng.normal(0.0, 0.05, 2)
+            if j == 2 and k >= onset:
+                north += 5.0 * sigma
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=1200)
+    first = next(k for k in range(onset, seconds) if st[3][k] == "V")
+    assert first <= onset + 6, first
+    assert all(s == "V" for s in st[3][first:]), [k for k in range(first, seconds) if st[3][k] != "V"][:5]
+    for ins in (1, 2):
+        marked = [k for k, s in enumerate(st[ins]) if k >= 20 and s in ("D", "V")]
+        assert marked == [], (ins, marked[:5])
