@@ -52,7 +52,10 @@ assumed, and which are the same whatever ``[estimator] method`` is:
 * Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
   delivering a position (once it has delivered one), invalid.  Invalid INS are still
   tested; one that failed is valid again after ``recover_after`` ticks in a row below
-  ``HOLD`` of the threshold, one that was only silent at its first consistent tick.
+  ``HOLD`` of the threshold once its fault is seen to end (``_returned``: a step back, or
+  a residual nearer 0 than the fault while the prediction from before it still holds; a
+  fault inside a slowly varying error would otherwise be re-admitted after about τ), one
+  that was only silent at its first consistent tick.
 
 The marks select the INS of the fused position (daemon/fusion.py) and the status letter of
 $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
