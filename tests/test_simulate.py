@@ -98,9 +98,9 @@ def test_analyze_of_simulated_logs_matches_the_formulas_over_what_was_written(tm
 
 @pytest.mark.timeout(180)
 def test_a_step_fault_is_marked_on_the_ins_it_was_put_on(tmp_path: Path) -> None:
-    """3 km north on INS-2 (about 17 times its RMS) from 1 h: INS-2 doubtful at the step's own
-    tick and the next, invalid at the third, the other two never marked after that; before the
-    fault no INS is."""
+    """3 km north on INS-2 (about 17 times its RMS) from 1 h: INS-2 doubtful at the step's
+    second tick (a fault is marked at the second tick in a row it is found) and the next,
+    invalid at the fourth, the other two never marked after that; before the fault no INS is."""
     logs = simulate(tmp_path / "sim", "--hours", "2", "--fault", "step:2:3000:1h")
     res = run_trinav("analyze", "--config", config(tmp_path / "c.toml", 10.0, 1800.0), "--stdout", *logs)
     assert res.returncode == 0, res.stderr
@@ -111,7 +111,7 @@ def test_a_step_fault_is_marked_on_the_ins_it_was_put_on(tmp_path: Path) -> None
     assert len(before) == 348 and len(after) == 360
     assert all(s == ["A", "A", "A"] for s in before), before
     faulty = [s[1] for s in after]
-    assert faulty[0:2] == ["D", "D"] and faulty[2] == "V", faulty  # doubtful fail_after (3) ticks: invalid
+    assert faulty[0:3] == ["A", "D", "D"] and faulty[3] == "V", faulty  # fail_after (3) D ticks: V
     assert sum(x in ("D", "V") for x in faulty) >= 0.95 * len(faulty), faulty
     assert sum(x == "V" for x in faulty[3:]) >= 0.9 * len(faulty[3:]), faulty
     healthy = [s[j] for s in after[3:] for j in (0, 2)]
