@@ -6,26 +6,32 @@ Fault detection and isolation on statistics whose no-fault distribution is obser
 assumed, and which are the same whatever ``[estimator] method`` is:
 
 * **Leave-one-out.**  INS j's residual from the weighted mean of the others, r_j, is
-  tested per channel (north, east, heading) three ways, each against its own spread
-  learnt from consistent ticks: its level; its change since the INS's last consistent
-  tick (a step inside a slowly varying error shows at once, where the level's few
-  effective samples give a wide threshold); and its mean over the last ``SHORT_MEAN``
-  ticks (a persistent step √3 × clearer by its third tick).
+  tested three ways, each against its own spread learnt from consistent ticks, north and
+  east together (a χ² of two channels), heading alone: its level; its innovation, r_j
+  less its prediction from its last two consistent values by the AR(2) law of the
+  differences between INS (``Dynamics``: a step inside a slowly varying or a Schuler
+  oscillating error shows at once, where the level's few effective samples give a wide
+  threshold and the shared oscillation hides which INS stepped); and its mean over the
+  last ``SHORT_MEAN`` ticks (a persistent step √3 × clearer by its third tick).
 * **Isolation.**  Over a fault episode each INS collects Baarda's w-test of a fault on it,
   w_i² = (a_i'S⁻¹d)² / a_i'S⁻¹a_i on the pairs' full covariance S (``_w_tests``): the
   likelihood ratio of a fault on that INS, right also where the INS's errors are
   correlated (a shared Schuler frequency).  Only an INS whose own test failed in the
-  episode may be excluded.
+  episode may be excluded, and only once its summed w² leads every other INS's by
+  ``isolation_margin`` (Wald's test of one hypothesis against the other) at two ticks in
+  a row (a fault persists, a noise peak does not); until then nobody is marked and
+  nothing is learnt.
 * **Pairs.**  d_jk = y_j − y_k, with its spread learnt the same way, tests what is left
   once the worst INS is set aside (a second fault), and is the only test with two INS:
   a pair that disagrees at two ticks in a row marks both (which one is wrong cannot be
   told, and a single noise peak over a long stretch is the likelier cause).
-* **Threshold** from ``false_alarm``, the probability per tick that healthy INS get a
-  doubtful mark: each of the T statistics of the tick gets α = false_alarm / T, two-sided,
-  at the Student-t quantile for the effective number of samples behind s (n_eff from the
-  lag-one autocorrelation of the statistic, so slowly varying errors count as fewer
-  samples), widened for heavy tails (the Pearson quantile of the kurtosis pooled over
-  every INS and the voyage, ``Tails``, never narrowed below the normal law).
+* **Threshold** from ``false_alarm``, the probability per tick that a test of healthy INS
+  fails: each of the T statistics of the tick gets α = false_alarm / T, at the Student-t
+  quantile (heading, two-sided) or its two-channel form (``threshold_2d``, the position)
+  for the effective number of samples behind s (n_eff from the lag-one autocorrelation of
+  the statistic, so slowly varying errors count as fewer samples), widened for heavy
+  tails (the Pearson quantile of the kurtosis pooled over every INS and the voyage,
+  ``Tails``, never narrowed below the normal law).
 * **Learning only from consistent ticks.**  A tick at which an INS is suspect, was suspect
   within the last ``recover_after`` ticks (quarantine) or is invalid adds nothing to the
   statistics it enters, so a fault never widens its own threshold nor its kurtosis.  A
@@ -46,7 +52,10 @@ assumed, and which are the same whatever ``[estimator] method`` is:
 * Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
   delivering a position (once it has delivered one), invalid.  Invalid INS are still
   tested; one that failed is valid again after ``recover_after`` ticks in a row below
-  ``HOLD`` of the threshold, one that was only silent at its first consistent tick.
+  ``HOLD`` of the threshold once its fault is seen to end (``_returned``: a step back, or
+  a residual nearer 0 than the fault while the prediction from before it still holds; a
+  fault inside a slowly varying error would otherwise be re-admitted after about τ), one
+  that was only silent at its first consistent tick.
 
 The marks select the INS of the fused position (daemon/fusion.py) and the status letter of
 $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
@@ -68,11 +77,21 @@ from trinav.records import DOUBTFUL, INVALID, VALID, InsIndices
 Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg deg
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
 N_CHANNELS = 3
+GROUPS = ((0, 1), (2,))  # channels tested together: the position (north, east), the heading
 HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above this
 TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
 SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
 TAIL_SAMPLES = 500  # standardised values a pool of tails needs before it replaces the window's
+DYNAMICS = 50  # triplets of pair differences before their AR(2) law replaces the plain change
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
+
+
+def isolation_margin(false_alarm: float) -> float:
+    """How far the summed w² of the most likely faulty INS must exceed every other INS's
+    before it is marked: 2·ln(1/false_alarm), Wald's sequential test of the two hypotheses
+    (a fault on this INS or on that one) at error probability ``false_alarm``, the sum
+    of w² over the episode being twice the log-likelihood ratio."""
+    return 2.0 * math.log(1.0 / false_alarm)
 
 
 @lru_cache(maxsize=4096)
@@ -84,6 +103,17 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     t = float(special.stdtrit(max(n_eff, 1.0), p))
     tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(p))
     return t * max(tails, 1.0)
+
+
+@lru_cache(maxsize=4096)
+def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
+    """|z| = √(z_N² + z_E²) above which a pair of channels is suspect at probability
+    ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
+    each s from n_eff samples; √(−2 ln alpha), the χ² with 2 degrees of freedom, for many
+    samples), times the heavy-tail widening of one channel at the same ``alpha``."""
+    t2 = math.sqrt(2.0 * float(special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(1.0 - alpha / 2.0))
+    return t2 * max(tails, 1.0)
 
 
 class Tails:
@@ -116,6 +146,68 @@ class Tails:
         return n * self.s4[g] / (self.s2[g] * self.s2[g]) - 3.0
 
 
+class Dynamics:
+    """The AR(2) law of the differences between INS per channel, x_t = φ₁x_{t−1} + φ₂x_{t−2}
+    + e_t, from Yule–Walker on their lag-0/1/2 moments pooled over every pair and the
+    voyage (each difference divided by its pair's spread): the errors of INS of one type
+    share their dynamics.  The change test predicts a statistic from its last two
+    consistent values with it: white errors give φ ≈ 0 (the prediction is 0, the test is
+    the level's), Gauss–Markov φ₁ ≈ e^(−Δ/τ) (the change since the last tick), a Schuler
+    oscillation of period T φ₁ = 2cos(2πΔ/T), φ₂ = −1, which predicts the oscillation
+    exactly: what is left is the INS's white noise, independent between INS, so a step
+    is seen at once and on the right INS even where the oscillations of the INS are
+    nearly in phase."""
+
+    __slots__ = ("count", "s00", "s01", "s02")
+
+    def __init__(self) -> None:
+        self.count = [0] * N_CHANNELS
+        self.s00 = [0.0] * N_CHANNELS
+        self.s01 = [0.0] * N_CHANNELS
+        self.s02 = [0.0] * N_CHANNELS
+
+    def add(self, c: int, x0: float, x1: float, x2: float) -> None:
+        """One triplet of a difference at consecutive consistent ticks, x0 the newest."""
+        self.count[c] += 1
+        self.s00[c] += (x0 * x0 + x1 * x1 + x2 * x2) / 3.0
+        self.s01[c] += (x0 * x1 + x1 * x2) / 2.0
+        self.s02[c] += x0 * x2
+
+    def coefficients(self, c: int) -> tuple[float, float]:
+        """(φ₁, φ₂) of channel c; (1, 0), the change since the last tick, until DYNAMICS
+        triplets are in.  Clamped to the stable (or, at φ₂ = −1, the oscillating) region."""
+        if self.count[c] < DYNAMICS or self.s00[c] <= 0.0:
+            return 1.0, 0.0
+        return yule_walker(self.s01[c] / self.s00[c], self.s02[c] / self.s00[c])
+
+
+def yule_walker(rho1: float, rho2: float) -> tuple[float, float]:
+    """AR(2) coefficients from the lag-one and lag-two autocorrelations:
+    φ₁ = ρ₁(1 − ρ₂)/(1 − ρ₁²), φ₂ = (ρ₂ − ρ₁²)/(1 − ρ₁²), clamped to the triangle
+    φ₂ ≥ −1, φ₂ ≤ 1 − |φ₁| (no explosive prediction)."""
+    den = max(1.0 - rho1 * rho1, 1e-6)
+    phi1 = rho1 * (1.0 - rho2) / den
+    phi2 = (rho2 - rho1 * rho1) / den
+    phi2 = min(max(phi2, -1.0), 1.0)
+    phi1 = min(max(phi1, -(1.0 - phi2)), 1.0 - phi2)
+    return phi1, phi2
+
+
+def prediction(ref: float, prev: float, k: int, phi: tuple[float, float]) -> tuple[float, float]:
+    """(the k-tick prediction of an AR(2) series from its last two values ``ref``, ``prev``
+    (``prev`` one tick before ``ref``), Σ_{i<k} ψ_i² the growth of its error variance over
+    one tick's, ψ₀ = 1, ψ₁ = φ₁, ψ_i = φ₁ψ_{i−1} + φ₂ψ_{i−2})."""
+    phi1, phi2 = phi
+    p1, p0 = prev, ref
+    s1, s0 = 0.0, 1.0
+    growth = 0.0
+    for _ in range(k):
+        growth += s0 * s0
+        p1, p0 = p0, phi1 * p0 + phi2 * p1
+        s1, s0 = s0, phi1 * s0 + phi2 * s1
+    return p0, growth
+
+
 class Statistic:
     """The no-fault spread of one statistic (u_j or d_jk) per channel, learnt from
     consistent ticks over ``width`` seconds; its tails from the pool it shares with the
@@ -145,17 +237,28 @@ class Statistic:
     def exceedance(
         self, values: Values, alpha: float, min_samples: int, inflation: Sequence[float] | None = None
     ) -> float | None:
-        """max over channels of |x| / (threshold · s), s² times ``inflation`` of the channel
-        where given; None when no channel is ready."""
+        """max over the groups of channels (north and east together, heading) of |z| / K,
+        z the values over their spreads s (s² times ``inflation`` of the channel where
+        given), K the threshold at ``alpha`` for as many dimensions as channels are ready;
+        None when no channel is ready.  A position fault moves north and east: tested
+        together they need a step √2 × smaller than either alone."""
         q: float | None = None
-        for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
-            if x is None or w.count < min_samples or w.s2[0] <= 0.0:
+        for group in GROUPS:
+            z2, n_eff, kurts = 0.0, math.inf, []
+            for c in group:
+                w, x = self.windows[c], values[c]
+                if x is None or w.count < min_samples or w.s2[0] <= 0.0:
+                    continue
+                s2 = w.s2[0] / w.count * (1.0 if inflation is None else inflation[c])
+                z2 += x * x / s2
+                n_eff = min(n_eff, effective_samples(w))
+                pooled = None if self.tails is None else self.tails.kurtosis(c)
+                kurts.append(w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0 if pooled is None else pooled)
+            if not kurts:
                 continue
-            s = math.sqrt(w.s2[0] / w.count * (1.0 if inflation is None else inflation[c]))
-            pooled = None if self.tails is None else self.tails.kurtosis(c)
-            kurt = w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0 if pooled is None else pooled
-            k = threshold(alpha, round(effective_samples(w), 1), round(kurt, 1))
-            q = max(q or 0.0, abs(x) / (k * s))
+            kurt = round(sum(kurts) / len(kurts), 1)
+            k = (threshold if len(kurts) == 1 else threshold_2d)(alpha, round(n_eff, 1), kurt)
+            q = max(q or 0.0, math.sqrt(z2) / k)
         return q
 
 
@@ -213,6 +316,22 @@ class Integrity:
         self.suspect: list[bool] = [False] * n_ins  # suspect at the last tick (for status)
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.fired = [False] * n_ins  # its own test failed in the current episode
+        self.undecided: set[int] = set()  # failed a test at this tick, no INS blamed yet
+        self.leader: int | None = None  # the most likely faulty INS of this tick's episode
+        # a failed INS comes back once its fault is seen to end: the innovation at which it
+        # failed (the fault), its residuals since (with the INS they were taken against),
+        # whether a step back has been seen, when it failed; this tick's innovations
+        self.width = width
+        self.fault_step: list[Values | None] = [None] * n_ins
+        self.track: list[tuple[tuple[int, ...], int, list[Values]]] = [((), 0, []) for _ in range(n_ins)]
+        self.returned = [True] * n_ins
+        self.failed_at = [0.0] * n_ins
+        self.innovations: list[Values | None] = [None] * n_ins
+        self.growths: list[list[float]] = [[1.0] * N_CHANNELS for _ in range(n_ins)]
+        self.leader_before: int | None = None  # and of the last tick's
+        # the w-tests of the last SHORT_MEAN − 1 ticks (with their INS) and of this tick
+        self.w_recent: list[tuple[tuple[int, ...], dict[int, float] | None]] = []
+        self.w_pending: tuple[tuple[int, ...], dict[int, float] | None] | None = None
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.tails = {kind: Tails() for kind in ("residual", "change", "short", "pair")}
         self.leave_one_out = [Statistic(width, self.tails["residual"]) for _ in range(n_ins)]
@@ -220,7 +339,9 @@ class Integrity:
         # consecutive consistent ticks, and the residual at the INS's last consistent tick
         self.change = [Statistic(width, self.tails["change"]) for _ in range(n_ins)]
         self.reference: list[Values | None] = [None] * n_ins
+        self.reference_prev: list[Values | None] = [None] * n_ins  # one tick before the reference
         self.reference_tick = [0] * n_ins
+        self.dynamics = Dynamics()
         self.tick_count = 0
         # the short mean: its spread, and each INS's last residuals (with the INS they were
         # taken against and whether the tick was consistent); the residual of this tick
@@ -238,6 +359,7 @@ class Integrity:
         # deviations at the last consistent tick: the covariance the isolation whitens with
         self.pair_changes = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
         self.reference_dev: list[Values] | None = None
+        self.reference_dev_prev: list[Values] | None = None
         self.reference_dev_tick = 0
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
@@ -269,14 +391,17 @@ class Integrity:
         suspects = self._isolate(dev, trusted, weights, q)
         reference = [j for j in trusted if j not in suspects]
         if candidates and len(reference) >= 2:
-            alpha = self.cfg.false_alarm / (TESTS * n * N_CHANNELS)
+            alpha = self.cfg.false_alarm / (TESTS * n * len(GROUPS))
             for c in candidates:
-                v = self._residual_test(c, _residual(dev, c, reference, weights), alpha, reference)
+                residual = _residual(dev, c, reference, weights)
+                v = self._residual_test(c, residual, alpha, reference)
                 q[c] = v or 0.0
                 # hysteresis as for a doubtful INS: one that failed is consistent again only
                 # below HOLD of the threshold, so a fault that fades into the INS's own
                 # drift is not re-admitted at the first tick it is within the threshold
                 if v is not None and v > (HOLD if self.failed[c] else 1.0):
+                    suspects.add(c)
+                if self.failed[c] and not self._returned(c, t, residual, tuple(reference)):
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
@@ -286,15 +411,25 @@ class Integrity:
         before = list(self.marks)
         for j in range(n):
             self._step(j, delivering[j], j in suspects)
+            if self.marks[j] == INVALID and before[j] != INVALID and self.failed[j]:
+                self.fault_step[j], self.returned[j] = self.innovations[j], self.innovations[j] is None
+                self.track[j], self.failed_at[j] = ((), 0, []), t
+        self.innovations = [None] * n
         if any(b == INVALID and m != INVALID for b, m in zip(before, self.marks, strict=True)):
             # an INS is back: the residuals' references were of another set of INS (a fault
             # it carried is in the others' references), so the change tests start afresh
             self.reference = [None] * n
+            self.reference_prev = [None] * n
             self.reference_dev = None
+            self.reference_dev_prev = None
         self.exceedance = q
         self.lone_pairs_before, self.lone_pairs = self.lone_pairs, set()
         self.suspect = [j in suspects for j in range(n)]
-        self.quiet = [0 if self.suspect[j] else self.quiet[j] + 1 for j in range(n)]
+        self.quiet = [0 if self.suspect[j] or j in self.undecided else self.quiet[j] + 1 for j in range(n)]
+        self.undecided = set()
+        self.leader_before, self.leader = self.leader, None
+        recent = [*self.w_recent, self.w_pending] if self.w_pending is not None else []
+        self.w_recent, self.w_pending = recent[-(SHORT_MEAN - 1) :], None
         if min(self.quiet) >= self.cfg.recover_after:  # no episode open: evidence starts afresh
             self.evidence = [0.0] * n
             self.fired = [False] * n
@@ -312,7 +447,7 @@ class Integrity:
         rest = list(members)
         tested = False
         if len(members) >= 3:
-            alpha = pfa / (TESTS * n * N_CHANNELS)  # level, change and short mean per INS and channel
+            alpha = pfa / (TESTS * n * len(GROUPS))  # level, change and short mean per INS and group
             loo = {
                 j: self._residual_test(
                     j,
@@ -329,11 +464,21 @@ class Integrity:
                 # hysteresis: a doubtful INS stays suspect while its statistic is above HOLD
                 # of the threshold, so a fault near the threshold does not flicker D, A, D
                 holding = any(self.marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members)
+                w = self._w_tests(dev, members) if len(members) == 3 else None
+                key = tuple(members)
+                self.w_pending = (key, w)
                 if holding or max(v or 0.0 for v in loo.values()) > 1.0:
                     # a fault persists and noise does not: over the ticks of one episode the
                     # squared statistics add up, which separates an INS from a neighbour whose
-                    # statistic is correlated with its own (three INS of unequal accuracy)
-                    w = self._w_tests(dev, members) if len(members) == 3 else None
+                    # statistic is correlated with its own (three INS of unequal accuracy);
+                    # an episode that opens takes in the w-tests of the SHORT_MEAN − 1 ticks
+                    # before it, as the short mean does (a step found at its third tick has
+                    # three ticks of evidence)
+                    if not any(self.evidence):
+                        for past_key, past in self.w_recent:
+                            if past_key == key and past is not None:
+                                for j in members:
+                                    self.evidence[j] += past[j]
                     for j, v in loo.items():
                         self.evidence[j] += (v or 0.0) ** 2 if w is None else w[j]
                     # only an INS whose own test failed in this episode (or holds) may be
@@ -348,13 +493,24 @@ class Integrity:
                         (j for j in ranked if self._consistent(dev, [k for k in members if k != j])),
                         ranked[0],
                     )
-                    suspects.add(worst)
-                    rest.remove(worst)
+                    rival = max((self.evidence[k] for k in members if k != worst), default=0.0)
+                    # marked when the evidence names it beyond the margin at the second tick
+                    # in a row it leads: a fault persists, one noise peak (heavy tails) does not
+                    self.leader = worst
+                    named = self.evidence[worst] - rival >= isolation_margin(pfa)
+                    if self.marks[worst] == DOUBTFUL or (named and self.leader_before == worst):
+                        suspects.add(worst)
+                        rest.remove(worst)
+                    else:
+                        # which INS is at fault is not yet clear: nobody is marked (a healthy
+                        # INS would be), and no statistic learns from the tick
+                        self.undecided.update(members)
+                        return suspects
 
         pairs = list(combinations(sorted(rest), 2))
         if not pairs or (tested and not suspects):
             return suspects
-        alpha = pfa / (len(pairs) * N_CHANNELS)
+        alpha = pfa / (len(pairs) * len(GROUPS))
         pq: dict[tuple[int, int], float] = {}
         for a, b in pairs:
             v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, min_n)
@@ -398,17 +554,27 @@ class Integrity:
             short = self.short_mean[j].exceedance(_mean([*recent, residual]), alpha, min_n)
             if short is not None:
                 level = short if level is None else max(level, short)
-        ref = self.reference[j]
+        ref, prev = self.reference[j], self.reference_prev[j]
         k = self.tick_count - self.reference_tick[j]
-        if ref is None or k < 1:
+        if ref is None or prev is None or k < 1:
             return level
         inflation: list[float] = []
+        innovation: list[float | None] = []
         for c in range(N_CHANNELS):
+            x, r, p = residual[c], ref[c], prev[c]
+            if x is None or r is None or p is None:
+                innovation.append(None)
+                inflation.append(1.0)
+                continue
+            predicted, growth = prediction(r, p, k, self.dynamics.coefficients(c))
+            innovation.append(x - predicted)
             v1 = self.change[j].second_moment(c, min_n)
             v0 = self.leave_one_out[j].second_moment(c, min_n)
-            cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else float(k)
-            inflation.append(max(1.0, min(float(k), cap)))
-        step = self.change[j].exceedance(_difference(residual, ref), alpha, min_n, inflation)
+            cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else growth
+            inflation.append(max(1.0, min(growth, cap)))
+        self.innovations[j] = tuple(innovation)  # type: ignore[assignment]  # a Values: three floats or None
+        self.growths[j] = inflation
+        step = self.change[j].exceedance(tuple(innovation), alpha, min_n, inflation)  # type: ignore[arg-type]  # a Values: three floats or None
         if step is None:
             return level
         return step if level is None else max(level, step)
@@ -426,7 +592,7 @@ class Integrity:
         window by the cosine of their phase difference; independent errors make w the
         normalised leave-one-out residual)."""
         a, b, c = sorted(members)
-        ref = self.reference_dev
+        ref, prev = self.reference_dev, self.reference_dev_prev
         k = self.tick_count - self.reference_dev_tick
         out = {a: 0.0, b: 0.0, c: 0.0}
         ready = False
@@ -439,13 +605,16 @@ class Integrity:
             if level is None:
                 continue
             chosen = level
-            if ref is not None and k >= 1 and None not in (ref[a][ch], ref[b][ch], ref[c][ch]):
-                r1 = ref[a][ch] - ref[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
-                r2 = ref[b][ch] - ref[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+            last = None if ref is None or k < 1 else [ref[j][ch] for j in (a, b, c)]
+            first = None if prev is None else [prev[j][ch] for j in (a, b, c)]
+            if last is not None and first is not None and None not in last and None not in first:
+                phi = self.dynamics.coefficients(ch)
+                r1, growth = prediction(last[0] - last[2], first[0] - first[2], k, phi)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+                r2, _ = prediction(last[1] - last[2], first[1] - first[2], k, phi)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
                 v0 = self.pairs[(a, c)].second_moment(ch, self.min_samples)
                 v1 = self.pair_changes[(a, c)].second_moment(ch, self.min_samples)
                 if v0 is not None and v1 is not None:
-                    growth = max(1.0, min(float(k), 2.0 * v0 / v1))  # as in _residual_test
+                    growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
                     change = self._whitened(self.pair_changes, (a, b, c), ch, d1 - r1, d2 - r2, growth)
                     # the more precise of the two observations of a fault: the change where
                     # the errors vary slowly (its variance below the level's), else the level
@@ -489,7 +658,7 @@ class Integrity:
     def _consistent(self, dev: list[Values], members: list[int]) -> bool:
         """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
         pairs = list(combinations(sorted(members), 2))
-        alpha = self.cfg.false_alarm / (max(len(pairs), 1) * N_CHANNELS)
+        alpha = self.cfg.false_alarm / (max(len(pairs), 1) * len(GROUPS))
         for a, b in pairs:
             v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, self.min_samples)
             if v is not None and v > 1.0:
@@ -567,15 +736,28 @@ class Integrity:
                 recent = self._recent(j, tuple(k for k in clean if k != j), clean_only=True)
                 if recent is not None:
                     self.short_mean[j].learn(t, _mean([*recent, residual]))
-                ref = self.reference[j]
-                if ref is not None and self.tick_count - self.reference_tick[j] == 1:
-                    self.change[j].learn(t, _difference(residual, ref))
+                ref, prev = self.reference[j], self.reference_prev[j]
+                consecutive = ref is not None and self.tick_count - self.reference_tick[j] == 1
+                if consecutive and prev is not None:
+                    self.change[j].learn(t, self._innovation(residual, ref, prev))  # type: ignore[arg-type]  # ref is not None when consecutive
+                self.reference_prev[j] = ref if consecutive else None
                 self.reference[j] = residual
                 self.reference_tick[j] = self.tick_count
-            before = self.reference_dev
-            if before is not None and self.tick_count - self.reference_dev_tick == 1:
+            before, earlier = self.reference_dev, self.reference_dev_prev
+            consecutive = before is not None and self.tick_count - self.reference_dev_tick == 1
+            if consecutive and earlier is not None:
                 for (a, b), stat in self.pair_changes.items():
-                    stat.learn(t, _difference(_difference(dev[a], dev[b]), _difference(before[a], before[b])))
+                    now = _difference(dev[a], dev[b])
+                    last = _difference(before[a], before[b])  # type: ignore[index]  # before is not None when consecutive
+                    first = _difference(earlier[a], earlier[b])
+                    stat.learn(t, self._innovation(now, last, first))
+                    for c in range(N_CHANNELS):
+                        spread = self.pairs[(a, b)].second_moment(c, self.min_samples)
+                        x0, x1, x2 = now[c], last[c], first[c]
+                        if spread is not None and x0 is not None and x1 is not None and x2 is not None:
+                            s = math.sqrt(spread)
+                            self.dynamics.add(c, x0 / s, x1 / s, x2 / s)
+            self.reference_dev_prev = before if consecutive else None
             self.reference_dev = list(dev)
             self.reference_dev_tick = self.tick_count
         self._remember(clean)
@@ -583,6 +765,54 @@ class Integrity:
             self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
         for a, b in combinations(sorted(present), 2):
             self.spreads[(a, b)].learn(t, _difference(dev[a], dev[b]))
+
+    def _returned(self, j: int, t: float, residual: Values, key: tuple[int, ...]) -> bool:
+        """Whether the fault of failed INS j is seen to have ended, in units of the
+        innovation's spread s, f the innovation at which it failed (the fault): at some tick
+        since, either the innovation of its residual from its own last two (its one-tick
+        AR(2) prediction) was nearer −f than 0 (a step back: Σ (2·i·f + f²)/s² < 0), or,
+        while the prediction from before the fault still holds (its variance grown less
+        than twice, white errors), its innovation from that prediction was nearer 0 than f
+        (Σ (f² − 2·i·f)/s² > 0).  A fault inside a slowly varying error decorrelates from
+        the reference before the fault, so the level alone would re-admit it after about
+        τ; its end is a step back.  A window after it failed the INS is judged by the level
+        alone again (its old statistics describe it no more)."""
+        if self.returned[j] or t - self.failed_at[j] >= self.width:
+            self.returned[j] = True
+            return True
+        fault = self.fault_step[j]
+        last_key, last_tick, track = self.track[j]
+        following = last_key == key and last_tick == self.tick_count - 1  # consecutive, same INS
+        back = ended = 0.0
+        since = self.innovations[j]
+        for c in range(N_CHANNELS):
+            f = None if fault is None else fault[c]
+            v1 = self.change[j].second_moment(c, self.min_samples)
+            if f is None or v1 is None:
+                continue
+            x = residual[c]
+            if following and len(track) == 2 and x is not None:
+                r, p = track[1][c], track[0][c]
+                if r is not None and p is not None:
+                    i = x - prediction(r, p, 1, self.dynamics.coefficients(c))[0]
+                    back += (2.0 * i * f + f * f) / v1
+            i0 = None if since is None else since[c]
+            if i0 is not None and self.growths[j][c] <= 2.0:
+                ended += (f * f - 2.0 * i0 * f) / v1
+        self.returned[j] = back < 0.0 or ended > 0.0
+        self.track[j] = (key, self.tick_count, [*track[-1:], residual] if following else [residual])
+        return self.returned[j]
+
+    def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
+        """x less its one-tick AR(2) prediction from the two consistent values before it."""
+        out: list[float | None] = []
+        for c in range(N_CHANNELS):
+            v, r, p = x[c], ref[c], prev[c]
+            if v is None or r is None or p is None:
+                out.append(None)
+                continue
+            out.append(v - prediction(r, p, 1, self.dynamics.coefficients(c))[0])
+        return tuple(out)  # type: ignore[return-value]  # three channels
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:
         cfg = self.cfg

@@ -10,7 +10,18 @@ import pytest
 
 from trinav.config import parse
 from trinav.geometry import radii
-from trinav.integrity import HOLD, Integrity, Tails, threshold
+from trinav.integrity import (
+    DYNAMICS,
+    HOLD,
+    Dynamics,
+    Integrity,
+    Tails,
+    isolation_margin,
+    prediction,
+    threshold,
+    threshold_2d,
+    yule_walker,
+)
 from trinav.pipeline import EpochResult, Pipeline, TickResult
 from trinav.records import DOUBTFUL, INVALID, VALID, Reading
 from trinav.sentences import ALR, GGA, TNVA
@@ -69,15 +80,16 @@ def test_fault_marks_doubtful_then_invalid_excludes_and_alerts() -> None:
     results = run(220, (first, last, 100.0))
     st2 = statuses(results, 2)
     fault_ticks = [START + k for k in range(first, last + 1)]
-    # doubtful at the first faulty tick, invalid (V) after fail_after = 3 in a row
-    assert [st2[t] for t in fault_ticks[:4]] == ["D", "D", "V", "V"]
-    assert all(st2[t] == "V" for t in fault_ticks[2:])  # held against its pre-fault limits
+    # doubtful at the second faulty tick (a fault persists, a noise peak does not), invalid
+    # (V) after fail_after = 3 in a row
+    assert [st2[t] for t in fault_ticks[:5]] == ["A", "D", "D", "V", "V"]
+    assert all(st2[t] == "V" for t in fault_ticks[3:])  # held against its pre-fault limits
     # the two good INS are not dragged into doubt by the fault's third in the mean; once
     # INS-2 is invalid they are a pair (P), the estimator's mean taken without it
     for ins in (1, 3):
         st = statuses(results, ins)
-        assert [st[t] for t in fault_ticks[:3]] == ["A", "A", "A"], ins
-        assert all(st[t] == "P" for t in fault_ticks[3:]), ins
+        assert [st[t] for t in fault_ticks[:4]] == ["A", "A", "A", "A"], ins
+        assert all(st[t] == "P" for t in fault_ticks[4:]), ins
     # excluded from the fused position while invalid
     epochs = {r.tick: r for r in results if isinstance(r, EpochResult)}
     for t in fault_ticks[3:]:
@@ -163,11 +175,13 @@ def test_a_step_is_blamed_on_its_own_ins_whichever_the_precision(faulty: int, si
         integ = integrity()
         rows = healthy(rng, 400, sigma)
         assert ticks(integ, rows) == [VALID] * 3
-        step = [list(r) for r in healthy(rng, 3, sigma)]
+        step = [list(r) for r in healthy(rng, 4, sigma)]
         for row in step:
             row[faulty] = (row[faulty][0] + size * spread, row[faulty][1], row[faulty][2])
         seen = [ticks(integ, [row], t0=400 + i) for i, row in enumerate(step)]
-        assert [m[faulty] for m in seen] == [DOUBTFUL, DOUBTFUL, INVALID], seed
+        # marked at its second tick (a fault persists, a noise peak does not), then doubtful
+        # until fail_after doubtful ticks make it invalid
+        assert [m[faulty] for m in seen] == [VALID, DOUBTFUL, DOUBTFUL, INVALID], seed
         assert all(m[k] == VALID for m in seen for k in range(3) if k != faulty), seed
 
 
@@ -238,7 +252,7 @@ def test_fault_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-unty
     lines = res.stdout.splitlines()
     st2 = [TNVA.parse(x, "TNV")["status"] for x in lines if x.startswith("$PTNVA") and x.split(",")[2] == "2"]
     # the first tick is START, at the first reading; tick k is index k
-    assert st2[first : first + 4] == ["D", "D", "V", "V"]
+    assert st2[first : first + 5] == ["A", "D", "D", "V", "V"]
 
     fused_north = {
         GGA.parse(x)[1]["time"]: (GGA.parse(x)[1]["lat"] - LAT0) / DEG_N
@@ -267,15 +281,15 @@ def test_a_failed_ins_needs_recover_after_consistent_ticks() -> None:
     integ = integrity()
     ticks(integ, healthy(rng, 200))
     marks = []
-    for i, row in enumerate(healthy(rng, 3)):
+    for i, row in enumerate(healthy(rng, 4)):
         row[1] = (row[1][0] + 40.0, row[1][1], row[1][2])
         marks.append(ticks(integ, [row], t0=200 + i)[1])
-    assert marks == [DOUBTFUL, DOUBTFUL, INVALID]  # fail_after = 3
+    assert marks == [VALID, DOUBTFUL, DOUBTFUL, INVALID]  # marked at its second tick; fail_after = 3
     # back to its healthy errors: valid at the 10th tick in a row (recover_after) at which its
     # statistic is below HOLD of the threshold (the hysteresis of a failed INS), not before
     run, recovered = 0, None
     for i, row in enumerate(healthy(rng, 60)):
-        mark = ticks(integ, [row], t0=203 + i)[1]
+        mark = ticks(integ, [row], t0=204 + i)[1]
         run = run + 1 if integ.exceedance[1] <= HOLD else 0
         if run < 10:
             assert mark == INVALID, i
@@ -389,8 +403,8 @@ def _analyze_statuses(tmp_path, paths: list[str], window: int) -> dict[int, list
 def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """Gauss–Markov errors (τ = 600 s, σ 5 m) at 1 s ticks with a 300 s window: the window
     holds about one effective sample, so the level of an INS's residual cannot be judged; a
-    step of 10 σ on INS-3 is marked at once by the tick-to-tick change (D, D, V), and the
-    two others stay valid throughout."""
+    step of 10 σ on INS-3 is found at once by the tick-to-tick change and marked at its
+    second tick (A, D, D, V), and the two others stay valid throughout."""
     rng = np.random.default_rng(7)
     seconds, onset, sigma, tau = 900, 600, 5.0, 600.0
     a = math.exp(-1.0 / tau)
@@ -407,8 +421,8 @@ def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:
         errors.append(rows)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
     # the first tick is START, the log's first reading (analyze samples it): tick k is index k
-    assert st[3][onset : onset + 3] == ["D", "D", "V"]
-    assert all(s == "V" for s in st[3][onset + 3 :])  # held while the fault lasts
+    assert st[3][onset : onset + 4] == ["A", "D", "D", "V"]
+    assert all(s == "V" for s in st[3][onset + 4 :])  # held while the fault lasts
     for ins in (1, 2):
         assert "D" not in st[ins][20:] and "V" not in st[ins][20:onset], ins
 
@@ -431,7 +445,7 @@ def test_no_healthy_ins_marked_over_a_long_fault_through_trinav_analyze(tmp_path
             rows.append((float(north), float(east)))
         errors.append(rows)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=60)
-    assert st[2][onset : onset + 3] == ["D", "D", "V"]  # tick k is index k (first tick START)
+    assert st[2][onset : onset + 4] == ["A", "D", "D", "V"]  # tick k is index k (first tick START)
     for ins in (1, 3):
         marked = [k for k, s in enumerate(st[ins]) if k >= onset and s in ("D", "V")]
         assert marked == [], (ins, marked[:5])
@@ -479,3 +493,125 @@ def test_w_test_by_hand() -> None:
     assert slow[0] == pytest.approx((wa / 2, wb / 2, wc / 2)) and slow[1] == 74.0
     singular = {(0, 2): Moments(1.0), (1, 2): Moments(1.0), (0, 1): Moments(0.0)}  # d1 ≡ d2
     assert integ._whitened(singular, (0, 1, 2), 0, 1.0, 1.0, 1.0) is None  # type: ignore[arg-type]
+
+
+Errors = list[list[tuple[float, float]]]
+
+
+def _schuler_errors(seed: int, faulty: int, size: float, seconds: int, onset: int) -> Errors:
+    """Three INS whose errors are one oscillation of a common period (60 s at 1 s ticks, the
+    Schuler oscillation scaled down) of amplitude 10 : 20 : 40 m, north and east in
+    quadrature, phases within ±0.4 rad of each other (nearly in phase), plus 0.2 m of white
+    noise; from ``onset`` a step of ``size`` × its RMSE on INS ``faulty`` in north and east."""
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0.0, 2.0 * math.pi)
+    errors = []
+    for j, amp in enumerate((10.0, 20.0, 40.0)):
+        ph = phase + rng.uniform(-0.4, 0.4)
+        rows = []
+        for k in range(seconds):
+            w = 2.0 * math.pi * k / 60.0 + ph
+            north, east = amp * math.sin(w) + rng.normal(0.0, 0.2), amp * math.cos(w) + rng.normal(0.0, 0.2)
+            if j == faulty and k >= onset:
+                north, east = north + size * amp / math.sqrt(2.0), east + size * amp / math.sqrt(2.0)
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    return errors
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("seed", [0, 5])
+def test_step_on_the_best_of_in_phase_oscillating_ins_through_trinav_analyze(tmp_path, seed: int) -> None:  # type: ignore[no-untyped-def]
+    """A 5 × RMSE step on the most precise of three INS whose errors oscillate with one
+    period, nearly in phase: the plain change since the last tick keeps the shared
+    oscillation, and at these seeds a healthy INS was marked from the 103rd (seed 0) and
+    138th (seed 5) fault tick on, by the two left tested against each other.  The AR(2)
+    prediction of the differences removes the oscillation: the step is INS-1's, marked at its
+    second tick (A, D, D, V), and neither other INS is ever marked."""
+    seconds, onset = 900, 600
+    errors = _schuler_errors(seed, faulty=0, size=5.0, seconds=seconds, onset=onset)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
+    assert st[1][onset : onset + 4] == ["A", "D", "D", "V"], st[1][onset - 2 : onset + 5]
+    for ins in (2, 3):
+        marked = [k for k, s in enumerate(st[ins]) if k >= 20 and s in ("D", "V")]
+        assert marked == [], (ins, marked[:5])
+
+
+def test_isolation_margin_by_hand() -> None:
+    """2·ln(1/false_alarm): 2·ln 1000 = 13.8155 at the default 10⁻³, 2·ln 10⁴ = 18.4207."""
+    assert isolation_margin(1e-3) == pytest.approx(13.815511, abs=1e-6)
+    assert isolation_margin(1e-4) == pytest.approx(18.420681, abs=1e-6)
+
+
+def test_yule_walker_and_prediction_by_hand() -> None:
+    """A sinusoid sampled at θ = π/3 a tick has ρ₁ = cos θ = 0.5, ρ₂ = cos 2θ = −0.5:
+    φ₁ = 0.5·1.5/0.75 = 1, φ₂ = (−0.5 − 0.25)/0.75 = −1 (x_t = 2cos θ·x_{t−1} − x_{t−2}).
+    A Gauss–Markov series, ρ₂ = ρ₁² = 0.81: φ₁ = 0.9·0.19/0.19 = 0.9, φ₂ = 0.  White: 0, 0."""
+    assert yule_walker(0.5, -0.5) == pytest.approx((1.0, -1.0))
+    assert yule_walker(0.9, 0.81) == pytest.approx((0.9, 0.0))
+    assert yule_walker(0.0, 0.0) == pytest.approx((0.0, 0.0))
+    # sin(kθ) from sin 0 = 0 and sin θ = 0.866: two ticks on, sin 3θ = 0; ψ = 1, 1: growth 2;
+    # three ticks on, sin 4θ = −0.866, ψ₂ = 1·1 − 1·1 = 0: growth still 2
+    s60 = math.sin(math.pi / 3)
+    assert prediction(s60, 0.0, 2, (1.0, -1.0)) == pytest.approx((0.0, 2.0), abs=1e-12)
+    assert prediction(s60, 0.0, 3, (1.0, -1.0)) == pytest.approx((-s60, 2.0))
+    # Gauss–Markov: 0.9² of the last value two ticks on, growth 1 + 0.81
+    assert prediction(10.0, 3.0, 2, (0.9, 0.0)) == pytest.approx((8.1, 1.81))
+    # the clamp: no explosive law (φ₂ ≤ 1 − |φ₁|)
+    phi1, phi2 = yule_walker(0.99, 0.5)
+    assert phi2 >= -1.0 and abs(phi1) <= 1.0 - phi2 + 1e-12
+
+
+def test_dynamics_until_enough_triplets_is_the_change() -> None:
+    """Fewer than DYNAMICS triplets: (1, 0), the plain change since the last tick; then the
+    pooled Yule–Walker of the triplets of a sinusoid at θ = π/3."""
+    dyn = Dynamics()
+    x = [math.sin(k * math.pi / 3) for k in range(DYNAMICS + 2)]
+    for k in range(2, DYNAMICS + 1):
+        dyn.add(0, x[k], x[k - 1], x[k - 2])
+    assert dyn.coefficients(0) == (1.0, 0.0)  # DYNAMICS − 1 triplets
+    dyn.add(0, x[DYNAMICS + 1], x[DYNAMICS], x[DYNAMICS - 1])
+    assert dyn.coefficients(0) == pytest.approx((1.0, -1.0), abs=0.05)
+    assert dyn.coefficients(1) == (1.0, 0.0)  # each channel apart
+
+
+def test_two_channel_threshold_by_hand() -> None:
+    """P(F₂,ν > f) = (1 + 2f/ν)^(−ν/2), so K₂ = √(2f) with f = (ν/2)(α^(−2/ν) − 1): at
+    α = 10⁻⁴, ν = 10: f = 5·(10^0.8 − 1) = 26.548, K₂ = 7.2867; many samples: the χ² with
+    two degrees of freedom, √(−2 ln 10⁻⁴) = 4.2919.  Heavy tails widen it, a bounded law
+    does not narrow it."""
+    assert threshold_2d(1e-4, 10.0, 0.0) == pytest.approx(math.sqrt(10.0 * (10**0.8 - 1.0)), rel=1e-6)
+    assert threshold_2d(1e-4, 10.0, 0.0) == pytest.approx(7.2867, abs=1e-4)
+    assert threshold_2d(1e-4, 1e9, 0.0) == pytest.approx(math.sqrt(-2.0 * math.log(1e-4)), rel=1e-5)
+    assert threshold_2d(1e-4, 1e9, -1.2) == threshold_2d(1e-4, 1e9, 0.0)
+    assert threshold_2d(1e-4, 1e9, 3.0) > threshold_2d(1e-4, 1e9, 0.0)
+
+
+@pytest.mark.timeout(240)
+def test_a_step_on_slowly_varying_errors_is_held_until_it_ends_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Gauss–Markov errors (τ = 200 s, σ 5 m) at 1 s ticks, a 1200 s window, a 5 σ step on
+    INS-3 for the last 1200 s.  The prediction from before the fault decorrelates over τ,
+    and the level's threshold is wide (the window holds a few effective samples): judged by
+    the level alone, INS-3 was valid again 302 s into the fault.  It comes back only once
+    its fault is seen to end, a step back: V to the end, and the others are never marked."""
+    rng = np.random.default_rng(0)
+    seconds, onset, sigma, tau = 2500, 1300, 5.0, 200.0
+    a = math.exp(-1.0 / tau)
+    errors = []
+    for j in range(3):
+        x = rng.normal(0.0, sigma, 2)
+        rows = []
+        for k in range(seconds):
+            x = a * x + sigma * math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, 2)
+            north, east = x + rng.normal(0.0, 0.05, 2)
+            if j == 2 and k >= onset:
+                north += 5.0 * sigma
+            rows.append((float(north), float(east)))
+        errors.append(rows)
+    st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=1200)
+    first = next(k for k in range(onset, seconds) if st[3][k] == "V")
+    assert first <= onset + 6, first
+    assert all(s == "V" for s in st[3][first:]), [k for k in range(first, seconds) if st[3][k] != "V"][:5]
+    for ins in (1, 2):
+        marked = [k for k, s in enumerate(st[ins]) if k >= 20 and s in ("D", "V")]
+        assert marked == [], (ins, marked[:5])
