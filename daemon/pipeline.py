@@ -121,13 +121,6 @@ class Pipeline:
         if self.epochs is not None:
             self.epochs.start(t)
 
-    def add(self, reading: Reading) -> None:
-        """One reading (the samplers put what is added one by one in as blocks)."""
-        self.sampler.add(reading)
-        if self.epochs is not None:
-            self.epochs.add(reading)
-        self.last_reading[reading.ins] = reading
-
     def add_block(self, block: ReadingBlock) -> None:
         if not len(block):
             return

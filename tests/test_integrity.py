@@ -22,8 +22,8 @@ from trinav.integrity import (
     threshold_2d,
     yule_walker,
 )
-from trinav.pipeline import EpochResult, Pipeline, TickResult
-from trinav.records import DOUBTFUL, INVALID, VALID, Reading
+from trinav.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
+from trinav.records import DOUBTFUL, INVALID, VALID, Reading, ReadingBlock
 from trinav.sentences import ALR, GGA, TNVA
 
 START = 1765620000.0
@@ -48,17 +48,20 @@ def config(**integrity: int) -> dict:
 def run(seconds: int, fault: tuple[int, int, float] | None, seed: int = 1, sigma=(3.0, 4.0, 3.5)):
     """Three INS at 1 Hz; ``fault`` = (first second, last second, metres north on INS-2)."""
     rng = np.random.default_rng(seed)
-    pipeline = Pipeline(parse(config()))
+    cfg = parse(config())
+    run = OfflineRun(Pipeline(cfg), cfg.sampling.max_age)  # as analyze runs recorded data
     results: list[TickResult | EpochResult] = []
     for k in range(seconds):
         t = START + k
+        epoch = []
         for j, s in enumerate(sigma):
             north, east = rng.normal(0.0, s, 2)
             if fault and j == 1 and fault[0] <= k <= fault[1]:
                 north += fault[2]
             hdg = (250.0 + rng.normal(0.0, 0.02)) % 360.0
-            pipeline.add(Reading(j, t, LAT0 + north * DEG_N, LON0 + east * DEG_E, hdg))
-        results.extend(pipeline.advance(t))
+            epoch.append(Reading(j, t, LAT0 + north * DEG_N, LON0 + east * DEG_E, hdg))
+        results.extend(run.feed(ReadingBlock.of(epoch)))
+    results.extend(run.finish())
     return results
 
 
