@@ -29,7 +29,7 @@ lint: $(BIN)/.lint
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)/trinav
-	for f in daemon/*.py; do ln -s ../../../$$f $(TYPECHECK)/trinav/; done
+	for f in daemon/*.py daemon/core daemon/service daemon/tools; do ln -s ../../../$$f $(TYPECHECK)/trinav/; done
 	ln -s ../../../drivers $(TYPECHECK)/trinav/drivers
 	cd $(TYPECHECK) && ../../$(BIN)/mypy --config-file ../../pyproject.toml -p trinav
 

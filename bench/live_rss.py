@@ -36,7 +36,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="also write the samples here")
     args = parser.parse_args()
 
-    from trinav.simulator import nmea_lines, simulate
+    from trinav.tools.simulator import nmea_lines, simulate
 
     with tempfile.TemporaryDirectory() as d:
         ours = [_pty() for _ in range(4)]

@@ -18,7 +18,7 @@ LOG_LEVELS = ["debug", "info", "warning", "error"]
 
 def _setup_logging(level: str) -> None:
     try:
-        from trinav.logs import setup_logging
+        from trinav.service.logs import setup_logging
     except ImportError:  # pragma: no cover - logs.py arrives with the service work
         logging.basicConfig(level=level.upper(), format="%(levelname)s %(name)s: %(message)s")
         return
@@ -35,15 +35,15 @@ def cmd_check_config(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from trinav.config import load
-    from trinav.service import run
+    from trinav.service.daemon import run
 
     return run(load(args.config))
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from trinav.config import load
-    from trinav.outputs import make_outputs
-    from trinav.pipeline import analyze
+    from trinav.service.outputs import make_outputs
+    from trinav.tools.analyze import analyze
 
     config = load(args.config)
     for path in args.logs:
@@ -54,7 +54,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     outputs = make_outputs(config.outputs)
     if args.stdout or not outputs:
         from trinav.config import OutputConfig
-        from trinav.outputs import StdoutOutput
+        from trinav.service.outputs import StdoutOutput
 
         kinds = sorted({k for o in config.outputs for k in o.sentences}) or None
         stdout = (
@@ -63,7 +63,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             else OutputConfig("stdout", 1, tuple(kinds))
         )
         outputs = [StdoutOutput("stdout", stdout)]
-    from trinav.progress import Progress, count_lines
+    from trinav.tools.progress import Progress, count_lines
 
     try:
         # a bar on stderr only when it is a terminal and the run takes more than ~2 s
@@ -95,8 +95,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from trinav.demo import demo
-    from trinav.simulate import UsageError, parse_fault
+    from trinav.tools.demo import demo
+    from trinav.tools.simulate import UsageError, parse_fault
 
     try:
         faults = [parse_fault(text, 3) for text in args.fault or ()]
@@ -119,14 +119,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 # Commands that live in their own module: each has add_arguments(parser) and main(args) -> int.
 MODULE_COMMANDS = {
     "status": (
-        "trinav.status",
+        "trinav.service.status",
         "what the running daemon (or its state database) says: ages, indices, rejects",
     ),
-    "replay": ("trinav.replay", "replay recorded logs into serial ports or ptys, like gpsfake"),
-    "report": ("trinav.report", "the seed's Table 1 and Figure 1 for your own logs"),
-    "validate": ("trinav.validate", "the validation matrix: the pipeline on simulated faults and error laws"),
+    "replay": ("trinav.tools.replay", "replay recorded logs into serial ports or ptys, like gpsfake"),
+    "report": ("trinav.tools.report.command", "the seed's Table 1 and Figure 1 for your own logs"),
+    "validate": (
+        "trinav.tools.validate",
+        "the validation matrix: the pipeline on simulated faults and error laws",
+    ),
     "simulate": (
-        "trinav.simulate",
+        "trinav.tools.simulate",
         "write simulated INS logs (days, rate, error law, faults) for analyze, replay and report",
     ),
 }

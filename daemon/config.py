@@ -123,7 +123,7 @@ FUSION: dict[str, Key] = {
 }
 
 INTEGRITY: dict[str, Key] = {
-    # probability per tick that healthy INS get a doubtful mark (daemon/integrity.py)
+    # probability per tick that healthy INS get a doubtful mark (daemon/core/integrity.py)
     "false_alarm": Key(NUMBER, 1e-3, lambda v: None if 0 < v < 0.5 else "must be in (0, 0.5)"),
     # σ from the pairwise spreads above this × apriori_* → doubtful (standing offsets)
     "apriori_factor": Key(NUMBER, 3.0, lambda v: None if v > 1 else "must be > 1"),

@@ -19,8 +19,8 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
+from trinav.core.records import Reading, ReadingBlock
 from trinav.errors import ConfigError
-from trinav.records import Reading, ReadingBlock
 
 if TYPE_CHECKING:
     from trinav.config import InsConfig
@@ -50,7 +50,7 @@ class Reopening:
 
     def __init__(self, name: str, logger: logging.Logger = log) -> None:
         self.name = name
-        self.log = logger  # the owner's logger: trinav.drivers or trinav.outputs
+        self.log = logger  # the owner's logger: trinav.drivers or trinav.service.outputs
         self.tries = 0  # failed opens since the device was last open
         self._lost_at: float | None = None  # monotonic time it was lost (or first failed)
 

@@ -37,10 +37,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from trinav.core.records import Reading, ReadingBlock
+from trinav.core.sentences import checksum
 from trinav.drivers.base import RejectCounter, Source, device_identity
 from trinav.errors import DriverError
-from trinav.records import Reading, ReadingBlock
-from trinav.sentences import checksum
 
 if TYPE_CHECKING:
     from trinav.config import InsConfig

@@ -38,9 +38,9 @@ from nmea2000 import (  # type: ignore[import-untyped]  # ships no py.typed mark
     NMEA2000Message,
 )
 
+from trinav.core.records import Reading
 from trinav.drivers.base import RejectCounter, Source
 from trinav.errors import ConfigError, DriverError
-from trinav.records import Reading
 
 if TYPE_CHECKING:
     from trinav.config import InsConfig

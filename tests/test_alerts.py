@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 from conftest import wait_for
 
-from trinav import alerts as kinds
-from trinav.alerts import Alerts
 from trinav.config import AlertsConfig
-from trinav.sentences import ALF, ALR, MAX_SENTENCE
+from trinav.core import alerts as kinds
+from trinav.core.alerts import Alerts
+from trinav.core.sentences import ALF, ALR, MAX_SENTENCE
 
 T0 = 1765620000.0
 
@@ -168,7 +168,7 @@ def test_snapshot_and_restore_keep_the_states_across_a_restart() -> None:
 
 
 def line_of(body: str) -> str:
-    from trinav.sentences import frame
+    from trinav.core.sentences import frame
 
     return frame(body)
 
@@ -233,8 +233,8 @@ def test_daemon_takes_an_ack_from_its_udp_input(tmp_path, three_ins, daemon) -> 
 
 
 def test_signalk_notification_of_alr_and_alf_is_one_path() -> None:
-    from trinav.emitter import Sentence
-    from trinav.signalk import delta_values
+    from trinav.core.emitter import Sentence
+    from trinav.service.signalk import delta_values
 
     for fmt, state in (("ALR", "alarm"), ("ALF", "alarm")):
         a = acknowledgeable(fmt)
@@ -261,7 +261,7 @@ def test_ack_input_reads_udp_with_or_without_61162_450_framing_and_a_serial_port
     import socket
     import threading
 
-    from trinav.acknowledge import AckInput
+    from trinav.service.acknowledge import AckInput
 
     def lines_from(source: AckInput, send) -> list[str]:  # type: ignore[no-untyped-def]
         got: queue.SimpleQueue[str] = queue.SimpleQueue()
@@ -301,7 +301,7 @@ def test_ack_input_reads_udp_with_or_without_61162_450_framing_and_a_serial_port
 
 
 def test_alc_lists_every_alert_not_normal_every_repeat_interval() -> None:
-    from trinav.sentences import parse_alc
+    from trinav.core.sentences import parse_alc
 
     a = acknowledgeable("ALF")
     lim, fewer = kinds.limit_exceeded(2, 100.0), kinds.FEWER_THAN_TWO

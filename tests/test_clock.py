@@ -16,10 +16,10 @@ import pytest
 from conftest import PtyPair, Reader
 from test_service import Feeder, service, service_config, tnva, wait_for
 
-from trinav.clock import STALE, LiveClock
 from trinav.config import SamplingConfig
-from trinav.records import Reading
-from trinav.sampler import CATCH_UP_TICKS, Sampler
+from trinav.core.clock import STALE, LiveClock
+from trinav.core.records import Reading
+from trinav.core.sampler import CATCH_UP_TICKS, Sampler
 
 T0 = 1_797_000_000.0
 

@@ -13,9 +13,9 @@ import pytest
 from conftest import real_log
 from expected import cks, gga, hdt, rmc
 
+from trinav.core.records import Reading, ReadingBlock
 from trinav.drivers.base import RejectCounter
 from trinav.drivers.nmea0183 import NmeaParser
-from trinav.records import Reading, ReadingBlock
 
 DAY = float(calendar.timegm((2024, 3, 1, 0, 0, 0)))
 FIELDS = ("ins", "time", "lat", "lon", "heading", "received", "sog", "cog")
@@ -24,7 +24,7 @@ FIELDS = ("ins", "time", "lat", "lon", "heading", "received", "sog", "cog")
 def simulated_log(
     tmp_path: Path, hours: float = 0.5, sentences: tuple[str, ...] = ("RMC", "GGA", "HDT")
 ) -> Path:
-    from trinav.simulator import nmea_lines, simulate
+    from trinav.tools.simulator import nmea_lines, simulate
 
     voyage = simulate(DAY + 23.5 * 3600, hours * 3600, 1.0, seed=3)  # across midnight
     path = tmp_path / "ins.nmea"
@@ -216,7 +216,7 @@ def nan_none(values: tuple[float, ...]) -> tuple[float | None, ...]:
 @pytest.mark.parametrize("seed", range(6))
 def test_sampler_blocks_of_any_size_equal_reading_by_reading(seed: int) -> None:
     from trinav.config import SamplingConfig
-    from trinav.sampler import Sampler
+    from trinav.core.sampler import Sampler
 
     rng = random.Random(seed)
     readings = random_readings(rng, 600)
@@ -270,8 +270,8 @@ class EveryRow:
 def per_reading_analyze(config, paths: list[str]) -> list[str]:
     """analyze reading by reading (the reference of the block loop): the offline runner on a
     pipeline advanced after every reading, the logs merged one reading at a time."""
+    from trinav.core.pipeline import OfflineRun, Pipeline, merged
     from trinav.drivers.base import read_logs
-    from trinav.pipeline import OfflineRun, Pipeline, merged
 
     run = OfflineRun(EveryRow(Pipeline(config)), config.sampling.max_age)
     out: list[str] = []
@@ -286,8 +286,8 @@ def test_analyze_blocks_give_the_sentences_of_the_per_reading_loop(
     tmp_path: Path, interval: float, max_age: float
 ) -> None:
     from trinav.config import load
-    from trinav.pipeline import analyze
-    from trinav.simulator import nmea_lines, simulate
+    from trinav.tools.analyze import analyze
+    from trinav.tools.simulator import nmea_lines, simulate
 
     voyage = simulate(DAY, 2400.0, 1.0, seed=5)
     paths = []

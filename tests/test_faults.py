@@ -197,7 +197,7 @@ def test_slow_consumer_never_stalls_the_daemon(tmp_path: Path, three_ins: list[P
 
 
 def test_first_open_is_awaitable_whether_the_device_is_there_or_not() -> None:
-    """What READY=1 waits for (daemon/service.py): each input's first open tried.  A slow open
+    """What READY=1 waits for (daemon/service/daemon.py): each input's first open tried.  A slow open
     (an import, a USB adapter) is waited for; an absent device does not hold READY back."""
     import threading
 

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from trinav.config import parse
-from trinav.estimator import (
+from trinav.core.estimator import (
     Estimator,
     MaxHistory,
     MomentWindow,
@@ -22,7 +22,7 @@ from trinav.estimator import (
     radii,
     wrap180,
 )
-from trinav.records import InsFix, Sample
+from trinav.core.records import InsFix, Sample
 
 
 def config(**sampling: float):

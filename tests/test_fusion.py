@@ -7,8 +7,8 @@ from itertools import pairwise
 
 import pytest
 
-from trinav.fusion import ellipse, ellipse_factor, fuse, pooled_dof
-from trinav.records import INVALID, VALID, ChannelIndices, InsFix, InsIndices
+from trinav.core.fusion import ellipse, ellipse_factor, fuse, pooled_dof
+from trinav.core.records import INVALID, VALID, ChannelIndices, InsFix, InsIndices
 
 LAT0, LON0 = 58.0, 9.5
 
@@ -137,8 +137,8 @@ def test_fused_position_across_the_antimeridian() -> None:
 
 def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
     from trinav.config import parse
-    from trinav.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
-    from trinav.records import Reading, ReadingBlock
+    from trinav.core.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
+    from trinav.core.records import Reading, ReadingBlock
 
     cfg = parse(
         {
@@ -178,7 +178,7 @@ def _logs(tmp_path, seconds: int, offsets, noise, seed: int = 7):  # type: ignor
     import numpy as np
     from expected import gga, hdt, rmc, written
 
-    from trinav.estimator import radii
+    from trinav.core.estimator import radii
 
     m_radius, _ = radii(LAT0)
     deg_n = math.degrees(1.0 / m_radius)
@@ -213,7 +213,7 @@ def _analyze(tmp_path, paths, blend: float):  # type: ignore[no-untyped-def]
     )
     res = run_trinav("analyze", "--config", str(cfg), *paths)
     assert res.returncode == 0, res.stderr
-    from trinav.sentences import GGA
+    from trinav.core.sentences import GGA
 
     return [GGA.parse(x)[1] for x in res.stdout.splitlines() if x.startswith("$INGGA")]
 

@@ -24,7 +24,7 @@ import pytest
 from conftest import PtyPair, ins_block, stop_process, wait_for, write_config
 from test_run import feed
 
-from trinav.sentences import GGA, GST, HDT, RMC, unframe
+from trinav.core.sentences import GGA, GST, HDT, RMC, unframe
 
 pytestmark = pytest.mark.skipif(
     shutil.which("gpsd") is None or shutil.which("socat") is None,

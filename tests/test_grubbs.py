@@ -8,11 +8,11 @@ import math
 import pytest
 
 from trinav.config import parse
-from trinav.estimator import GRUBBS_FLOOR, Estimator, grubbs_sigmas
-from trinav.pipeline import OfflineRun, Pipeline
-from trinav.records import InsFix, Reading, ReadingBlock, Sample
-from trinav.sentences import ALR
-from trinav.simulator import ErrorModel, Voyage, simulate
+from trinav.core.estimator import GRUBBS_FLOOR, Estimator, grubbs_sigmas
+from trinav.core.pipeline import OfflineRun, Pipeline
+from trinav.core.records import InsFix, Reading, ReadingBlock, Sample
+from trinav.core.sentences import ALR
+from trinav.tools.simulator import ErrorModel, Voyage, simulate
 
 START = 1765584000.0
 K_EQUAL = 1.0 / math.sqrt(2.0 / 3.0)

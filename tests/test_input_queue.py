@@ -14,8 +14,8 @@ from expected import gga
 from test_service import wait_for
 
 from trinav.config import parse
-from trinav.notify import Notifier
-from trinav.service import Daemon
+from trinav.service.daemon import Daemon
+from trinav.service.notify import Notifier
 
 
 @pytest.mark.timeout(60)

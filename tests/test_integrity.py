@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from trinav.config import parse
-from trinav.geometry import radii
-from trinav.integrity import (
+from trinav.core.geometry import radii
+from trinav.core.integrity import (
     DYNAMICS,
     HOLD,
     Dynamics,
@@ -22,9 +22,9 @@ from trinav.integrity import (
     threshold_2d,
     yule_walker,
 )
-from trinav.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
-from trinav.records import DOUBTFUL, INVALID, VALID, Reading, ReadingBlock
-from trinav.sentences import ALR, GGA, TNVA
+from trinav.core.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
+from trinav.core.records import DOUBTFUL, INVALID, VALID, Reading, ReadingBlock
+from trinav.core.sentences import ALR, GGA, TNVA
 
 START = 1765620000.0
 LAT0, LON0 = 58.0, 9.5

@@ -25,7 +25,7 @@ import pytest
 from conftest import REPO, run_trinav
 from test_sogcog import write_motion_logs
 
-from trinav.sentences import ALF, ALR, GGA, GST, HDT, RMC, SPECS, THS, VTG, parse_alc, unframe
+from trinav.core.sentences import ALF, ALR, GGA, GST, HDT, RMC, SPECS, THS, VTG, parse_alc, unframe
 
 NODE_MODULES = Path(os.environ.get("TRINAV_NODE_MODULES", REPO / ".ci" / "node" / "node_modules"))
 SIGNALK_PARSE = REPO / "tests" / "node" / "signalk_parse.js"

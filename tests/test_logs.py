@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from trinav.logs import HANDLER_NAME, RateLimitFilter, journal_attached, setup_logging
+from trinav.service.logs import HANDLER_NAME, RateLimitFilter, journal_attached, setup_logging
 
 
 class FakeClock:

@@ -1,4 +1,4 @@
-"""The validation harness (trinav.montecarlo): its figures pinned on a hand-made trace, the
+"""The validation harness (trinav.tools.montecarlo): its figures pinned on a hand-made trace, the
 fault cases' shortcut equal to separate runs, and what the matrix says about the estimator
 where that does not depend on the integrity rules (coverage of L on Gaussian laws, the
 bias of each method).  A few seconds: voyages of 3 days at 600 s ticks."""
@@ -10,10 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from trinav import validate
 from trinav.config import parse
-from trinav.geometry import meridian_radius
-from trinav.montecarlo import (
+from trinav.core.geometry import meridian_radius
+from trinav.core.pipeline import Pipeline
+from trinav.tools import validate
+from trinav.tools.montecarlo import (
     CHI2_2DOF_95,
     ERROR_LAWS,
     START,
@@ -29,8 +30,7 @@ from trinav.montecarlo import (
     run_figures,
     run_voyage,
 )
-from trinav.pipeline import Pipeline
-from trinav.simulator import ErrorModel, simulate
+from trinav.tools.simulator import ErrorModel, simulate
 
 SMALL = Geometry(interval=600.0, window=6000.0, days=40 * 600.0 / 86_400.0)  # 40 ticks, warm-up 10
 

@@ -25,10 +25,10 @@ from expected import check_tnv_ticks, parse_tnv
 from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
 
 from trinav.config import InsConfig
+from trinav.core.records import Reading
 from trinav.drivers import nmea2000 as n2k
 from trinav.drivers.base import RejectCounter
 from trinav.errors import ConfigError, DriverError
-from trinav.records import Reading
 
 CANDUMP_SAMPLE = Path(__file__).resolve().parent / "data" / "real" / "candumpSample3.txt"  # canboat's
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from trinav.notify import STATUS_MAX, Notifier
+from trinav.service.notify import STATUS_MAX, Notifier
 
 
 @pytest.fixture
@@ -103,7 +103,7 @@ def test_without_notify_socket_everything_is_a_noop() -> None:
 
 def test_send_failure_is_logged_not_raised(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     notifier = Notifier(str(tmp_path / "nobody-listens"))
-    with caplog.at_level(logging.DEBUG, logger="trinav.notify"):
+    with caplog.at_level(logging.DEBUG, logger="trinav.service.notify"):
         assert not notifier.ready()
     assert [r.levelno for r in caplog.records] == [logging.DEBUG]
     assert "READY=1" in caplog.records[0].getMessage()

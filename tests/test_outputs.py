@@ -19,7 +19,7 @@ from conftest import PtyPair, Reader, trinav_cmd, write_config
 from expected import cks
 from test_service import Feeder, service, service_config, wait_for
 
-from trinav.simulator import simulate, write_logs
+from trinav.tools.simulator import simulate, write_logs
 
 T = 1765620000.0
 

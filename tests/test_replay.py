@@ -2,7 +2,7 @@
 give the sentences `trinav analyze` gives on the same logs.
 
 Why the live run is deterministic here: `trinav run`'s clock is anchored on the readings'
-own times (daemon/clock.py) and advances at wall rate between readings.  With epochs every
+own times (daemon/core/clock.py) and advances at wall rate between readings.  With epochs every
 1 s of data on the 1 s ticks and `--speed 5`, the next epoch arrives 0.2 wall-seconds after
 the last, before `max_age` = 0.5 s could expire; so every tick is resolved by the arrival of
 the next epoch, with every INS's reading at the tick already read — exactly what analyze
@@ -27,7 +27,7 @@ import pytest
 from conftest import Reader, real_log, run_trinav, trinav_cmd, write_config
 from expected import cks, close, expected_indices, parse_tnv
 
-from trinav.simulator import simulate, write_logs
+from trinav.tools.simulator import simulate, write_logs
 
 START = float(calendar.timegm((2024, 3, 1, 10, 0, 0)))  # in the past: see the module docstring
 
@@ -368,7 +368,7 @@ def test_can_log_replayed_onto_a_bus_with_its_timing() -> None:
 
     import can
 
-    from trinav import replay
+    from trinav.tools import replay
 
     log = real_log("candumpSample3.txt")
     channel = f"trinav-replay-{os.getpid()}"
@@ -432,7 +432,7 @@ def test_a_corrupt_time_ahead_does_not_hold_the_replay_back(tmp_path: Path) -> N
     replayed, as garbage is), and the log keeps its own pace; a real step is kept."""
     from expected import gga, hdt, rmc
 
-    from trinav.replay import Consumed, timed_lines
+    from trinav.tools.replay import Consumed, timed_lines
 
     lines = []
     for k in range(6):

@@ -16,8 +16,8 @@ from conftest import run_trinav, write_config
 from expected import parse_tnv, radii, wrap180
 
 from trinav.config import Config, parse
-from trinav.progress import Progress
-from trinav.simulator import simulate, write_logs
+from trinav.tools.progress import Progress
+from trinav.tools.simulator import simulate, write_logs
 
 START = float(calendar.timegm((2024, 3, 1, 0, 0, 0)))
 # the voyage starts between two ticks: the first tick is the next minute whether or not the
@@ -267,7 +267,7 @@ def test_paper_voyage_has_a_row_a_day_and_the_chosen_days_figures(paper_voyage) 
 def test_a_period_shorter_than_min_samples_is_neither_a_row_nor_averaged() -> None:
     """Hand-made ticks: day 1 holds 24 ticks, day 2 one (after midnight), which would give
     E = −2.0 exactly and pull the averages."""
-    from trinav.report import Ticks, table
+    from trinav.tools.report.voyage import Ticks, table
 
     config = hourly_config()
     t = PAPER_START + 3600.0 * np.arange(25)
@@ -290,7 +290,7 @@ def test_a_period_shorter_than_min_samples_is_neither_a_row_nor_averaged() -> No
 
 
 def test_the_two_summary_rows_over_hand_numbers_and_the_papers_days() -> None:
-    from trinav.report import Row, equal_weight, summaries_differ, weighted
+    from trinav.tools.report.voyage import Row, equal_weight, summaries_differ, weighted
 
     def row(n: int, m_x: float, m_u: float, e: float) -> Row:
         return Row("d", 0.0, "INS-2", "lat", n, m_x, m_u, m_x / m_u, "", e, e, "", 0, math.nan)
@@ -360,7 +360,7 @@ def test_no_input_gives_one_line_and_status_2(tmp_path: Path, content: bytes, me
 def test_the_trace_is_at_the_readings_period_and_is_the_known_errors(tmp_path: Path) -> None:
     """Figure 1's data: every reading (60 s), not only the hourly ticks; the error is the
     simulator's known error, the deviation the INS minus the mean of the three."""
-    from trinav.report import collect
+    from trinav.tools.report.voyage import collect
 
     voyage = simulate(PAPER_START, 6 * 3600.0, 1.0 / 60.0, seed=4)
     paths = [str(p) for p in write_logs(voyage, tmp_path / "logs", reference=True)]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from trinav.config import SamplingConfig
-from trinav.records import Reading
-from trinav.sampler import Sampler
+from trinav.core.records import Reading
+from trinav.core.sampler import Sampler
 
 
 def sampler(interval: float = 1.0, max_age: float = 0.5, n: int = 3) -> Sampler:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from expected import cks
 
-from trinav.sentences import (
+from trinav.core.sentences import (
     ALF,
     ALR,
     GGA,
@@ -164,8 +164,8 @@ def test_overlong_sentence_is_refused() -> None:
 def test_fused_epoch_order_and_gga_fields() -> None:
     """GGA, RMC, HDT, THS, then GST: the order gpsd 3.22 reports without corrupting ATT; GGA
     with satellites 00 and HDOP 99.9, four empty fields, so that Signal K's parser takes it."""
-    from trinav.emitter import FUSED_KINDS, Emitter
-    from trinav.records import FusedFix
+    from trinav.core.emitter import FUSED_KINDS, Emitter
+    from trinav.core.records import FusedFix
 
     fix = FusedFix(T, -33.8568, 151.2153, 45.5, (0, 1, 2), (0, 1, 2), (100.0, 56.25, 0.0))
     out = Emitter("TNV", 0.95, 5).render_fused(fix, FUSED_KINDS)
@@ -182,9 +182,9 @@ def test_fused_epoch_order_and_gga_fields() -> None:
 def test_fused_sog_cog_in_rmc_and_vtg() -> None:
     """SOG (kn, one decimal) and COG (°, one decimal) fill RMC's fields 7 and 8; VTG after RMC,
     before the heading, with km/h = 1.852 kn and mode E."""
-    from trinav.emitter import FUSED_KINDS, Emitter
-    from trinav.records import FusedFix
-    from trinav.sentences import RMC, VTG
+    from trinav.core.emitter import FUSED_KINDS, Emitter
+    from trinav.core.records import FusedFix
+    from trinav.core.sentences import RMC, VTG
 
     fix = FusedFix(
         T, -33.8568, 151.2153, 45.5, (0, 1, 2), (0, 1, 2), (100.0, 56.25, 0.0), sog=12.34, cog=359.97
@@ -208,7 +208,7 @@ def test_fused_sog_cog_in_rmc_and_vtg() -> None:
 
 def test_alert_command_sentences_golden_and_round_trip() -> None:
     """ACK/ACN as an ECDIS sends them, ARC and ALC as trinav does (checksums by hand above)."""
-    from trinav.sentences import ACK, ACN, ARC, parse_alc, render_alc
+    from trinav.core.sentences import ACK, ACN, ARC, parse_alc, render_alc
 
     cases = [
         (ACK, "EC", {"id": 12}, "$ECACK,012*50\r\n"),

@@ -357,8 +357,8 @@ def test_one_select_loop_reads_every_port_and_reopens_a_lost_one(tmp_path: Path)
     """drivers.base.SelectLoop: the serial ports of every INS are read by one thread; a port
     that is lost is counted and reopened when its path comes back, the other read meanwhile."""
     from trinav.config import parse
+    from trinav.core.records import Reading
     from trinav.drivers.base import SelectLoop, open_sources, wait_first_opens
-    from trinav.records import Reading
 
     first, second, replacement = PtyPair(), PtyPair(), PtyPair()
     link = tmp_path / "usb-INS-1"  # a by-id-like name, so that the path can come back

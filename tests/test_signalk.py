@@ -31,7 +31,7 @@ import pytest
 from conftest import REPO, run_trinav, stop_process, wait_for
 from test_analyze import make_track, write_logs
 
-from trinav.sentences import GGA, HDT, RMC, VTG, unframe
+from trinav.core.sentences import GGA, HDT, RMC, VTG, unframe
 
 NODE_MODULES = Path(os.environ.get("TRINAV_NODE_MODULES", REPO / ".ci" / "node" / "node_modules"))
 SERVER = NODE_MODULES / ".bin" / "signalk-server"
@@ -226,7 +226,7 @@ def test_signalk_output_deltas_reach_the_server(tmp_path: Path, three_ins, daemo
     from conftest import ins_block, write_config
     from test_run import feed
 
-    from trinav.sentences import ALR, GST, SPECS
+    from trinav.core.sentences import ALR, GST, SPECS
 
     server, _, delta_port = signalk
     sent = tmp_path / "sent.nmea"

@@ -15,9 +15,9 @@ import pytest
 from conftest import run_trinav
 from expected import expected_indices, parse_tnv, radii, wrap180
 
-from trinav.sentences import unframe
-from trinav.simulate import UsageError, parse_duration, parse_fault, parse_start
-from trinav.simulator import Fault
+from trinav.core.sentences import unframe
+from trinav.tools.simulate import UsageError, parse_duration, parse_fault, parse_start
+from trinav.tools.simulator import Fault
 
 START = "2026-03-01T06:00:00Z"
 START_S = 1_772_344_800.0  # the same, in UNIX seconds

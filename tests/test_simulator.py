@@ -11,9 +11,9 @@ import numpy as np
 import pynmea2  # type: ignore[import-untyped]  # ships no py.typed
 import pytest
 
-from trinav.geometry import meridian_radius, prime_vertical_radius
-from trinav.sentences import unframe
-from trinav.simulator import (
+from trinav.core.geometry import meridian_radius, prime_vertical_radius
+from trinav.core.sentences import unframe
+from trinav.tools.simulator import (
     DEFAULT_MODELS,
     SCHULER_PERIOD_S,
     ErrorModel,

@@ -16,7 +16,7 @@ from conftest import run_trinav
 from expected import gga, hdt, line, parse_tnv, rmc
 from test_analyze import make_track
 
-from trinav.sentences import RMC, VTG, unframe
+from trinav.core.sentences import RMC, VTG, unframe
 
 SECONDS = 240
 TRUE_SOG = 2.42  # kn, make_track's 1e-5°/s north and east at 59.9° N
@@ -84,7 +84,7 @@ def day_seconds(hhmmss: object) -> float:
 
 
 def expected_motion(weights: list[float], sog: list[float], cog: list[float]) -> tuple[float, float]:
-    """SOG = Σ w·SOG, COG the direction of Σ w·SOG·(cos, sin) COG (daemon/fusion.py)."""
+    """SOG = Σ w·SOG, COG the direction of Σ w·SOG·(cos, sin) COG (daemon/core/fusion.py)."""
     speed = sum(w * s for w, s in zip(weights, sog, strict=True))
     north = sum(w * s * math.cos(math.radians(c)) for w, s, c in zip(weights, sog, cog, strict=True))
     east = sum(w * s * math.sin(math.radians(c)) for w, s, c in zip(weights, sog, cog, strict=True))
@@ -99,7 +99,7 @@ def position_weights(rows: list[dict[str, str]]) -> tuple[list[float], list[floa
 
 
 def weights_of(m_lat: list[float], m_lon: list[float]) -> list[float]:
-    """w_j = (w_N + w_E)/2, w ∝ 1/m² per channel (daemon/fusion.py)."""
+    """w_j = (w_N + w_E)/2, w ∝ 1/m² per channel (daemon/core/fusion.py)."""
     inv_n = [1.0 / m**2 for m in m_lat]
     inv_e = [1.0 / m**2 for m in m_lon]
     return [(a / sum(inv_n) + b / sum(inv_e)) / 2.0 for a, b in zip(inv_n, inv_e, strict=True)]

@@ -24,10 +24,10 @@ from conftest import PtyPair, Reader, run_trinav
 from test_service import Feeder, service, service_config, tnva, wait_for
 
 from trinav.config import parse
+from trinav.core.pipeline import Pipeline
+from trinav.core.records import InsFix, Sample
 from trinav.errors import StateError
-from trinav.pipeline import Pipeline
-from trinav.records import InsFix, Sample
-from trinav.state import SCHEMA_VERSION, StateStore, open_state
+from trinav.service.state import SCHEMA_VERSION, StateStore, open_state
 
 T0 = 1_797_000_000.0  # a UTC multiple of every interval used here
 
@@ -156,7 +156,7 @@ def test_newer_schema_is_refused(tmp_path: Path) -> None:
 def test_not_a_database_is_moved_aside(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     path = tmp_path / "s.sqlite"
     path.write_bytes(b"this is not SQLite\x00" * 100)
-    with caplog.at_level(logging.ERROR, "trinav.state"):
+    with caplog.at_level(logging.ERROR, "trinav.service.state"):
         store = open_state(make_config(path))
     assert store is not None and store.count() == 0
     store.close()
@@ -167,7 +167,7 @@ def test_not_a_database_is_moved_aside(tmp_path: Path, caplog: pytest.LogCapture
 def test_unwritable_directory_runs_without_persistence(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    with caplog.at_level(logging.WARNING, "trinav.state"):
+    with caplog.at_level(logging.WARNING, "trinav.service.state"):
         store = open_state(make_config(tmp_path / "missing" / "s.sqlite"))
     assert store is None
     assert len(caplog.records) == 1 and "without persistence" in caplog.text
@@ -261,8 +261,8 @@ WRITER = textwrap.dedent(
     """
     import sys
     from trinav.config import parse
-    from trinav.records import InsFix, Sample
-    from trinav.state import open_state
+    from trinav.core.records import InsFix, Sample
+    from trinav.service.state import open_state
     config = parse({"sampling": {"interval": 1.0, "window": 25.0, "max_age": 0.5},
                     "estimator": {"kurtosis_horizon": 25.0},
                     "state": {"path": sys.argv[1]},

@@ -17,8 +17,8 @@ import pytest
 from conftest import PtyPair, stop_process
 from test_service import service_config, wait_for
 
-from trinav.records import InsFix, Sample
-from trinav.state import StateStore
+from trinav.core.records import InsFix, Sample
+from trinav.service.state import StateStore
 
 T0 = 1_600_000_000.0  # years before any run of the tests: old ticks tell from new ones
 

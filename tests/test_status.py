@@ -139,8 +139,8 @@ def test_status_of_the_demo(tmp_path: Path) -> None:
 @pytest.mark.timeout(30)
 def test_status_into_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
     """`trinav status --json | head -1`: the reader goes away before the JSON is written."""
-    from trinav.records import InsFix, Sample
-    from trinav.state import StateStore
+    from trinav.core.records import InsFix, Sample
+    from trinav.service.state import StateStore
 
     db = tmp_path / "state.sqlite"
     store = StateStore(db, ["A", "B", "C"], 1e9)

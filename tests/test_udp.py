@@ -12,10 +12,10 @@ from conftest import run_trinav
 from expected import cks
 
 from trinav.config import OutputConfig
-from trinav.emitter import Sentence
-from trinav.outputs import UdpOutput, make_outputs
-from trinav.sentences import HDT, unframe
-from trinav.simulator import simulate, write_logs
+from trinav.core.emitter import Sentence
+from trinav.core.sentences import HDT, unframe
+from trinav.service.outputs import UdpOutput, make_outputs
+from trinav.tools.simulator import simulate, write_logs
 
 LOOPBACK = "127.0.0.1"
 T = 1765620000.0

@@ -1,6 +1,6 @@
 """``trinav demo``: the embedded default, no hardware.
 
-Three simulated INS (trinav.simulator: Schuler and 24 h oscillations, Gauss–Markov drift and
+Three simulated INS (trinav.tools.simulator: Schuler and 24 h oscillations, Gauss–Markov drift and
 noise, INS-2 the least precise) write NMEA 0183 in real time into three virtual serial
 ports (ptys); the daemon — the same ``Daemon`` as ``trinav run`` — reads them.  At every
 tick the demo shows a table a person can read (per INS status, n, m and L with their units,
@@ -30,16 +30,16 @@ from typing import TextIO
 
 import numpy as np
 
-from trinav.alerts import AlertKind
 from trinav.config import Config, parse
-from trinav.emitter import status_letter
-from trinav.pipeline import OfflineRun, Pipeline, TickResult
-from trinav.records import ChannelIndices, FusedFix, InsIndices, ReadingBlock
-from trinav.service import Daemon
-from trinav.simulator import Fault, Voyage, all_lines, simulate
-from trinav.status import demo_status_path
+from trinav.core.alerts import AlertKind
+from trinav.core.emitter import status_letter
+from trinav.core.pipeline import OfflineRun, Pipeline, TickResult
+from trinav.core.records import ChannelIndices, FusedFix, InsIndices, ReadingBlock
+from trinav.service.daemon import Daemon
+from trinav.service.status import demo_status_path
+from trinav.tools.simulator import Fault, Voyage, all_lines, simulate
 
-log = logging.getLogger("trinav.demo")
+log = logging.getLogger("trinav.tools.demo")
 
 SIMULATED_HOURS = 6.0  # of live voyage after the history
 WINDOW_TICKS = 300  # the demo's window, in ticks

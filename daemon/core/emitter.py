@@ -7,8 +7,8 @@ an epoch's position and its heading, and loses the fix mode when RMC precedes GG
 K's parser drops a GGA with more than four empty fields.
 
 Status letter of $PTNVA/$PTNVL: A valid, P valid but only two INS at this tick (the pair's
-difference apportioned by the last three-INS ratio, daemon/estimator.py), D doubtful (the
-integrity mark, daemon/integrity.py), V not valid (not delivering, fewer than min_samples in
+difference apportioned by the last three-INS ratio, daemon/core/estimator.py), D doubtful (the
+integrity mark, daemon/core/integrity.py), V not valid (not delivering, fewer than min_samples in
 the window, or marked invalid by the integrity check).  Numeric fields are shown for A, P
 and D, empty for V.
 """
@@ -18,9 +18,9 @@ from __future__ import annotations
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
-from trinav.fusion import ellipse
-from trinav.records import DOUBTFUL, INVALID, FusedFix, InsIndices
-from trinav.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP, VTG
+from trinav.core.fusion import ellipse
+from trinav.core.records import DOUBTFUL, INVALID, FusedFix, InsIndices
+from trinav.core.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP, VTG
 
 Apriori = tuple[float | None, float | None, float | None]
 

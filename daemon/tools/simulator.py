@@ -42,8 +42,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import lfilter  # type: ignore[import-untyped]  # scipy ships no stubs
 
-from trinav.geometry import meridian_radius, prime_vertical_radius, wrap_hdg, wrap_lon
-from trinav.sentences import ddmmyy, frame, hhmmss
+from trinav.core.geometry import meridian_radius, prime_vertical_radius, wrap_hdg, wrap_lon
+from trinav.core.sentences import ddmmyy, frame, hhmmss
 
 Array = npt.NDArray[np.float64]
 
@@ -693,7 +693,7 @@ def tagged_lines(
     """``all_lines`` as one combined log: each line behind an IEC 61162-450 TAG block whose
     ``s:`` is its INS's name (what a combined log's ``tag_source`` matches) and ``c:`` the
     UNIX second of its epoch."""
-    from trinav.outputs import LINE_COUNT_MAX, tag_block  # the one TAG-block writer
+    from trinav.service.outputs import LINE_COUNT_MAX, tag_block  # the one TAG-block writer
 
     if len(names) != voyage.n_ins:
         raise ValueError(f"need one name per INS ({voyage.n_ins}), got {len(names)}")

@@ -1,6 +1,6 @@
 """The pipeline: readings → sampler → estimator → emitter → sentences.
 
-``run`` (daemon/service.py) and ``analyze`` (below) are this same object wired to a
+``run`` (daemon/service/daemon.py) and ``analyze`` (below) are this same object wired to a
 different clock and different sources.
 """
 
@@ -9,26 +9,24 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 
-from trinav import alerts as alert_kinds
-from trinav.alerts import AlertKind, Alerts
-from trinav.clock import DataClock
 from trinav.config import SENTENCE_KINDS, Config
-from trinav.drivers.base import RejectCounter, read_log_blocks
-from trinav.emitter import ALERT_KINDS, FUSED_KINDS, PROPRIETARY_KINDS, Emitter, Sentence
-from trinav.estimator import Estimator
-from trinav.fusion import Fusion
-from trinav.integrity import Integrity
-from trinav.outputs import Output
-from trinav.records import INVALID, FusedFix, InsIndices, Reading, ReadingBlock, Sample
-from trinav.sampler import Sampler
+from trinav.core import alerts as alert_kinds
+from trinav.core.alerts import AlertKind, Alerts
+from trinav.core.clock import DataClock
+from trinav.core.emitter import ALERT_KINDS, FUSED_KINDS, PROPRIETARY_KINDS, Emitter, Sentence
+from trinav.core.estimator import Estimator
+from trinav.core.fusion import Fusion
+from trinav.core.integrity import Integrity
+from trinav.core.records import INVALID, FusedFix, InsIndices, Reading, ReadingBlock, Sample
+from trinav.core.sampler import Sampler
 
-log = logging.getLogger("trinav.pipeline")
+log = logging.getLogger("trinav.core.pipeline")
 
 EPOCH_STEP_BACK = 5.0  # s: a fusion epoch this far ahead of the clock means the clock stepped back
 
@@ -392,37 +390,3 @@ class OfflineRun(Generic[R]):
         if self.clock.latest is None:
             return []
         return self.schedule.advance(self.clock.latest + self.max_age)
-
-
-def analyze(
-    config: Config,
-    paths: Sequence[str],
-    outputs: Sequence[Output],
-    default_date: str | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> tuple[int, RejectCounter]:
-    """The pipeline over recorded logs, clocked by the data's own time, as fast as it goes
-    (``OfflineRun``).  ``progress`` is told the lines consumed
-    so far (readings and rejects) after every block.  Returns the number of ticks and the
-    counts of rejected lines."""
-    rejects = RejectCounter()
-    pipeline = Pipeline(config, kinds={k for out in outputs for k in out.kinds})
-    run = OfflineRun(pipeline, config.sampling.max_age)
-    ticks = 0
-
-    def emit(results: list[Result]) -> None:
-        nonlocal ticks
-        for result in results:
-            ticks += isinstance(result, TickResult)
-            if result.sentences:
-                for out in outputs:
-                    out.write(result.sentences)
-
-    consumed = 0
-    for block in merged_blocks(read_log_blocks(config.ins, paths, rejects, default_date)):
-        if progress is not None:
-            consumed += len(block)
-            progress(consumed + sum(rejects.counts.values()))
-        emit(run.feed(block))
-    emit(run.finish())
-    return ticks, rejects

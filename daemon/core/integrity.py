@@ -48,7 +48,7 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   present from the start, or one that grows slower than the windows learn, cannot be told
   from the INS's own error.
 * The INS that failed are left out of the mean the estimator's windows learn from
-  (daemon/pipeline.py ``assess``), so a fault does not enter the others' accuracy.
+  (daemon/core/pipeline.py ``assess``), so a fault does not enter the others' accuracy.
 * Marks: a suspect INS is doubtful; doubtful ``fail_after`` ticks in a row, or no longer
   delivering a position (once it has delivered one), invalid.  Invalid INS are still
   tested; one that failed is valid again after ``recover_after`` ticks in a row below
@@ -57,7 +57,7 @@ assumed, and which are the same whatever ``[estimator] method`` is:
   fault inside a slowly varying error would otherwise be re-admitted after about τ), one
   that was only silent at its first consistent tick.
 
-The marks select the INS of the fused position (daemon/fusion.py) and the status letter of
+The marks select the INS of the fused position (daemon/core/fusion.py) and the status letter of
 $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
 """
 
@@ -71,8 +71,8 @@ from itertools import combinations
 from scipy import special  # type: ignore[import-untyped]  # no stubs
 
 from trinav.config import IntegrityConfig
-from trinav.estimator import MomentWindow, effective_samples, pearson_quantile
-from trinav.records import DOUBTFUL, INVALID, VALID, InsIndices
+from trinav.core.estimator import MomentWindow, effective_samples, pearson_quantile
+from trinav.core.records import DOUBTFUL, INVALID, VALID, InsIndices
 
 Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg deg
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg

@@ -1,11 +1,11 @@
 """``trinav run``: the pipeline on live sources and the data-anchored clock, as a service.
 
 The loop (one thread, the main one) takes readings, advances the clock, and at each tick
-sends the sentences to the outputs, persists the sample (daemon/state.py), rewrites the
-status file (daemon/status.py) and the one-line STATUS= for systemd.  It pings the systemd
+sends the sentences to the outputs, persists the sample (daemon/service/state.py), rewrites the
+status file (daemon/service/status.py) and the one-line STATUS= for systemd.  It pings the systemd
 watchdog itself, so a hung loop (not only a dead process) gets the service restarted.
 
-State problems never stop it (daemon/state.py's StateKeeper): it runs without persistence
+State problems never stop it (daemon/service/state.py's StateKeeper): it runs without persistence
 and tries again.  The serial ports are read by one thread (drivers/base.py's SelectLoop), a
 CAN bus or a port URL by a thread each.  Between those input threads and the loop, readings
 wait in a bounded queue (INPUT_QUEUE): a loop that falls behind drops the newest readings,
@@ -32,18 +32,18 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from trinav.acknowledge import make_ack_input
-from trinav.clock import LiveClock
 from trinav.config import SENTENCE_KINDS, Config, load
+from trinav.core.clock import LiveClock
+from trinav.core.emitter import Sentence, status_letter
+from trinav.core.pipeline import Pipeline, Result, TickResult
+from trinav.core.records import CHANNELS, INVALID, Reading, ReadingBlock
 from trinav.drivers.base import BatchSink, SelectLoop, Source, open_sources, wait_first_opens
-from trinav.emitter import Sentence, status_letter
 from trinav.errors import ConfigError
-from trinav.notify import Notifier
-from trinav.outputs import Output, UdpOutput, make_outputs
-from trinav.pipeline import Pipeline, Result, TickResult
-from trinav.records import CHANNELS, INVALID, Reading, ReadingBlock
-from trinav.state import StateKeeper, StateStore, keep_seconds, state_path, status_path, writable_dir
-from trinav.status import FORMAT, alert_rows, channel_values, json_number, write_status
+from trinav.service.acknowledge import make_ack_input
+from trinav.service.notify import Notifier
+from trinav.service.outputs import Output, UdpOutput, make_outputs
+from trinav.service.state import StateKeeper, StateStore, keep_seconds, state_path, status_path, writable_dir
+from trinav.service.status import FORMAT, alert_rows, channel_values, json_number, write_status
 
 log = logging.getLogger("trinav.service")
 

@@ -18,7 +18,7 @@ tick may still be on its way (each INS has its own line and thread), and only th
 says when it is too late.
 
 The clock is passed in (``due(now)``): the data's own time in ``analyze``, the data-anchored
-wall clock in ``run`` (daemon/clock.py).  Nothing here reads the system time.
+wall clock in ``run`` (daemon/core/clock.py).  Nothing here reads the system time.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from trinav.config import SamplingConfig
-from trinav.geometry import heading360, wrap180
-from trinav.records import InsFix, Reading, ReadingBlock, Sample
+from trinav.core.geometry import heading360, wrap180
+from trinav.core.records import InsFix, Reading, ReadingBlock, Sample
 
 MAX_TRACK = 10_000  # readings kept per INS and kind, whatever the input rate
 KINDS = 3  # tracks per INS: position, heading, motion (SOG/COG)

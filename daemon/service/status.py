@@ -38,14 +38,14 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from trinav.alerts import NORMAL, Alerts
-from trinav.records import CHANNELS
-from trinav.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
+from trinav.core.alerts import NORMAL, Alerts
+from trinav.core.records import CHANNELS
+from trinav.service.state import DB_NAME, STATUS_NAME, default_state_dir, keep_seconds
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from trinav.records import ChannelIndices, InsIndices
+    from trinav.core.records import ChannelIndices, InsIndices
 
 FORMAT = 1
 _warned: set[str] = set()
@@ -92,7 +92,7 @@ def write_status(path: Path | None, snapshot: Callable[[], dict[str, Any]]) -> b
     except Exception:  # a bug here must not stop the navigation data: said once, loudly
         if "snapshot" not in _warned:
             _warned.add("snapshot")
-            logging.getLogger("trinav.status").exception(
+            logging.getLogger("trinav.service.status").exception(
                 "cannot build the status; the status file is not updated"
             )
         return False
@@ -109,7 +109,7 @@ def write_status(path: Path | None, snapshot: Callable[[], dict[str, Any]]) -> b
     except OSError as err:
         if str(path) not in _warned:
             _warned.add(str(path))
-            logging.getLogger("trinav.status").warning(
+            logging.getLogger("trinav.service.status").warning(
                 "cannot write the status file %s (%s): `trinav status` will read the state database",
                 path,
                 err,
@@ -227,8 +227,8 @@ def _stored_alerts(saved: dict[str, Any]) -> list[dict[str, Any]]:
 def _recompute(db_path: Path, config_path: str) -> tuple[list[InsIndices], list[str]] | None:
     """The indices at the last stored tick, from the stored samples under the config."""
     from trinav.config import load
-    from trinav.estimator import Estimator
-    from trinav.state import StateStore
+    from trinav.core.estimator import Estimator
+    from trinav.service.state import StateStore
 
     config = load(config_path)
     names = [e.name for e in config.ins]
@@ -260,7 +260,7 @@ def gather(args: argparse.Namespace) -> tuple[dict[str, Any] | None, bool, str]:
         status_file = db.with_name(STATUS_NAME) if db.name == DB_NAME else db.with_suffix(".status.json")
     elif args.config:
         from trinav.config import load
-        from trinav.state import state_path, status_path
+        from trinav.service.state import state_path, status_path
 
         config = load(args.config)
         status_file = status_path(config)

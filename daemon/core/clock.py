@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from trinav.records import Reading
+from trinav.core.records import Reading
 
 STEP = 5.0  # s: a data time this far behind the clock is a step back, not jitter
 STALE = 30.0  # s: an INS not heard from for this long no longer anchors the clock

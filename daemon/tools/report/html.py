@@ -14,8 +14,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from trinav.config import Config
-from trinav.records import CHANNELS
-from trinav.report import (
+from trinav.core.records import CHANNELS
+from trinav.tools.report.voyage import (
     COLUMNS,
     NAMES,
     SUMMARY_ROWS,

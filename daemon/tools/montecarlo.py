@@ -2,8 +2,8 @@
 
 A row of the matrix is one setting (error law × σ ratio × common-mode ρ × method) and one
 fault case (none; a step, a ramp or a standing offset on one INS).  For each of ``runs``
-voyages the simulator (trinav.simulator) draws the three INS's errors; a
-:class:`trinav.pipeline.Pipeline`, the objects ``trinav analyze`` runs, is given the fixes at
+voyages the simulator (trinav.tools.simulator) draws the three INS's errors; a
+:class:`trinav.core.pipeline.Pipeline`, the objects ``trinav analyze`` runs, is given the fixes at
 every tick, ``_tick`` (indices and integrity marks) and then ``_epoch`` (the fused fix) at the
 same time; what it says is compared with the truth.  Every figure of a row is a mean over the
 runs with its standard error from the spread between runs (the ticks of one voyage are
@@ -26,10 +26,10 @@ import numpy as np
 import numpy.typing as npt
 
 from trinav.config import parse
-from trinav.geometry import DEG, meridian_radius, prime_vertical_radius
-from trinav.pipeline import Pipeline
-from trinav.records import DOUBTFUL, INVALID, VALID, FusedFix, InsFix, Sample
-from trinav.simulator import ErrorModel, Fault, Voyage, simulate
+from trinav.core.geometry import DEG, meridian_radius, prime_vertical_radius
+from trinav.core.pipeline import Pipeline
+from trinav.core.records import DOUBTFUL, INVALID, VALID, FusedFix, InsFix, Sample
+from trinav.tools.simulator import ErrorModel, Fault, Voyage, simulate
 
 Array = npt.NDArray[np.float64]
 

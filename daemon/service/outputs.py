@@ -24,12 +24,12 @@ from collections.abc import Sequence
 from typing import IO, Any
 
 from trinav.config import OutputConfig
+from trinav.core.emitter import Sentence
+from trinav.core.sentences import checksum
 from trinav.drivers.base import Reopening, device_identity
-from trinav.emitter import Sentence
 from trinav.errors import ConfigError, DriverError
-from trinav.sentences import checksum
 
-log = logging.getLogger("trinav.outputs")
+log = logging.getLogger("trinav.service.outputs")
 
 
 DROP_LOG_INTERVAL = 30.0  # s between two warnings of one output's drops (the first is at once)
@@ -461,7 +461,9 @@ def make_outputs(configs: Sequence[OutputConfig]) -> list[Output]:
     outputs = []
     for i, cfg in enumerate(configs, start=1):
         if cfg.driver == "signalk" and "signalk" not in OUTPUTS:  # imported when asked for
-            OUTPUTS["signalk"] = __import__("trinav.signalk", fromlist=["SignalKOutput"]).SignalKOutput
+            OUTPUTS["signalk"] = __import__(
+                "trinav.service.signalk", fromlist=["SignalKOutput"]
+            ).SignalKOutput
         try:
             cls = OUTPUTS[cfg.driver]
         except KeyError as err:

@@ -28,9 +28,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from trinav.estimator import prediction_factor
-from trinav.geometry import wrap180
-from trinav.records import VALID, FusedFix, InsFix, InsIndices
+from trinav.core.estimator import prediction_factor
+from trinav.core.geometry import wrap180
+from trinav.core.records import VALID, FusedFix, InsFix, InsIndices
 
 MIN_FUSED = 2  # INS needed for a fused fix: one INS alone is not a cross-checked position
 

@@ -92,7 +92,7 @@ INVALID = "invalid"
 
 @dataclass(frozen=True, slots=True)
 class FusedFix:
-    """The combined position and heading of the INS valid at one epoch (daemon/fusion.py).
+    """The combined position and heading of the INS valid at one epoch (daemon/core/fusion.py).
 
     ``cov_ne`` is the fused covariance (σ²_north, σ²_east, cov_north_east) in m², None until
     every INS used has valid estimates (equal weights meanwhile); ``var_hdg`` likewise, deg²."""

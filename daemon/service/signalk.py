@@ -34,11 +34,11 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-from trinav.alerts import PRIORITY_BY_ALR, every_kind
 from trinav.config import OutputConfig
-from trinav.emitter import Sentence
-from trinav.outputs import UdpOutput
-from trinav.sentences import SPECS, STANDARD_SPECS, SentenceError, unframe
+from trinav.core.alerts import PRIORITY_BY_ALR, every_kind
+from trinav.core.emitter import Sentence
+from trinav.core.sentences import SPECS, STANDARD_SPECS, SentenceError, unframe
+from trinav.service.outputs import UdpOutput
 
 SOURCE = "trinav"
 METRES_PER_KNOT = 1852.0 / 3600.0

@@ -45,7 +45,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from trinav.config import AlertsConfig
-from trinav.sentences import ACK, ACN, ALF, ALR, ARC, SentenceError, render_alc, unframe
+from trinav.core.sentences import ACK, ACN, ALF, ALR, ARC, SentenceError, render_alc, unframe
 
 CATEGORY = "B"  # IEC 62923: category B, no direct control function at the alerting station
 

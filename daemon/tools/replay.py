@@ -49,9 +49,9 @@ from typing import Any
 
 from trinav.drivers.nmea0183 import JUMP, SAME_TIME, date_start, first_date, parse_date, utc_on
 from trinav.errors import ConfigError, DriverError
-from trinav.progress import Progress
+from trinav.tools.progress import Progress
 
-log = logging.getLogger("trinav.replay")
+log = logging.getLogger("trinav.tools.replay")
 
 LINGER = 1.0  # s the ports stay open after the last line, so the reader gets the tail
 CAN_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")

@@ -1,4 +1,4 @@
-"""``trinav validate``: the validation matrix (trinav.montecarlo) as a command.
+"""``trinav validate``: the validation matrix (trinav.tools.montecarlo) as a command.
 
 The harness is imported when the command runs, not when ``trinav`` builds its parser: the
 simulator pulls in scipy.signal, which every other command would pay for at start-up.
@@ -126,8 +126,8 @@ def _ratio(text: str) -> tuple[float, ...]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from trinav import montecarlo as mc
-    from trinav.progress import Progress
+    from trinav.tools import montecarlo as mc
+    from trinav.tools.progress import Progress
 
     quick = bool(args.quick)
     laws = args.laws or (list(QUICK_LAWS) if quick else list(LAWS))

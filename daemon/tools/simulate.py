@@ -1,6 +1,6 @@
 """``trinav simulate``: simulated INS logs for ``analyze``, ``replay`` and ``report``.
 
-The voyage and the INS errors are the project's simulator's (``trinav.simulator``): a ship
+The voyage and the INS errors are the project's simulator's (``trinav.tools.simulator``): a ship
 on a constant course (or weaving about it), each INS erring around it with Schuler and
 Earth-rate oscillations, a Gauss–Markov drift and white noise (or one of the pure error
 laws), faults added to one INS's position from a given time.  What this module adds is the
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from trinav.simulator import (
+from trinav.tools.simulator import (
     DEFAULT_MODELS,
     LAWS,
     SENTENCES,

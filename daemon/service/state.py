@@ -33,14 +33,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trinav.core.records import InsFix, Sample
 from trinav.errors import StateError
-from trinav.records import InsFix, Sample
 
 if TYPE_CHECKING:
     from trinav.config import Config
-    from trinav.pipeline import Pipeline
+    from trinav.core.pipeline import Pipeline
 
-log = logging.getLogger("trinav.state")
+log = logging.getLogger("trinav.service.state")
 
 SCHEMA_VERSION = 1  # PRAGMA user_version; bump with a migration in _migrate
 DEFAULT_DIR = "/var/lib/trinav"

@@ -38,8 +38,8 @@ import numpy as np
 import numpy.typing as npt
 
 from trinav.config import EstimatorConfig, SamplingConfig
-from trinav.geometry import DEG, radii, wrap180
-from trinav.records import ChannelIndices, InsFix, InsIndices, Sample
+from trinav.core.geometry import DEG, radii, wrap180
+from trinav.core.records import ChannelIndices, InsFix, InsIndices, Sample
 
 # deviations in metres use WGS-84's radii of curvature at the mean latitude of the tick
 
