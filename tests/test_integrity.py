@@ -402,14 +402,11 @@ def _analyze_statuses(tmp_path, paths: list[str], window: int) -> dict[int, list
     return out
 
 
-@pytest.mark.timeout(120)
-def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """Gauss–Markov errors (τ = 600 s, σ 5 m) at 1 s ticks with a 300 s window: the window
-    holds about one effective sample, so the level of an INS's residual cannot be judged; a
-    step of 10 σ on INS-3 is found at once by the tick-to-tick change and marked at its
-    second tick (A, D, D, V), and the two others stay valid throughout."""
-    rng = np.random.default_rng(7)
-    seconds, onset, sigma, tau = 900, 600, 5.0, 600.0
+def gauss_markov_errors(
+    rng: np.random.Generator, seconds: int, sigma: float, tau: float, onset: int, step: float
+) -> list[list[tuple[float, float]]]:
+    """North/east errors (m) of three INS at 1 s: first-order Gauss–Markov (σ, τ) plus 5 cm
+    of white noise; from second ``onset`` on, INS-3 is ``step``·σ north."""
     a = math.exp(-1.0 / tau)
     errors = []
     for j in range(3):
@@ -419,9 +416,21 @@ def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:
             x = a * x + sigma * math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, 2)
             north, east = x + rng.normal(0.0, 0.05, 2)
             if j == 2 and k >= onset:
-                north += 10.0 * sigma
+                north += step * sigma
             rows.append((float(north), float(east)))
         errors.append(rows)
+    return errors
+
+
+@pytest.mark.timeout(120)
+def test_step_on_slowly_varying_errors_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Gauss–Markov errors (τ = 600 s, σ 5 m) at 1 s ticks with a 300 s window: the window
+    holds about one effective sample, so the level of an INS's residual cannot be judged; a
+    step of 10 σ on INS-3 is found at once by the tick-to-tick change and marked at its
+    second tick (A, D, D, V), and the two others stay valid throughout."""
+    rng = np.random.default_rng(7)
+    seconds, onset, sigma, tau = 900, 600, 5.0, 600.0
+    errors = gauss_markov_errors(rng, seconds, sigma, tau, onset, 10.0)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=300)
     # the first tick is START, the log's first reading (analyze samples it): tick k is index k
     assert st[3][onset : onset + 4] == ["A", "D", "D", "V"]
@@ -599,18 +608,7 @@ def test_a_step_on_slowly_varying_errors_is_held_until_it_ends_through_trinav_an
     its fault is seen to end, a step back: V to the end, and the others are never marked."""
     rng = np.random.default_rng(0)
     seconds, onset, sigma, tau = 2500, 1300, 5.0, 200.0
-    a = math.exp(-1.0 / tau)
-    errors = []
-    for j in range(3):
-        x = rng.normal(0.0, sigma, 2)
-        rows = []
-        for k in range(seconds):
-            x = a * x + sigma * math.sqrt(1.0 - a * a) * rng.normal(0.0, 1.0, 2)
-            north, east = x + rng.normal(0.0, 0.05, 2)
-            if j == 2 and k >= onset:
-                north += 5.0 * sigma
-            rows.append((float(north), float(east)))
-        errors.append(rows)
+    errors = gauss_markov_errors(rng, seconds, sigma, tau, onset, 5.0)
     st = _analyze_statuses(tmp_path, _write_logs(tmp_path, errors), window=1200)
     first = next(k for k in range(onset, seconds) if st[3][k] == "V")
     assert first <= onset + 6, first
