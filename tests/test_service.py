@@ -397,8 +397,11 @@ def test_one_select_loop_reads_every_port_and_reopens_a_lost_one(tmp_path: Path)
         second.write(gga(t0, 60.9, 10.7))
         wait_reading(0, t0, "INS-1's reading")
         wait_reading(1, t0, "INS-2's reading")
-        first.close()  # INS-1's adapter is pulled
+        # INS-1's adapter is pulled: its by-id link goes, then its device.  In the other
+        # order the kernel may give the freed pty number to another process's new pty before
+        # the link goes, and the loop's retry (0.1 s on) would open that one through the link
         link.unlink()
+        first.close()
         wait_for(lambda: sources[0].rejects.counts["device_lost"] == 1, 10, "INS-1 lost")
         assert not sources[0].connected
         second.write(gga(t0 + 1, 60.9, 10.7))
