@@ -32,7 +32,7 @@ import os
 import re
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -375,7 +375,7 @@ class NmeaParser:
         """A few whole lines through the per-line rules (``_parse`` says why)."""
         lines = buf.split(b"\n")
         lines.pop()  # after the last '\n'
-        if overlong:
+        if overlong and len(buf) > MAX_PENDING:  # else no line of it can be overlong
             long = [line for line in lines if len(line) > MAX_PENDING]
             if long:  # as _parse counts them: whatever they start with
                 self.rejects.add("too_long", len(long))
@@ -711,6 +711,7 @@ class NmeaParser:
         """Lines without their '\\n'."""
         rejects = self.rejects
         out: list[Reading] = []
+        sentence = self._sentence
         for line in self._sentences(lines):
             tag = None
             if line[:1] == b"\\":
@@ -757,7 +758,7 @@ class NmeaParser:
                 rejects.add("unsupported")  # a source that is none of ours
                 continue
             try:
-                out.extend(self._sentence(ins, line[1:star].decode("ascii"), received, tag_time))
+                out.extend(sentence(ins, line[1:star].decode("ascii"), received, tag_time))
             except (ValueError, IndexError, OverflowError) as err:  # a bug, never a crash
                 log.debug("unparsed line %r: %s", line, err)
                 rejects.add("malformed")
@@ -836,6 +837,8 @@ class NmeaParser:
             self.rejects.add("malformed")
             return []
         g = m.groups()
+        if kind == "HDT":  # the commonest kind first; a heading leaves the date state alone
+            return self._heading(ins, g[0], True, received, tag_time)
         dated = (self._day.get(ins), self._last_tod.get(ins))  # as the INS's last epoch left it
         if kind == "GGA":
             return self._position(ins, g[0], g[1], g[2], g[3], g[4], g[5] not in ("", "0"), received, dated)
@@ -851,8 +854,6 @@ class NmeaParser:
         if kind == "GNS":
             ok = bool(g[5]) and set(g[5]) != {"N"}
             return self._position(ins, g[0], g[1], g[2], g[3], g[4], ok, received, dated)
-        if kind == "HDT":
-            return self._heading(ins, g[0], True, received, tag_time)
         if kind == "VTG":
             return self._course(ins, g, received, tag_time)
         if kind == "THS":
@@ -995,7 +996,7 @@ class NmeaParser:
         if not 0.0 <= heading < 360.0:
             self.rejects.add("out_of_range")
             return []
-        return self._untimed(Reading(ins, 0.0, None, None, heading, received), tag_time)
+        return self._untimed(ins, received, tag_time, heading)
 
     def _course(self, ins: int, g: Sequence[str], received: float, tag_time: float | None) -> list[Reading]:
         """VTG: COG true and SOG in knots (in km/h when the knots are empty); a field of
@@ -1007,14 +1008,23 @@ class NmeaParser:
         if (g[8] or "A") == "N" or (sog is None and cog is None):
             self.rejects.add("invalid_fix")
             return []
-        return self._untimed(Reading(ins, 0.0, None, None, None, received, sog, cog), tag_time)
+        return self._untimed(ins, received, tag_time, None, sog, cog)
 
-    def _untimed(self, reading: Reading, tag_time: float | None) -> list[Reading]:
-        """A reading of a sentence without time (HDT, THS, VTG) on the time rule's time."""
-        ins, received = reading.ins, reading.received
+    def _untimed(
+        self,
+        ins: int,
+        received: float,
+        tag_time: float | None,
+        heading: float | None,
+        sog: float | None = None,
+        cog: float | None = None,
+    ) -> list[Reading]:
+        """A reading of a sentence without time (HDT, THS, VTG) on the time rule's time; the
+        Reading is built once its time is known (this runs for every live heading)."""
         jump = self._jumps.get(ins)
         if jump is not None and tag_time is None and abs(received - jump.received) <= EPOCH_GAP:
-            jump.readings.append(replace(reading, time=jump.time))  # of the held epoch
+            # of the held epoch
+            jump.readings.append(Reading(ins, jump.time, None, None, heading, received, sog, cog))
             jump.sentences += 1
             return []
         utc = self._untimed_utc(ins, received, tag_time)
@@ -1023,7 +1033,7 @@ class NmeaParser:
             return []
         if not self._forward(ins, utc, strict=False):
             return []
-        return [replace(reading, time=utc)]
+        return [Reading(ins, utc, None, None, heading, received, sog, cog)]
 
     def _untimed_utc(
         self, ins: int, received: float, tag_time: float | None, wall: bool = True
