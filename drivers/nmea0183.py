@@ -203,17 +203,25 @@ class _Field:
         return size
 
 
+def _padded(arr: np.ndarray) -> np.ndarray:
+    """``arr`` and ``_WIDTH`` copies of its last byte: any ``_WIDTH`` bytes from a position in
+    it are then one contiguous row (``_decimal``), the bytes past its end its last one."""
+    return np.concatenate((arr, np.full(_WIDTH, arr[-1], np.uint8)))
+
+
 def _decimal(
-    arr: np.ndarray, f: _Field, int_lo: int, int_hi: int, frac_max: int, skip: int
+    padded: np.ndarray, f: _Field, int_lo: int, int_hi: int, frac_max: int, skip: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    r"""Fields matching ``\d{int_lo,int_hi}(\.\d{1,frac_max})?``: (ok, the int of the first
-    ``skip`` digits, float(text[skip:]) as integer mantissa / 10**k, bit-identical)."""
+    r"""Fields matching ``\d{int_lo,int_hi}(\.\d{1,frac_max})?`` of a chunk (``_padded``):
+    (ok, the int of the first ``skip`` digits, float(text[skip:]) as integer mantissa /
+    10**k, bit-identical)."""
     n = f.a.size
     size = f.size
     width = max(1, min(_WIDTH, int(size.max(initial=0))))
     j = np.arange(width)
     inside = j[None, :] < size[:, None]
-    chars = arr[np.minimum(f.a[:, None] + j[None, :], arr.size - 1)]
+    # each field's bytes as one row of a sliding view: a copy of n rows, no index matrix
+    chars = np.lib.stride_tricks.sliding_window_view(padded, width)[f.a]
     value = chars - np.uint8(48)  # wraps below '0': a digit is 0..9
     digit = (value <= 9) & inside
     dot = (chars == 46) & inside
@@ -485,6 +493,7 @@ class NmeaParser:
         last_comma = commas.size - 1
 
         fields: dict[int, _Field] = {}
+        padded = _padded(arr)
 
         def field(k: int) -> _Field:  # each once: GGA's field k is RMC's k - 1 (``shifted``)
             if k not in fields:
@@ -516,9 +525,9 @@ class NmeaParser:
             return out
 
         f_lat, f_ns, f_lon, f_ew = shifted(2), shifted(3), shifted(4), shifted(5)
-        ok_t, hhmm, secs = _decimal(arr, sub(f_time, p), 6, 6, 4, 4)
-        ok_la, la_deg, la_min = _decimal(arr, sub(f_lat, p), 4, 4, _WIDTH, 2)
-        ok_lo, lo_deg, lo_min = _decimal(arr, sub(f_lon, p), 5, 5, _WIDTH, 3)
+        ok_t, hhmm, secs = _decimal(padded, sub(f_time, p), 6, 6, 4, 4)
+        ok_la, la_deg, la_min = _decimal(padded, sub(f_lat, p), 4, 4, _WIDTH, 2)
+        ok_lo, lo_deg, lo_min = _decimal(padded, sub(f_lon, p), 5, 5, _WIDTH, 3)
         ok_ns, ns = _one_of(arr, f_ns, b"NS")
         ok_ew, ew = _one_of(arr, f_ew, b"EW")
         f_q = field(6)
@@ -526,7 +535,7 @@ class NmeaParser:
         ok_st, status = _one_of(arr, field(2), b"AV")
         f_date = field(9)
         r = np.flatnonzero(rmc)
-        ok_d, ddmmyy, _ = _decimal(arr, sub(f_date, r), 6, 6, 0, 6)
+        ok_d, ddmmyy, _ = _decimal(padded, sub(f_date, r), 6, 6, 0, 6)
         ok_d, ddmmyy = spread(ok_d, r, False), spread(ddmmyy, r, 0)
         lat_size, lon_size = f_lat.size, f_lon.size
         shape &= ~pos | (
@@ -563,8 +572,8 @@ class NmeaParser:
         )
         # RMC's SOG and COG (fields 7, 8): a field of another shape is none, as per line
         f_sog, f_cog = sub(field(7), r), sub(field(8), r)
-        ok_sog, _, sog_r = _decimal(arr, f_sog, 1, SOG_DIGITS, MOTION_DECIMALS, 0)
-        ok_cog, _, cog_r = _decimal(arr, f_cog, 1, COG_DIGITS, MOTION_DECIMALS, 0)
+        ok_sog, _, sog_r = _decimal(padded, f_sog, 1, SOG_DIGITS, MOTION_DECIMALS, 0)
+        ok_cog, _, cog_r = _decimal(padded, f_cog, 1, COG_DIGITS, MOTION_DECIMALS, 0)
         sog = spread(np.where(ok_sog, sog_r, math.nan), r, math.nan)
         cog = spread(np.where(ok_cog & (cog_r < 360.0), cog_r, math.nan), r, math.nan)
         has_date = rmc & (f_date.size > 0)
@@ -574,7 +583,7 @@ class NmeaParser:
         # headings: HDT angle, T
         h = np.flatnonzero(hdt)
         f_angle = sub(field(1), h)
-        ok_a, _, angle = _decimal(arr, f_angle, 1, 3, _WIDTH, 0)
+        ok_a, _, angle = _decimal(padded, f_angle, 1, 3, _WIDTH, 0)
         ok_T, _ = _one_of(arr, sub(field(2), h), b"T")
         shape[h] &= ((f_angle.size == 0) | ok_a) & ok_T
         heading = spread(np.where(f_angle.size > 0, angle, math.nan), h, math.nan)

@@ -348,3 +348,29 @@ def test_a_sentence_cut_short_by_a_new_one_in_both_paths() -> None:
     assert same(ours, ref) and ours_rej == ref_rej, (ours_rej, ref_rej)
     assert ours_rej["truncated"] == 40 + 1 + 2 and ours_rej["malformed"] == 1, ours_rej
     assert np.count_nonzero(~np.isnan(ours.lat)) == 40 + 5  # every whole GGA read
+
+
+def test_numbers_at_the_very_end_of_a_chunk() -> None:
+    """A chunk whose last line is a short heading after long ones: its field's bytes run past
+    the chunk's end in the columnar conversion (``_decimal``'s rows of ``_WIDTH`` bytes).  The
+    readings are the per-line rules' and pynmea2's, whatever the last line's shape, including a
+    last line without its line end (``flush_block``)."""
+    pynmea2 = pytest.importorskip("pynmea2")
+    t = DAY + 7200.0
+    for last_body, ending in (
+        ("INHDT,5,T", "\r\n"),
+        ("INHDT,7.5,T", ""),
+        ("INHDT,123.123456789012,T", "\n"),
+        ("INHDT,,T", ""),
+    ):
+        lines = [hdt(359.123) if k % 3 == 2 else rmc(t + k, 59.912345678, 10.712345678) for k in range(200)]
+        lines.append(f"${last_body}*{cks(last_body)}{ending}")
+        data = "".join(lines).encode()
+        ours, ours_rej = columnar(data)
+        ref, ref_rej = per_line(data)
+        assert same(ours, ref) and ours_rej == ref_rej
+        msg = pynmea2.parse(lines[-1].strip(), check=True)
+        if msg.heading is None:
+            assert ours_rej == {"invalid_fix": 1}
+        else:
+            assert ours.heading[-1] == float(msg.heading)
