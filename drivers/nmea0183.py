@@ -231,17 +231,21 @@ def _decimal(
     ok = (
         (size <= _WIDTH)
         & (dots <= 1)
-        & np.all(~inside | digit | dot, axis=1)
+        & (digit.sum(axis=1) + dots == size)  # every byte of the field a digit or a dot
         & (dot_at >= int_lo)
         & (dot_at <= int_hi)
         & ((dots == 0) | ((frac >= 1) & (frac <= frac_max)))
     )
     head = np.zeros(n, np.int64)
     for k in range(min(skip, width)):
-        head = head * 10 + value[:, k]
+        head *= 10
+        head += value[:, k]
     mant = np.zeros(n, np.int64)
+    shifted = np.empty(n, np.int64)  # in place: no new arrays per column
     for k in range(skip, width):
-        mant = np.where(digit[:, k], mant * 10 + value[:, k], mant)
+        np.multiply(mant, 10, out=shifted)
+        shifted += value[:, k]
+        np.copyto(mant, shifted, where=digit[:, k])
     return ok, head, mant / _POW10[np.minimum(frac, 22)]
 
 
@@ -249,8 +253,15 @@ def _one_of(arr: np.ndarray, f: _Field, allowed: bytes) -> tuple[np.ndarray, np.
     """(the field is empty or one of ``allowed``, its character or 0 when empty)."""
     size = f.size
     char = np.where(size > 0, arr[np.minimum(f.a, arr.size - 1)], 0)
-    ok = (size == 0) | ((size == 1) & np.isin(char, np.frombuffer(allowed, np.uint8)))
+    table = _ALLOWED.get(allowed)
+    if table is None:  # a byte table, not np.isin: a lookup per line
+        table = _ALLOWED[allowed] = np.zeros(256, bool)
+        table[np.frombuffer(allowed, np.uint8)] = True
+    ok = (size == 0) | ((size == 1) & table[char])
     return ok, char
+
+
+_ALLOWED: dict[bytes, np.ndarray] = {}
 
 
 def _date_starts(ddmmyy: np.ndarray) -> np.ndarray:
@@ -474,7 +485,7 @@ class NmeaParser:
             & (arr[s + 6] == 44)
             & (high < 16)
             & (low < 16)
-            & np.isin(code, list(_KIND_CODE.values()))
+            & ((code == _KIND_CODE["GGA"]) | (code == _KIND_CODE["RMC"]) | (code == _KIND_CODE["HDT"]))
         )
         if arr.max(initial=0) >= 128:
             non_ascii = np.concatenate(([0], np.cumsum(arr >= 128)))
