@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import calendar
 import json
+import math
 import os
 import platform
 import pty
@@ -192,6 +193,32 @@ def print_throughput(res: dict[str, float]) -> None:
             if name in res:
                 a = res["trinav analyze, 3600 s ticks"]
                 print(f"   trinav analyze (3600 s) / {name}: {res[name] / a:.3f}×")
+
+
+# --- 1b. the per-line parse of live chunks ----------------------------------------------------
+def live_chunk_parse(runs: int) -> dict[str, float]:
+    """``NmeaParser.feed`` of one live read (one epoch of one INS: RMC, GGA, HDT) hot, in CPU
+    µs a chunk: 3,000 epochs of the day's first INS fed as 20 Hz reads, best of ``runs``."""
+    from trinav.drivers.base import RejectCounter
+    from trinav.drivers.nmea0183 import NmeaParser
+
+    lines = logs()[0].read_bytes().split(b"\n", 9_000)[:9_000]
+    chunks = [b"\n".join(lines[k : k + 3]) + b"\n" for k in range(0, len(lines), 3)]
+    best = math.inf
+    for _ in range(max(runs, 5)):
+        parser = NmeaParser(0, RejectCounter(), default_date=lambda: None)
+        feed = parser.feed
+        t = time.process_time()
+        for k, chunk in enumerate(chunks):
+            feed(chunk, k * 0.05)
+        best = min(best, (time.process_time() - t) / len(chunks))
+    return {"per-line parse, µs per 3-sentence chunk": best * 1e6}
+
+
+def print_live_chunk_parse(res: dict[str, float]) -> None:
+    print("\n1b. the per-line parse of a live read (hot, CPU)")
+    for name, value in res.items():
+        print(f"   {name:44s} {value:7.1f}")
 
 
 # --- 2. estimator cost per tick against the window --------------------------------------------
@@ -527,8 +554,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--only",
-        default="throughput,estimator,live,rss",
-        help="comma-separated: throughput, estimator, live, rss",
+        default="throughput,parse,estimator,live,rss",
+        help="comma-separated: throughput, parse, estimator, live, rss",
     )
     parser.add_argument("--runs", type=int, default=3, help="runs per timed command (best is kept)")
     parser.add_argument("--live-seconds", type=float, default=30.0)
@@ -549,6 +576,9 @@ def main() -> int:
         if "throughput" in only:
             results["throughput"] = res = throughput(args.runs, tmp)
             print_throughput(res)
+        if "parse" in only:
+            results["parse"] = res = live_chunk_parse(args.runs)
+            print_live_chunk_parse(res)
         if "estimator" in only:
             results["estimator"] = res = estimator_cost(tmp, args.runs)
             print_estimator(res)
