@@ -32,7 +32,7 @@ import os
 import re
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -203,17 +203,25 @@ class _Field:
         return size
 
 
+def _padded(arr: np.ndarray) -> np.ndarray:
+    """``arr`` and ``_WIDTH`` copies of its last byte: any ``_WIDTH`` bytes from a position in
+    it are then one contiguous row (``_decimal``), the bytes past its end its last one."""
+    return np.concatenate((arr, np.full(_WIDTH, arr[-1], np.uint8)))
+
+
 def _decimal(
-    arr: np.ndarray, f: _Field, int_lo: int, int_hi: int, frac_max: int, skip: int
+    padded: np.ndarray, f: _Field, int_lo: int, int_hi: int, frac_max: int, skip: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    r"""Fields matching ``\d{int_lo,int_hi}(\.\d{1,frac_max})?``: (ok, the int of the first
-    ``skip`` digits, float(text[skip:]) as integer mantissa / 10**k, bit-identical)."""
+    r"""Fields matching ``\d{int_lo,int_hi}(\.\d{1,frac_max})?`` of a chunk (``_padded``):
+    (ok, the int of the first ``skip`` digits, float(text[skip:]) as integer mantissa /
+    10**k, bit-identical)."""
     n = f.a.size
     size = f.size
     width = max(1, min(_WIDTH, int(size.max(initial=0))))
     j = np.arange(width)
     inside = j[None, :] < size[:, None]
-    chars = arr[np.minimum(f.a[:, None] + j[None, :], arr.size - 1)]
+    # each field's bytes as one row of a sliding view: a copy of n rows, no index matrix
+    chars = np.lib.stride_tricks.sliding_window_view(padded, width)[f.a]
     value = chars - np.uint8(48)  # wraps below '0': a digit is 0..9
     digit = (value <= 9) & inside
     dot = (chars == 46) & inside
@@ -223,17 +231,21 @@ def _decimal(
     ok = (
         (size <= _WIDTH)
         & (dots <= 1)
-        & np.all(~inside | digit | dot, axis=1)
+        & (digit.sum(axis=1) + dots == size)  # every byte of the field a digit or a dot
         & (dot_at >= int_lo)
         & (dot_at <= int_hi)
         & ((dots == 0) | ((frac >= 1) & (frac <= frac_max)))
     )
     head = np.zeros(n, np.int64)
     for k in range(min(skip, width)):
-        head = head * 10 + value[:, k]
+        head *= 10
+        head += value[:, k]
     mant = np.zeros(n, np.int64)
+    shifted = np.empty(n, np.int64)  # in place: no new arrays per column
     for k in range(skip, width):
-        mant = np.where(digit[:, k], mant * 10 + value[:, k], mant)
+        np.multiply(mant, 10, out=shifted)
+        shifted += value[:, k]
+        np.copyto(mant, shifted, where=digit[:, k])
     return ok, head, mant / _POW10[np.minimum(frac, 22)]
 
 
@@ -241,8 +253,15 @@ def _one_of(arr: np.ndarray, f: _Field, allowed: bytes) -> tuple[np.ndarray, np.
     """(the field is empty or one of ``allowed``, its character or 0 when empty)."""
     size = f.size
     char = np.where(size > 0, arr[np.minimum(f.a, arr.size - 1)], 0)
-    ok = (size == 0) | ((size == 1) & np.isin(char, np.frombuffer(allowed, np.uint8)))
+    table = _ALLOWED.get(allowed)
+    if table is None:  # a byte table, not np.isin: a lookup per line
+        table = _ALLOWED[allowed] = np.zeros(256, bool)
+        table[np.frombuffer(allowed, np.uint8)] = True
+    ok = (size == 0) | ((size == 1) & table[char])
     return ok, char
+
+
+_ALLOWED: dict[bytes, np.ndarray] = {}
 
 
 def _date_starts(ddmmyy: np.ndarray) -> np.ndarray:
@@ -375,7 +394,7 @@ class NmeaParser:
         """A few whole lines through the per-line rules (``_parse`` says why)."""
         lines = buf.split(b"\n")
         lines.pop()  # after the last '\n'
-        if overlong:
+        if overlong and len(buf) > MAX_PENDING:  # else no line of it can be overlong
             long = [line for line in lines if len(line) > MAX_PENDING]
             if long:  # as _parse counts them: whatever they start with
                 self.rejects.add("too_long", len(long))
@@ -466,7 +485,7 @@ class NmeaParser:
             & (arr[s + 6] == 44)
             & (high < 16)
             & (low < 16)
-            & np.isin(code, list(_KIND_CODE.values()))
+            & ((code == _KIND_CODE["GGA"]) | (code == _KIND_CODE["RMC"]) | (code == _KIND_CODE["HDT"]))
         )
         if arr.max(initial=0) >= 128:
             non_ascii = np.concatenate(([0], np.cumsum(arr >= 128)))
@@ -485,6 +504,7 @@ class NmeaParser:
         last_comma = commas.size - 1
 
         fields: dict[int, _Field] = {}
+        padded = _padded(arr)
 
         def field(k: int) -> _Field:  # each once: GGA's field k is RMC's k - 1 (``shifted``)
             if k not in fields:
@@ -516,9 +536,9 @@ class NmeaParser:
             return out
 
         f_lat, f_ns, f_lon, f_ew = shifted(2), shifted(3), shifted(4), shifted(5)
-        ok_t, hhmm, secs = _decimal(arr, sub(f_time, p), 6, 6, 4, 4)
-        ok_la, la_deg, la_min = _decimal(arr, sub(f_lat, p), 4, 4, _WIDTH, 2)
-        ok_lo, lo_deg, lo_min = _decimal(arr, sub(f_lon, p), 5, 5, _WIDTH, 3)
+        ok_t, hhmm, secs = _decimal(padded, sub(f_time, p), 6, 6, 4, 4)
+        ok_la, la_deg, la_min = _decimal(padded, sub(f_lat, p), 4, 4, _WIDTH, 2)
+        ok_lo, lo_deg, lo_min = _decimal(padded, sub(f_lon, p), 5, 5, _WIDTH, 3)
         ok_ns, ns = _one_of(arr, f_ns, b"NS")
         ok_ew, ew = _one_of(arr, f_ew, b"EW")
         f_q = field(6)
@@ -526,7 +546,7 @@ class NmeaParser:
         ok_st, status = _one_of(arr, field(2), b"AV")
         f_date = field(9)
         r = np.flatnonzero(rmc)
-        ok_d, ddmmyy, _ = _decimal(arr, sub(f_date, r), 6, 6, 0, 6)
+        ok_d, ddmmyy, _ = _decimal(padded, sub(f_date, r), 6, 6, 0, 6)
         ok_d, ddmmyy = spread(ok_d, r, False), spread(ddmmyy, r, 0)
         lat_size, lon_size = f_lat.size, f_lon.size
         shape &= ~pos | (
@@ -563,8 +583,8 @@ class NmeaParser:
         )
         # RMC's SOG and COG (fields 7, 8): a field of another shape is none, as per line
         f_sog, f_cog = sub(field(7), r), sub(field(8), r)
-        ok_sog, _, sog_r = _decimal(arr, f_sog, 1, SOG_DIGITS, MOTION_DECIMALS, 0)
-        ok_cog, _, cog_r = _decimal(arr, f_cog, 1, COG_DIGITS, MOTION_DECIMALS, 0)
+        ok_sog, _, sog_r = _decimal(padded, f_sog, 1, SOG_DIGITS, MOTION_DECIMALS, 0)
+        ok_cog, _, cog_r = _decimal(padded, f_cog, 1, COG_DIGITS, MOTION_DECIMALS, 0)
         sog = spread(np.where(ok_sog, sog_r, math.nan), r, math.nan)
         cog = spread(np.where(ok_cog & (cog_r < 360.0), cog_r, math.nan), r, math.nan)
         has_date = rmc & (f_date.size > 0)
@@ -574,7 +594,7 @@ class NmeaParser:
         # headings: HDT angle, T
         h = np.flatnonzero(hdt)
         f_angle = sub(field(1), h)
-        ok_a, _, angle = _decimal(arr, f_angle, 1, 3, _WIDTH, 0)
+        ok_a, _, angle = _decimal(padded, f_angle, 1, 3, _WIDTH, 0)
         ok_T, _ = _one_of(arr, sub(field(2), h), b"T")
         shape[h] &= ((f_angle.size == 0) | ok_a) & ok_T
         heading = spread(np.where(f_angle.size > 0, angle, math.nan), h, math.nan)
@@ -711,6 +731,7 @@ class NmeaParser:
         """Lines without their '\\n'."""
         rejects = self.rejects
         out: list[Reading] = []
+        sentence = self._sentence
         for line in self._sentences(lines):
             tag = None
             if line[:1] == b"\\":
@@ -757,7 +778,7 @@ class NmeaParser:
                 rejects.add("unsupported")  # a source that is none of ours
                 continue
             try:
-                out.extend(self._sentence(ins, line[1:star].decode("ascii"), received, tag_time))
+                out.extend(sentence(ins, line[1:star].decode("ascii"), received, tag_time))
             except (ValueError, IndexError, OverflowError) as err:  # a bug, never a crash
                 log.debug("unparsed line %r: %s", line, err)
                 rejects.add("malformed")
@@ -836,6 +857,8 @@ class NmeaParser:
             self.rejects.add("malformed")
             return []
         g = m.groups()
+        if kind == "HDT":  # the commonest kind first; a heading leaves the date state alone
+            return self._heading(ins, g[0], True, received, tag_time)
         dated = (self._day.get(ins), self._last_tod.get(ins))  # as the INS's last epoch left it
         if kind == "GGA":
             return self._position(ins, g[0], g[1], g[2], g[3], g[4], g[5] not in ("", "0"), received, dated)
@@ -851,8 +874,6 @@ class NmeaParser:
         if kind == "GNS":
             ok = bool(g[5]) and set(g[5]) != {"N"}
             return self._position(ins, g[0], g[1], g[2], g[3], g[4], ok, received, dated)
-        if kind == "HDT":
-            return self._heading(ins, g[0], True, received, tag_time)
         if kind == "VTG":
             return self._course(ins, g, received, tag_time)
         if kind == "THS":
@@ -995,7 +1016,7 @@ class NmeaParser:
         if not 0.0 <= heading < 360.0:
             self.rejects.add("out_of_range")
             return []
-        return self._untimed(Reading(ins, 0.0, None, None, heading, received), tag_time)
+        return self._untimed(ins, received, tag_time, heading)
 
     def _course(self, ins: int, g: Sequence[str], received: float, tag_time: float | None) -> list[Reading]:
         """VTG: COG true and SOG in knots (in km/h when the knots are empty); a field of
@@ -1007,14 +1028,23 @@ class NmeaParser:
         if (g[8] or "A") == "N" or (sog is None and cog is None):
             self.rejects.add("invalid_fix")
             return []
-        return self._untimed(Reading(ins, 0.0, None, None, None, received, sog, cog), tag_time)
+        return self._untimed(ins, received, tag_time, None, sog, cog)
 
-    def _untimed(self, reading: Reading, tag_time: float | None) -> list[Reading]:
-        """A reading of a sentence without time (HDT, THS, VTG) on the time rule's time."""
-        ins, received = reading.ins, reading.received
+    def _untimed(
+        self,
+        ins: int,
+        received: float,
+        tag_time: float | None,
+        heading: float | None,
+        sog: float | None = None,
+        cog: float | None = None,
+    ) -> list[Reading]:
+        """A reading of a sentence without time (HDT, THS, VTG) on the time rule's time; the
+        Reading is built once its time is known (this runs for every live heading)."""
         jump = self._jumps.get(ins)
         if jump is not None and tag_time is None and abs(received - jump.received) <= EPOCH_GAP:
-            jump.readings.append(replace(reading, time=jump.time))  # of the held epoch
+            # of the held epoch
+            jump.readings.append(Reading(ins, jump.time, None, None, heading, received, sog, cog))
             jump.sentences += 1
             return []
         utc = self._untimed_utc(ins, received, tag_time)
@@ -1023,7 +1053,7 @@ class NmeaParser:
             return []
         if not self._forward(ins, utc, strict=False):
             return []
-        return [replace(reading, time=utc)]
+        return [Reading(ins, utc, None, None, heading, received, sog, cog)]
 
     def _untimed_utc(
         self, ins: int, received: float, tag_time: float | None, wall: bool = True
