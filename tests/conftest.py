@@ -124,7 +124,10 @@ class Reader:
             os.close(self.fd)
 
     def text(self) -> str:
-        return b"".join(self.chunks).decode("ascii", "replace")
+        """What has arrived, as complete lines: a line still arriving (the daemon wrote it
+        as the test stopped it, or this thread has not read its end yet) is left out."""
+        data = b"".join(self.chunks)
+        return data[: data.rfind(b"\n") + 1].decode("ascii", "replace")
 
 
 def write_config(path: Path, body: str) -> str:

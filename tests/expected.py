@@ -29,6 +29,11 @@ def _tod(t: float) -> str:
     return f"{g.tm_hour:02d}{g.tm_min:02d}{g.tm_sec + (t - math.floor(t)):05.2f}"
 
 
+def shows_tick(text: str, t: float) -> bool:
+    """The output has a $PTNVA of the tick at UNIX time ``t``: the daemon has emitted it."""
+    return f"$PTNVA,{_tod(t)}," in text
+
+
 def _latlon(lat: float, lon: float) -> tuple[str, str]:
     la, lo = abs(lat), abs(lon)
     lat_s = f"{int(la):02d}{(la - int(la)) * 60:09.6f},{'N' if lat >= 0 else 'S'}"

@@ -4,6 +4,7 @@ the same as k = 1/√(2/3) = 1.2247 for equal ones; negative estimates clamped a
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -20,17 +21,8 @@ K_EQUAL = 1.0 / math.sqrt(2.0 / 3.0)
 
 def white(sigma_m: float) -> ErrorModel:
     """Independent errors from epoch to epoch (white noise only), sigma metres north and east."""
-    return ErrorModel(
-        schuler_m=0.0,
-        daily_m=0.0,
-        gm_sigma_m=0.0,
-        noise_m=sigma_m,
-        east_scale=1.0,
-        schuler_deg=0.0,
-        daily_deg=0.0,
-        gm_sigma_deg=0.0,
-        noise_deg=sigma_m * 0.01,
-        law="gaussian",
+    return replace(
+        ErrorModel().scaled(0.0), noise_m=sigma_m, east_scale=1.0, noise_deg=sigma_m * 0.01, law="gaussian"
     )
 
 

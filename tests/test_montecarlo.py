@@ -6,6 +6,7 @@ bias of each method).  A few seconds: voyages of 3 days at 600 s ticks."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -49,17 +50,7 @@ def test_geometry_of_the_matrix() -> None:
 
 
 def test_figures_of_a_hand_made_trace() -> None:
-    white = ErrorModel(
-        schuler_m=0.0,
-        daily_m=0.0,
-        gm_sigma_m=0.0,
-        noise_m=10.0,
-        schuler_deg=0.0,
-        daily_deg=0.0,
-        gm_sigma_deg=0.0,
-        noise_deg=0.01,
-        law="white",
-    )
+    white = replace(ErrorModel().scaled(0.0), noise_m=10.0, noise_deg=0.01, law="white")
     models = (white, white.scaled(2.0), white.scaled(4.0))
     voyage = simulate(START, SMALL.ticks * 600.0, 1 / 600.0, seed=3, models=models)
     case = FaultCase("step", 2, 5.0)  # INS 3 from tick 17

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from can.interfaces.slcan import slcanBus
 from can.interfaces.virtual import VirtualBus
-from conftest import run_trinav, write_config
-from expected import check_tnv_ticks, parse_tnv
+from conftest import run_trinav, wait_for, write_config
+from expected import check_tnv_ticks, parse_tnv, shows_tick
 from slcan_emulator import SlcanEmulator  # tests/ is on sys.path (pytest's "prepend" import mode)
 
 from trinav.config import InsConfig
@@ -735,6 +735,23 @@ def feed_bus(
     return values
 
 
+def bus_config(
+    tmp: Path, channel: str, interface: str = "slcan", output: str = "", bitrate: int | None = None
+) -> str:
+    """The three INS of INS_SOURCES on one bus, 0.5 s ticks, a 30 s window; ``output`` the
+    [[output]] tables (none: analyze --stdout)."""
+    rate = f"bitrate = {bitrate}\n" if bitrate is not None else ""
+    ins = "".join(
+        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "{interface}"\n'
+        f'channel = "{channel}"\n{rate}source = {address}\n'
+        for j, address in enumerate(INS_SOURCES, start=1)
+    )
+    return write_config(
+        tmp / "trinav.toml",
+        f"[sampling]\ninterval = {TICK}\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n" + ins + output,
+    )
+
+
 def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]], min_samples: int) -> int:
     """Every PTNVA/PTNVL of a tick we fed against the formulas over what we sent."""
     return check_tnv_ticks(text, values, interval=TICK, window_ticks=WINDOW_TICKS, min_samples=min_samples)
@@ -742,25 +759,22 @@ def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]]
 
 @pytest.mark.timeout(90)
 def test_run_three_ins_on_one_slcan_bus(tmp_path: Path, slcan_adapter: SlcanEmulator, daemon) -> None:  # type: ignore[no-untyped-def]
-    ins = "".join(
-        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "slcan"\n'
-        f'channel = "{slcan_adapter.path}"\nbitrate = 250000\nsource = {address}\n'
-        for j, address in enumerate(INS_SOURCES, start=1)
-    )
-    config = write_config(
-        tmp_path / "trinav.toml",
-        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n"
-        + ins
-        + '[[output]]\ndriver = "stdout"\n',
+    out_path = tmp_path / "out.nmea"
+    config = bus_config(
+        tmp_path,
+        slcan_adapter.path,
+        bitrate=250000,
+        output=f'[[output]]\ndriver = "file"\npath = "{out_path}"\n',
     )
     proc = daemon(config)
     assert slcan_adapter.opened.wait(20), "the daemon did not open the adapter"
     assert slcan_adapter.bitrate == 250000
     values = feed_bus(slcan_adapter, 12.0, seed=7)
-    time.sleep(1.5)  # the last ticks resolve (max_age)
+    wait_for(lambda: out_path.exists() and shows_tick(out_path.read_text(), max(values)), 30, "the last tick")
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=15)
+    err = proc.communicate(timeout=15)[1]
     assert proc.returncode == 0, err
+    out = out_path.read_text()
     assert slcan_adapter.dropped == 0
     # 12 s at 0.5 s: ~24 ticks x 3 INS; a mis-decoded frame (a magnetic heading taken as
     # true, another device's position) or a tick sampled off its value fails n or the values
@@ -813,15 +827,7 @@ def test_analyze_a_recorded_bus(tmp_path: Path, suffix: str) -> None:
         with can.Logger(str(log_path)) as logger:
             for message in frames:
                 logger(message)
-    ins = "".join(
-        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "socketcan"\n'
-        f'channel = "can0"\nsource = {address}\n'
-        for j, address in enumerate(INS_SOURCES, start=1)
-    )
-    config = write_config(
-        tmp_path / "trinav.toml",
-        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n" + ins,
-    )
+    config = bus_config(tmp_path, "can0", interface="socketcan")
     done = run_trinav("analyze", "--config", config, "--stdout", str(log_path))
     assert done.returncode == 0, done.stderr
     steps = len(frames) // 10  # 10 frames each 0.1 s: counted, not read
@@ -844,16 +850,11 @@ def test_analyze_a_recorded_bus_sends_its_cog_sog(tmp_path: Path) -> None:
     log_path = tmp_path / "bus.txt"
     lines = [f"({m.timestamp:.6f}) can0 {m.arbitration_id:08X}#{m.data.hex().upper()}" for m in both]
     log_path.write_text("\n".join(lines) + "\n")
-    ins = "".join(
-        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "socketcan"\n'
-        f'channel = "can0"\nsource = {address}\n'
-        for j, address in enumerate(INS_SOURCES, start=1)
-    )
-    config = write_config(
-        tmp_path / "trinav.toml",
-        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n"
-        + ins
-        + '[[output]]\ndriver = "stdout"\nsentences = ["RMC", "VTG"]\n',
+    config = bus_config(
+        tmp_path,
+        "can0",
+        interface="socketcan",
+        output='[[output]]\ndriver = "stdout"\nsentences = ["RMC", "VTG"]\n',
     )
     done = run_trinav("analyze", "--config", config, str(log_path))
     assert done.returncode == 0, done.stderr
@@ -867,16 +868,11 @@ def test_analyze_a_recorded_bus_sends_its_cog_sog(tmp_path: Path) -> None:
 @pytest.mark.timeout(120)
 def test_run_survives_the_adapter_unplugged(tmp_path: Path, slcan_adapter: SlcanEmulator, daemon) -> None:  # type: ignore[no-untyped-def]
     """The INS on a vanished adapter go V, the daemon keeps going and reopens it when it is back."""
-    ins = "".join(
-        f'[[ins]]\nname = "INS-{j}"\ndriver = "nmea2000"\ninterface = "slcan"\n'
-        f'channel = "{slcan_adapter.path}"\nsource = {address}\n'
-        for j, address in enumerate(INS_SOURCES, start=1)
-    )
-    config = write_config(
-        tmp_path / "trinav.toml",
-        "[sampling]\ninterval = 0.5\nwindow = 30\nmin_samples = 3\nmax_age = 1.0\n"
-        + ins
-        + '[[output]]\ndriver = "stdout"\nsentences = ["TNVA"]\n',
+    out_path = tmp_path / "out.nmea"
+    config = bus_config(
+        tmp_path,
+        slcan_adapter.path,
+        output=f'[[output]]\ndriver = "file"\npath = "{out_path}"\nsentences = ["TNVA"]\n',
     )
     proc = daemon(config)
     assert slcan_adapter.opened.wait(20)
@@ -889,10 +885,11 @@ def test_run_survives_the_adapter_unplugged(tmp_path: Path, slcan_adapter: Slcan
     assert slcan_adapter.opened.wait(20), "the daemon did not reopen the adapter"
     back = time.time()
     resumed = feed_bus(slcan_adapter, 7.0, seed=2)  # integrity re-admits after 10 consistent ticks
-    time.sleep(1.5)
+    wait_for(lambda: shows_tick(out_path.read_text(), max(resumed)), 30, "the last tick")
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=15)
+    err = proc.communicate(timeout=15)[1]
     assert proc.returncode == 0, err
+    out = out_path.read_text()
     assert "device lost" in err and "reopened" in err
 
     day = math.floor(unplugged / 86400) * 86400

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Reader, real_log, run_trinav, trinav_cmd, write_config
+from conftest import Reader, real_log, run_trinav, trinav_cmd, wait_for, write_config
 from expected import cks, close, expected_indices, parse_tnv
 
 from trinav.tools.simulator import simulate, write_logs
@@ -58,17 +58,11 @@ def contains_block(haystack: list[str], block: list[str]) -> bool:
     return False
 
 
-def wait_for(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
-def replay_into_run(tmp: Path, logs: list[str], daemon, speed: str = "5", extra: tuple[str, ...] = ()) -> str:  # type: ignore[no-untyped-def]
-    """Replay the logs through ptys (symlinks in tmp) into `trinav run`; its file output."""
+def replay_into_run(
+    tmp: Path, logs: list[str], daemon, last: str, speed: str = "5", extra: tuple[str, ...] = ()
+) -> str:  # type: ignore[no-untyped-def]
+    """Replay the logs through ptys (symlinks in tmp) into `trinav run`; its file output once
+    it has the $PTNVA of the tick ``last`` (hhmmss.ss, the logs' last epoch)."""
     links = [str(tmp / f"ins{j}.tty") for j in range(1, len(logs) + 1)]
     out = tmp / "live.nmea"
     cfg = write_config(tmp / "live.toml", config_text(links, out))
@@ -77,12 +71,12 @@ def replay_into_run(tmp: Path, logs: list[str], daemon, speed: str = "5", extra:
         cmd += ["--link", link]
     replay = subprocess.Popen([*cmd, *logs], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert wait_for(lambda: all(os.path.islink(p) for p in links), 20), replay.stderr.read()  # type: ignore[union-attr]
+        wait_for(lambda: all(os.path.islink(p) for p in links), 20, "replay's links")
         proc = daemon(cfg)
         # replay waits until the daemon has opened every pty, then plays and exits
         assert replay.wait(timeout=60) == 0, replay.stderr.read()  # type: ignore[union-attr]
         # the last tick resolves max_age wall-seconds after the last epoch
-        time.sleep(1.5)
+        wait_for(lambda: out.exists() and f"$PTNVA,{last}," in out.read_text(), 30, f"the tick {last}")
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0, proc.stderr.read()
     finally:
@@ -116,7 +110,7 @@ def test_replay_into_run_gives_the_analyze_sentences(tmp_path: Path, daemon) -> 
         (later / Path(log).name).write_bytes(b"".join(lines[3:]))
     offline = tnv_lines(analyze_stdout(tmp_path, [str(later / Path(log).name) for log in logs]))
     assert len(offline) == 2 * 3 * 39 and offline[0].startswith("$PTNVA,100001.00,")  # START+1 …
-    live = tnv_lines(replay_into_run(tmp_path, logs, daemon))
+    live = tnv_lines(replay_into_run(tmp_path, logs, daemon, last=offline[-1].split(",")[1]))
     assert contains_block(live, offline), (offline[:6], live[:12])
     # and the values are the formulas' (not two equal wrong answers)
     rows = [r for r in parse_tnv("\r\n".join(offline)) if r["kind"] == "PTNVA" and r["status"] == "A"]
@@ -327,7 +321,7 @@ def test_real_log_three_times_through_analyze_and_replay(tmp_path: Path, daemon)
     assert last[2] > last[1] and last[2] > last[3]
     # and the same logs replayed through ptys into the daemon give the formulas' values too:
     # the daemon restarts its schedule on the first reading, its first tick the next epoch
-    live = replay_into_run(tmp_path, logs, daemon)
+    live = replay_into_run(tmp_path, logs, daemon, last=time.strftime("%H%M%S.00", time.gmtime(max(epochs))))
     assert check_real_ticks(live, epochs, sorted(epochs)[1:]) >= 3 * 5
 
 
@@ -422,7 +416,7 @@ def test_replay_onto_a_serial_port_as_fast_as_it_goes(tmp_path: Path, pty_pair) 
     elapsed = time.monotonic() - started
     assert res.returncode == 0, res.stderr
     assert "1200 lines to 1 ports" in res.stderr
-    assert wait_for(lambda: len(b"".join(reader.chunks)) >= log.stat().st_size, 10)
+    wait_for(lambda: len(b"".join(reader.chunks)) >= log.stat().st_size, 10, "the whole log")
     assert b"".join(reader.chunks) == log.read_bytes()
     assert elapsed < 10.0  # 600 s of data, not played in real time
 

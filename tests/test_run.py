@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PtyPair, Reader, ins_block, write_config
-from expected import check_tnv_ticks, gga, hdt, rmc, written
+from conftest import PtyPair, Reader, ins_block, wait_for, write_config
+from expected import check_tnv_ticks, gga, hdt, rmc, shows_tick, written
 
 STEP = 0.25  # s between INS epochs (exact in binary, so tick times coincide with epochs)
 
@@ -53,6 +53,12 @@ def run_config(tmp: Path, ports: list[str], out_port: str, window: float = 10.0)
     )
 
 
+def last_tick(values: dict[float, list[tuple[float, float, float]]]) -> float:
+    """The last tick (0.5 s) at or before the last epoch fed: it resolves once max_age has
+    passed without a reading after it, so its output says the daemon is done with the feed."""
+    return math.floor(max(values) / 0.5) * 0.5
+
+
 def check_ticks(text: str, values: dict[float, list[tuple[float, float, float]]], window_ticks: int) -> int:
     return check_tnv_ticks(text, values, interval=0.5, window_ticks=window_ticks, min_samples=5)
 
@@ -63,7 +69,7 @@ def test_run_emits_formulas_live(tmp_path: Path, three_ins: list[PtyPair], pty_p
     proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
     proc.wait_ready()  # the daemon has opened its ports
     values = feed(three_ins, 10.0, seed=5)
-    time.sleep(1.0)
+    wait_for(lambda: shows_tick(reader.text(), last_tick(values)), 30, "the last tick fed")
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=10) == 0, proc.stderr.read()
     text = reader.text()
@@ -81,7 +87,7 @@ def test_run_with_garbage_on_the_lines(
     proc = daemon(run_config(tmp_path, [p.path for p in three_ins], pty_pair.path))
     proc.wait_ready()
     values = feed(three_ins, 8.0, seed=6, garbage=True)
-    time.sleep(1.0)
+    wait_for(lambda: shows_tick(reader.text(), last_tick(values)), 30, "the last tick fed")
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=10) == 0
     assert check_ticks(reader.text(), values, window_ticks=20) >= 3 * 8

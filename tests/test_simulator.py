@@ -32,16 +32,7 @@ START = 1_734_048_000.0  # 2024-12-13 00:00:00 UTC
 DAY = 86_400.0
 LAT_TOL = 0.5e-6 / 60.0 + 1e-12  # half the last printed digit of minutes, in degrees
 HDG_TOL = 0.5e-3 + 1e-9
-PERFECT = ErrorModel(
-    schuler_m=0.0,
-    daily_m=0.0,
-    gm_sigma_m=0.0,
-    noise_m=0.0,
-    schuler_deg=0.0,
-    daily_deg=0.0,
-    gm_sigma_deg=0.0,
-    noise_deg=0.0,
-)
+PERFECT = ErrorModel().scaled(0.0)  # no error in any component
 
 
 @pytest.fixture(scope="module")
