@@ -118,7 +118,8 @@ STATE: dict[str, Key] = {
 FUSION: dict[str, Key] = {
     "position_rate": Key(NUMBER, 1.0, positive),  # Hz of the fused GGA/RMC/VTG/HDT/THS/GST
     "talker": Key(str, "IN", talker),
-    # s over which a fusion weight moves to its new value (0: at once); exclusions are at once
+    # s over which a fusion weight moves to its new value at the least (0: no time limit; the
+    # slew of fusion.py still keeps the fused step within the INS's own); exclusions are at once
     "blend_time": Key(NUMBER, 600.0, non_negative),
 }
 
