@@ -80,6 +80,24 @@ def prediction_factor(probability: float, dof: float) -> float:
     return float(special.stdtrit(max(dof, 1.0), p)) / float(special.ndtri(p))
 
 
+@lru_cache(maxsize=1024)
+def fft_length(minimum: int) -> int:
+    """The smallest 2^a·3^b·5^c at or above ``minimum``: a length pocketfft transforms in
+    its fast radices (a length with a large prime factor takes it ten times longer)."""
+    best = 1 << max(minimum - 1, 0).bit_length()
+    threes = 1
+    while threes < best:
+        fives = threes
+        while fives < best:
+            size = fives
+            while size < minimum:
+                size *= 2
+            best = min(best, size)
+            fives *= 5
+        threes *= 3
+    return best
+
+
 def autocorrelation_dof(values: Sequence[float] | npt.NDArray[np.float64]) -> float:
     """ν = n / D: the degrees of freedom of Σx² over a window of correlated values (the
     variance of a sum of squares: D = 1 + 2·Σ_k (1 − k/n)·ρ_k², n/(1 + 2Σρ_k) being that of
@@ -95,8 +113,9 @@ def autocorrelation_dof(values: Sequence[float] | npt.NDArray[np.float64]) -> fl
     c0 = float(np.dot(x, x))
     if n < 3 or c0 <= 0.0:
         return float(max(n, 1))
-    spectrum = np.fft.rfft(x, 2 * n)
-    c = np.fft.irfft(spectrum.real**2 + spectrum.imag**2, 2 * n)[1:n] / c0
+    size = fft_length(2 * n - 1)  # zeros past 2n − 1 leave every lag's sum as it is
+    spectrum = np.fft.rfft(x, size)
+    c = np.fft.irfft(spectrum.real**2 + spectrum.imag**2, size)[1:n] / c0
     lags = np.arange(1, n, dtype=np.float64)
     d = 1.0 + 2.0 * float(np.sum(c * c / (1.0 - lags / n)))
     return n / max(d, 1.0)
@@ -240,51 +259,77 @@ class MomentWindow:
         self._head = 0
 
     def push(self, tick: float, values: tuple[float, ...]) -> None:
-        if self.count == self._capacity:
+        count = self.count
+        if count == self._capacity:
             self._grow()
-        i = (self._head + self.count) % self._capacity
-        if self.lagged and self.count:
-            prev = (i - 1) % self._capacity
-            for d, buf in enumerate(self._values):
-                self.lag[d] += buf[prev] * values[d]
+        i = self._head + count
+        if i >= self._capacity:
+            i -= self._capacity
         self._times[i] = tick
-        self.count += 1
-        for buf, s2, x in zip(self._values, range(self._dims), values, strict=True):
-            buf[i] = x
-            x2 = x * x
-            self.s2[s2] += x2
-            self.s4[s2] += x2 * x2
+        s2, s4 = self.s2, self.s4
+        # one or two components written out: this runs once per window and tick
+        x = values[0]
+        buf = self._values[0]
+        if self.lagged and count:
+            self.lag[0] += buf[i - 1] * x  # i − 1 = −1: the ring's last slot
+        buf[i] = x
+        x2 = x * x
+        s2[0] += x2
+        s4[0] += x2 * x2
         if self._dims == 2:
-            self.sxy += values[0] * values[1]
-        self._pushes += 1
+            y = values[1]
+            buf = self._values[1]
+            if self.lagged and count:
+                self.lag[1] += buf[i - 1] * y
+            buf[i] = y
+            y2 = y * y
+            s2[1] += y2
+            s4[1] += y2 * y2
+            self.sxy += x * y
+        elif self._dims > 2:
+            for d in range(1, self._dims):
+                x = values[d]
+                buf = self._values[d]
+                if self.lagged and count:
+                    self.lag[d] += buf[i - 1] * x
+                buf[i] = x
+                x2 = x * x
+                s2[d] += x2
+                s4[d] += x2 * x2
+        self.count = count + 1
         self._changes += 1
-        if self._pushes >= max(RECOMPUTE_EVERY, self.count):  # once per window turnover: O(1) amortised
+        self._pushes += 1
+        if self._pushes >= RECOMPUTE_EVERY and self._pushes >= self.count:  # once per window turnover: O(1) amortised
             self.recompute()
 
     def expire(self, now: float) -> None:
         oldest = now - self.width
-        times, cap = self._times, self._capacity
+        times = self._times
+        if not self.count or times[self._head] > oldest:
+            return  # nothing leaves (the common case: at most one sample a tick does)
+        cap, s2, s4, lag = self._capacity, self.s2, self.s4, self.lag
+        lagged, dims = self.lagged, self._dims
         while self.count and times[self._head] <= oldest:
             i = self._head
+            nxt = i + 1 if i + 1 < cap else 0
             for d, buf in enumerate(self._values):
-                x2 = buf[i] * buf[i]
-                self.s2[d] -= x2
-                self.s4[d] -= x2 * x2
-            if self._dims == 2:
+                x = buf[i]
+                x2 = x * x
+                s2[d] -= x2
+                s4[d] -= x2 * x2
+                if lagged and self.count >= 2:
+                    lag[d] -= x * buf[nxt]
+            if dims == 2:
                 self.sxy -= self._values[0][i] * self._values[1][i]
-            if self.lagged and self.count >= 2:
-                nxt = (i + 1) % cap
-                for d, buf in enumerate(self._values):
-                    self.lag[d] -= buf[i] * buf[nxt]
-            self._head = (i + 1) % cap
+            self._head = nxt
             self.count -= 1
             self._changes += 1
         if self.count == 0:
             self._head = 0
-            self.s2 = [0.0] * self._dims
-            self.s4 = [0.0] * self._dims
+            self.s2 = [0.0] * dims
+            self.s4 = [0.0] * dims
             self.sxy = 0.0
-            self.lag = [0.0] * self._dims
+            self.lag = [0.0] * dims
 
     def _live(self, buf: array[float]) -> list[float]:
         end = self._head + self.count
@@ -371,6 +416,11 @@ class Estimator:
             for j in range(n_ins)
             for c in ("lat", "lon", "hdg")
         }
+        # the same histories by INS in channel order, and k by the INS counts of a tick
+        self._histories = [
+            tuple(self.kurtosis_history[(j, c)] for c in ("lat", "lon", "hdg")) for j in range(n_ins)
+        ]
+        self._k: dict[tuple[int, int], tuple[float, float, float]] = {}
         # Grubbs: raw deviations u at the ticks when all INS delivered (the hat needs one n)
         self.grubbs = estimator.method == "grubbs" and n_ins >= 3
         self.raw_position = [MomentWindow(sampling.window, 2) for _ in range(n_ins)] if self.grubbs else []
@@ -385,9 +435,16 @@ class Estimator:
         the mean of all delivering INS (what the integrity test learns)."""
         t = sample.tick
         all_ne, all_dh, _, _ = deviations(sample.fixes)
-        ne, dh, n_pos, n_hdg = _excluding(all_ne, all_dh, excluded)
-        cfg = self.cfg
-        k_lat, k_lon, k_hdg = cfg.k("lat", n_pos), cfg.k("lon", n_pos), cfg.k("hdg", n_hdg)
+        if excluded:
+            ne, dh, n_pos, n_hdg = _excluding(all_ne, all_dh, excluded)
+        else:  # what _excluding gives for no exclusion
+            ne, dh = all_ne, all_dh
+            n_pos, n_hdg = len(ne) - ne.count(None), len(dh) - dh.count(None)
+        k = self._k.get((n_pos, n_hdg))
+        if k is None:
+            cfg = self.cfg
+            k = self._k[(n_pos, n_hdg)] = (cfg.k("lat", n_pos), cfg.k("lon", n_pos), cfg.k("hdg", n_hdg))
+        k_lat, k_lon, k_hdg = k
         pair = self.n_ins >= 3 and (n_pos == 2 or n_hdg == 2)
         share = self._pair_shares(ne, dh, n_pos, n_hdg) if pair else None
         for j in range(self.n_ins):
@@ -503,18 +560,20 @@ class Estimator:
         pw, hw = self.position[j], self.heading[j]
         min_n = self.sampling.min_samples
         h = hat or (None, None, None)
-        lat = self._channel(j, "lat", t, pw, 0, has_position, h[0], shares[0])
-        lon = self._channel(j, "lon", t, pw, 1, has_position, h[1], shares[1])
-        hdg = self._channel(j, "hdg", t, hw, 0, has_heading, h[2], shares[2])
+        histories = self._histories[j]
+        lat = self._channel(histories[0], t, pw, 0, has_position, h[0], shares[0])
+        lon = self._channel(histories[1], t, pw, 1, has_position, h[1], shares[1])
+        hdg = self._channel(histories[2], t, hw, 0, has_heading, h[2], shares[2])
         r = None
-        if pw.count >= min_n and pw.s2[0] > 0 and pw.s2[1] > 0:
-            r = max(-1.0, min(1.0, pw.sxy / math.sqrt(pw.s2[0] * pw.s2[1])))
-        valid = has_position and pw.count >= min_n
+        n = pw.count
+        s2 = pw.s2
+        if n >= min_n and s2[0] > 0 and s2[1] > 0:
+            r = max(-1.0, min(1.0, pw.sxy / math.sqrt(s2[0] * s2[1])))
         return InsIndices(
             ins=j,
             tick=t,
-            n=pw.count,
-            valid=valid,
+            n=n,
+            valid=has_position and n >= min_n,
             lat=lat,
             lon=lon,
             hdg=hdg,
@@ -525,8 +584,7 @@ class Estimator:
 
     def _channel(
         self,
-        j: int,
-        channel: str,
+        history: MaxHistory,
         t: float,
         window: MomentWindow,
         dim: int,
@@ -535,14 +593,13 @@ class Estimator:
         dof_share: float = 1.0,
     ) -> ChannelIndices:
         cfg = self.cfg
-        n, s2, s4 = window.count, window.s2[dim], window.s4[dim]
-        history = self.kurtosis_history[(j, channel)]
+        n, s2 = window.count, window.s2[dim]
         dof = n - cfg.dof_correction
         rmse = math.sqrt(max(s2, 0.0) / dof) if dof > 0 else None
         clamped = False
         if hat is not None:
             rmse, clamped = hat
-        kurtosis = n * s4 / (s2 * s2) - 3.0 if s2 > 0 and n >= 2 else None
+        kurtosis = n * window.s4[dim] / (s2 * s2) - 3.0 if s2 > 0 and n >= 2 else None
         if present and kurtosis is not None and n >= self.sampling.min_samples:
             history.push(t, kurtosis)
         bound = history.maximum(t)
@@ -555,15 +612,7 @@ class Estimator:
             nu *= dof_share
             widening = prediction_factor(cfg.probability, nu)
             limiting = pearson_quantile(cfg.probability, bound) * widening * rmse
-        return ChannelIndices(
-            n=n,
-            rmse=rmse,
-            kurtosis=kurtosis,
-            kurtosis_bound=bound,
-            limiting_error=limiting,
-            clamped=clamped,
-            dof=nu,
-        )
+        return ChannelIndices(n, rmse, kurtosis, bound, limiting, clamped, nu)
 
 
 def _hat_shares(hat: list[list[tuple[float, bool] | None]]) -> list[tuple[float, float, float]]:
