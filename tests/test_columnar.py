@@ -257,8 +257,8 @@ class EveryRow:
     def begin(self, t: float) -> None:
         self.pipeline.begin(t)
 
-    def add_block(self, block: ReadingBlock) -> None:
-        self.pipeline.add_block(block)
+    def add_until(self, block: ReadingBlock, stop: int) -> None:
+        self.pipeline.add_until(block, stop)
 
     def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
         return start

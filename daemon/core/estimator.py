@@ -299,7 +299,8 @@ class MomentWindow:
         self.count = count + 1
         self._changes += 1
         self._pushes += 1
-        if self._pushes >= RECOMPUTE_EVERY and self._pushes >= self.count:  # once per window turnover: O(1) amortised
+        pushes = self._pushes  # once per window turnover: O(1) amortised
+        if pushes >= RECOMPUTE_EVERY and pushes >= self.count:
             self.recompute()
 
     def expire(self, now: float) -> None:

@@ -82,6 +82,8 @@ class Pipeline:
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
         self.last: TickResult | None = None
         self.last_reading: list[Reading | None] = [None] * n
+        self._block: ReadingBlock | None = None  # being added, its rows before _stop in
+        self._stop = 0
         self.indices: list[InsIndices | None] = [None] * n  # the current estimates (fusion weights)
         self.fused: FusedFix | None = None
         # a priori RMSE per INS (lat m, lon m, hdg deg): from the config, then the larger of it
@@ -120,13 +122,31 @@ class Pipeline:
             self.epochs.start(t)
 
     def add_block(self, block: ReadingBlock) -> None:
-        if not len(block):
+        self.add_until(block, len(block))
+
+    def add_until(self, block: ReadingBlock, stop: int) -> None:
+        """The block's readings of the rows before ``stop``, those before the last call's
+        ``stop`` of the same block being in already (``Sampler.add_until``)."""
+        if block is not self._block:
+            self._note_last_readings()
+            self._block, self._stop = block, 0
+        if stop <= self._stop:
             return
-        self.sampler.add_block(block)
+        self.sampler.add_until(block, stop)
         if self.epochs is not None:
-            self.epochs.add_block(block)
-        for reading in block.last_of_each_ins():
-            self.last_reading[reading.ins] = reading
+            self.epochs.add_until(block, stop)
+        self._stop = stop
+        if stop >= len(block):
+            self._note_last_readings()
+
+    def _note_last_readings(self) -> None:
+        """``last_reading`` from the rows added of the block being added, once they are all in
+        or another block comes (the daemon adds whole blocks; ``analyze`` never looks)."""
+        block, stop = self._block, self._stop
+        self._block, self._stop = None, 0
+        if block is not None and stop:
+            for reading in block.take(slice(0, stop)).last_of_each_ins():
+                self.last_reading[reading.ins] = reading
 
     def next_due(self) -> float | None:
         """The earliest clock at which ``advance`` can give a result (None: not scheduled)."""
@@ -136,7 +156,7 @@ class Pipeline:
             due = epochs.next_tick
         return due
 
-    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
+    def resolution_bound(self, block: ReadingBlock, now: Sequence[float], start: int) -> int:
         """The first row of ``block`` after whose addition ``advance(now[row])`` could give a
         result; ``advance`` at the rows before it gives nothing and changes nothing (the data
         clock never steps back, so the epochs' step-back reset does not arise)."""
@@ -337,8 +357,8 @@ class Schedule(Protocol[R]):
     """What ``OfflineRun`` drives: a pipeline (its results) or a bare sampler (its samples)."""
 
     def begin(self, t: float) -> None: ...
-    def add_block(self, block: ReadingBlock) -> None: ...
-    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int: ...
+    def add_until(self, block: ReadingBlock, stop: int) -> None: ...
+    def resolution_bound(self, block: ReadingBlock, now: Sequence[float], start: int) -> int: ...
     def advance(self, now: float) -> list[R]: ...
 
 
@@ -363,12 +383,12 @@ class OfflineRun(Generic[R]):
         if not len(block):
             return []
         schedule, clock = self.schedule, self.clock
-        now = clock.running(block.time)
+        now = clock.running(block.time).tolist()
         results: list[R] = []
         start = 0
         if clock.latest is None:  # the first reading starts the schedules
-            clock.observe_until(float(now[0]))
-            schedule.add_block(block.take(slice(0, 1)))
+            clock.observe_until(now[0])
+            schedule.add_until(block, 1)
             schedule.begin(float(block.time[0]) if self._start is None else self._start)
             results += schedule.advance(clock.now())
             start = 1
@@ -376,11 +396,11 @@ class OfflineRun(Generic[R]):
         while start < n:
             row = schedule.resolution_bound(block, now, start)
             if row >= n:
-                schedule.add_block(block.take(slice(start, n)))
-                clock.observe_until(float(now[-1]))
+                schedule.add_until(block, n)
+                clock.observe_until(now[-1])
                 break
-            schedule.add_block(block.take(slice(start, row + 1)))
-            clock.observe_until(float(now[row]))
+            schedule.add_until(block, row + 1)
+            clock.observe_until(now[row])
             results += schedule.advance(clock.now())
             start = row + 1
         return results

@@ -24,8 +24,11 @@ wall clock in ``run`` (daemon/core/clock.py).  Nothing here reads the system tim
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -44,51 +47,6 @@ class _Track:
 
     times: deque[float]
     values: deque[tuple[float, ...]]
-
-    def add_block(self, times: np.ndarray, columns: tuple[np.ndarray, ...], tick: float | None) -> None:
-        """Readings in arrival order (one value per row of ``columns``), as one at a time: a
-        time older than the newest kept is dropped (the parser counts real backward jumps),
-        the same time replaces the value (a second sentence of the same epoch); then only
-        the last reading at or before ``tick`` and those after it are kept."""
-        if not times.size:
-            return
-        newest = self.times[-1] if self.times else -math.inf
-        before = np.maximum.accumulate(np.concatenate(([newest], times)))[:-1]  # newest kept before each
-        used = np.flatnonzero(times >= before)
-        if not used.size:
-            return
-        group = np.cumsum(times[used] > before[used])  # 0: the time of the newest already kept
-        rows = used[np.append(group[1:] != group[:-1], True)]
-        if group[0] == 0 and self.times:
-            self.values[-1] = tuple(c[rows[0]].item() for c in columns)
-            rows = rows[1:]
-        kept = times[rows]
-        at_or_before = int(np.searchsorted(kept, tick, side="right")) if tick is not None else 0
-        self.extend_newer(
-            kept.tolist(), list(zip(*(c[rows].tolist() for c in columns), strict=True)), at_or_before, tick
-        )
-
-    def extend_newer(
-        self, times: list[float], values: list[tuple[float, ...]], at_or_before: int, tick: float | None
-    ) -> None:
-        """Append readings all newer than the track's newest and increasing, the first
-        ``at_or_before`` of them at or before ``tick``."""
-        if at_or_before:
-            # what the track held is older than the newest reading at or before the tick: gone
-            self.times.clear()
-            self.values.clear()
-            times, values = times[at_or_before - 1 :], values[at_or_before - 1 :]
-        if len(times) > MAX_TRACK:
-            self.times.clear()
-            self.values.clear()
-            times, values = times[-MAX_TRACK:], values[-MAX_TRACK:]
-        self.times.extend(times)
-        self.values.extend(values)
-        while len(self.times) > MAX_TRACK:
-            self.times.popleft()
-            self.values.popleft()
-        if tick is not None:
-            self.prune(tick)
 
     def prune(self, tick: float) -> None:
         """Keep the last reading at or before ``tick`` and everything after it."""
@@ -134,6 +92,63 @@ class _Track:
         return found[1]
 
 
+class _Staged:
+    """One track's readings of the block being added (``Sampler.add_until``), those kept by
+    the rule of a block taken one reading after the other: a time older than the track's
+    newest is dropped (the parser counts real backward jumps), the same time replaces the
+    value (a second sentence of the same epoch).  So the kept times never decrease, and a
+    tick's neighbours are found by bisection."""
+
+    __slots__ = ("columns", "first_replaces", "next", "rows", "times")
+
+    def __init__(
+        self, rows: list[int], times: list[float], columns: tuple[np.ndarray, ...], first_replaces: bool
+    ) -> None:
+        self.rows = rows  # the block's rows, increasing
+        self.times = times
+        self.columns = columns  # the block's value columns of this kind
+        self.first_replaces = first_replaces  # the first time is the track's newest before the block
+        self.next = 0  # the first not yet in the track
+
+    def add_until(self, track: _Track, stop: int, tick: float | None) -> None:
+        """Into the track, the readings of rows before ``stop``; then only the last at or
+        before ``tick`` and those after it are kept, at most MAX_TRACK."""
+        begin = self.next
+        end = bisect_right(self.rows, stop - 1, begin)
+        if end == begin:
+            return
+        self.next = end
+        times = self.times
+        first = begin
+        if tick is not None:
+            after = bisect_right(times, tick, begin, end)
+            if after > begin:  # what comes before the last time at or before the tick is pruned anyway
+                group = bisect_left(times, times[after - 1], 0, after)
+                if group > begin or (group == 0 and not self.first_replaces):
+                    first = group
+                    track.times.clear()  # older than a reading at or before the tick
+                    track.values.clear()
+        kept_times, kept_values, columns, rows = track.times, track.values, self.columns, self.rows
+        for i in range(first, end):
+            t = times[i]
+            value = tuple([c[rows[i]].item() for c in columns])
+            if kept_times and t == kept_times[-1]:
+                kept_values[-1] = value
+            else:
+                kept_times.append(t)
+                kept_values.append(value)
+        while len(kept_times) > MAX_TRACK:
+            kept_times.popleft()
+            kept_values.popleft()
+        if tick is not None:
+            track.prune(tick)
+
+    def first_after(self, tick: float) -> int | None:
+        """The row of the first reading not yet added whose time is after ``tick``."""
+        k = bisect_right(self.times, tick, self.next)
+        return self.rows[k] if k < len(self.rows) else None
+
+
 class Sampler:
     """Collects readings and turns them into one Sample per tick."""
 
@@ -147,6 +162,10 @@ class Sampler:
         self.next_tick: float | None = None
         self.skipped_ticks = 0
         self._waiting: list[Reading] = []  # added one by one, not yet in the tracks
+        # the block being added: its readings per track (3·ins: position, + 1: heading, + 2: motion)
+        self._block: ReadingBlock | None = None
+        self._staged: list[_Staged | None] = []
+        self._stop = 0  # the rows of the block before it are in the tracks
 
     def first_tick_after(self, t: float) -> float:
         """The first UTC multiple of ``interval`` strictly after t."""
@@ -181,64 +200,76 @@ class Sampler:
             self.add_block(block)
 
     def add_block(self, block: ReadingBlock) -> None:
-        self._take_waiting()
-        n = len(block)
-        if not n:
-            return
+        """All readings of the block, in order."""
+        self.add_until(block, len(block))
+
+    def add_until(self, block: ReadingBlock, stop: int) -> None:
+        """The block's readings of the rows before ``stop`` (those before the last call's
+        ``stop`` of the same block are in already): ``analyze`` adds a log's chunk up to
+        each row at which a tick may resolve, and the chunk is sorted into its tracks once."""
+        if block is not self._block:
+            self._take_waiting()
+            self._finish_block()
+            if not len(block):
+                return
+            self._stage(block)
         tick = self.next_tick  # memory stays bounded between hourly ticks
+        kinds = (self.positions, self.headings, self.motions)
+        for k, staged in enumerate(self._staged):
+            if staged is not None:
+                staged.add_until(kinds[k % KINDS][k // KINDS], stop, tick)
+        self._stop = stop
+        if stop >= len(block):
+            self._block = None
+
+    def _finish_block(self) -> None:
+        """The rest of the block being added, before another one."""
+        if self._block is not None:
+            self.add_until(self._block, len(self._block))
+
+    def _stage(self, block: ReadingBlock) -> None:
+        """Sort the block's readings into their tracks, as taken one after the other
+        (``_Staged``): for every track at once, a reading is kept when its time is at least
+        the track's newest before it, which ranks the times in whole numbers and takes a
+        running maximum per track."""
         position = np.flatnonzero(~(np.isnan(block.lat) | np.isnan(block.lon)))
         heading = np.flatnonzero(~np.isnan(block.heading))
         motion = np.flatnonzero(~(np.isnan(block.sog) & np.isnan(block.cog)))
-        # one track per INS and kind (3·ins: position, + 1: heading, + 2: motion), arrival order kept
         rows = np.concatenate((position, heading, motion))
         key = KINDS * block.ins[rows]
         key[position.size : position.size + heading.size] += 1
         key[position.size + heading.size :] += 2
-        order = np.argsort(key, kind="stable")
+        order = np.argsort(key, kind="stable")  # arrival order kept within a track
         rows, key = rows[order], key[order]
         times = block.time[rows]
-        # of consecutive readings of one time in a track, the last one's value is kept
-        same = (times[1:] == times[:-1]) & (key[1:] == key[:-1])
-        if same.any():
-            last = np.flatnonzero(np.append(~same, True))
-            rows, key, times = rows[last], key[last], times[last]
-        bounds = np.searchsorted(key, np.arange(KINDS * self.n_ins + 1))
-        # the common case, for every track at once: each track's readings increase.  Two shapes
-        # of one rule: ``_Track.add_block`` is the whole rule, this its increasing case without
-        # its dozen numpy calls per track, which a live block or a 1 s tick's block of a few
-        # readings would pay nine times (tests/test_columnar.py holds the two equal)
-        increasing = bool(np.all((times[1:] > times[:-1]) | (key[1:] != key[:-1])))
-        if tick is not None:
-            at_or_before = np.concatenate(([0], np.cumsum(times <= tick)))[bounds]
-            counts = (at_or_before[1:] - at_or_before[:-1]).tolist()
-        else:
-            counts = [0] * (KINDS * self.n_ins)
-        lat, lon, hdg = block.lat[rows], block.lon[rows], block.heading[rows]
-        sog, cog = block.sog[rows], block.cog[rows]
-        listed = times.tolist()
+        n_tracks = KINDS * self.n_ins
         kinds = (self.positions, self.headings, self.motions)
-        for k, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True)):
-            if a == b:
-                continue
-            ins, kind = divmod(k, KINDS)
-            track = kinds[kind][ins]
-            columns = ((lat[a:b], lon[a:b]), (hdg[a:b],), (sog[a:b], cog[a:b]))[kind]
-            newest = track.times[-1] if track.times else -math.inf
-            if not increasing or listed[a] < newest:
-                track.add_block(times[a:b], columns, tick)
-                continue
-            count, skip = counts[k], 0
-            if listed[a] == newest:  # a second sentence of the track's newest epoch
-                track.values[-1] = tuple(c[0].item() for c in columns)
-                skip, count = 1, max(count - 1, 0)
-            skip += max(count - 1, 0)  # older than the last at or before the tick: pruned anyway
-            if a + skip < b:
-                values = list(zip(*(c[skip:].tolist() for c in columns), strict=True))
-                track.extend_newer(listed[a + skip : b], values, min(count, 1), tick)
-            elif tick is not None:
-                track.prune(tick)
+        tracks = [kinds[k % KINDS][k // KINDS] for k in range(n_tracks)]
+        newest = np.array([tr.times[-1] if tr.times else -math.inf for tr in tracks])
+        # each track's newest, then its readings, in one sequence of ranks offset per track
+        ranks = np.unique(np.concatenate((newest, times)), return_inverse=True)[1].ravel()
+        span = np.int64(ranks.size + 1)
+        sequence = np.empty(n_tracks + rows.size, np.int64)
+        at = np.arange(rows.size) + key + 1
+        starts = np.searchsorted(key, np.arange(n_tracks)) + np.arange(n_tracks)
+        sequence[starts] = ranks[:n_tracks] + np.arange(n_tracks) * span
+        mine = ranks[n_tracks:] + key * span
+        sequence[at] = mine
+        before = np.maximum.accumulate(sequence)[at - 1]  # the newest before each reading
+        kept = mine >= before
+        rows, key, times = rows[kept], key[kept], times[kept]
+        first_replaces = (mine == before)[kept]
+        bounds = np.searchsorted(key, np.arange(n_tracks + 1)).tolist()
+        rows_l, times_l, replaces = rows.tolist(), times.tolist(), first_replaces.tolist()
+        columns = ((block.lat, block.lon), (block.heading,), (block.sog, block.cog))
+        self._staged = [
+            _Staged(rows_l[a:b], times_l[a:b], columns[k % KINDS], replaces[a]) if a < b else None
+            for k, (a, b) in enumerate(pairwise(bounds))
+        ]
+        self._block = block
+        self._stop = 0
 
-    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
+    def resolution_bound(self, block: ReadingBlock, now: Sequence[float], start: int) -> int:
         """The first row of ``block`` (from ``start``; ``now`` the clock after each row) at
         which ``due`` could give a sample, the rows before it added: before it, ``due`` would
         give nothing and change nothing.  ``len(block)`` when no row of it can."""
@@ -246,26 +277,24 @@ class Sampler:
         tick = self.next_tick
         if tick is None:
             return start
-        n = now.size
-        first = start + int(np.searchsorted(now[start:], tick, side="left"))  # now >= tick
+        n = len(now)
+        first = bisect_left(now, tick, start)  # now >= tick
         if first >= n:
             return n
+        if block is not self._block:
+            self.add_until(block, start)  # the rows before start are in
         m = self.max_age
-        aged = first + int(np.searchsorted(now[first:], tick + m, side="left"))  # now >= tick + max_age
+        aged = bisect_left(now, tick + m, first)  # now >= tick + max_age
         bound = first
-        window = slice(start, aged)
+        staged = self._staged
         for j, tracks in enumerate(zip(self.positions, self.headings, strict=True)):
             for kind, track in enumerate(tracks):
                 if track.resolved(tick, -math.inf, m):
                     continue  # it holds no tick back
                 # waiting for its first reading after the tick
-                mine = (block.time[window] > tick) & (block.ins[window] == j)
-                if kind == 0:
-                    mine &= ~np.isnan(block.lat[window])
-                else:
-                    mine &= ~np.isnan(block.heading[window])
-                hit = np.flatnonzero(mine)
-                bound = max(bound, start + int(hit[0]) if hit.size else aged)
+                mine = staged[KINDS * j + kind]
+                row = mine.first_after(tick) if mine is not None else None
+                bound = max(bound, aged if row is None else min(row, aged))
         return min(bound, aged)
 
     def due(self, now: float) -> list[Sample]:
