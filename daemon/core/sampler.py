@@ -229,9 +229,8 @@ class Sampler:
 
     def _stage(self, block: ReadingBlock) -> None:
         """Sort the block's readings into their tracks, as taken one after the other
-        (``_Staged``): for every track at once, a reading is kept when its time is at least
-        the track's newest before it, which ranks the times in whole numbers and takes a
-        running maximum per track."""
+        (``_Staged``): a reading is kept when its time is at least the track's newest before
+        it, so a track whose times never decrease keeps them all."""
         position = np.flatnonzero(~(np.isnan(block.lat) | np.isnan(block.lon)))
         heading = np.flatnonzero(~np.isnan(block.heading))
         motion = np.flatnonzero(~(np.isnan(block.sog) & np.isnan(block.cog)))
@@ -246,25 +245,28 @@ class Sampler:
         kinds = (self.positions, self.headings, self.motions)
         tracks = [kinds[k % KINDS][k // KINDS] for k in range(n_tracks)]
         newest = np.array([tr.times[-1] if tr.times else -math.inf for tr in tracks])
-        # each track's newest, then its readings, in one sequence of ranks offset per track
-        ranks = np.unique(np.concatenate((newest, times)), return_inverse=True)[1].ravel()
-        span = np.int64(ranks.size + 1)
-        sequence = np.empty(n_tracks + rows.size, np.int64)
-        at = np.arange(rows.size) + key + 1
-        starts = np.searchsorted(key, np.arange(n_tracks)) + np.arange(n_tracks)
-        sequence[starts] = ranks[:n_tracks] + np.arange(n_tracks) * span
-        mine = ranks[n_tracks:] + key * span
-        sequence[at] = mine
-        before = np.maximum.accumulate(sequence)[at - 1]  # the newest before each reading
-        kept = mine >= before
-        rows, key, times = rows[kept], key[kept], times[kept]
-        first_replaces = (mine == before)[kept]
-        bounds = np.searchsorted(key, np.arange(n_tracks + 1)).tolist()
-        rows_l, times_l, replaces = rows.tolist(), times.tolist(), first_replaces.tolist()
+        bounds = np.searchsorted(key, np.arange(n_tracks + 1))
+        firsts = bounds[:-1][bounds[:-1] < bounds[1:]]  # each non-empty track's first reading
+        previous = np.empty_like(times)  # the time before each reading in its track
+        previous[1:] = times[:-1]
+        previous[firsts] = newest[key[firsts]]
+        back = np.flatnonzero(times < previous)
+        if back.size:  # a track stepping back: the running maximum of its times says what stays
+            kept = np.ones(times.size, bool)
+            for k in np.unique(key[back]).tolist():
+                a, b = int(bounds[k]), int(bounds[k + 1])
+                before = np.maximum.accumulate(np.concatenate(([newest[k]], times[a:b])))[:-1]
+                kept[a:b] = times[a:b] >= before
+            rows, key, times = rows[kept], key[kept], times[kept]
+            bounds = np.searchsorted(key, np.arange(n_tracks + 1))
+        bounds_l = bounds.tolist()
+        rows_l, times_l, newest_l = rows.tolist(), times.tolist(), newest.tolist()
         columns = ((block.lat, block.lon), (block.heading,), (block.sog, block.cog))
         self._staged = [
-            _Staged(rows_l[a:b], times_l[a:b], columns[k % KINDS], replaces[a]) if a < b else None
-            for k, (a, b) in enumerate(pairwise(bounds))
+            _Staged(rows_l[a:b], times_l[a:b], columns[k % KINDS], times_l[a] == newest_l[k])
+            if a < b
+            else None
+            for k, (a, b) in enumerate(pairwise(bounds_l))
         ]
         self._block = block
         self._stop = 0
