@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from trinav.core.fusion import ellipse
 from trinav.core.records import DOUBTFUL, INVALID, FusedFix, InsIndices
-from trinav.core.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP, VTG
+from trinav.core.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP, VTG, hhmmss
 
 Apriori = tuple[float | None, float | None, float | None]
 
@@ -59,6 +59,14 @@ class Emitter:
         self.probability = f"{probability:g}"
         self.min_samples = min_samples
         self.talker = talker
+        self._addresses = (TNVA.address(manufacturer), TNVL.address(manufacturer), TNVP.address(manufacturer))
+        self._time: tuple[float, str] | None = None  # the last tick's hhmmss: a tick's sentences share it
+
+    def _hhmmss(self, tick: float) -> str:
+        cached = self._time
+        if cached is None or cached[0] != tick:
+            cached = self._time = (tick, hhmmss(tick))
+        return cached[1]
 
     def render(
         self,
@@ -134,50 +142,31 @@ class Emitter:
     def render_apriori(self, tick: float, ins: int, prior: Apriori) -> Sentence:
         """A when the a priori RMSE of latitude and longitude are known (heading may lag)."""
         known = prior[0] is not None and prior[1] is not None
-        values = {
-            "time": tick,
-            "ins": ins + 1,
-            "m_lat": prior[0] if known else None,
-            "m_lon": prior[1] if known else None,
-            "m_hdg": prior[2] if known else None,
-            "status": "A" if known else "V",
-        }
-        return Sentence("TNVP", TNVP.render(self.manufacturer, values), tick)
+        row = (
+            self._hhmmss(tick),
+            ins + 1,
+            prior[0] if known else None,
+            prior[1] if known else None,
+            prior[2] if known else None,
+            "A" if known else "V",
+        )
+        return Sentence("TNVP", TNVP.render_row(self._addresses[2], row), tick)
 
     def render_ins(self, ix: InsIndices, mark: str | None = None) -> list[Sentence]:
         ok = ix.valid and mark != INVALID
         hdg_ok = ok and ix.hdg.n >= self.min_samples
-
-        def pick(value: float | None, show: bool) -> float | None:
-            return value if show else None
-
         status = status_letter(ix, mark)
-        a = TNVA.render(
-            self.manufacturer,
-            {
-                "time": ix.tick,
-                "ins": ix.ins + 1,
-                "n": ix.n,
-                "m_lat": pick(ix.lat.rmse, ok),
-                "m_lon": pick(ix.lon.rmse, ok),
-                "m_hdg": pick(ix.hdg.rmse, hdg_ok),
-                "E_lat": pick(ix.lat.kurtosis, ok),
-                "E_lon": pick(ix.lon.kurtosis, ok),
-                "E_hdg": pick(ix.hdg.kurtosis, hdg_ok),
-                "r": pick(ix.correlation, ok),
-                "status": status,
-            },
-        )
-        lim = TNVL.render(
-            self.manufacturer,
-            {
-                "time": ix.tick,
-                "ins": ix.ins + 1,
-                "P": self.probability,
-                "L_lat": pick(ix.lat.limiting_error, ok),
-                "L_lon": pick(ix.lon.limiting_error, ok),
-                "L_hdg": pick(ix.hdg.limiting_error, hdg_ok),
-                "status": status,
-            },
-        )
-        return [Sentence("TNVA", a, ix.tick), Sentence("TNVL", lim, ix.tick)]
+        time, ins = self._hhmmss(ix.tick), ix.ins + 1
+        lat, lon, hdg, n, r = ix.lat, ix.lon, ix.hdg, ix.n, ix.correlation
+        if ok:
+            a = [time, ins, n, lat.rmse, lon.rmse, None, lat.kurtosis, lon.kurtosis, None, r, status]
+            lim = [time, ins, self.probability, lat.limiting_error, lon.limiting_error, None, status]
+            if hdg_ok:
+                a[5], a[8], lim[5] = hdg.rmse, hdg.kurtosis, hdg.limiting_error
+        else:  # V: the numbers left empty
+            a = [time, ins, n, None, None, None, None, None, None, None, status]
+            lim = [time, ins, self.probability, None, None, None, status]
+        return [
+            Sentence("TNVA", TNVA.render_row(self._addresses[0], a), ix.tick),
+            Sentence("TNVL", TNVL.render_row(self._addresses[1], lim), ix.tick),
+        ]

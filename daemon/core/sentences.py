@@ -12,7 +12,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import reduce
 from operator import xor
@@ -200,19 +200,18 @@ _RENDER: dict[str, Callable[[object], str]] = {
 }
 
 
-Plan = tuple[tuple[str, Callable[[object], str], object], ...]  # (name, renderer, default) per field
+Plan = tuple[tuple[Callable[[object], str], object], ...]  # (renderer, default) per field
 
 
 def _plan(fields: tuple[Field, ...]) -> Plan:
-    return tuple((f.name, _RENDER[f.kind], f.default) for f in fields)
+    return tuple((_RENDER[f.kind], f.default) for f in fields)
 
 
-def _render_fields(address: str, plan: Plan, values: Mapping[str, object]) -> str:
-    get = values.get
+def _render_fields(address: str, plan: Plan, values: Sequence[object]) -> str:
+    """The framed line of ``address`` and one value per field, in the fields' order."""
     parts = [address]
     append = parts.append
-    for name, render, default in plan:
-        value = get(name)
+    for (render, default), value in zip(plan, values, strict=True):
         append(render(default if value is None else value))
     line = frame(",".join(parts))
     if len(line) > MAX_SENTENCE:
@@ -238,12 +237,23 @@ class SentenceSpec:
     suffix: str  # e.g. "A" for $PTNVA
     fields: tuple[Field, ...]
     plan: Plan = field(init=False, repr=False, compare=False)
+    names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plan", _plan(self.fields))
+        object.__setattr__(self, "names", tuple(f.name for f in self.fields))
+
+    def address(self, manufacturer: str) -> str:
+        return f"P{manufacturer}{self.suffix}"
 
     def render(self, manufacturer: str, values: Mapping[str, object]) -> str:
-        return _render_fields(f"P{manufacturer}{self.suffix}", self.plan, values)
+        get = values.get
+        return _render_fields(self.address(manufacturer), self.plan, [get(name) for name in self.names])
+
+    def render_row(self, address: str, row: Sequence[object]) -> str:
+        """``render`` of the values given in the fields' order (None: absent), at an
+        ``address`` from :meth:`address`: a tick's sentences without a mapping each."""
+        return _render_fields(address, self.plan, row)
 
     def parse(self, line: str, manufacturer: str) -> dict[str, object]:
         parts = unframe(line).split(",")
@@ -259,12 +269,15 @@ class StandardSpec:
     formatter: str
     fields: tuple[Field, ...]
     plan: Plan = field(init=False, repr=False, compare=False)
+    names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plan", _plan(self.fields))
+        object.__setattr__(self, "names", tuple(f.name for f in self.fields))
 
     def render(self, talker: str, values: Mapping[str, object]) -> str:
-        return _render_fields(f"{talker}{self.formatter}", self.plan, values)
+        get = values.get
+        return _render_fields(f"{talker}{self.formatter}", self.plan, [get(name) for name in self.names])
 
     def parse(self, line: str) -> tuple[str, dict[str, object]]:
         """(talker, values) of a line of this formatter; raises SentenceError."""
