@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -15,6 +16,7 @@ from trinav.core.estimator import (
     deviations,
     effective_dof,
     effective_samples,
+    fft_length,
     grubbs_sigmas,
     hat_dof_factor,
     pearson_quantile,
@@ -321,3 +323,63 @@ def test_ring_buffer_keeps_the_samples_in_order_across_growth_and_wrap() -> None
     for k in range(1000):
         big.push(float(k), (float(k),))
     assert big.count == 1000 and [t for t, _ in big.entries] == [float(k) for k in range(1000)]
+
+
+@pytest.mark.parametrize("dims", [1, 2])
+def test_running_sums_with_irregular_expiries_equal_a_recomputation(dims: int) -> None:
+    """Σx², Σx⁴, Σx·y and the lag-one Σx_i·x_{i+1}, kept by push and expire over ticks that
+    come irregularly (several samples leave at once, the window empties and refills), equal
+    their sums over the samples in the window, from scratch."""
+    import random
+
+    rng = random.Random(dims)
+    w = MomentWindow(50.0, dims, lagged=True)
+    kept: list[tuple[float, tuple[float, ...]]] = []
+    t = 0.0
+    for step in range(6000):
+        t += rng.choice([0.5, 1.0, 1.0, 7.0, 60.0 if rng.random() < 0.01 else 2.0])
+        w.expire(t)
+        kept = [(s, v) for s, v in kept if s > t - 50.0]
+        if rng.random() < 0.9:
+            v = tuple(rng.gauss(0.0, rng.choice([0.5, 1.0, 3.0])) for _ in range(dims))
+            w.push(t, v)
+            kept.append((t, v))
+        assert w.count == len(kept)
+        if step % 97 or not kept:
+            continue
+        for d in range(dims):
+            xs = [v[d] for _, v in kept]
+            assert w.s2[d] == pytest.approx(math.fsum(x * x for x in xs), rel=1e-12, abs=1e-300)
+            assert w.s4[d] == pytest.approx(math.fsum(x**4 for x in xs), rel=1e-12, abs=1e-300)
+            lag = math.fsum(a * b for a, b in itertools.pairwise(xs))
+            assert w.lag[d] == pytest.approx(lag, rel=1e-12, abs=1e-12 * w.s2[d])
+        if dims == 2:
+            sxy = math.fsum(v[0] * v[1] for _, v in kept)
+            assert w.sxy == pytest.approx(sxy, rel=1e-12, abs=1e-12 * math.sqrt(w.s2[0] * w.s2[1]))
+    assert w.entries == kept
+
+
+def test_fft_length_is_the_smallest_5_smooth_length_at_or_above() -> None:
+    def smooth(x: int) -> bool:
+        for p in (2, 3, 5):
+            while x % p == 0:
+                x //= p
+        return x == 1
+
+    for m in range(1, 3000):
+        size = fft_length(m)
+        assert size >= m and smooth(size) and not any(smooth(x) for x in range(m, size))
+    assert fft_length(2 * 86_400 - 1) == 172_800 and fft_length(2 * 4_999 - 1) == 10_000
+
+
+def test_autocorrelation_dof_equals_its_lag_sums_written_out() -> None:
+    import random
+
+    rng = random.Random(7)
+    for n in (3, 10, 97, 500):
+        x = [rng.gauss(0.0, 1.0) + (0.8 * math.sin(k / 9.0)) for k in range(n)]
+        c0 = math.fsum(v * v for v in x)
+        d = 1.0 + 2.0 * math.fsum(
+            (math.fsum(x[i] * x[i + k] for i in range(n - k)) / c0) ** 2 / (1.0 - k / n) for k in range(1, n)
+        )
+        assert autocorrelation_dof(x) == pytest.approx(n / max(d, 1.0), rel=1e-12)

@@ -124,3 +124,83 @@ def test_recorded_data_start_with_a_tick_on_their_first_reading() -> None:
     u = sampler(interval=0.1)
     u.start(12.3, at_first_reading=True)
     assert u.next_tick == pytest.approx(12.3)
+
+
+def test_a_block_added_up_to_any_rows_equals_its_readings_one_at_a_time() -> None:
+    """``add_until`` sorts a block into its tracks once and adds it up to a row at a time (as
+    ``analyze`` does between ticks): the tracks and samples are those of the same readings
+    added one at a time, with repeats of a time, steps back and a track left empty."""
+    import random
+
+    from trinav.core.records import ReadingBlock
+
+    def tracks(s: Sampler) -> list:
+        return [
+            (list(tr.times), [tuple(None if v != v else v for v in value) for value in tr.values])
+            for tr in (*s.positions, *s.headings, *s.motions)
+        ]
+
+    for seed in range(8):
+        rng = random.Random(seed)
+        t = [100.0, 100.0, 100.0]
+        readings = []
+        for _ in range(400):
+            j = rng.randrange(2)  # INS-3 never delivers
+            t[j] += rng.choice([0.0, 0.25, 0.5, 1.0, -0.75, 4.0])
+            if rng.random() < 0.5:
+                readings.append(Reading(j, t[j], 59.0 + rng.random(), 10.0 + rng.random(), None, 0.0, 3.0))
+            else:
+                readings.append(Reading(j, t[j], None, None, rng.uniform(0, 360)))
+        block = ReadingBlock.of(readings)
+        stops = [*sorted(rng.sample(range(1, len(readings)), 60)), len(readings)]
+        staged, single = sampler(max_age=0.75), sampler(max_age=0.75)
+        staged.start(100.0)
+        single.start(100.0)
+        got, want, done = [], [], 0
+        for stop in stops:
+            staged.add_until(block, stop)
+            for reading in readings[done:stop]:
+                single.add_block(ReadingBlock.of([reading]))
+            done = stop
+            now = max(r.time for r in readings[:stop])
+            got += [tracks(staged), staged.due(now)]
+            want += [tracks(single), single.due(now)]
+        assert got == want
+        assert sum(len(x) for x in got[1::2]) > 50  # ticks were resolved along the way
+
+
+def test_resolution_bound_is_the_first_row_that_resolves_a_tick() -> None:
+    from trinav.core.records import ReadingBlock
+
+    s = sampler(n=2, max_age=0.5)
+    s.start(9.5)
+    rows = [
+        Reading(0, 9.9, 1.0, 1.0, 5.0),  # 0
+        Reading(1, 9.9, 2.0, 2.0, 5.0),  # 1
+        Reading(0, 10.1, 1.0, 1.0, None),  # 2: INS-1's position after tick 10, not its heading
+        Reading(0, 10.1, None, None, 6.0),  # 3
+        Reading(1, 10.2, 2.0, 2.0, 6.0),  # 4: the last track after the tick: 10 resolves here
+        Reading(1, 10.3, 2.0, 2.0, 6.0),  # 5
+    ]
+    block = ReadingBlock.of(rows)
+    now = [9.9, 9.9, 10.1, 10.1, 10.2, 10.3]
+    s.add_until(block, 1)
+    assert s.next_tick == 10.0 and s.resolution_bound(block, now, 1) == 4
+    s.add_until(block, 5)
+    (sample,) = s.due(now[4])
+    assert sample.tick == 10.0 and sample.fixes[0].heading == pytest.approx(5.5)
+    # nothing after tick 11 and the clock short of 11.5: no row of the rest resolves it
+    assert s.resolution_bound(block, now, 5) == 6
+
+
+def test_a_repeated_time_replaces_the_value_and_an_older_one_is_dropped() -> None:
+    from trinav.core.records import ReadingBlock
+
+    s = sampler(n=1, max_age=0.75)
+    s.start(9.5)
+    rows = [(9.8, 1.0), (9.8, 2.0), (9.6, 9.0), (10.2, 3.0), (10.2, 4.0)]
+    s.add_block(ReadingBlock.of([Reading(0, t, lat, 0.0, 10.0 * lat) for t, lat in rows]))
+    (sample,) = s.due(10.3)
+    # between 9.8 (its second value, 2.0) and 10.2 (4.0); 9.6 came after 9.8 and is dropped
+    assert sample.fixes[0].lat == pytest.approx(3.0) and sample.fixes[0].heading == pytest.approx(30.0)
+    assert list(s.positions[0].times) == [9.8, 10.2]

@@ -99,15 +99,12 @@ class _Staged:
     value (a second sentence of the same epoch).  So the kept times never decrease, and a
     tick's neighbours are found by bisection."""
 
-    __slots__ = ("columns", "first_replaces", "next", "rows", "times")
+    __slots__ = ("columns", "next", "rows", "times")
 
-    def __init__(
-        self, rows: list[int], times: list[float], columns: tuple[np.ndarray, ...], first_replaces: bool
-    ) -> None:
+    def __init__(self, rows: list[int], times: list[float], columns: tuple[np.ndarray, ...]) -> None:
         self.rows = rows  # the block's rows, increasing
         self.times = times
         self.columns = columns  # the block's value columns of this kind
-        self.first_replaces = first_replaces  # the first time is the track's newest before the block
         self.next = 0  # the first not yet in the track
 
     def add_until(self, track: _Track, stop: int, tick: float | None) -> None:
@@ -122,12 +119,12 @@ class _Staged:
         first = begin
         if tick is not None:
             after = bisect_right(times, tick, begin, end)
-            if after > begin:  # what comes before the last time at or before the tick is pruned anyway
-                group = bisect_left(times, times[after - 1], 0, after)
-                if group > begin or (group == 0 and not self.first_replaces):
-                    first = group
-                    track.times.clear()  # older than a reading at or before the tick
-                    track.values.clear()
+            if after > begin:
+                # the last at or before the tick holds its time's last value; the track's
+                # readings and these before it are older or of its time: pruned anyway
+                first = after - 1
+                track.times.clear()
+                track.values.clear()
         kept_times, kept_values, columns, rows = track.times, track.values, self.columns, self.rows
         for i in range(first, end):
             t = times[i]
@@ -260,12 +257,10 @@ class Sampler:
             rows, key, times = rows[kept], key[kept], times[kept]
             bounds = np.searchsorted(key, np.arange(n_tracks + 1))
         bounds_l = bounds.tolist()
-        rows_l, times_l, newest_l = rows.tolist(), times.tolist(), newest.tolist()
+        rows_l, times_l = rows.tolist(), times.tolist()
         columns = ((block.lat, block.lon), (block.heading,), (block.sog, block.cog))
         self._staged = [
-            _Staged(rows_l[a:b], times_l[a:b], columns[k % KINDS], times_l[a] == newest_l[k])
-            if a < b
-            else None
+            _Staged(rows_l[a:b], times_l[a:b], columns[k % KINDS]) if a < b else None
             for k, (a, b) in enumerate(pairwise(bounds_l))
         ]
         self._block = block
