@@ -151,11 +151,16 @@ def effective_samples(window: MomentWindow, dim: int = 0) -> float:
     """n_eff = n·(1 − ρ₁)/(1 + ρ₁), ρ₁ the lag-one autocorrelation of the window's values
     about zero (an AR(1) reading of n / (1 + 2 Σ ρ_k)); between 1 and n."""
     n = window.count
-    if n < 3 or window.s2[dim] <= 0.0:
+    s2 = window.s2[dim]
+    if n < 3 or s2 <= 0.0:
         return float(max(n, 1))
-    rho = (window.lag[dim] / (n - 1)) / (window.s2[dim] / n)
-    rho = min(max(rho, 0.0), 0.999)
-    return max(1.0, n * (1.0 - rho) / (1.0 + rho))
+    rho = (window.lag[dim] / (n - 1)) / (s2 / n)
+    if rho < 0.0:  # ρ₁ in [0, 0.999], as min(max(ρ₁, 0), 0.999) without the calls
+        rho = 0.0
+    elif rho > 0.999:
+        rho = 0.999
+    samples = n * (1.0 - rho) / (1.0 + rho)
+    return samples if samples > 1.0 else 1.0
 
 
 def deviations(
