@@ -369,9 +369,10 @@ class OfflineRun(Generic[R]):
     starts the schedules, ``begin``) and advances to the clock; the end of the data resolves
     the ticks still waiting (``finish``: the clock moved on by ``max_age``).  ``feed`` adds a
     block at once up to the first row at which ``advance`` could give a result
-    (``resolution_bound``), which gives the same results from the same data at a fraction of
-    the cost.  ``start`` starts the schedules at a given time instead of the first reading's
-    (a reference track scheduled with the INS it is compared with)."""
+    (``resolution_bound``, ``add_until``: the block is sorted into the sampler's tracks once),
+    which gives the same results from the same data at a fraction of the cost.  ``start``
+    starts the schedules at a given time instead of the first reading's (a reference track
+    scheduled with the INS it is compared with)."""
 
     def __init__(self, schedule: Schedule[R], max_age: float, start: float | None = None) -> None:
         self.schedule = schedule

@@ -1,10 +1,11 @@
 """The scheduler: ticks every ``interval`` seconds on UTC multiples of it, and the sample of
 each INS *at the tick time*.
 
-Readings come in column blocks (``add_block``: a log's chunk in ``analyze``, what arrived
-since the last loop in ``run``; ``add`` is a block of one), each block taken as its readings
-one after the other; ``resolution_bound`` tells ``analyze`` how far it can add before a tick
-could be due, so that a day at hourly ticks is a few dozen blocks, not 777,600 calls.
+Readings come in column blocks (``add_block``: what arrived since the last loop in ``run``;
+``add`` is a block of one), each block taken as its readings one after the other.  A block
+is sorted into its tracks once and may be added up to a row at a time (``add_until``: a
+log's chunk in ``analyze``); ``resolution_bound`` tells ``analyze`` how far it can add before
+a tick could be due, so that a day at hourly ticks is a few dozen additions, not 777,600.
 
 For each INS and each of position and heading: interpolate between the INS's last reading at
 or before the tick and its first after it (waiting for the latter at most ``max_age``);
