@@ -162,7 +162,8 @@ class Sampler:
         self._waiting: list[Reading] = []  # added one by one, not yet in the tracks
         # the block being added: its readings per track (3·ins: position, + 1: heading, + 2: motion)
         self._block: ReadingBlock | None = None
-        self._staged: list[_Staged | None] = []
+        self._staged: list[tuple[_Staged, _Track]] = []  # the tracks it has readings of
+        self._waited: list[tuple[_Track, _Staged | None]] = []  # position and heading tracks
         self._stop = 0  # the rows of the block before it are in the tracks
 
     def first_tick_after(self, t: float) -> float:
@@ -212,10 +213,8 @@ class Sampler:
                 return
             self._stage(block)
         tick = self.next_tick  # memory stays bounded between hourly ticks
-        kinds = (self.positions, self.headings, self.motions)
-        for k, staged in enumerate(self._staged):
-            if staged is not None:
-                staged.add_until(kinds[k % KINDS][k // KINDS], stop, tick)
+        for staged, track in self._staged:
+            staged.add_until(track, stop, tick)
         self._stop = stop
         if stop >= len(block):
             self._block = None
@@ -260,10 +259,13 @@ class Sampler:
         bounds_l = bounds.tolist()
         rows_l, times_l = rows.tolist(), times.tolist()
         columns = ((block.lat, block.lon), (block.heading,), (block.sog, block.cog))
-        self._staged = [
+        staged = [
             _Staged(rows_l[a:b], times_l[a:b], columns[k % KINDS]) if a < b else None
             for k, (a, b) in enumerate(pairwise(bounds_l))
         ]
+        self._staged = [(st, tracks[k]) for k, st in enumerate(staged) if st is not None]
+        # the position and heading tracks (those a tick waits for) and their readings to come
+        self._waited = [(tracks[k], st) for k, st in enumerate(staged) if k % KINDS != 2]
         self._block = block
         self._stop = 0
 
@@ -284,15 +286,13 @@ class Sampler:
         m = self.max_age
         aged = bisect_left(now, tick + m, first)  # now >= tick + max_age
         bound = first
-        staged = self._staged
-        for j, tracks in enumerate(zip(self.positions, self.headings, strict=True)):
-            for kind, track in enumerate(tracks):
-                if track.resolved(tick, -math.inf, m):
-                    continue  # it holds no tick back
-                # waiting for its first reading after the tick
-                mine = staged[KINDS * j + kind]
-                row = mine.first_after(tick) if mine is not None else None
-                bound = max(bound, aged if row is None else min(row, aged))
+        for track, staged in self._waited:
+            times = track.times
+            if times and times[-1] > tick:
+                continue  # it holds no tick back
+            # waiting for its first reading after the tick
+            row = staged.first_after(tick) if staged is not None else None
+            bound = max(bound, aged if row is None else min(row, aged))
         return min(bound, aged)
 
     def due(self, now: float) -> list[Sample]:
