@@ -64,14 +64,15 @@ $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 from functools import lru_cache
-from itertools import combinations
+from itertools import combinations, pairwise
 
 from scipy import special  # type: ignore[import-untyped]  # no stubs
 
 from trinav.config import IntegrityConfig
-from trinav.core.estimator import MomentWindow, effective_samples, pearson_quantile
+from trinav.core.estimator import RECOMPUTE_EVERY, pearson_quantile
 from trinav.core.records import DOUBTFUL, INVALID, VALID, InsIndices
 
 Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg deg
@@ -158,13 +159,15 @@ class Dynamics:
     is seen at once and on the right INS even where the oscillations of the INS are
     nearly in phase."""
 
-    __slots__ = ("count", "s00", "s01", "s02")
+    __slots__ = ("_phi", "count", "s00", "s01", "s02")
 
     def __init__(self) -> None:
         self.count = [0] * N_CHANNELS
         self.s00 = [0.0] * N_CHANNELS
         self.s01 = [0.0] * N_CHANNELS
         self.s02 = [0.0] * N_CHANNELS
+        # (φ₁, φ₂) per channel until the next triplet: a tick asks for them about 30 times
+        self._phi: list[tuple[float, float] | None] = [None] * N_CHANNELS
 
     def add(self, c: int, x0: float, x1: float, x2: float) -> None:
         """One triplet of a difference at consecutive consistent ticks, x0 the newest."""
@@ -172,13 +175,19 @@ class Dynamics:
         self.s00[c] += (x0 * x0 + x1 * x1 + x2 * x2) / 3.0
         self.s01[c] += (x0 * x1 + x1 * x2) / 2.0
         self.s02[c] += x0 * x2
+        self._phi[c] = None
 
     def coefficients(self, c: int) -> tuple[float, float]:
         """(φ₁, φ₂) of channel c; (1, 0), the change since the last tick, until DYNAMICS
         triplets are in.  Clamped to the stable (or, at φ₂ = −1, the oscillating) region."""
-        if self.count[c] < DYNAMICS or self.s00[c] <= 0.0:
-            return 1.0, 0.0
-        return yule_walker(self.s01[c] / self.s00[c], self.s02[c] / self.s00[c])
+        phi = self._phi[c]
+        if phi is None:
+            if self.count[c] < DYNAMICS or self.s00[c] <= 0.0:
+                phi = (1.0, 0.0)
+            else:
+                phi = yule_walker(self.s01[c] / self.s00[c], self.s02[c] / self.s00[c])
+            self._phi[c] = phi
+        return phi
 
 
 def yule_walker(rho1: float, rho2: float) -> tuple[float, float]:
@@ -198,6 +207,8 @@ def prediction(ref: float, prev: float, k: int, phi: tuple[float, float]) -> tup
     (``prev`` one tick before ``ref``), Σ_{i<k} ψ_i² the growth of its error variance over
     one tick's, ψ₀ = 1, ψ₁ = φ₁, ψ_i = φ₁ψ_{i−1} + φ₂ψ_{i−2})."""
     phi1, phi2 = phi
+    if k == 1:  # the common case, the loop below once
+        return phi1 * ref + phi2 * prev, 1.0
     p1, p0 = prev, ref
     s1, s0 = 0.0, 1.0
     growth = 0.0
@@ -208,6 +219,108 @@ def prediction(ref: float, prev: float, k: int, phi: tuple[float, float]) -> tup
     return p0, growth
 
 
+class ScalarWindow:
+    """Running Σx², Σx⁴ and Σx_i·x_{i+1} of one channel's values with tick time in
+    (t − width, t]: the sums of ``MomentWindow(width, 1, lagged=True)`` (the same ring of
+    C doubles, the same operations in the same order, the same exact recomputation once
+    per window turnover, so the same numbers to the bit), without its loops over
+    dimensions, which cost three times the arithmetic at 54 pushes a tick."""
+
+    __slots__ = ("_capacity", "_head", "_pushes", "_times", "_values", "count", "lag", "s2", "s4", "width")
+
+    def __init__(self, width: float) -> None:
+        self.width = width
+        self._capacity = 64
+        self._times = array("d", bytes(8 * self._capacity))
+        self._values = array("d", bytes(8 * self._capacity))
+        self._head = 0  # index of the oldest sample
+        self.count = 0
+        self.s2 = 0.0
+        self.s4 = 0.0
+        self.lag = 0.0  # Σ x_i·x_{i+1} over consecutive samples
+        self._pushes = 0
+
+    @property
+    def entries(self) -> list[tuple[float, float]]:
+        """The samples, oldest first (for tests; not on the hot path)."""
+        return list(zip(self._live(self._times), self._live(self._values), strict=True))
+
+    def _live(self, buf: array[float]) -> list[float]:
+        end = self._head + self.count
+        if end <= self._capacity:
+            return buf[self._head : end].tolist()
+        return buf[self._head :].tolist() + buf[: end - self._capacity].tolist()
+
+    def _grow(self) -> None:
+        pad = array("d", bytes(8 * self._capacity))
+        self._times = array("d", self._live(self._times)) + pad
+        self._values = array("d", self._live(self._values)) + pad
+        self._capacity *= 2
+        self._head = 0
+
+    def push(self, tick: float, x: float) -> None:
+        count = self.count
+        if count == self._capacity:
+            self._grow()
+        i = self._head + count
+        if i >= self._capacity:
+            i -= self._capacity
+        values = self._values
+        if count:
+            self.lag += values[i - 1] * x  # i − 1 = −1 is the ring's last slot
+        self._times[i] = tick
+        values[i] = x
+        self.count = count = count + 1
+        x2 = x * x
+        self.s2 += x2
+        self.s4 += x2 * x2
+        self._pushes += 1
+        if self._pushes >= RECOMPUTE_EVERY and self._pushes >= count:  # once per window turnover
+            self.recompute()
+
+    def expire(self, now: float) -> None:
+        oldest = now - self.width
+        times = self._times
+        if not self.count or times[self._head] > oldest:
+            return
+        values, cap = self._values, self._capacity
+        i, count = self._head, self.count
+        s2, s4, lag = self.s2, self.s4, self.lag
+        while count and times[i] <= oldest:
+            x = values[i]
+            x2 = x * x
+            s2 -= x2
+            s4 -= x2 * x2
+            nxt = i + 1 if i + 1 < cap else 0
+            if count >= 2:
+                lag -= x * values[nxt]
+            i = nxt
+            count -= 1
+        self._head, self.count = i, count
+        self.s2, self.s4, self.lag = s2, s4, lag
+        if count == 0:
+            self._head = 0
+            self.s2 = self.s4 = self.lag = 0.0
+
+    def recompute(self) -> None:
+        """The sums afresh (exactly rounded), so that subtracting expired samples never drifts."""
+        self._pushes = 0
+        xs = self._live(self._values)
+        self.s2 = math.fsum(x * x for x in xs)
+        self.s4 = math.fsum((x * x) ** 2 for x in xs)
+        self.lag = math.fsum(a * b for a, b in pairwise(xs))
+
+    def effective_samples(self) -> float:
+        """n_eff = n·(1 − ρ₁)/(1 + ρ₁), ρ₁ the lag-one autocorrelation about zero:
+        ``estimator.effective_samples`` of this window."""
+        n = self.count
+        if n < 3 or self.s2 <= 0.0:
+            return float(max(n, 1))
+        rho = (self.lag / (n - 1)) / (self.s2 / n)
+        rho = min(max(rho, 0.0), 0.999)
+        return max(1.0, n * (1.0 - rho) / (1.0 + rho))
+
+
 class Statistic:
     """The no-fault spread of one statistic (u_j or d_jk) per channel, learnt from
     consistent ticks over ``width`` seconds; its tails from the pool it shares with the
@@ -216,7 +329,7 @@ class Statistic:
     __slots__ = ("tails", "windows")
 
     def __init__(self, width: float, tails: Tails | None = None) -> None:
-        self.windows = [MomentWindow(width, 1, lagged=True) for _ in range(N_CHANNELS)]
+        self.windows = [ScalarWindow(width) for _ in range(N_CHANNELS)]
         self.tails = tails
 
     def expire(self, t: float) -> None:
@@ -224,15 +337,21 @@ class Statistic:
             w.expire(t)
 
     def learn(self, t: float, values: Values) -> None:
+        tails = self.tails
         for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
             if x is not None:
-                if self.tails is not None and w.count >= TAIL_SAMPLES // 10 and w.s2[0] > 0.0:
-                    self.tails.add(c, x / math.sqrt(w.s2[0] / w.count))
-                w.push(t, (x,))
+                if tails is not None and w.count >= TAIL_SAMPLES // 10 and w.s2 > 0.0:
+                    tails.add(c, x / math.sqrt(w.s2 / w.count))
+                w.push(t, x)
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]
-        return w.s2[0] / w.count if w.count >= min_samples and w.s2[0] > 0.0 else None
+        return w.s2 / w.count if w.count >= min_samples and w.s2 > 0.0 else None
+
+    def second_moments(self, min_samples: int) -> tuple[float | None, float | None, float | None]:
+        """``second_moment`` of the three channels."""
+        out = [w.s2 / w.count if w.count >= min_samples and w.s2 > 0.0 else None for w in self.windows]
+        return out[0], out[1], out[2]
 
     def exceedance(
         self, values: Values, alpha: float, min_samples: int, inflation: Sequence[float] | None = None
@@ -243,21 +362,26 @@ class Statistic:
         None when no channel is ready.  A position fault moves north and east: tested
         together they need a step √2 × smaller than either alone."""
         q: float | None = None
+        windows, tails = self.windows, self.tails
         for group in GROUPS:
-            z2, n_eff, kurts = 0.0, math.inf, []
+            z2, n_eff, kurt_sum, ready = 0.0, math.inf, 0.0, 0
             for c in group:
-                w, x = self.windows[c], values[c]
-                if x is None or w.count < min_samples or w.s2[0] <= 0.0:
+                x = values[c]
+                if x is None:
                     continue
-                s2 = w.s2[0] / w.count * (1.0 if inflation is None else inflation[c])
-                z2 += x * x / s2
-                n_eff = min(n_eff, effective_samples(w))
-                pooled = None if self.tails is None else self.tails.kurtosis(c)
-                kurts.append(w.count * w.s4[0] / (w.s2[0] * w.s2[0]) - 3.0 if pooled is None else pooled)
-            if not kurts:
+                w = windows[c]
+                n, s2 = w.count, w.s2
+                if n < min_samples or s2 <= 0.0:
+                    continue
+                z2 += x * x / (s2 / n if inflation is None else s2 / n * inflation[c])
+                n_eff = min(n_eff, w.effective_samples())
+                pooled = None if tails is None else tails.kurtosis(c)
+                kurt_sum += n * w.s4 / (s2 * s2) - 3.0 if pooled is None else pooled
+                ready += 1
+            if not ready:
                 continue
-            kurt = round(sum(kurts) / len(kurts), 1)
-            k = (threshold if len(kurts) == 1 else threshold_2d)(alpha, round(n_eff, 1), kurt)
+            kurt = round(kurt_sum / ready, 1)
+            k = (threshold if ready == 1 else threshold_2d)(alpha, round(n_eff, 1), kurt)
             q = max(q or 0.0, math.sqrt(z2) / k)
         return q
 
@@ -265,6 +389,9 @@ class Statistic:
 def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values]) -> Values:
     """INS j less the weighted mean of ``others`` (weights 1/σ², equal where unknown), per
     channel: Σ_k w_k·(y_j − y_k) / Σ_k w_k."""
+    if len(others) == 2:
+        a, b = others
+        return _residual_of_two(dev[j], dev[a], dev[b], weights[a], weights[b])
     out: list[float | None] = []
     for c in range(N_CHANNELS):
         x = dev[j][c]
@@ -279,6 +406,30 @@ def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values
     return tuple(out)  # type: ignore[return-value]  # None ruled out just before; mypy does not narrow indexed or generated values
 
 
+def _residual_of_two(y: Values, ya: Values, yb: Values, wa: Values, wb: Values) -> Values:
+    """``_residual`` against two INS a and b (three INS): the sums of one or two terms,
+    which ``math.fsum`` rounds once as a plain sum does."""
+    out: list[float | None] = []
+    for c in range(N_CHANNELS):
+        x, a, b = y[c], ya[c], yb[c]
+        if x is None or (a is None and b is None):
+            out.append(None)
+        elif b is None:
+            w = wa[c]
+            w = 1.0 if w is None else w
+            out.append(w * (x - a) / w)  # type: ignore[operator]  # a is not None when b is
+        elif a is None:
+            w = wb[c]
+            w = 1.0 if w is None else w
+            out.append(w * (x - b) / w)
+        else:
+            u, v = wa[c], wb[c]
+            if u is None or v is None:
+                u = v = 1.0
+            out.append((u * (x - a) + v * (x - b)) / (u + v))
+    return out[0], out[1], out[2]
+
+
 def _mean(values: list[Values]) -> Values:
     return tuple(  # type: ignore[return-value]  # None ruled out just before; mypy does not narrow indexed or generated values
         None if any(v[c] is None for v in values) else math.fsum(v[c] for v in values) / len(values)  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
@@ -287,9 +438,33 @@ def _mean(values: list[Values]) -> Values:
 
 
 def _difference(a: Values, b: Values) -> Values:
-    return tuple(  # type: ignore[return-value]  # None ruled out just before; mypy does not narrow indexed or generated values
-        None if x is None or y is None else x - y for x, y in zip(a, b, strict=True)
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return (
+        None if a0 is None or b0 is None else a0 - b0,
+        None if a1 is None or b1 is None else a1 - b1,
+        None if a2 is None or b2 is None else a2 - b2,
     )
+
+
+def _whiten(
+    v_ac: float | None, v_bc: float | None, v_ab: float | None, x1: float, x2: float, growth: float
+) -> tuple[tuple[float, float, float], float] | None:
+    """``Integrity._whitened`` of the pairs' second moments V_ac, V_bc, V_ab: (w_a², w_b², w_c²)
+    of d = (x1, x2) against S = [[V_ac, cov], [cov, V_bc]] × ``growth``, cov = (V_ac + V_bc −
+    V_ab)/2, and S's trace; None while a moment is unknown or S singular.  a'S⁻¹a for
+    a = (1, 0), (0, 1), (−1, −1) is s₂₂/det, s₁₁/det, (s₂₂ − 2s₁₂ + s₁₁)/det."""
+    if v_ac is None or v_bc is None or v_ab is None:
+        return None
+    s11, s22 = v_ac * growth, v_bc * growth
+    s12 = (v_ac + v_bc - v_ab) / 2.0 * growth
+    det = s11 * s22 - s12 * s12
+    if det <= 1e-9 * s11 * s22:
+        return None
+    i1, i2 = (s22 * x1 - s12 * x2) / det, (s11 * x2 - s12 * x1) / det  # S⁻¹d
+    i3 = i1 + i2
+    w = (i1 * i1 / (s22 / det), i2 * i2 / (s11 / det), i3 * i3 / ((s22 - 2.0 * s12 + s11) / det))
+    return w, s11 + s22
 
 
 class Integrity:
@@ -358,9 +533,16 @@ class Integrity:
         # one tick's change of each pair's difference at consecutive consistent ticks, and the
         # deviations at the last consistent tick: the covariance the isolation whitens with
         self.pair_changes = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
-        self.reference_dev: list[Values] | None = None
-        self.reference_dev_prev: list[Values] | None = None
+        # the pair differences at the last consistent tick and the one before (for the
+        # isolation's change and the pairs' innovations)
+        self.reference_diffs: dict[tuple[int, int], Values] | None = None
+        self.reference_diffs_prev: dict[tuple[int, int], Values] | None = None
         self.reference_dev_tick = 0
+        # this tick's: every pair's difference, the pairs' second moments (they learn only at
+        # the end of the tick), and what each residual test computed that learning reuses
+        self.diffs: dict[tuple[int, int], Values] = {}
+        self.pair_moments: dict[tuple[int, int], Values] = {}
+        self.tested: dict[tuple[int, tuple[int, ...]], tuple[Values, Values | None, Values | None]] = {}
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
         """The marks at this tick from every INS's deviation from the mean of the delivering
@@ -383,6 +565,9 @@ class Integrity:
         for stat in self.spreads.values():
             stat.expire(t)
         dev: list[Values] = [ix.deviation for ix in indices]
+        self.diffs = {(a, b): _difference(dev[a], dev[b]) for a, b in self.pairs}
+        self.pair_moments = {pair: stat.second_moments(self.min_samples) for pair, stat in self.pairs.items()}
+        self.tested = {}
         delivering = [d[0] is not None and d[1] is not None for d in dev]
         weights = self._weights()
         trusted = [j for j in range(n) if delivering[j] and self.marks[j] != INVALID]
@@ -420,8 +605,8 @@ class Integrity:
             # it carried is in the others' references), so the change tests start afresh
             self.reference = [None] * n
             self.reference_prev = [None] * n
-            self.reference_dev = None
-            self.reference_dev_prev = None
+            self.reference_diffs = None
+            self.reference_diffs_prev = None
         self.exceedance = q
         self.lone_pairs_before, self.lone_pairs = self.lone_pairs, set()
         self.suspect = [j in suspects for j in range(n)]
@@ -513,7 +698,7 @@ class Integrity:
         alpha = pfa / (len(pairs) * len(GROUPS))
         pq: dict[tuple[int, int], float] = {}
         for a, b in pairs:
-            v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, min_n)
+            v = self.pairs[(a, b)].exceedance(self.diffs[(a, b)], alpha, min_n)
             if v is not None:
                 pq[(a, b)] = v
                 q[a], q[b] = max(q[a], v), max(q[b], v)
@@ -550,13 +735,16 @@ class Integrity:
         key = tuple(others)
         self.pending[j] = (key, residual)
         recent = self._recent(j, key)
+        mean = None
         if recent is not None:
-            short = self.short_mean[j].exceedance(_mean([*recent, residual]), alpha, min_n)
+            mean = _mean([*recent, residual])
+            short = self.short_mean[j].exceedance(mean, alpha, min_n)
             if short is not None:
                 level = short if level is None else max(level, short)
         ref, prev = self.reference[j], self.reference_prev[j]
         k = self.tick_count - self.reference_tick[j]
         if ref is None or prev is None or k < 1:
+            self.tested[(j, key)] = (residual, mean, None)
             return level
         inflation: list[float] = []
         innovation: list[float | None] = []
@@ -568,13 +756,19 @@ class Integrity:
                 continue
             predicted, growth = prediction(r, p, k, self.dynamics.coefficients(c))
             innovation.append(x - predicted)
+            if k == 1:  # max(1, min(1, cap)) whatever the cap
+                inflation.append(1.0)
+                continue
             v1 = self.change[j].second_moment(c, min_n)
             v0 = self.leave_one_out[j].second_moment(c, min_n)
             cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else growth
             inflation.append(max(1.0, min(growth, cap)))
-        self.innovations[j] = tuple(innovation)  # type: ignore[assignment]  # a Values: three floats or None
+        innovations: Values = (innovation[0], innovation[1], innovation[2])
+        self.innovations[j] = innovations
         self.growths[j] = inflation
-        step = self.change[j].exceedance(tuple(innovation), alpha, min_n, inflation)  # type: ignore[arg-type]  # a Values: three floats or None
+        # at one tick the innovation is the one the change statistic learns from
+        self.tested[(j, key)] = (residual, mean, innovations if k == 1 else None)
+        step = self.change[j].exceedance(innovations, alpha, min_n, inflation)
         if step is None:
             return level
         return step if level is None else max(level, step)
@@ -592,34 +786,47 @@ class Integrity:
         window by the cosine of their phase difference; independent errors make w the
         normalised leave-one-out residual)."""
         a, b, c = sorted(members)
-        ref, prev = self.reference_dev, self.reference_dev_prev
+        ref, prev = self.reference_diffs, self.reference_diffs_prev
         k = self.tick_count - self.reference_dev_tick
         out = {a: 0.0, b: 0.0, c: 0.0}
         ready = False
+        d_ac, d_bc = self.diffs[(a, c)], self.diffs[(b, c)]
+        v_ac, v_bc, v_ab = self.pair_moments[(a, c)], self.pair_moments[(b, c)], self.pair_moments[(a, b)]
+        last = (
+            None
+            if ref is None or k < 1 or prev is None
+            else (ref[(a, c)], ref[(b, c)], prev[(a, c)], prev[(b, c)])
+        )
+        changes: list[Values] | None = None
         for ch in range(N_CHANNELS):
-            d1 = None if dev[a][ch] is None or dev[c][ch] is None else dev[a][ch] - dev[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
-            d2 = None if dev[b][ch] is None or dev[c][ch] is None else dev[b][ch] - dev[c][ch]  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
+            d1, d2 = d_ac[ch], d_bc[ch]
             if d1 is None or d2 is None:
                 continue
-            level = self._whitened(self.pairs, (a, b, c), ch, d1, d2, 1.0)
+            level = _whiten(v_ac[ch], v_bc[ch], v_ab[ch], d1, d2, 1.0)
             if level is None:
                 continue
             chosen = level
-            last = None if ref is None or k < 1 else [ref[j][ch] for j in (a, b, c)]
-            first = None if prev is None else [prev[j][ch] for j in (a, b, c)]
-            if last is not None and first is not None and None not in last and None not in first:
-                phi = self.dynamics.coefficients(ch)
-                r1, growth = prediction(last[0] - last[2], first[0] - first[2], k, phi)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
-                r2, _ = prediction(last[1] - last[2], first[1] - first[2], k, phi)  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
-                v0 = self.pairs[(a, c)].second_moment(ch, self.min_samples)
-                v1 = self.pair_changes[(a, c)].second_moment(ch, self.min_samples)
-                if v0 is not None and v1 is not None:
-                    growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
-                    change = self._whitened(self.pair_changes, (a, b, c), ch, d1 - r1, d2 - r2, growth)
-                    # the more precise of the two observations of a fault: the change where
-                    # the errors vary slowly (its variance below the level's), else the level
-                    if change is not None and change[1] < level[1]:
-                        chosen = change
+            if last is not None:
+                ra, rb, pa, pb = last[0][ch], last[1][ch], last[2][ch], last[3][ch]
+                if ra is not None and rb is not None and pa is not None and pb is not None:
+                    phi = self.dynamics.coefficients(ch)
+                    r1, growth = prediction(ra, pa, k, phi)
+                    r2, _ = prediction(rb, pb, k, phi)
+                    if changes is None:
+                        changes = [
+                            self.pair_changes[p].second_moments(self.min_samples)
+                            for p in ((a, c), (b, c), (a, b))
+                        ]
+                    v0, v1 = v_ac[ch], changes[0][ch]
+                    if v0 is not None and v1 is not None:
+                        growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
+                        change = _whiten(
+                            changes[0][ch], changes[1][ch], changes[2][ch], d1 - r1, d2 - r2, growth
+                        )
+                        # the more precise of the two observations of a fault: the change where
+                        # the errors vary slowly (its variance below the level's), else the level
+                        if change is not None and change[1] < level[1]:
+                            chosen = change
             for j, v in zip((a, b, c), chosen[0], strict=True):
                 out[j] += v
             ready = True
@@ -637,46 +844,35 @@ class Integrity:
         """(w_a², w_b², w_c²) of d = (x1, x2) against the covariance S (× ``growth``) of the
         pairs' learnt second moments, and S's trace; None while S is unknown or singular."""
         a, b, c = members
-        v_ac = stats[(a, c)].second_moment(ch, self.min_samples)
-        v_bc = stats[(b, c)].second_moment(ch, self.min_samples)
-        v_ab = stats[(a, b)].second_moment(ch, self.min_samples)
-        if v_ac is None or v_bc is None or v_ab is None:
-            return None
-        s11, s22 = v_ac * growth, v_bc * growth
-        s12 = (v_ac + v_bc - v_ab) / 2.0 * growth
-        det = s11 * s22 - s12 * s12
-        if det <= 1e-9 * s11 * s22:
-            return None
-        i1, i2 = (s22 * x1 - s12 * x2) / det, (s11 * x2 - s12 * x1) / det  # S⁻¹d
-        w = []
-        for u1, u2 in ((1.0, 0.0), (0.0, 1.0), (-1.0, -1.0)):
-            num = u1 * i1 + u2 * i2
-            den = (u1 * u1 * s22 - 2.0 * u1 * u2 * s12 + u2 * u2 * s11) / det  # a'S⁻¹a
-            w.append(num * num / den)
-        return (w[0], w[1], w[2]), s11 + s22
+        return _whiten(
+            stats[(a, c)].second_moment(ch, self.min_samples),
+            stats[(b, c)].second_moment(ch, self.min_samples),
+            stats[(a, b)].second_moment(ch, self.min_samples),
+            x1,
+            x2,
+            growth,
+        )
 
     def _consistent(self, dev: list[Values], members: list[int]) -> bool:
         """No pair among ``members`` disagrees (unlearnt pairs count as agreeing)."""
         pairs = list(combinations(sorted(members), 2))
         alpha = self.cfg.false_alarm / (max(len(pairs), 1) * len(GROUPS))
         for a, b in pairs:
-            v = self.pairs[(a, b)].exceedance(_difference(dev[a], dev[b]), alpha, self.min_samples)
+            v = self.pairs[(a, b)].exceedance(self.diffs[(a, b)], alpha, self.min_samples)
             if v is not None and v > 1.0:
                 return False
         return True
 
-    def _sigma2(self, j: int, c: int, pairs: dict[tuple[int, int], Statistic] | None = None) -> float | None:
+    def _sigma2(self, j: int, c: int, moments: dict[tuple[int, int], Values] | None = None) -> float | None:
         """σ_j² of channel c from the pairwise spreads, V_jk = σ_j² + σ_k² (three INS); of
-        the consistent ticks unless other ``pairs`` are given."""
+        the consistent ticks unless other pairs' second ``moments`` are given."""
         if self.n_ins != 3:
             return None
-        stats = self.pairs if pairs is None else pairs
-
-        def moment(a: int, b: int) -> float | None:
-            return stats[(min(a, b), max(a, b))].second_moment(c, self.min_samples)
-
+        stats = self.pair_moments if moments is None else moments
         k, m = (x for x in range(3) if x != j)
-        v_jk, v_jl, v_kl = moment(j, k), moment(j, m), moment(k, m)
+        v_jk = stats[(min(j, k), max(j, k))][c]
+        v_jl = stats[(min(j, m), max(j, m))][c]
+        v_kl = stats[(k, m)][c]
         if v_jk is None or v_jl is None or v_kl is None:
             return None
         # a negative estimate (a much better INS beside two worse) is floored: it still weighs most
@@ -692,10 +888,13 @@ class Integrity:
 
     def _beyond_apriori(self, j: int) -> bool:
         """σ of INS j from the pairwise spreads above apriori_factor × its a priori RMSE."""
+        spreads: dict[tuple[int, int], Values] | None = None
         for c, prior in enumerate(self.apriori[j]):
             if prior is None:
                 continue
-            var = self._sigma2(j, c, self.spreads)
+            if spreads is None:
+                spreads = {pair: stat.second_moments(self.min_samples) for pair, stat in self.spreads.items()}
+            var = self._sigma2(j, c, spreads)
             if var is not None and var > (self.cfg.apriori_factor * prior) ** 2:
                 return True
         return False
@@ -731,40 +930,49 @@ class Integrity:
             # the reference of the change test moves only at such ticks too: an outlier that
             # was blamed on a neighbour must not become the INS's reference
             for j in clean:
-                residual = _residual(dev, j, [k for k in clean if k != j], weights)
+                others = [k for k in clean if k != j]
+                key = tuple(others)
+                # this tick's test of j against the same INS computed the same values
+                residual, mean, innovation = self.tested.get((j, key)) or (
+                    _residual(dev, j, others, weights),
+                    None,
+                    None,
+                )
                 self.leave_one_out[j].learn(t, residual)
-                recent = self._recent(j, tuple(k for k in clean if k != j), clean_only=True)
+                recent = self._recent(j, key, clean_only=True)
                 if recent is not None:
-                    self.short_mean[j].learn(t, _mean([*recent, residual]))
+                    self.short_mean[j].learn(t, _mean([*recent, residual]) if mean is None else mean)
                 ref, prev = self.reference[j], self.reference_prev[j]
                 consecutive = ref is not None and self.tick_count - self.reference_tick[j] == 1
                 if consecutive and prev is not None:
-                    self.change[j].learn(t, self._innovation(residual, ref, prev))  # type: ignore[arg-type]  # ref is not None when consecutive
+                    if innovation is None:
+                        innovation = self._innovation(residual, ref, prev)  # type: ignore[arg-type]  # ref is not None when consecutive
+                    self.change[j].learn(t, innovation)
                 self.reference_prev[j] = ref if consecutive else None
                 self.reference[j] = residual
                 self.reference_tick[j] = self.tick_count
-            before, earlier = self.reference_dev, self.reference_dev_prev
+            before, earlier = self.reference_diffs, self.reference_diffs_prev
             consecutive = before is not None and self.tick_count - self.reference_dev_tick == 1
             if consecutive and earlier is not None:
-                for (a, b), stat in self.pair_changes.items():
-                    now = _difference(dev[a], dev[b])
-                    last = _difference(before[a], before[b])  # type: ignore[index]  # before is not None when consecutive
-                    first = _difference(earlier[a], earlier[b])
+                for pair, stat in self.pair_changes.items():
+                    now = self.diffs[pair]
+                    last = before[pair]  # type: ignore[index]  # before is not None when consecutive
+                    first = earlier[pair]
                     stat.learn(t, self._innovation(now, last, first))
                     for c in range(N_CHANNELS):
-                        spread = self.pairs[(a, b)].second_moment(c, self.min_samples)
+                        spread = self.pair_moments[pair][c]  # the pairs learn below
                         x0, x1, x2 = now[c], last[c], first[c]
                         if spread is not None and x0 is not None and x1 is not None and x2 is not None:
                             s = math.sqrt(spread)
                             self.dynamics.add(c, x0 / s, x1 / s, x2 / s)
-            self.reference_dev_prev = before if consecutive else None
-            self.reference_dev = list(dev)
+            self.reference_diffs_prev = before if consecutive else None
+            self.reference_diffs = self.diffs
             self.reference_dev_tick = self.tick_count
         self._remember(clean)
-        for a, b in combinations(sorted(clean), 2):
-            self.pairs[(a, b)].learn(t, _difference(dev[a], dev[b]))
-        for a, b in combinations(sorted(present), 2):
-            self.spreads[(a, b)].learn(t, _difference(dev[a], dev[b]))
+        for pair in combinations(sorted(clean), 2):
+            self.pairs[pair].learn(t, self.diffs[pair])
+        for pair in combinations(sorted(present), 2):
+            self.spreads[pair].learn(t, self.diffs[pair])
 
     def _returned(self, j: int, t: float, residual: Values, key: tuple[int, ...]) -> bool:
         """Whether the fault of failed INS j is seen to have ended, in units of the
