@@ -79,6 +79,8 @@ Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg d
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
 N_CHANNELS = 3
 GROUPS = ((0, 1), (2,))  # channels tested together: the position (north, east), the heading
+# of three INS, for each j the pairs (j, k), (j, l) and (k, l), k < l the other two
+PAIRS_OF = (((0, 1), (0, 2), (1, 2)), ((0, 1), (1, 2), (0, 2)), ((0, 2), (1, 2), (0, 1)))
 HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above this
 TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
 SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
@@ -219,6 +221,19 @@ def prediction(ref: float, prev: float, k: int, phi: tuple[float, float]) -> tup
     return p0, growth
 
 
+def round1(x: float) -> float:
+    """``round(x, 1)``, Python's exact rounding to one decimal, without its decimal
+    conversion wherever 10·x is more than 1e-6 from a tie: there the rounding of 10·x to a
+    double cannot move it across, and d/10 is the double nearest the decimal d/10."""
+    y = x * 10.0
+    if -1e9 < y < 1e9:
+        f = y - math.floor(y)
+        if abs(f - 0.5) > 1e-6:
+            r = round(y) / 10.0
+            return r if r != 0.0 else math.copysign(0.0, x)
+    return round(x, 1)
+
+
 class ScalarWindow:
     """Running Σx², Σx⁴ and Σx_i·x_{i+1} of one channel's values with tick time in
     (t − width, t]: the sums of ``MomentWindow(width, 1, lagged=True)`` (the same ring of
@@ -226,7 +241,9 @@ class ScalarWindow:
     per window turnover, so the same numbers to the bit), without its loops over
     dimensions, which cost three times the arithmetic at 54 pushes a tick."""
 
-    __slots__ = ("_capacity", "_head", "_pushes", "_times", "_values", "count", "lag", "s2", "s4", "width")
+    __slots__ = (
+        "_capacity", "_head", "_pushes", "_times", "_values", "count", "first", "lag", "s2", "s4", "width",
+    )  # fmt: skip
 
     def __init__(self, width: float) -> None:
         self.width = width
@@ -235,6 +252,7 @@ class ScalarWindow:
         self._values = array("d", bytes(8 * self._capacity))
         self._head = 0  # index of the oldest sample
         self.count = 0
+        self.first = math.inf  # tick time of the oldest sample
         self.s2 = 0.0
         self.s4 = 0.0
         self.lag = 0.0  # Σ x_i·x_{i+1} over consecutive samples
@@ -268,6 +286,8 @@ class ScalarWindow:
         values = self._values
         if count:
             self.lag += values[i - 1] * x  # i − 1 = −1 is the ring's last slot
+        else:
+            self.first = tick
         self._times[i] = tick
         values[i] = x
         self.count = count = count + 1
@@ -280,10 +300,9 @@ class ScalarWindow:
 
     def expire(self, now: float) -> None:
         oldest = now - self.width
-        times = self._times
-        if not self.count or times[self._head] > oldest:
+        if self.first > oldest:
             return
-        values, cap = self._values, self._capacity
+        times, values, cap = self._times, self._values, self._capacity
         i, count = self._head, self.count
         s2, s4, lag = self.s2, self.s4, self.lag
         while count and times[i] <= oldest:
@@ -298,6 +317,7 @@ class ScalarWindow:
             count -= 1
         self._head, self.count = i, count
         self.s2, self.s4, self.lag = s2, s4, lag
+        self.first = times[i] if count else math.inf
         if count == 0:
             self._head = 0
             self.s2 = self.s4 = self.lag = 0.0
@@ -313,12 +333,17 @@ class ScalarWindow:
     def effective_samples(self) -> float:
         """n_eff = n·(1 − ρ₁)/(1 + ρ₁), ρ₁ the lag-one autocorrelation about zero:
         ``estimator.effective_samples`` of this window."""
-        n = self.count
-        if n < 3 or self.s2 <= 0.0:
+        n, s2 = self.count, self.s2
+        if n < 3 or s2 <= 0.0:
             return float(max(n, 1))
-        rho = (self.lag / (n - 1)) / (self.s2 / n)
-        rho = min(max(rho, 0.0), 0.999)
-        return max(1.0, n * (1.0 - rho) / (1.0 + rho))
+        rho = (self.lag / (n - 1)) / (s2 / n)
+        # min(max(ρ, 0), 0.999) and max(1, ·) as comparisons (the builtins' calls cost more)
+        if rho < 0.0:
+            rho = 0.0
+        elif rho > 0.999:
+            rho = 0.999
+        n_eff = n * (1.0 - rho) / (1.0 + rho)
+        return n_eff if n_eff > 1.0 else 1.0
 
 
 class Statistic:
@@ -334,12 +359,15 @@ class Statistic:
 
     def expire(self, t: float) -> None:
         for w in self.windows:
-            w.expire(t)
+            if w.first <= t - w.width:  # the window's own test, without a call for nothing
+                w.expire(t)
 
     def learn(self, t: float, values: Values) -> None:
-        tails = self.tails
-        for c, (w, x) in enumerate(zip(self.windows, values, strict=True)):
+        tails, windows = self.tails, self.windows
+        for c in range(N_CHANNELS):
+            x = values[c]
             if x is not None:
+                w = windows[c]
                 if tails is not None and w.count >= TAIL_SAMPLES // 10 and w.s2 > 0.0:
                     tails.add(c, x / math.sqrt(w.s2 / w.count))
                 w.push(t, x)
@@ -374,15 +402,18 @@ class Statistic:
                 if n < min_samples or s2 <= 0.0:
                     continue
                 z2 += x * x / (s2 / n if inflation is None else s2 / n * inflation[c])
-                n_eff = min(n_eff, w.effective_samples())
+                n_w = w.effective_samples()
+                n_eff = n_w if n_w < n_eff else n_eff  # min(n_eff, n_w)
                 pooled = None if tails is None else tails.kurtosis(c)
                 kurt_sum += n * w.s4 / (s2 * s2) - 3.0 if pooled is None else pooled
                 ready += 1
             if not ready:
                 continue
-            kurt = round(kurt_sum / ready, 1)
-            k = (threshold if ready == 1 else threshold_2d)(alpha, round(n_eff, 1), kurt)
-            q = max(q or 0.0, math.sqrt(z2) / k)
+            kurt = round1(kurt_sum / ready)
+            k = (threshold if ready == 1 else threshold_2d)(alpha, round1(n_eff), kurt)
+            v = math.sqrt(z2) / k
+            q = q or 0.0
+            q = v if v > q else q  # max(q, v)
         return q
 
 
@@ -431,10 +462,11 @@ def _residual_of_two(y: Values, ya: Values, yb: Values, wa: Values, wb: Values) 
 
 
 def _mean(values: list[Values]) -> Values:
-    return tuple(  # type: ignore[return-value]  # None ruled out just before; mypy does not narrow indexed or generated values
-        None if any(v[c] is None for v in values) else math.fsum(v[c] for v in values) / len(values)  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
-        for c in range(N_CHANNELS)
-    )
+    out: list[float | None] = []
+    for c in range(N_CHANNELS):
+        column = [v[c] for v in values]
+        out.append(None if None in column else math.fsum(column) / len(values))  # type: ignore[arg-type]  # None ruled out just before
+    return out[0], out[1], out[2]
 
 
 def _difference(a: Values, b: Values) -> Values:
@@ -445,6 +477,14 @@ def _difference(a: Values, b: Values) -> Values:
         None if a1 is None or b1 is None else a1 - b1,
         None if a2 is None or b2 is None else a2 - b2,
     )
+
+
+def _sigma2(v_jk: float | None, v_jl: float | None, v_kl: float | None) -> float | None:
+    """σ_j² = (V_jk + V_jl − V_kl)/2 from the pairs' second moments; None while one is unknown."""
+    if v_jk is None or v_jl is None or v_kl is None:
+        return None
+    # a negative estimate (a much better INS beside two worse) is floored: it still weighs most
+    return max((v_jk + v_jl - v_kl) / 2.0, WEIGHT_FLOOR * min(v_jk, v_jl))
 
 
 def _whiten(
@@ -869,21 +909,23 @@ class Integrity:
         if self.n_ins != 3:
             return None
         stats = self.pair_moments if moments is None else moments
-        k, m = (x for x in range(3) if x != j)
-        v_jk = stats[(min(j, k), max(j, k))][c]
-        v_jl = stats[(min(j, m), max(j, m))][c]
-        v_kl = stats[(k, m)][c]
-        if v_jk is None or v_jl is None or v_kl is None:
-            return None
-        # a negative estimate (a much better INS beside two worse) is floored: it still weighs most
-        return max((v_jk + v_jl - v_kl) / 2.0, WEIGHT_FLOOR * min(v_jk, v_jl))
+        jk, jl, kl = PAIRS_OF[j]
+        return _sigma2(stats[jk][c], stats[jl][c], stats[kl][c])
 
     def _weights(self) -> list[Values]:
         """1/σ_j² per INS and channel for the leave-one-out means; None (equal) until known."""
+        if self.n_ins != 3:
+            return [(None, None, None)] * self.n_ins
         out: list[Values] = []
-        for j in range(self.n_ins):
-            w = [self._sigma2(j, c) for c in range(N_CHANNELS)]
-            out.append(tuple(None if v is None or v <= 0.0 else 1.0 / v for v in w))  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
+        moments = self.pair_moments
+        for j in range(3):
+            jk, jl, kl = PAIRS_OF[j]
+            m_jk, m_jl, m_kl = moments[jk], moments[jl], moments[kl]
+            w: list[float | None] = []
+            for c in range(N_CHANNELS):
+                v = _sigma2(m_jk[c], m_jl[c], m_kl[c])
+                w.append(None if v is None or v <= 0.0 else 1.0 / v)
+            out.append((w[0], w[1], w[2]))
         return out
 
     def _beyond_apriori(self, j: int) -> bool:
@@ -903,8 +945,11 @@ class Integrity:
         """INS j's residuals of the last SHORT_MEAN − 1 ticks, taken against the same INS
         (and at consistent ticks only, for learning); None if there are fewer."""
         past = self.history[j][-(SHORT_MEAN - 1) :]
-        if len(past) < SHORT_MEAN - 1 or any(k != key or (clean_only and not ok) for k, _, ok in past):
+        if len(past) < SHORT_MEAN - 1:
             return None
+        for k, _, ok in past:
+            if k != key or (clean_only and not ok):
+                return None
         return [r for _, r, _ in past]
 
     def _remember(self, clean: list[int]) -> None:
