@@ -3,21 +3,28 @@ fused position, an ALR is raised, and everything clears once it is consistent ag
 
 from __future__ import annotations
 
+import itertools
 import math
+import struct
 
 import numpy as np
 import pytest
 
 from trinav.config import parse
+from trinav.core.estimator import RECOMPUTE_EVERY, MomentWindow, effective_samples
 from trinav.core.geometry import radii
 from trinav.core.integrity import (
     DYNAMICS,
     HOLD,
     Dynamics,
     Integrity,
+    ScalarWindow,
     Tails,
+    _residual,
+    _whiten,
     isolation_margin,
     prediction,
+    round1,
     threshold,
     threshold_2d,
     yule_walker,
@@ -616,3 +623,103 @@ def test_a_step_on_slowly_varying_errors_is_held_until_it_ends_through_trinav_an
     for ins in (1, 2):
         marked = [k for k, s in enumerate(st[ins]) if k >= 20 and s in ("D", "V")]
         assert marked == [], (ins, marked[:5])
+
+
+def test_scalar_window_keeps_the_sums_of_a_moment_window() -> None:
+    """ScalarWindow's Σx², Σx⁴ and lag-one Σx_i·x_{i+1} over a random sequence with gaps and
+    expiries, past several exact recomputations and ring growths: to the bit those of
+    MomentWindow(width, 1, lagged=True), and to 1e-12 a recomputation from the samples."""
+    rng = np.random.default_rng(7)
+    width = 300.0
+    window, reference = ScalarWindow(width), MomentWindow(width, 1, lagged=True)
+    t = 0.0
+    for step in range(3 * RECOMPUTE_EVERY):
+        t += float(rng.choice([1.0, 1.0, 1.0, 0.5, 7.0, 400.0]))  # a gap empties the window
+        window.expire(t)
+        reference.expire(t)
+        if step % 5:  # some ticks expire without a push
+            x = float(rng.normal(0.0, 3.0))
+            window.push(t, x)
+            reference.push(t, (x,))
+        assert (window.count, window.s2, window.s4, window.lag) == (
+            reference.count,
+            reference.s2[0],
+            reference.s4[0],
+            reference.lag[0],
+        )
+        assert window.effective_samples() == effective_samples(reference)
+        if step % 97 == 0:
+            xs = [x for _, x in window.entries]
+            assert [x for _, (x,) in reference.entries] == xs
+            assert all(t - width < tick <= t for tick, _ in window.entries)
+            for got, terms in (
+                (window.s2, [x * x for x in xs]),
+                (window.s4, [x**4 for x in xs]),
+                (window.lag, [a * b for a, b in itertools.pairwise(xs)]),
+            ):
+                assert abs(got - math.fsum(terms)) <= 1e-12 * math.fsum(abs(v) for v in terms)
+
+
+def test_round1_is_pythons_round_to_one_decimal() -> None:
+    """round1(x) is round(x, 1) bit for bit, at and beside the ties x.x5 too."""
+    rng = np.random.default_rng(3)
+    values = [float(v) for v in rng.uniform(-50.0, 50.0, 20000)] + [
+        float(v) for v in rng.uniform(0.0, 1e7, 2000)
+    ]
+    for k in range(-2000, 2000):
+        tie = (k + 0.5) / 10.0
+        values += [tie, math.nextafter(tie, math.inf), math.nextafter(tie, -math.inf)]
+    values += [0.0, -0.0, -0.04, 0.04, 2.675, 1e12, -1e12, math.inf, -math.inf]
+    for v in values:
+        assert struct.pack("d", round1(v)) == struct.pack("d", round(v, 1)), v
+    assert math.isnan(round1(math.nan))
+
+
+def test_whiten_is_baardas_w_test_on_the_full_covariance() -> None:
+    """(w_i² = (a_i'S⁻¹d)² / a_i'S⁻¹a_i for a = (1, 0), (0, 1), (−1, −1), trace S) against
+    numpy's solve over random pairs' second moments and differences."""
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        sigma2 = rng.uniform(0.1, 10.0, 3)  # σ_a², σ_b², σ_c²
+        v_ac, v_bc, v_ab = sigma2[0] + sigma2[2], sigma2[1] + sigma2[2], sigma2[0] + sigma2[1]
+        growth = float(rng.uniform(1.0, 2.0))
+        d = rng.normal(0.0, 3.0, 2)
+        out = _whiten(v_ac, v_bc, v_ab, float(d[0]), float(d[1]), growth)
+        assert out is not None
+        s = np.array([[v_ac, sigma2[2]], [sigma2[2], v_bc]]) * growth
+        inv_d = np.linalg.solve(s, d)
+        for a, w in zip(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, -1.0]]), out[0], strict=True):
+            assert w == pytest.approx((a @ inv_d) ** 2 / (a @ np.linalg.solve(s, a)), rel=1e-9)
+        assert out[1] == pytest.approx(np.trace(s), rel=1e-12)
+    assert _whiten(None, 1.0, 1.0, 0.0, 1.0, 1.0) is None
+
+
+def test_residual_against_two_is_the_weighted_sum() -> None:
+    """Three INS: INS j less the weighted mean of the other two, Σ w_k·(y_j − y_k) / Σ w_k
+    summed by math.fsum (exactly rounded), channel by channel, with a missing value, a
+    missing weight (equal weights) and a missing INS value (the other alone)."""
+    rng = np.random.default_rng(4)
+    for _ in range(500):
+        dev = [tuple(float(v) for v in rng.normal(0.0, 5.0, 3)) for _ in range(3)]
+        weights = [tuple(float(v) for v in rng.uniform(0.01, 4.0, 3)) for _ in range(3)]
+        dev[2] = (dev[2][0], None, dev[2][2])  # INS c has no east
+        weights[1] = (weights[1][0], weights[1][1], None)  # INS b's heading weight unknown
+        for j in range(3):
+            others = [k for k in range(3) if k != j]
+            got = _residual(dev, j, others, weights)  # type: ignore[arg-type]
+            for c in range(3):
+                x = dev[j][c]
+                terms = [(weights[k][c], dev[k][c]) for k in others if dev[k][c] is not None]
+                if x is None:
+                    assert got[c] is None
+                    continue
+                if any(w is None for w, _ in terms):
+                    terms = [(1.0, y) for _, y in terms]
+                want = math.fsum(w * (x - y) for w, y in terms) / math.fsum(w for w, _ in terms)  # type: ignore[operator, misc]
+                assert got[c] == want, (j, c)
+
+
+def test_one_tick_prediction_is_the_ar2_step() -> None:
+    """k = 1: φ₁·ref + φ₂·prev, the variance not grown; k = 2 the same law applied twice."""
+    assert prediction(2.0, 1.0, 1, (0.5, -0.25)) == (0.5 * 2.0 - 0.25 * 1.0, 1.0)
+    assert prediction(2.0, 1.0, 2, (0.5, -0.25)) == (0.5 * 0.75 - 0.25 * 2.0, 1.0 + 0.25)

@@ -393,6 +393,7 @@ class Statistic:
         windows, tails = self.windows, self.tails
         for group in GROUPS:
             z2, n_eff, kurt_sum, ready = 0.0, math.inf, 0.0, 0
+            pooled = None if tails is None else tails.kurtosis(group[0])  # one pool per group
             for c in group:
                 x = values[c]
                 if x is None:
@@ -404,7 +405,6 @@ class Statistic:
                 z2 += x * x / (s2 / n if inflation is None else s2 / n * inflation[c])
                 n_w = w.effective_samples()
                 n_eff = n_w if n_w < n_eff else n_eff  # min(n_eff, n_w)
-                pooled = None if tails is None else tails.kurtosis(c)
                 kurt_sum += n * w.s4 / (s2 * s2) - 3.0 if pooled is None else pooled
                 ready += 1
             if not ready:
@@ -522,6 +522,7 @@ class Integrity:
         self.n_ins = n_ins
         self.min_samples = min_samples
         self.apriori: list[Apriori] = list(apriori) if apriori is not None else [(None, None, None)] * n_ins
+        self.with_apriori = [any(prior is not None for prior in a) for a in self.apriori]
         self.marks: list[str] = [VALID] * n_ins
         self.doubtful_run = [0] * n_ins  # doubtful ticks in a row
         self.consistent_run = [0] * n_ins  # consistent ticks in a row while invalid
@@ -631,7 +632,7 @@ class Integrity:
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
         for j in trusted + candidates:
-            if j not in suspects and self._beyond_apriori(j):
+            if self.with_apriori[j] and j not in suspects and self._beyond_apriori(j):
                 suspects.add(j)
         before = list(self.marks)
         for j in range(n):
