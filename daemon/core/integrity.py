@@ -239,7 +239,7 @@ class ScalarWindow:
     (t − width, t]: the sums of ``MomentWindow(width, 1, lagged=True)`` (the same ring of
     C doubles, the same operations in the same order, the same exact recomputation once
     per window turnover, so the same numbers to the bit), without its loops over
-    dimensions, which cost three times the arithmetic at 54 pushes a tick."""
+    dimensions, which cost more than the sums (the statistics push 54 values a tick)."""
 
     __slots__ = (
         "_capacity", "_head", "_pushes", "_times", "_values", "count", "first", "lag", "s2", "s4", "width",
