@@ -14,8 +14,6 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import reduce
-from operator import xor
 from typing import Any
 
 MAX_SENTENCE = 82  # characters including '$' and CRLF (IEC 61162-1)
@@ -25,10 +23,26 @@ class SentenceError(ValueError):
     """A line that is not a valid sentence of the expected type."""
 
 
+_LOW_1024 = (1 << 1024) - 1
+
+
 def checksum(body: str | bytes) -> int:
-    """XOR of the characters between '$' (or '!') and '*'."""
-    data = body.encode("ascii") if isinstance(body, str) else body
-    return reduce(xor, data, 0)
+    """XOR of the characters between '$' (or '!') and '*': the body read as one integer and
+    folded onto its low byte (halves XORed, then quarters, ... 8 bits), a few big-integer
+    operations instead of one Python step a character (half the time for a sentence)."""
+    data = body if isinstance(body, bytes) else body.encode("ascii")
+    folded = int.from_bytes(data, "little")
+    while folded >> 1024:  # longer than 128 characters: the part above folded down first
+        folded = (folded >> 1024) ^ (folded & _LOW_1024)
+    # each step leaves the XOR of both halves in the low half; what is above it is never read
+    folded ^= folded >> 512
+    folded ^= folded >> 256
+    folded ^= folded >> 128
+    folded ^= folded >> 64
+    folded ^= folded >> 32
+    folded ^= folded >> 16
+    folded ^= folded >> 8
+    return folded & 0xFF
 
 
 def frame(body: str) -> str:
