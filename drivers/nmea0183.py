@@ -26,6 +26,7 @@ dropped (``time_jump``), never the good readings after it.
 from __future__ import annotations
 
 import calendar
+import functools
 import logging
 import math
 import os
@@ -120,6 +121,42 @@ _SOG = re.compile(rf"\d{{1,{SOG_DIGITS}}}(?:\.\d{{1,{MOTION_DECIMALS}}})?")
 _COG = re.compile(rf"\d{{1,{COG_DIGITS}}}(?:\.\d{{1,{MOTION_DECIMALS}}})?")
 KMH_PER_KNOT = 1.852
 
+# --- the common sentences' fields by hand -----------------------------------------------------
+# GGA, RMC and HDT are nearly all a ship's line carries; ``NmeaParser._common`` checks their
+# fields with these string tests instead of the declared pattern's regex (a third of a live
+# sentence's cost), and sends any line it is not sure of to the declared patterns.  Each test
+# accepts exactly what the field kind's regex in ``_KIND`` accepts (tests/test_fastparse.py).
+_COMMON_FIELDS = {b"GGA": 6, b"RMC": 9, b"HDT": 2}  # fields a sentence of the kind must carry
+_HEX_PAIR = {
+    (a + b).encode(): int(a + b, 16) for a in "0123456789abcdefABCDEF" for b in "0123456789abcdefABCDEF"
+}
+
+
+def _is_time(text: str) -> bool:
+    r"""``\d{6}(?:\.\d{1,4})?``"""
+    size = len(text)
+    if size == 6:
+        return text.isdigit()
+    return 8 <= size <= 11 and text[6] == "." and text[:6].isdigit() and text[7:].isdigit()
+
+
+def _is_degrees(text: str, digits: int) -> bool:
+    r"""``(\d{digits}\.\d+|\d{digits})?`` (latitude 4, longitude 5)"""
+    size = len(text)
+    if size == digits:
+        return text.isdigit()
+    return size == 0 or (
+        size > digits + 1 and text[digits] == "." and text[:digits].isdigit() and text[digits + 1 :].isdigit()
+    )
+
+
+def _is_angle(text: str) -> bool:
+    r"""``(\d{1,3}(?:\.\d+)?)?``"""
+    dot = text.find(".")
+    if dot < 0:
+        return len(text) <= 3 and (not text or text.isdigit())
+    return 1 <= dot <= 3 and dot + 1 < len(text) and text[:dot].isdigit() and text[dot + 1 :].isdigit()
+
 
 def _degrees(value: str, hemisphere: str, deg_digits: int) -> float | None:
     minutes = float(value[deg_digits:])
@@ -146,6 +183,7 @@ def _seconds_of_day(text: str) -> float | None:
     return h * 3600 + m * 60 + s
 
 
+@functools.lru_cache(maxsize=64)  # every RMC of a day carries the same date
 def _day_start(ddmmyy: str) -> float | None:
     day, month, yy = int(ddmmyy[0:2]), int(ddmmyy[2:4]), int(ddmmyy[4:6])
     return date_start(2000 + yy if yy < 80 else 1900 + yy, month, day)
@@ -728,11 +766,92 @@ class NmeaParser:
 
     # --- lines, one at a time: the rules the columnar path follows ---------------------------
     def _per_line(self, lines: Sequence[bytes], received: float) -> list[Reading]:
-        """Lines without their '\\n'."""
+        """Lines without their '\\n': each a GGA, RMC or HDT of the plain shape by ``_common``,
+        any other by ``_general``; the two give the same readings and rejects."""
+        out: list[Reading] = []
+        ins = self.default_ins
+        common = self._common
+        for raw in lines:
+            if ins is not None:
+                try:
+                    readings = common(raw, ins, received)
+                except (ValueError, IndexError, OverflowError) as err:  # a bug, never a crash
+                    log.debug("unparsed line %r: %s", raw, err)
+                    self.rejects.add("malformed")
+                    continue
+                if readings is not None:
+                    out += readings
+                    continue
+            out += self._general(raw, received)
+        return out
+
+    def _common(self, raw: bytes, ins: int, received: float) -> list[Reading] | None:
+        """A GGA, RMC or HDT line of the plain shape (no TAG block, one sentence, a valid
+        checksum, every field of its kind's shape) through the same sentence rules as
+        ``_general``; None for any other line, which ``_general`` then decides.
+
+        Two paths remain because the declared patterns serve every kind (GLL, GNS, VTG, THS,
+        ZDA, TAG blocks, every reject reason) and are the reference; this one is the same
+        decision for the three kinds a live line mostly carries, at half the cost a line."""
+        line = raw[:-1] if raw[-1:] == b"\r" else raw
+        size = len(line)
+        if (
+            size < 10
+            or size + 2 > MAX_LINE
+            or line[0] != 36  # '$'
+            or line[size - 3] != 42  # '*'
+            or line[6] != 44  # ','
+            or line[1] == 80  # 'P': proprietary
+            or line.find(b"$", 1) >= 0  # a second sentence begins inside it
+            or line.find(b"!", 1) >= 0
+            or not line.isascii()
+        ):
+            return None
+        kind = line[3:6]
+        want = _HEX_PAIR.get(line[size - 2 :])
+        need = _COMMON_FIELDS.get(kind)
+        if want is None or need is None or checksum(line[1 : size - 3]) != want:
+            return None
+        f = line[7 : size - 3].decode("ascii").split(",")  # the fields after the type
+        if len(f) < need:
+            return None
+        if need == 2:  # HDT: heading, T; a heading leaves the date state alone
+            if not (_is_angle(f[0]) and f[1] in ("", "T")):
+                return None
+            return self._heading(ins, f[0], True, received, None)
+        t = f[0]
+        at = 2 if need == 9 else 1  # RMC's status comes between the time and the position
+        lat, ns, lon, ew = f[at : at + 4]
+        if not (
+            _is_time(t)
+            and _is_degrees(lat, 4)
+            and ns in ("", "N", "S")
+            and _is_degrees(lon, 5)
+            and ew in ("", "E", "W")
+        ):
+            return None
+        dated = (self._day.get(ins), self._last_tod.get(ins))  # as the INS's last epoch left it
+        if need == 6:  # GGA: time, lat, N/S, lon, E/W, quality
+            quality = f[5]
+            if len(quality) > 1 or (quality and not quality.isdigit()):
+                return None
+            return self._position(ins, t, lat, ns, lon, ew, quality not in ("", "0"), received, dated)
+        # RMC: time, status, lat, N/S, lon, E/W, SOG, COG, date [, magvar, E/W, mode]
+        status, date = f[1], f[8]
+        if status not in ("", "A", "V") or (date and not (len(date) == 6 and date.isdigit())):
+            return None
+        if date and not self._set_date(ins, date):
+            return []
+        ok = status == "A" and not (len(f) > 11 and f[11] == "N")
+        sog, cog = _motion(f[6], f[7])
+        return self._position(ins, t, lat, ns, lon, ew, ok, received, dated, sog, cog)
+
+    def _general(self, raw: bytes, received: float) -> list[Reading]:
+        """One line through the declared patterns: every sentence kind, every reject reason."""
         rejects = self.rejects
         out: list[Reading] = []
         sentence = self._sentence
-        for line in self._sentences(lines):
+        for line in self._sentences((raw,)):
             tag = None
             if line[:1] == b"\\":
                 end = line.find(b"\\", 1)
