@@ -224,8 +224,19 @@ for _i, _c in enumerate(b"abcdef"):
 _KIND_CODE = {name: int.from_bytes(name.encode(), "big") for name in ("GGA", "RMC", "HDT")}
 _POW10 = np.array([float(f"1e{k}") for k in range(23)])  # exact: mantissa / 10**k == float(text)
 _WIDTH = 16  # longest numeric field the columnar path converts (mantissa < 2**53)
+_ONES = np.ones(_WIDTH, np.uint8)
+_COLUMNS = np.arange(_WIDTH, dtype=np.uint8)  # their sum, 120, fits the uint8 product
 _NEUTRAL, _CLAIMED, _PER_LINE = 0, 1, 2
+_COMMA_ROWS = np.arange(13)  # commas of a line the columnar path reads: RMC's field 12 ends at the 13th
 COLUMNAR_LINES = 128  # lines from which a chunk is converted columnar (measured crossover ≈ 100-190)
+
+
+def _many_lines(buf: bytes) -> bool:
+    """Whether ``buf`` holds at least ``COLUMNAR_LINES`` lines: its first lines' worth of bytes
+    is counted first, which a log's chunk fills (counting all of 1 MiB costs about 0.8 ms)."""
+    head = COLUMNAR_LINES * MAX_LINE
+    lines = buf.count(b"\n", 0, head)
+    return lines >= COLUMNAR_LINES or (len(buf) > head and lines + buf.count(b"\n", head) >= COLUMNAR_LINES)
 
 
 @dataclass(slots=True)
@@ -263,13 +274,16 @@ def _decimal(
     value = chars - np.uint8(48)  # wraps below '0': a digit is 0..9
     digit = (value <= 9) & inside
     dot = (chars == 46) & inside
-    dots = dot.sum(axis=1)
-    dot_at = np.where(dots > 0, np.argmax(dot, axis=1), size)
+    # counts along a row as a product with a column of ones (5× a bool sum); the product with
+    # the column numbers is the position of a row's one dot (a row of more is not ok)
+    ones, columns = _ONES[:width], _COLUMNS[:width]
+    dots = dot.view(np.uint8) @ ones
+    dot_at = np.where(dots > 0, dot.view(np.uint8) @ columns, size)
     frac = np.where(dots > 0, size - dot_at - 1, 0)
     ok = (
         (size <= _WIDTH)
         & (dots <= 1)
-        & (digit.sum(axis=1) + dots == size)  # every byte of the field a digit or a dot
+        & ((digit.view(np.uint8) @ ones) + dots == size)  # every byte of the field a digit or a dot
         & (dot_at >= int_lo)
         & (dot_at <= int_hi)
         & ((dots == 0) | ((frac >= 1) & (frac <= frac_max)))
@@ -284,7 +298,7 @@ def _decimal(
         np.multiply(mant, 10, out=shifted)
         shifted += value[:, k]
         np.copyto(mant, shifted, where=digit[:, k])
-    return ok, head, mant / _POW10[np.minimum(frac, 22)]
+    return ok, head, mant / _POW10[np.clip(frac, 0, 22)]
 
 
 def _one_of(arr: np.ndarray, f: _Field, allowed: bytes) -> tuple[np.ndarray, np.ndarray]:
@@ -376,7 +390,7 @@ class NmeaParser:
     def feed(self, chunk: bytes, received: float) -> list[Reading]:
         """Any bytes in any chunking give the same readings and the same reject counts."""
         whole = self._frame(chunk)
-        if whole.count(b"\n") < COLUMNAR_LINES:
+        if not _many_lines(whole):
             return self._few(whole, received, overlong=True)  # live: no column block to build
         return self._parse(whole, received, overlong=True).readings()
 
@@ -424,7 +438,7 @@ class NmeaParser:
         """Whole lines (each ending in '\\n') as a block: columnar when there are many."""
         if not buf:
             return ReadingBlock.empty()
-        if buf.count(b"\n") < COLUMNAR_LINES:
+        if not _many_lines(buf):
             return ReadingBlock.of(self._few(buf, received, overlong=overlong))
         return self._parse(buf, received, overlong=overlong)
 
@@ -543,12 +557,13 @@ class NmeaParser:
 
         fields: dict[int, _Field] = {}
         padded = _padded(arr)
+        # row i: where each line's (i+1)-th comma of the body is, for the 13 the kinds use
+        comma_at = commas[np.minimum(first[None, :] + _COMMA_ROWS[:, None], last_comma)]
 
         def field(k: int) -> _Field:  # each once: GGA's field k is RMC's k - 1 (``shifted``)
             if k not in fields:
-                i0 = np.minimum(first + k - 1, last_comma)
-                a = commas[i0] + 1
-                b = np.where(k < count, commas[np.minimum(i0 + 1, last_comma)], star)
+                a = comma_at[k - 1] + 1
+                b = np.where(k < count, comma_at[k], star)
                 fields[k] = _Field(a, np.maximum(b, a))
             return fields[k]
 
