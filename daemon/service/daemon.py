@@ -47,7 +47,8 @@ from trinav.service.status import FORMAT, alert_rows, channel_values, json_numbe
 
 log = logging.getLogger("trinav.service")
 
-LOOP_PERIOD = 0.05  # s: the longest the loop sleeps before looking at the clock again
+LOOP_PERIOD = 0.05  # s: how often the loop looks at the clock while a due tick waits for its readings
+IDLE_WAIT = 0.25  # s: the longest it waits with nothing due (a stop or a reload is seen within it)
 # the longest readings wait between the clock and the pipeline while no tick is due (the
 # status's last reading is at most this old), in seconds and in readings
 DRAIN_PERIOD = 1.0
@@ -63,31 +64,48 @@ LOAD_SPAN_TICKS = 5  # ticks of emitted text measured before a line is judged to
 
 class InputQueue:
     """The bounded queue of readings between the input threads and the loop.  A batch (what
-    the select loop read from every port in one wake-up) goes in with one lock and one
-    notify, and the loop takes everything waiting at once: an epoch of all the INS wakes the
-    loop once, not once a reading.  What does not fit is dropped and its count returned."""
+    the select loop read from every port in one wake-up) goes in with one lock, and the loop
+    takes everything waiting at once.  The loop says whether readings should wake it: not
+    while no tick can be due (they wait for its timer, which costs the input thread no
+    notify and the loop no wake-up), at once while one is due; a queue half full wakes it
+    whatever it said.  What does not fit is dropped and its count returned."""
 
     def __init__(self, maxsize: int) -> None:
         self.maxsize = maxsize
         self._readings: deque[Reading] = deque()
         self._ready = threading.Condition(threading.Lock())
+        self._woken = False
+        self._waiting = False  # the loop waits in ``take`` and readings are to wake it
 
     def put(self, batch: Sequence[Reading]) -> list[Reading]:
         """Add ``batch``; the readings that did not fit (the newest)."""
         with self._ready:
             room = self.maxsize - len(self._readings)
             self._readings.extend(batch[:room] if room < len(batch) else batch)
-            self._ready.notify()
+            if self._waiting or 2 * len(self._readings) >= self.maxsize:
+                self._waiting = False
+                self._ready.notify()
         return list(batch[max(room, 0) :]) if room < len(batch) else []
 
-    def take(self, timeout: float) -> list[Reading]:
-        """Everything waiting, after waiting up to ``timeout`` for something (maybe nothing)."""
+    def take(self, timeout: float, wake: bool = True) -> list[Reading]:
+        """Everything waiting, after waiting up to ``timeout`` for something (only for a
+        ``wake`` when ``wake`` is false) or a ``wake`` (maybe nothing)."""
         with self._ready:
-            if not self._readings:
+            if not self._woken and (not self._readings or not wake) and timeout > 0:
+                self._waiting = wake
                 self._ready.wait(timeout)
+                self._waiting = False
+            self._woken = False
             taken = list(self._readings)
             self._readings.clear()
         return taken
+
+    def wake(self) -> None:
+        """Let the loop's ``take`` return now (an acknowledgement came in); never from a signal
+        handler, which could run while its own thread holds the lock."""
+        with self._ready:
+            self._woken = True
+            self._ready.notify()
 
     def qsize(self) -> int:
         return len(self._readings)
@@ -354,7 +372,13 @@ class Daemon:
         # that is absent has tried, and does not hold READY back)
         wait_first_opens(self.sources, FIRST_OPEN_WAIT)
         if self.ack_input is not None:
-            self._thread(self.ack_input.name, self.ack_input.run_lines, self.acks.put)
+            acks, readings = self.acks, self.readings
+
+            def acknowledge(line: str) -> None:  # the alert's new state goes out at once
+                acks.put(line)
+                readings.wake()
+
+            self._thread(self.ack_input.name, self.ack_input.run_lines, acknowledge)
 
     def _thread(
         self,
@@ -420,13 +444,14 @@ class Daemon:
             self.notifier.watchdog()
         pending: list[Reading] = []  # observed by the clock, not yet in the pipeline
         added = time.monotonic()
+        wait, wake = 0.0, True
         while not self.stop.is_set():
             readings, pipeline = self.readings, self.pipeline  # both change on reload
-            arrived = readings.take(LOOP_PERIOD)
+            arrived = readings.take(wait, wake)
             for reading in arrived:
                 clock.observe(reading)
             pending += arrived
-            now = clock.now()
+            now, at = clock.now(), time.monotonic()
             stepped = clock.stepped_back()
             due = pipeline.next_due()
             if (
@@ -461,6 +486,38 @@ class Daemon:
                 self.reload()
             for loop_hook in self.on_loop:
                 loop_hook()
+            wait, wake = self._wait(
+                pipeline.next_due(), now, at, added if pending else None, last_ping, watchdog
+            )
+
+    @staticmethod
+    def _wait(
+        due: float | None,
+        now: float,
+        at: float,
+        added: float | None,
+        last_ping: float,
+        watchdog: float | None,
+    ) -> tuple[float, bool]:
+        """How long the loop may wait before something is due, and whether readings wake it
+        before that.  Before the next tick (the data's clock ``now`` was read at monotonic
+        ``at`` and runs at the monotonic rate) no reading can give a result (``advance`` gives
+        nothing), so they wait for the timer; from the tick on, each batch wakes the loop at
+        once, so a tick goes out as soon as its readings arrive.  The drain of readings held
+        back and the watchdog's ping are due too."""
+        mono = time.monotonic()
+        wake = True
+        if due is None:
+            wait = IDLE_WAIT
+        elif now + (mono - at) < due:
+            wait, wake = min(due - now - (mono - at), IDLE_WAIT), False
+        else:  # a due tick waits for its INS' readings after it, or for max_age to pass
+            wait = LOOP_PERIOD
+        if added is not None:
+            wait = min(wait, added + DRAIN_PERIOD - mono)
+        if watchdog is not None:
+            wait = min(wait, last_ping + watchdog - mono)
+        return max(wait, 0.0), wake
 
     def _tick(self, result: Result) -> None:
         if result.sentences:
