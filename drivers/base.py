@@ -150,9 +150,13 @@ class Source(ABC):
         """The open device's file descriptor, for a selector."""
         raise NotImplementedError
 
-    def read_ready(self) -> Iterable[Reading]:
-        """What the descriptor holds once it selected readable, decoded, without blocking;
-        raise DriverError (or OSError) when the device is lost."""
+    def read_chunk(self) -> bytes:
+        """What the descriptor holds once it selected readable, read without blocking (maybe
+        nothing after all); raise DriverError (or OSError) when the device is lost."""
+        raise NotImplementedError
+
+    def decode(self, chunk: bytes, received: float) -> Iterable[Reading]:
+        """The readings of a chunk ``read_chunk`` gave at monotonic time ``received``."""
         raise NotImplementedError
 
     def idle(self) -> None:
@@ -216,6 +220,7 @@ class Source(ABC):
 
 
 READ_TIMEOUT = 0.2  # s the select loop waits before it looks at its stop event and retries
+HOLD_MAX = 1.0  # s: the longest chunks wait to be decoded while no reading is wanted yet
 
 
 class SelectLoop:
@@ -224,16 +229,24 @@ class SelectLoop:
     thread, not one per INS (a Python thread's wake-up is most of what a live read costs,
     docs/performance.md).  The policy is ``Source.run``'s, per source: ``Reopening`` after a
     failed open (an absent path retried as soon as it appears), ``backoff_delay(0)`` after a
-    lost device, ``idle`` after a read timeout of silence."""
+    lost device, ``idle`` after a read timeout of silence.
+
+    What is read is decoded at once, or, while the consumer says it wants no reading before
+    monotonic ``decode_at`` (the daemon: its next tick), held until then (at most
+    ``HOLD_MAX``) and decoded in one go, each chunk with its own reception time, in the order
+    read: the same readings, but the parse runs once for many chunks, with its code and data
+    still in the CPU's caches, instead of once an epoch from cold (five times the cost)."""
 
     def __init__(self, sources: Sequence[Source]) -> None:
         self.sources = list(sources)
         self.name = "ports: " + ", ".join(src.name for src in self.sources)
+        self.decode_at = 0.0  # monotonic; set by the consumer from another thread (a float: atomic)
         self._selector: selectors.BaseSelector | None = None
         self._reopening = {src: Reopening(src.name) for src in self.sources}
         self._closed: dict[Source, tuple[float, bool]] = {}  # a closed source → (retry at, path absent)
         self._heard: dict[Source, float] = {}  # an open source → when it last gave data (or opened)
         self._fds: dict[Source, int] = {}
+        self._held: list[tuple[Source, bytes, float]] = []  # read, not decoded yet: (source, chunk, received)
 
     def run(self, sink: BatchSink, stop: threading.Event) -> None:
         self._selector = selector = selectors.DefaultSelector()
@@ -250,29 +263,45 @@ class SelectLoop:
                     wait = min(wait, max(0.0, soonest - now))
                     if any(absent for _, absent in self._closed.values()):
                         wait = min(wait, PRESENCE_POLL)
+                held = self._held
+                if held:
+                    wait = min(wait, max(0.0, min(self.decode_at, held[0][2] + HOLD_MAX) - now))
                 ready = selector.select(wait)
                 now = time.monotonic()
-                batch: list[Reading] = []
                 for key, _ in ready:
                     src = key.data
                     try:
-                        batch.extend(src.read_ready())
+                        chunk = src.read_chunk()
                     except (OSError, ValueError) as err:  # DriverError is an OSError
+                        self._decode(sink)  # what it gave before it went, before its parser is reset
                         self._lost(src, err)
                         continue
+                    if chunk:
+                        held.append((src, chunk, time.monotonic()))
                     self._heard[src] = now
-                if batch:
-                    sink(batch)
+                if held and (now >= self.decode_at or now - held[0][2] >= HOLD_MAX):
+                    self._decode(sink)
                 for src, last in list(self._heard.items()):
                     if now - last >= READ_TIMEOUT:
                         try:
                             src.idle()
                         except (OSError, ValueError) as err:
+                            self._decode(sink)
                             self._lost(src, err)
         finally:
+            self._decode(sink)
             for src in list(self._heard):
                 self._close(src)
             selector.close()
+
+    def _decode(self, sink: BatchSink) -> None:
+        """The held chunks, in the order read, to the sink as one batch."""
+        batch: list[Reading] = []
+        for src, chunk, received in self._held:
+            batch.extend(src.decode(chunk, received))
+        self._held.clear()
+        if batch:
+            sink(batch)
 
     def _open(self, src: Source) -> None:
         assert self._selector is not None

@@ -1281,7 +1281,7 @@ class Nmea0183Source(Source):
             return ()
         return self.parser.feed(chunk, time.monotonic())
 
-    def read_ready(self) -> Iterable[Reading]:
+    def read_chunk(self) -> bytes:
         """A device pyserial opened and configured (its descriptor is non-blocking) that selected
         readable: one ``os.read`` of what is there.  pyserial's ``read`` makes it three or four
         system calls and some Python, 60-70 µs more per read on the benchmark machine
@@ -1289,12 +1289,15 @@ class Nmea0183Source(Source):
         try:
             chunk = os.read(self.descriptor(), READ_SIZE)
         except BlockingIOError:
-            return ()
+            return b""
         except OSError as err:
             raise DriverError(f"{self.port}: {err}") from err
         if not chunk:  # what pyserial says of a port that reads ready and empty
             raise DriverError(f"{self.port}: device reports readiness to read but returned no data")
-        return self.parser.feed(chunk, time.monotonic())
+        return chunk
+
+    def decode(self, chunk: bytes, received: float) -> Iterable[Reading]:
+        return self.parser.feed(chunk, received)
 
     def idle(self) -> None:
         self._check_device()

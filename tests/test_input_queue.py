@@ -10,11 +10,12 @@ from pathlib import Path
 
 import pytest
 from conftest import PtyPair
-from expected import gga
+from expected import gga, hdt, rmc
 from test_service import wait_for
 
 from trinav.config import parse
-from trinav.service.daemon import Daemon
+from trinav.core.records import Reading
+from trinav.service.daemon import Daemon, InputQueue
 from trinav.service.notify import Notifier
 
 
@@ -62,3 +63,93 @@ def test_a_stalled_loop_drops_readings_counted_per_ins(tmp_path: Path, three_ins
     finally:
         daemon.stop.set()
         daemon.shutdown()
+
+
+# --- who wakes the loop -------------------------------------------------------------------------
+def _reading(k: int) -> Reading:
+    return Reading(0, 1000.0 + k, 59.9, 10.7, None, float(k))
+
+
+def _take_in_thread(queue: InputQueue, timeout: float, wake: bool) -> tuple[threading.Thread, list[Reading]]:
+    taken: list[Reading] = []
+    thread = threading.Thread(target=lambda: taken.extend(queue.take(timeout, wake)), daemon=True)
+    thread.start()
+    return thread, taken
+
+
+@pytest.mark.timeout(60)
+def test_readings_wake_the_loop_only_when_it_asks_or_the_queue_is_half_full() -> None:
+    queue = InputQueue(100)
+    # the loop waits for data: one reading wakes it long before its timeout
+    thread, taken = _take_in_thread(queue, 30.0, wake=True)
+    wait_for(lambda: queue._waiting, 10, "the loop waiting")
+    queue.put([_reading(0)])
+    thread.join(10)
+    assert not thread.is_alive() and taken == [_reading(0)]
+    # the loop waits for its timer: readings below half the queue wait with it ...
+    thread, taken = _take_in_thread(queue, 30.0, wake=False)
+    queue.put([_reading(k) for k in range(1, 49)])
+    thread.join(0.2)  # a bounded look, not a wait for an event: the take must still be waiting
+    assert thread.is_alive() and taken == []
+    # ... and the one that fills half of it wakes the loop, which takes them all in order
+    queue.put([_reading(49), _reading(50)])
+    thread.join(10)
+    assert not thread.is_alive() and taken == [_reading(k) for k in range(1, 51)]
+    # an acknowledgement wakes it whatever it asked, with nothing to take
+    thread, taken = _take_in_thread(queue, 30.0, wake=False)
+    queue.wake()
+    thread.join(10)
+    assert not thread.is_alive() and taken == []
+
+
+@pytest.mark.timeout(60)
+def test_the_select_loop_holds_chunks_until_decode_at_then_gives_the_same_readings(
+    three_ins: list[PtyPair],
+) -> None:
+    """Chunks read while the consumer wants no reading yet are decoded later, each with its
+    own reception time and in the order read: the readings of decoding them at once."""
+    from trinav.config import InsConfig
+    from trinav.drivers.base import RejectCounter, SelectLoop
+    from trinav.drivers.nmea0183 import Nmea0183Source, NmeaParser
+
+    def entry(j: int, port: str) -> InsConfig:
+        return InsConfig(name=f"INS-{j + 1}", driver="nmea0183", options={"port": port, "baudrate": 115200})
+
+    sources = [Nmea0183Source(j, entry(j, p.path)) for j, p in enumerate(three_ins)]
+    loop = SelectLoop(sources)
+    loop.decode_at = time.monotonic() + 3600.0  # nothing wanted before the next tick
+    batches: list[list[Reading]] = []
+    stop = threading.Event()
+    thread = threading.Thread(target=loop.run, args=(batches.append, stop), daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: all(src.connected for src in sources), 10, "the ports open")
+        t0 = float(int(time.time()))
+        written = []
+        for k in range(4):  # four epochs of the three INS, each epoch read apart
+            for j, pair in enumerate(three_ins):
+                chunk = rmc(t0 + k, 59.9 + j, 10.7) + gga(t0 + k, 59.9 + j, 10.7) + hdt(10.0 * k)
+                pair.write(chunk)
+                written.append((j, chunk.encode()))
+            wait_for(lambda k=k: len(loop._held) == 3 * (k + 1), 10, "the epoch read and held")
+        assert batches == []
+        held = list(loop._held)
+        loop.decode_at = 0.0  # the tick is due: what was held is decoded now
+        wait_for(lambda: batches, 10, "the held chunks decoded")
+        assert len(batches) == 1 and len(batches[0]) == 4 * 3 * 3
+        # the same readings as each chunk decoded at once, with the time it was read
+        parsers = [
+            NmeaParser(j, RejectCounter(), default_date=sources[j].parser._default_date) for j in range(3)
+        ]
+        expected = [r for src, chunk, received in held for r in parsers[src.ins[0]].feed(chunk, received)]
+        assert [(src.ins[0], chunk) for src, chunk, _ in held] == written
+        assert batches[0] == expected
+        # and from then on each chunk is decoded as it is read
+        three_ins[0].write(gga(t0 + 4, 59.9, 10.7))
+        wait_for(lambda: len(batches) == 2, 10, "a chunk decoded at once")
+        assert [r.time for r in batches[1]] == [t0 + 4]
+    finally:
+        stop.set()
+        thread.join(10)
+        for src in sources:
+            src.shutdown()

@@ -91,7 +91,8 @@ class InputQueue:
         """Everything waiting, after waiting up to ``timeout`` for something (only for a
         ``wake`` when ``wake`` is false) or a ``wake`` (maybe nothing)."""
         with self._ready:
-            if not self._woken and (not self._readings or not wake) and timeout > 0:
+            held = len(self._readings)
+            if not self._woken and (not held or not wake) and 2 * held < self.maxsize and timeout > 0:
                 self._waiting = wake
                 self._ready.wait(timeout)
                 self._waiting = False
@@ -205,6 +206,7 @@ class Daemon:
         self.acks: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._io_stop = threading.Event()  # stops this generation's input threads (reload)
         self._threads: list[threading.Thread] = []
+        self._ports: SelectLoop | None = None  # the serial ports' select loop, once started
 
     @property
     def state(self) -> StateStore | None:
@@ -363,7 +365,8 @@ class Daemon:
         # blocking in its library's receive (python-can's recv, pyserial's URL handlers)
         ports = [src for src in self.sources if src.selectable]
         if ports:
-            self._thread("ports", SelectLoop(ports).run, batches)
+            self._ports = SelectLoop(ports)
+            self._thread("ports", self._ports.run, batches)
         for src in self.sources:
             if not src.selectable:
                 self._thread(src.name, src.run, one)
@@ -486,9 +489,11 @@ class Daemon:
                 self.reload()
             for loop_hook in self.on_loop:
                 loop_hook()
-            wait, wake = self._wait(
-                pipeline.next_due(), now, at, added if pending else None, last_ping, watchdog
-            )
+            due = pipeline.next_due()
+            wait, wake = self._wait(due, now, at, added if pending else None, last_ping, watchdog)
+            if self._ports is not None:
+                # what the ports give before the next tick is decoded when it is due, in one go
+                self._ports.decode_at = 0.0 if wake or due is None else at + (due - now)
 
     @staticmethod
     def _wait(
