@@ -20,6 +20,7 @@ its settings changed (then the window is restored from the state database).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import signal
@@ -49,6 +50,10 @@ log = logging.getLogger("trinav.service")
 
 LOOP_PERIOD = 0.05  # s: how often the loop looks at the clock while a due tick waits for its readings
 IDLE_WAIT = 0.25  # s: the longest it waits with nothing due (a stop or a reload is seen within it)
+# the data's clock is steady while it keeps to the monotonic rate within this between two turns
+# of the loop and readings came within SETTLE: only then may readings wait for the next tick
+STEADY_DRIFT = 0.05  # s
+SETTLE = 2.0  # s
 # the longest readings wait between the clock and the pipeline while no tick is due (the
 # status's last reading is at most this old), in seconds and in readings
 DRAIN_PERIOD = 1.0
@@ -448,6 +453,7 @@ class Daemon:
         pending: list[Reading] = []  # observed by the clock, not yet in the pipeline
         added = time.monotonic()
         wait, wake = 0.0, True
+        last_arrival, previous = -math.inf, (math.nan, math.nan)
         while not self.stop.is_set():
             readings, pipeline = self.readings, self.pipeline  # both change on reload
             arrived = readings.take(wait, wake)
@@ -455,6 +461,14 @@ class Daemon:
                 clock.observe(reading)
             pending += arrived
             now, at = clock.now(), time.monotonic()
+            if arrived:
+                last_arrival = at
+            # a first reading, a step of an INS clock, a replay faster than real time: every
+            # reading can move the clock, so each wakes the loop as it comes
+            steady = (
+                abs((now - previous[0]) - (at - previous[1])) <= STEADY_DRIFT and at - last_arrival <= SETTLE
+            )
+            previous = (now, at)
             stepped = clock.stepped_back()
             due = pipeline.next_due()
             if (
@@ -491,6 +505,7 @@ class Daemon:
                 loop_hook()
             due = pipeline.next_due()
             wait, wake = self._wait(due, now, at, added if pending else None, last_ping, watchdog)
+            wake = wake or not steady
             if self._ports is not None:
                 # what the ports give before the next tick is decoded when it is due, in one go
                 self._ports.decode_at = 0.0 if wake or due is None else at + (due - now)
