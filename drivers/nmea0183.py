@@ -123,8 +123,8 @@ KMH_PER_KNOT = 1.852
 
 # --- the common sentences' fields by hand -----------------------------------------------------
 # GGA, RMC and HDT are nearly all a ship's line carries; ``NmeaParser._common`` checks their
-# fields with these string tests instead of the declared pattern's regex (a third of a live
-# sentence's cost), and sends any line it is not sure of to the declared patterns.  Each test
+# fields with these string tests instead of the declared pattern's regex and its dispatch,
+# and sends any line it is not sure of to the declared patterns.  Each test
 # accepts exactly what the field kind's regex in ``_KIND`` accepts (tests/test_fastparse.py).
 _COMMON_FIELDS = {b"GGA": 6, b"RMC": 9, b"HDT": 2}  # fields a sentence of the kind must carry
 _HEX_PAIR = {
@@ -807,7 +807,7 @@ class NmeaParser:
 
         Two paths remain because the declared patterns serve every kind (GLL, GNS, VTG, THS,
         ZDA, TAG blocks, every reject reason) and are the reference; this one is the same
-        decision for the three kinds a live line mostly carries, at half the cost a line."""
+        decision for the three kinds a live line mostly carries, a quarter cheaper a line."""
         line = raw[:-1] if raw[-1:] == b"\r" else raw
         size = len(line)
         if (
