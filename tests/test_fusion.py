@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-from itertools import pairwise
 
 import pytest
 
-from trinav.core.fusion import ellipse, ellipse_factor, fuse, pooled_dof
+from trinav.core.fusion import Fusion, ellipse, ellipse_factor, fuse, pooled_dof, slew
+from trinav.core.geometry import DEG, radii
 from trinav.core.records import INVALID, VALID, ChannelIndices, InsFix, InsIndices
 
 LAT0, LON0 = 58.0, 9.5
@@ -135,6 +135,117 @@ def test_fused_position_across_the_antimeridian() -> None:
     assert fix is not None and fix.lon == pytest.approx(179.9999 + 0.0002 / 3, abs=1e-9)
 
 
+U = 1e-5  # degrees: the unit of the slew tests' coordinates
+
+
+def _fixes(north: tuple[float, ...]) -> list[InsFix]:
+    """INS at ``north`` units in every channel: latitude from 58°, longitude from 179.9997°
+    (across the antimeridian), heading from 359.9997° (across north)."""
+    return [
+        InsFix(58.0 + v * U, (179.9997 + v * U + 180.0) % 360.0 - 180.0, (359.9997 + v * U) % 360.0)
+        for v in north
+    ]
+
+
+def _units(fix) -> tuple[float, float, float]:  # type: ignore[no-untyped-def]
+    """The fused fix back in units (latitude, longitude, heading)."""
+    return (
+        (fix.lat - 58.0) / U,
+        ((fix.lon - 179.9997 + 180.0) % 360.0 - 180.0) / U,
+        ((fix.heading - 359.9997 + 180.0) % 360.0 - 180.0) / U,
+    )
+
+
+def test_slew_by_hand() -> None:
+    """λ = room / shift: own steps (1, 2, −1) at weights (1/3, 1/3, 1/3) move the fused fix
+    by 2/3; a shift of −89/6 has room down to −1, λ = (−5/3)/(−89/6) = 10/89; a shift of
+    +3 has room up to 2, λ = (4/3)/3 = 4/9; a small shift is taken whole."""
+    third = [1 / 3] * 3
+    assert slew(-89 / 6, [1.0, 2.0, -1.0], third) == pytest.approx(10 / 89)
+    assert slew(3.0, [1.0, 2.0, -1.0], third) == pytest.approx(4 / 9)
+    assert slew(0.5, [1.0, 2.0, -1.0], third) == 1.0
+    assert slew(0.0, [], []) == 1.0 and slew(1.0, [], []) == 0.0
+    assert slew(1.0, [0.5, 0.5], [0.5, 0.5]) == 0.0  # INS moving together leave no room
+
+
+def test_fused_step_is_clipped_to_the_ins_own_steps_by_hand() -> None:
+    """Three INS at 0, 30, 60 units (1 unit = 1e-5°) in latitude, longitude (across ±180°)
+    and heading (across 360°).  Epoch 1: equal weights, fused at 30.  Epoch 2, 10 s later
+    with blend_time 10 (the whole way): the INS step (+1, +2, −1) to (1, 32, 59) and the
+    targets become 1/m² of m = (1, 2, 2), (2/3, 1/6, 1/6).  At once the fused fix would
+    go to (2/3 + 32/6 + 59/6) = 15.83, a step of −14.2; the INS's own steps move it by
+    +2/3 and the weight change's shift is 1/3·1 − 1/6·32 − 1/6·59 = −89/6, of which
+    λ = 10/89 keeps it at the lowest own step: fused 92/3 − 5/3 = 29, a step of −1.
+    The weights are (1/3 + (10/89)/3, 1/3 − (10/89)/6, …) = (33, 28, 28)/89."""
+    indices = [ix(0, 1.0, 1.0, 1.0), ix(1, 2.0, 2.0, 2.0), ix(2, 2.0, 2.0, 2.0)]
+    fusion = Fusion(3, 10.0, 10)
+    first = fusion.update(0.0, _fixes((0.0, 30.0, 60.0)), [VALID] * 3, [None] * 3)
+    assert first is not None and _units(first) == pytest.approx((30.0, 30.0, 30.0), abs=1e-6)
+    second = fusion.update(10.0, _fixes((1.0, 32.0, 59.0)), [VALID] * 3, indices)
+    assert second is not None and _units(second) == pytest.approx((29.0, 29.0, 29.0), abs=1e-6)
+    w_n, w_e = zip(*fusion.position.values(), strict=True)
+    (w_h,) = zip(*fusion.heading.values(), strict=True)
+    for weights in (w_n, w_e, w_h):
+        assert weights == pytest.approx((33 / 89, 28 / 89, 28 / 89), abs=1e-9)
+    # without a step of its own in that channel the weight change costs nothing: at once
+    still = Fusion(3, 10.0, 10)
+    still.update(0.0, _fixes((0.0, 30.0, 60.0)), [VALID] * 3, [None] * 3)
+    moved = still.update(10.0, _fixes((0.0, 30.0, 60.0)), [VALID] * 3, indices)
+    assert moved is not None and _units(moved)[0] == pytest.approx(30.0, abs=1e-6)  # λ = 0: no room
+    assert fusion.position[0][0] != still.position[0][0] == pytest.approx(1 / 3)
+
+
+def test_an_ins_returning_starts_at_weight_zero_and_its_step_counts() -> None:
+    """INS 3 invalid at epoch 2 (an exclusion: the fused fix jumps to the mean of 1 and 2),
+    back at epoch 3 at weight 0 (the fused fix is that of 1 and 2), and at epoch 4 its own
+    step (+3) is among those the fused step may reach: own steps (1, 1, 3) at weights
+    (1/2, 1/2, 0) move it by 1 to 11, the equal targets' shift −1/6·1 − 1/6·21 + 1/3·63 =
+    52/3 is clipped to the room up to 3 (λ = 2/(52/3)): fused 13, a step of 3."""
+    fusion = Fusion(3, 1.0, 10)
+    fusion.update(0.0, _fixes((0.0, 20.0, 60.0)), [VALID] * 3, [None] * 3)
+    out = fusion.update(1.0, _fixes((0.0, 20.0, 60.0)), [VALID, VALID, INVALID], [None] * 3)
+    assert out is not None and _units(out)[0] == pytest.approx(10.0, abs=1e-6)  # the exclusion
+    back = fusion.update(2.0, _fixes((0.0, 20.0, 60.0)), [VALID] * 3, [None] * 3)
+    assert back is not None and _units(back)[0] == pytest.approx(10.0, abs=1e-6)
+    assert fusion.position[2] == [0.0, 0.0]
+    step = fusion.update(3.0, _fixes((1.0, 21.0, 63.0)), [VALID] * 3, [None] * 3)
+    assert step is not None and _units(step)[0] == pytest.approx(13.0, abs=1e-6)
+    lam = 2.0 / (52 / 3)
+    assert fusion.position[2][0] == pytest.approx(lam / 3, abs=1e-9)
+
+
+def test_undecided_holds_the_weights_and_covers_every_ins_by_hand() -> None:
+    """The fault test undecided (``doubtful``): the weights hold at (33, 28, 28)/89 of the
+    epoch before although they are short of their targets, the fused fix is their mean of
+    the INS's new positions (1, 35, 60): 2693/89; its covariance gains Σ d·dᵀ (d each INS's
+    offset from it, in metres), so every INS lies within the 1-σ ellipse."""
+    indices = [ix(0, 1.0, 1.0, 1.0), ix(1, 2.0, 2.0, 2.0), ix(2, 2.0, 2.0, 2.0)]
+    fusion = Fusion(3, 10.0, 10)
+    fusion.update(0.0, _fixes((0.0, 30.0, 60.0)), [VALID] * 3, [None] * 3)
+    fusion.update(10.0, _fixes((1.0, 32.0, 59.0)), [VALID] * 3, indices)
+    held = fusion.update(20.0, _fixes((1.0, 35.0, 60.0)), [VALID] * 3, indices, doubtful=True)
+    assert held is not None and held.cov_ne is not None and held.var_hdg is not None
+    assert _units(held) == pytest.approx((2693 / 89,) * 3, abs=1e-6)
+    assert fusion.position[0] == pytest.approx([33 / 89, 33 / 89], abs=1e-9)
+    m_radius, n_radius = radii(held.lat)
+    w = (33 / 89, 28 / 89, 28 / 89)
+    d_units = [v - 2693 / 89 for v in (1.0, 35.0, 60.0)]
+    north = [d * U * DEG * m_radius for d in d_units]
+    east = [d * U * DEG * n_radius * math.cos(held.lat * DEG) for d in d_units]
+    base_n = w[0] ** 2 * 1.0 + (w[1] ** 2 + w[2] ** 2) * 4.0  # Σ w²m², m = 1, 2, 2 m
+    var_n, var_e, cov = held.cov_ne
+    assert var_n == pytest.approx(base_n + sum(d * d for d in north), rel=1e-9)
+    assert var_e == pytest.approx(base_n + sum(d * d for d in east), rel=1e-9)
+    assert cov == pytest.approx(sum(a * b for a, b in zip(north, east, strict=True)), rel=1e-9)
+    assert held.var_hdg == pytest.approx(base_n + sum((d * U) ** 2 for d in d_units), rel=1e-9)
+    det = var_n * var_e - cov * cov
+    for a, b in zip(north, east, strict=True):  # dᵀC⁻¹d ≤ 1: inside the 1-σ ellipse
+        assert (var_e * a * a - 2 * cov * a * b + var_n * b * b) / det <= 1.0
+    # decided again: the blend goes on from the held weights
+    fusion.update(30.0, _fixes((2.0, 35.0, 61.0)), [VALID] * 3, indices)
+    assert fusion.position[0][0] > 33 / 89
+
+
 def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
     from trinav.config import parse
     from trinav.core.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
@@ -172,16 +283,16 @@ def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
     assert epochs[3].fused is not None and epochs[3].fused.lat == pytest.approx(LAT0 + 1e-5, abs=1e-12)
 
 
-def _logs(tmp_path, seconds: int, offsets, noise, seed: int = 7):  # type: ignore[no-untyped-def]
+def _logs(tmp_path, seconds: int, offsets, noise, seed: int = 7, fault=None):  # type: ignore[no-untyped-def]
     """Three logs of a ship at rest at LAT0, LON0: INS j reads ``offsets[j]`` m north plus white
-    noise of ``noise[j]`` m; returns the paths and each INS's north error per second."""
+    noise of ``noise[j]`` m north and east; ``fault`` = (INS index, first second, metres north)
+    a step from then on.  Returns the paths, each INS's (north, east) error per second as
+    written (the 6-decimal minutes read back) and the degrees per metre (north, east)."""
     import numpy as np
     from expected import gga, hdt, rmc, written
 
-    from trinav.core.estimator import radii
-
-    m_radius, _ = radii(LAT0)
-    deg_n = math.degrees(1.0 / m_radius)
+    m_radius, n_radius = radii(LAT0)
+    deg_n, deg_e = math.degrees(1.0 / m_radius), math.degrees(1.0 / (n_radius * math.cos(LAT0 * DEG)))
     rng = np.random.default_rng(seed)
     paths, errors = [], []
     for j, (off, sd) in enumerate(zip(offsets, noise, strict=True)):
@@ -190,50 +301,79 @@ def _logs(tmp_path, seconds: int, offsets, noise, seed: int = 7):  # type: ignor
         with open(path, "w", newline="") as fh:
             for k in range(seconds):
                 north, east = off + rng.normal(0.0, sd), rng.normal(0.0, sd)
-                lat, lon = LAT0 + north * deg_n, LON0 + east * deg_n / math.cos(math.radians(LAT0))
-                err.append((written(lat, lon)[0] - LAT0) / deg_n)
+                if fault is not None and fault[0] == j and k >= fault[1]:
+                    north += fault[2]
+                lat, lon = LAT0 + north * deg_n, LON0 + east * deg_e
+                back = written(lat, lon)
+                err.append(((back[0] - LAT0) / deg_n, (back[1] - LON0) / deg_e))
                 fh.write(rmc(START + k, lat, lon) + gga(START + k, lat, lon) + hdt(90.0))
         paths.append(str(path))
         errors.append(err)
-    return paths, errors, deg_n
+    return paths, errors, (deg_n, deg_e)
 
 
 START = 1765620000.0
 
 
-def _analyze(tmp_path, paths, blend: float):  # type: ignore[no-untyped-def]
+def _analyze(tmp_path, paths, blend: float, sentences=("GGA",), extra: str = ""):  # type: ignore[no-untyped-def]
+    """``trinav analyze`` at 1 s ticks and epochs: its lines on stdout."""
     from conftest import run_trinav
 
     cfg = tmp_path / "trinav.toml"
     cfg.write_text(
         "[sampling]\ninterval = 1\nwindow = 600\nmax_age = 0.5\nmin_samples = 10\n"
-        f"[fusion]\nblend_time = {blend}\n"
+        f"[fusion]\nblend_time = {blend}\n{extra}"
         + "".join('[[ins]]\ndriver = "nmea0183"\nport = "/dev/null"\n' for _ in range(3))
-        + '[[output]]\ndriver = "stdout"\nsentences = ["GGA"]\n'
+        + f'[[output]]\ndriver = "stdout"\nsentences = {list(sentences)!r}\n'.replace("'", '"')
     )
     res = run_trinav("analyze", "--config", str(cfg), *paths)
     assert res.returncode == 0, res.stderr
+    return res.stdout.splitlines()
+
+
+def _second(hhmmss: str) -> int:
+    """The second of the logs (0 at START) of a sentence's UTC time field."""
+    return round(int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:]) - START % 86400)
+
+
+def _fused(lines, scale):  # type: ignore[no-untyped-def]
+    """Second of the logs → the fused fix's (north, east) in m from the GGA lines."""
     from trinav.core.sentences import GGA
 
-    return [GGA.parse(x)[1] for x in res.stdout.splitlines() if x.startswith("$INGGA")]
+    out = {}
+    for line in lines:
+        if line.startswith("$INGGA"):
+            g = GGA.parse(line)[1]
+            out[_second(g["time"])] = ((g["lat"] - LAT0) / scale[0], (g["lon"] - LON0) / scale[1])
+    return out
+
+
+GGA_ROUNDING = 0.004  # m: two GGA positions of 6-decimal minutes, 1.9 mm each at most
 
 
 @pytest.mark.timeout(120)
-def test_fused_fix_does_not_step_when_the_estimates_turn_valid(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """Standing offsets of +10, −40, +20 m: with equal weights the fused fix is at −3.3 m, with
-    1/m² weights near the two that agree.  The change is blended in: no 1-s step of the fused
-    fix exceeds the INS's own largest 1-s change, whereas without blending it steps by metres
-    at the tick where the indices turn valid."""
-    paths, errors, deg_n = _logs(tmp_path, 240, (10.0, -40.0, 20.0), (0.3, 0.3, 0.3))
-    own = max(abs(e[k + 1] - e[k]) for e in errors for k in range(len(e) - 1))
-
-    def steps(blend: float) -> list[float]:
-        north = [(g["lat"] - LAT0) / deg_n for g in _analyze(tmp_path, paths, blend)]
-        assert len(north) >= 200
-        return [abs(b - a) for a, b in pairwise(north)]
-
-    assert max(steps(0.0)) > 3.0 * own  # the jump that blending removes (the test can fail)
-    assert max(steps(600.0)) <= own
+@pytest.mark.parametrize("blend", [0.0, 600.0])
+def test_fused_fix_moves_within_the_ins_own_steps_through_trinav_analyze(tmp_path, blend: float) -> None:  # type: ignore[no-untyped-def]
+    """Standing offsets of +10, −40, +20 m north: with equal weights the fused fix is at −3.3 m,
+    with 1/m² weights (once the indices turn valid, at 10 s) near +8 m, by the two that
+    agree.  At every 1-s epoch, in north and in east, the fused fix's step lies within the
+    steps the three INS made themselves (computed here from what was written), whatever
+    ``blend_time`` (0: as fast as that allows); and the blend finishes: the fused fix ends
+    at the 1/m² weights' mean.  Switching the weights at once steps it by about 11 m where
+    the INS step by 1.4 m at most."""
+    paths, errors, scale = _logs(tmp_path, 240, (10.0, -40.0, 20.0), (0.3, 0.3, 0.3))
+    fused = _fused(_analyze(tmp_path, paths, blend), scale)
+    assert len(fused) >= 230
+    for k in sorted(fused):
+        if k - 1 not in fused:
+            continue
+        for c in (0, 1):
+            step = fused[k][c] - fused[k - 1][c]
+            own = [e[k][c] - e[k - 1][c] for e in errors]
+            assert min(own) - GGA_ROUNDING <= step <= max(own) + GGA_ROUNDING, (k, c, step, own)
+    assert fused[11][0] < 0.0  # equal weights while the indices are not yet valid
+    if blend == 0.0:
+        assert fused[max(fused)][0] > 6.0  # the 1/m² weights' mean, by the INS at +10 and +20
 
 
 def test_sog_cog_with_the_position_weights_by_hand() -> None:
@@ -265,3 +405,37 @@ def test_sog_cog_with_the_position_weights_by_hand() -> None:
     # INS 3 invalid: w_N = (4/5, 1/5), w_E = (1/2, 1/2), w = (0.65, 0.35)
     fix = fuse(10.0, moving, [VALID, VALID, INVALID], indices, 10)
     assert fix is not None and fix.sog == pytest.approx(0.65 * 10.0 + 0.35 * 12.0, abs=1e-12)
+
+
+@pytest.mark.timeout(120)
+def test_an_undecided_fault_test_makes_the_fix_doubtful_through_trinav_analyze(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A 100 m step north on INS-2 at second 100 (σ 3, 4, 3.5 m): at that tick its test fails
+    but nobody is blamed yet (INS-2 is A, then D at the next tick, when it leaves the fused
+    fix).  At that tick's epoch the fused fix is doubtful: GST's σ of latitude reaches every
+    INS's north offset from the fused fix (the covariance gains Σ d·dᵀ: 80 m where the
+    largest offset is 65 m), where it is 2 m the second before and 5 m after the exclusion
+    (the healthy INS's m_y carry their share of the fault while INS-2 is in their mean)."""
+    from trinav.core.sentences import GST, TNVA
+
+    onset = 100
+    paths, errors, scale = _logs(tmp_path, 160, (0.0, 0.0, 0.0), (3.0, 4.0, 3.5), 3, (1, onset, 100.0))
+    lines = _analyze(
+        tmp_path, paths, 600.0, ("GGA", "GST", "TNVA"), "[estimator]\ncorrelation_interval = 1\n"
+    )
+    status = [
+        TNVA.parse(x, "TNV")["status"] for x in lines if x.startswith("$PTNVA") and x.split(",")[2] == "2"
+    ]
+    assert status[onset - 1 : onset + 2] == ["A", "A", "D"]  # tick k is index k (the first on START)
+    fused = _fused(lines, scale)
+    lat_sd = {}
+    for line in lines:
+        if line.startswith("$INGST"):
+            g = GST.parse(line)[1]
+            second = round(
+                int(g["time"][:2]) * 3600 + int(g["time"][2:4]) * 60 + float(g["time"][4:]) - START % 86400
+            )
+            lat_sd[second] = g["lat_sd"]
+    offsets = [abs(e[onset][0] - fused[onset][0]) for e in errors]
+    assert max(offsets) > 50.0
+    assert lat_sd[onset] >= max(offsets) - 0.005  # GST's 2 decimals
+    assert lat_sd[onset - 1] < 5.0 and lat_sd[onset + 1] < 10.0

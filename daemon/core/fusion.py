@@ -21,6 +21,25 @@ w_j = (w_N,j + w_E,j) / 2 renormalised over them:
     COG = atan2(Σ w_j·SOG_j·sin COG_j, Σ w_j·SOG_j·cos COG_j)   (the mean velocity's direction:
                                              a ship at rest, Σ w·SOG = 0, has none)
 Fewer than two INS usable: no fused fix (the alerts say why).
+
+The slew: between two epochs the fused fix moves, per channel c, by
+    Δŷ = Σ p_j·Δy_j + λ·Σ Δw_j·y_j
+(p the last epoch's weights renormalised over the INS used now, 0 for an INS new to it;
+Δy_j the INS's own step since the last epoch; Δw_j = s·(w_j,target − p_j) the epoch's blend
+step, s = dt/blend_time at most 1).  The first term is a weighted mean of the INS's own
+steps; λ ∈ [0, 1] is the largest share of the weight change that keeps the sum within
+them, min_j Δy_j ≤ Δŷ ≤ max_j Δy_j (j over the INS used at both epochs).  The ship's own
+motion is common to every Δy_j, so the rule holds the same for the fused error: in each
+channel it never changes by more than the INS's errors do (in degrees as in metres: the
+scale cancels).  A blend finishes later, it never jumps.  An exclusion is the one step.
+While the fault test is undecided (an INS failed a test and none is blamed yet) λ = 0:
+the weights hold, never moving toward an INS that may be the faulty one, and the fused
+fix is doubtful: its covariance gains the scatter of the INS about it,
+    C += Σ_j d_j·d_jᵀ      (d_j INS j's offset from the fused fix, north and east in m;
+                            heading: σ²_hdg += Σ_j d_hdg,j²)
+so that every INS used lies inside the 1-σ ellipse (C ⪰ d_j·d_jᵀ gives d_jᵀC⁻¹d_j ≤ 1):
+the fused fix's error, which a fault on one INS makes as large as the offsets of the
+others, is then covered whichever INS is at fault.
 """
 
 from __future__ import annotations
@@ -29,7 +48,7 @@ import math
 from collections.abc import Sequence
 
 from trinav.core.estimator import prediction_factor
-from trinav.core.geometry import wrap180
+from trinav.core.geometry import DEG, radii, wrap180
 from trinav.core.records import VALID, FusedFix, InsFix, InsIndices
 
 MIN_FUSED = 2  # INS needed for a fused fix: one INS alone is not a cross-checked position
@@ -95,6 +114,20 @@ def pooled_dof(variances: Sequence[float], dofs: Sequence[float]) -> float:
     return math.fsum(variances) ** 2 / spread if spread > 0.0 else math.inf
 
 
+def slew(shift: float, own: Sequence[float], weights: Sequence[float]) -> float:
+    """λ ∈ [0, 1]: the share of an epoch's weight change whose shift of the fused fix is
+    ``shift`` (Σ Δw_j·y_j) that keeps the fused step Σ p_j·Δy_j + λ·shift within the INS's
+    own steps ``own`` (Δy_j), ``weights`` the last epoch's p_j of those INS (module
+    docstring); 0 when no INS has a step to compare with."""
+    if shift == 0.0:
+        return 1.0
+    if not own:
+        return 0.0
+    mean = math.fsum(p * d for p, d in zip(weights, own, strict=True))
+    room = max(own) - mean if shift > 0.0 else min(own) - mean
+    return min(1.0, max(0.0, room / shift))
+
+
 def _targets(
     used: Sequence[int], indices: Sequence[InsIndices | None], channels: Sequence[str], min_samples: int
 ) -> tuple[list[list[float]], list[list[float]] | None, list[list[float]]]:
@@ -125,13 +158,16 @@ def _targets(
 
 
 class Fusion:
-    """The fused fix at each epoch, with its weights blended over ``blend_time`` seconds.
+    """The fused fix at each epoch, its weights blended over ``blend_time`` seconds at most.
 
     A weight moves toward its target (normalised 1/m_y²) by dt/blend_time of the way each
-    epoch, so the fused fix moves as the ship does when estimates turn valid, windows update
-    or an INS returns (it starts at weight 0).  The one step allowed is an exclusion: an
-    INS marked doubtful or invalid, or not delivering, leaves at once and the others'
-    weights are renormalised.  The covariance is that of the weights actually used:
+    epoch, and by less where that would move the fused fix further than the INS used move
+    themselves (the slew, module docstring), so the fused fix moves as the ship does when
+    estimates turn valid, windows update or an INS returns (it starts at weight 0).  While
+    the fault test is undecided (``update``'s ``doubtful``) the weights hold and the
+    covariance covers every INS used.  The one step allowed is an exclusion: an INS marked
+    doubtful or invalid, or not delivering, leaves at once and the others' weights are
+    renormalised.  The covariance is that of the weights actually used:
     σ² = Σ w_j²·σ_j² (weights summing to 1), cov_NE = Σ w_N,j·w_E,j·r_j·σ_N,j·σ_E,j, widened
     for the σ_j being estimates so that its ``probability`` ellipse is predictive (module
     docstring)."""
@@ -143,11 +179,26 @@ class Fusion:
         self.min_samples = min_samples
         self.position: dict[int, list[float]] = {}  # INS → (w_N, w_E), normalised
         self.heading: dict[int, list[float]] = {}
+        # the coordinates of the INS used at the last epoch: their own steps to this one
+        self.position_at: dict[int, tuple[float, float]] = {}  # INS → (lat, lon)
+        self.heading_at: dict[int, float] = {}
         self.last: float | None = None
 
     def _blend(
-        self, current: dict[int, list[float]], used: list[int], targets: list[list[float]], step: float
+        self,
+        current: dict[int, list[float]],
+        used: list[int],
+        targets: list[list[float]],
+        step: float,
+        values: list[list[float]],
+        moves: list[list[float | None]],
+        hold: bool,
     ) -> list[list[float]]:
+        """This epoch's weights over ``used``, per channel c: from the last epoch's
+        (renormalised over ``used``, 0 for an INS new to it) toward ``targets`` by ``step``
+        of the way times the slew's λ (module docstring); held while ``hold``.
+        ``values[c]`` are the INS's coordinates as differences from a common reference,
+        ``moves[c]`` their own steps since the last epoch (None: not used then)."""
         channels = len(targets)
         kept = {j: current[j] for j in used if j in current}
         if not kept:  # nothing to blend from: the targets at once
@@ -158,16 +209,29 @@ class Fusion:
                 prev = [kept[j][c] if j in kept else 0.0 for j in used]
                 total = math.fsum(prev)
                 prev = [p / total for p in prev] if total > 0 else [1.0 / len(used)] * len(used)
-                out.append([p + (t - p) * step for p, t in zip(prev, targets[c], strict=True)])
+                change = [(t - p) * step for p, t in zip(prev, targets[c], strict=True)]
+                share = 0.0
+                if not hold:
+                    shift = math.fsum(d * y for d, y in zip(change, values[c], strict=True))
+                    own = [(p, m) for p, m in zip(prev, moves[c], strict=True) if m is not None]
+                    share = slew(shift, [m for _, m in own], [p for p, _ in own])
+                out.append([p + d * share for p, d in zip(prev, change, strict=True)])
         current.clear()
         for k, j in enumerate(used):
             current[j] = [out[c][k] for c in range(channels)]
         return out
 
     def update(
-        self, t: float, fixes: Sequence[InsFix], marks: Sequence[str], indices: Sequence[InsIndices | None]
+        self,
+        t: float,
+        fixes: Sequence[InsFix],
+        marks: Sequence[str],
+        indices: Sequence[InsIndices | None],
+        doubtful: bool = False,
     ) -> FusedFix | None:
-        """The fused fix at epoch ``t``, or None when fewer than two INS can be used."""
+        """The fused fix at epoch ``t``, or None when fewer than two INS can be used.
+        ``doubtful``: the fault test is undecided (an INS failed it, none is blamed yet):
+        the weights hold and the covariance covers every INS used (module docstring)."""
         pos = [
             j for j, f in enumerate(fixes) if f.lat is not None and f.lon is not None and marks[j] == VALID
         ]
@@ -177,17 +241,28 @@ class Fusion:
         step = 1.0 if self.blend_time <= 0.0 else min(1.0, max(dt, 0.0) / self.blend_time)
         if len(pos) < MIN_FUSED:
             self.position.clear()
+            self.position_at.clear()
         if len(hdg) < MIN_FUSED:
             self.heading.clear()
+            self.heading_at.clear()
         if len(pos) < MIN_FUSED and len(hdg) < MIN_FUSED:
             return None
         lat = lon = heading = var_hdg = sog = cog = None
         cov: tuple[float, float, float] | None = None
         if len(pos) >= MIN_FUSED:
+            lats: list[float] = [fixes[j].lat for j in pos]  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
+            lons: list[float] = [fixes[j].lon for j in pos]  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
+            before = [self.position_at.get(j) for j in pos]
+            values = [lats, [wrap180(x - lons[0]) for x in lons]]
+            moves: list[list[float | None]] = [
+                [None if b is None else y - b[0] for y, b in zip(lats, before, strict=True)],
+                [None if b is None else wrap180(x - b[1]) for x, b in zip(lons, before, strict=True)],
+            ]
             targets, sigmas, dofs = _targets(pos, indices, ("lat", "lon"), self.min_samples)
-            w_n, w_e = self._blend(self.position, pos, targets, step)
-            lat = math.fsum(w * fixes[j].lat for w, j in zip(w_n, pos, strict=True))  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
-            lon = wrap180(_weighted_angle([fixes[j].lon for j in pos], w_e))  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
+            w_n, w_e = self._blend(self.position, pos, targets, step, values, moves, doubtful)
+            self.position_at = {j: (y, x) for j, y, x in zip(pos, lats, lons, strict=True)}
+            lat = math.fsum(w * y for w, y in zip(w_n, lats, strict=True))
+            lon = wrap180(_weighted_angle(lons, w_e))
             if lon == 180.0:
                 lon = -180.0
             sog, cog = motion(fixes, pos, w_n, w_e)
@@ -206,12 +281,19 @@ class Fusion:
                         a * b * rj * x * y for a, b, rj, x, y in zip(w_n, w_e, r, s_n, s_e, strict=True)
                     ),
                 )
+                if doubtful:
+                    cov = _with_scatter(cov, lat, lon, lats, lons)
         else:
             pos = []
         if len(hdg) >= MIN_FUSED:
+            headings: list[float] = [fixes[j].heading for j in hdg]  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
+            prior = [self.heading_at.get(j) for j in hdg]
+            values = [[wrap180(h - headings[0]) for h in headings]]
+            moves = [[None if b is None else wrap180(h - b) for h, b in zip(headings, prior, strict=True)]]
             targets, sigmas, dofs = _targets(hdg, indices, ("hdg",), self.min_samples)
-            (w_h,) = self._blend(self.heading, hdg, targets, step)
-            heading = _weighted_angle([fixes[j].heading for j in hdg], w_h) % 360.0  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
+            (w_h,) = self._blend(self.heading, hdg, targets, step, values, moves, doubtful)
+            self.heading_at = dict(zip(hdg, headings, strict=True))
+            heading = _weighted_angle(headings, w_h) % 360.0
             if heading >= 360.0:
                 heading = 0.0
             if sigmas is not None:
@@ -219,6 +301,8 @@ class Fusion:
                 nu = pooled_dof(v_h, dofs[0])
                 widening = 1.0 if math.isinf(nu) else prediction_factor(self.probability, nu) ** 2
                 var_hdg = widening * math.fsum(v_h)
+                if doubtful:
+                    var_hdg += math.fsum(wrap180(h - heading) ** 2 for h in headings)
         else:
             hdg = []
         return FusedFix(
@@ -233,6 +317,21 @@ class Fusion:
             sog=sog,
             cog=cog,
         )
+
+
+def _with_scatter(
+    cov: tuple[float, float, float], lat: float, lon: float, lats: Sequence[float], lons: Sequence[float]
+) -> tuple[float, float, float]:
+    """``cov`` + Σ_j d_j·d_jᵀ, d_j the offset (north, east in m) of the INS at ``lats``,
+    ``lons`` from the fused fix at ``lat``, ``lon``: the doubtful fix's covariance."""
+    m_radius, n_radius = radii(lat)
+    north = [(y - lat) * DEG * m_radius for y in lats]
+    east = [wrap180(x - lon) * DEG * n_radius * math.cos(lat * DEG) for x in lons]
+    return (
+        cov[0] + math.fsum(d * d for d in north),
+        cov[1] + math.fsum(d * d for d in east),
+        cov[2] + math.fsum(a * b for a, b in zip(north, east, strict=True)),
+    )
 
 
 def fuse(

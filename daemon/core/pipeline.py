@@ -204,7 +204,10 @@ class Pipeline:
         return result
 
     def _epoch(self, sample: Sample) -> EpochResult:
-        fix = self.fusion.update(sample.tick, sample.fixes, self.integrity.marks, self.indices)
+        integrity = self.integrity
+        # the last tick's fault test undecided: an INS not suspect but in quarantine from it
+        doubtful = any(q == 0 and not s for q, s in zip(integrity.quiet, integrity.suspect, strict=True))
+        fix = self.fusion.update(sample.tick, sample.fixes, integrity.marks, self.indices, doubtful)
         self.fused = fix
         kinds = self.kinds
         sentences = self.emitter.render_fused(fix, kinds) if fix is not None and kinds & FUSED_KINDS else []
