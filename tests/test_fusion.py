@@ -352,15 +352,15 @@ GGA_ROUNDING = 0.004  # m: two GGA positions of 6-decimal minutes, 1.9 mm each a
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("blend", [0.0, 600.0])
+@pytest.mark.parametrize("blend", [0.0, 5.0])
 def test_fused_fix_moves_within_the_ins_own_steps_through_trinav_analyze(tmp_path, blend: float) -> None:  # type: ignore[no-untyped-def]
     """Standing offsets of +10, −40, +20 m north: with equal weights the fused fix is at −3.3 m,
     with 1/m² weights (once the indices turn valid, at 10 s) near +8 m, by the two that
     agree.  At every 1-s epoch, in north and in east, the fused fix's step lies within the
     steps the three INS made themselves (computed here from what was written), whatever
     ``blend_time`` (0: as fast as that allows); and the blend finishes: the fused fix ends
-    at the 1/m² weights' mean.  Switching the weights at once steps it by about 11 m where
-    the INS step by 1.4 m at most."""
+    at the 1/m² weights' mean.  Switching the weights at once steps it by about 11 m, over
+    5 s by about 2 m a second, where the INS step by 1.4 m at most."""
     paths, errors, scale = _logs(tmp_path, 240, (10.0, -40.0, 20.0), (0.3, 0.3, 0.3))
     fused = _fused(_analyze(tmp_path, paths, blend), scale)
     assert len(fused) >= 230
@@ -372,8 +372,7 @@ def test_fused_fix_moves_within_the_ins_own_steps_through_trinav_analyze(tmp_pat
             own = [e[k][c] - e[k - 1][c] for e in errors]
             assert min(own) - GGA_ROUNDING <= step <= max(own) + GGA_ROUNDING, (k, c, step, own)
     assert fused[11][0] < 0.0  # equal weights while the indices are not yet valid
-    if blend == 0.0:
-        assert fused[max(fused)][0] > 6.0  # the 1/m² weights' mean, by the INS at +10 and +20
+    assert fused[max(fused)][0] > 6.0  # the 1/m² weights' mean, by the INS at +10 and +20
 
 
 def test_sog_cog_with_the_position_weights_by_hand() -> None:
