@@ -305,8 +305,8 @@ def run_figures(
     fe = fused_error(trace, voyage)
     step = np.hypot(*(fe[1:] - fe[:-1]).T)
     own = np.hypot(*(at_epochs[1:, :, :2] - at_epochs[:-1, :, :2]).transpose(2, 0, 1))
-    # the unit: the largest error change of the INS the fused fix used at both epochs (the
-    # fused change is a weighted mean of theirs, plus what weight changes add)
+    # the unit: the largest error change of the INS the fused fix used at both epochs (a
+    # faulty one not yet marked too: the fused fix carries its step at its weight until then)
     both = trace.used[:-1] & trace.used[1:]
     own = np.where(both, own, 0.0).max(axis=1)
     marked_at = np.repeat(marked, per, axis=0)  # the marks of the last tick at or before each epoch
@@ -315,6 +315,14 @@ def run_figures(
     ok = np.isfinite(step) & ~excluded
     out["fused_step_ratio"] = float(np.max(step[ok] / np.maximum(own[ok], 1e-9))) if ok.any() else math.nan
     out["fused_step_m"] = float(np.max(step[ok])) if ok.any() else math.nan
+    # channel by channel: north and east have weights of their own, so the fused change is a
+    # weighted mean of the INS's changes in each channel, not in the plane (where a fix of one
+    # INS's north and another's east may move √2 × as far as either without any weight change)
+    step_c = np.abs(fe[1:] - fe[:-1])
+    own_c = np.abs(at_epochs[1:, :, :2] - at_epochs[:-1, :, :2])
+    own_c = np.where(both[..., None], own_c, 0.0).max(axis=1)
+    ratio_c = (step_c / np.maximum(own_c, 1e-9)).max(axis=1)
+    out["fused_step_channel_ratio"] = float(np.max(ratio_c[ok])) if ok.any() else math.nan
 
     # the GST 95 % ellipse: e' C⁻¹ e ≤ χ²₂(0.95) at scored epochs with a covariance
     cov = trace.cov
@@ -521,7 +529,8 @@ def markdown(rows: Sequence[Row]) -> str:
             _pm(row.mean("delay"), row.se("delay"), ".1f") if fault else "–",
             f"{row.count('detected')}/{runs} ({row.count('within_3')})" if fault else "–",
             _pm(row.mean("fused_step_ratio"), row.se("fused_step_ratio"), ".2f")
-            + f" (max {row.maximum('fused_step_ratio'):.2f})",
+            + f" (max {row.maximum('fused_step_ratio'):.2f}; per channel max"
+            + f" {row.maximum('fused_step_channel_ratio'):.2f})",
             _pm(row.mean("fused_step_m"), row.se("fused_step_m"), ".0f")
             + f" (max {row.maximum('fused_step_m'):.0f})",
             _pm(row.mean("gst_coverage"), row.se("gst_coverage"), ".3f"),
@@ -539,7 +548,7 @@ def csv_rows(rows: Sequence[Row]) -> list[list[str]]:
     header = ["law", "ratio", "rho", "method", "fault", "fault_kind", "fault_ins", "fault_size", "runs"]
     for k in keys:
         header += [k, f"{k}_se"]
-    header += ["fused_step_ratio_max", "fused_step_m_max"]
+    header += ["fused_step_ratio_max", "fused_step_m_max", "fused_step_channel_ratio_max"]
     out = [header]
     for row in rows:
         s, c = row.setting, row.case
@@ -556,7 +565,8 @@ def csv_rows(rows: Sequence[Row]) -> list[list[str]]:
         ]
         for k in keys:
             line += [_num(row.mean(k)), _num(row.se(k))]
-        line += [_num(row.maximum("fused_step_ratio")), _num(row.maximum("fused_step_m"))]
+        steps = ("fused_step_ratio", "fused_step_m", "fused_step_channel_ratio")
+        line += [_num(row.maximum(k)) for k in steps]
         out.append(line)
     return out
 
