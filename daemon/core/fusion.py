@@ -1,6 +1,6 @@
 """The fused position and heading: the inverse-variance weighted mean of the INS valid at
 one epoch, with its covariance.  Pure: fixes, marks and the current indices in, a FusedFix out
-(the Fusion object keeps only the weights it blends).
+(the Fusion object keeps only the weights it blends and the INS's last coordinates).
 
 Per channel c (north, east, heading) and INS j used (delivering and marked valid):
     target w_j ∝ 1 / m_y,jc²                (m_y the current RMSE estimate of INS j), Σ w = 1
@@ -26,15 +26,15 @@ The slew: between two epochs the fused fix moves, per channel c, by
     Δŷ = Σ p_j·Δy_j + λ·Σ Δw_j·y_j
 (p the last epoch's weights renormalised over the INS used now, 0 for an INS new to it;
 Δy_j the INS's own step since the last epoch; Δw_j = s·(w_j,target − p_j) the epoch's blend
-step, s = dt/blend_time at most 1).  The first term is a weighted mean of the INS's own
-steps; λ ∈ [0, 1] is the largest share of the weight change that keeps the sum within
-them, min_j Δy_j ≤ Δŷ ≤ max_j Δy_j (j over the INS used at both epochs).  The ship's own
-motion is common to every Δy_j, so the rule holds the same for the fused error: in each
-channel it never changes by more than the INS's errors do (in degrees as in metres: the
-scale cancels).  A blend finishes later, it never jumps.  An exclusion is the one step.
-While the fault test is undecided (an INS failed a test and none is blamed yet) λ = 0:
-the weights hold, never moving toward an INS that may be the faulty one, and the fused
-fix is doubtful: its covariance gains the scatter of the INS about it,
+step, s = dt/blend_time at most 1, 1 when blend_time is 0). The first term is a weighted
+mean of the INS's own steps; λ ∈ [0, 1] is the largest share of the weight change that
+keeps the sum within them, min_j Δy_j ≤ Δŷ ≤ max_j Δy_j (j over the INS used at both
+epochs). The ship's own motion is common to every Δy_j, so the rule holds the same for the
+fused error: in each channel it never changes by more than the INS's errors do (in degrees
+as in metres: the scale cancels). A blend finishes later, it never jumps. An exclusion is
+the one step. While the fault test is undecided (an INS failed a test and none is blamed
+yet) λ = 0: the weights hold, never moving toward an INS that may be the faulty one, and
+the fused fix is doubtful: its covariance gains the scatter of the INS about it,
     C += Σ_j d_j·d_jᵀ      (d_j INS j's offset from the fused fix, north and east in m;
                             heading: σ²_hdg += Σ_j d_hdg,j²)
 so that every INS used lies inside the 1-σ ellipse (C ⪰ d_j·d_jᵀ gives d_jᵀC⁻¹d_j ≤ 1):
