@@ -44,18 +44,20 @@ def test_equal_weights_until_the_estimates_are_valid() -> None:
 
 
 def test_inverse_variance_weights_and_covariance() -> None:
+    """One position weight per INS, w ∝ 1/(m_lat² + m_lon²): m = (1, 2), (2, 2), (2, 4) give
+    1/5, 1/8, 1/20 = (8, 5, 2)/40, so w = (8, 5, 2)/15 for north and east alike; the
+    covariance is Σ w²·m² per channel and Σ w²·r·m_lat·m_lon across."""
     indices = [ix(0, 1.0, 2.0, 0.1, r=0.5), ix(1, 2.0, 2.0, 0.2), ix(2, 2.0, 4.0, 0.2, r=-0.5)]
     fix = fuse(10.0, FIXES, [VALID] * 3, indices, 10)
     assert fix is not None and fix.cov_ne is not None
-    w_n = [1.0, 0.25, 0.25]
-    w_e = [0.25, 0.25, 1 / 16]
-    lat = sum(w * f.lat for w, f in zip(w_n, FIXES, strict=True)) / sum(w_n)
-    lon = sum(w * f.lon for w, f in zip(w_e, FIXES, strict=True)) / sum(w_e)
+    w = [8 / 15, 5 / 15, 2 / 15]
+    lat = sum(wj * f.lat for wj, f in zip(w, FIXES, strict=True))
+    lon = sum(wj * f.lon for wj, f in zip(w, FIXES, strict=True))
     assert fix.lat == pytest.approx(lat, abs=1e-12) and fix.lon == pytest.approx(lon, abs=1e-12)
     var_n, var_e, cov = fix.cov_ne
-    assert var_n == pytest.approx(1 / 1.5) and var_e == pytest.approx(1 / (0.5625))
-    # Σ w_N w_E r σ_N σ_E / (W_N W_E) = (0.5/(1·2) − 0.5/(2·4)) / (1.5 · 0.5625)
-    assert cov == pytest.approx((0.25 - 0.0625) / (1.5 * 0.5625))
+    assert var_n == pytest.approx((64 * 1 + 25 * 4 + 4 * 4) / 225)  # 0.8
+    assert var_e == pytest.approx((64 * 4 + 25 * 4 + 4 * 16) / 225)  # 28/15
+    assert cov == pytest.approx((64 * 0.5 * 1 * 2 - 4 * 0.5 * 2 * 4) / 225)  # 48/225
     assert fix.heading == pytest.approx((100 * -1 + 25 * 1 + 25 * 2) / 150 % 360.0)
     assert fix.var_hdg == pytest.approx(1 / 150)
 
@@ -88,11 +90,13 @@ def test_covariance_is_widened_by_the_estimates_degrees_of_freedom() -> None:
     after = fuse(10.0, FIXES, [VALID] * 3, given, 10)
     assert before is not None and after is not None and before.cov_ne and after.cov_ne
     assert after.lat == before.lat and after.lon == before.lon  # the weights do not change
-    # north: v = w²σ² = (1/1.5)²·1, (0.25/1.5)²·4 twice = 4/9, 1/9, 1/9: ν = (2/3)² / (18/81 / 4) = 8
-    # east: w = 0.25, 0.25, 1/16 over 0.5625, σ 2, 2, 4
-    v_e = [(0.25 / 0.5625 * 2) ** 2, (0.25 / 0.5625 * 2) ** 2, (0.0625 / 0.5625 * 4) ** 2]
+    # v = w²σ² with w = (8, 5, 2)/15: north σ 1, 2, 2: (64, 100, 16)/225; east σ 2, 2, 4:
+    # (256, 100, 64)/225; ν = (Σv)² / Σ(v²/4) each
+    v_n = [64 / 225, 100 / 225, 16 / 225]
+    v_e = [256 / 225, 100 / 225, 64 / 225]
+    nu_n = sum(v_n) ** 2 / (sum(v * v for v in v_n) / 4.0)
     nu_e = sum(v_e) ** 2 / (sum(v * v for v in v_e) / 4.0)
-    c_n = 2 * stats.f.ppf(0.95, 2, 8.0) / stats.chi2.ppf(0.95, 2)
+    c_n = 2 * stats.f.ppf(0.95, 2, nu_n) / stats.chi2.ppf(0.95, 2)
     c_e = 2 * stats.f.ppf(0.95, 2, nu_e) / stats.chi2.ppf(0.95, 2)
     (a0, b0, x0), (a1, b1, x1) = before.cov_ne, after.cov_ne
     assert a1 == pytest.approx(c_n * a0, rel=1e-9) and b1 == pytest.approx(c_e * b0, rel=1e-9)
@@ -183,16 +187,15 @@ def test_fused_step_is_clipped_to_the_ins_own_steps_by_hand() -> None:
     assert first is not None and _units(first) == pytest.approx((30.0, 30.0, 30.0), abs=1e-6)
     second = fusion.update(10.0, _fixes((1.0, 32.0, 59.0)), [VALID] * 3, indices)
     assert second is not None and _units(second) == pytest.approx((29.0, 29.0, 29.0), abs=1e-6)
-    w_n, w_e = zip(*fusion.position.values(), strict=True)
-    (w_h,) = zip(*fusion.heading.values(), strict=True)
-    for weights in (w_n, w_e, w_h):
-        assert weights == pytest.approx((33 / 89, 28 / 89, 28 / 89), abs=1e-9)
+    # (the position's hull is HULL_SLACK = 1 µm wider, 1e-6 of a unit: λ within ~1e-7)
+    assert list(fusion.heading.values()) == pytest.approx([33 / 89, 28 / 89, 28 / 89], abs=1e-9)
+    assert list(fusion.position.values()) == pytest.approx([33 / 89, 28 / 89, 28 / 89], abs=1e-6)
     # without a step of its own in that channel the weight change costs nothing: at once
     still = Fusion(3, 10.0, 10)
     still.update(0.0, _fixes((0.0, 30.0, 60.0)), [VALID] * 3, [None] * 3)
     moved = still.update(10.0, _fixes((0.0, 30.0, 60.0)), [VALID] * 3, indices)
     assert moved is not None and _units(moved)[0] == pytest.approx(30.0, abs=1e-6)  # λ = 0: no room
-    assert fusion.position[0][0] != still.position[0][0] == pytest.approx(1 / 3)
+    assert fusion.position[0] != still.position[0] == pytest.approx(1 / 3)
 
 
 def test_an_ins_returning_starts_at_weight_zero_and_its_step_counts() -> None:
@@ -207,11 +210,11 @@ def test_an_ins_returning_starts_at_weight_zero_and_its_step_counts() -> None:
     assert out is not None and _units(out)[0] == pytest.approx(10.0, abs=1e-6)  # the exclusion
     back = fusion.update(2.0, _fixes((0.0, 20.0, 60.0)), [VALID] * 3, [None] * 3)
     assert back is not None and _units(back)[0] == pytest.approx(10.0, abs=1e-6)
-    assert fusion.position[2] == [0.0, 0.0]
+    assert fusion.position[2] == 0.0
     step = fusion.update(3.0, _fixes((1.0, 21.0, 63.0)), [VALID] * 3, [None] * 3)
     assert step is not None and _units(step)[0] == pytest.approx(13.0, abs=1e-6)
     lam = 2.0 / (52 / 3)
-    assert fusion.position[2][0] == pytest.approx(lam / 3, abs=1e-9)
+    assert fusion.position[2] == pytest.approx(lam / 3, abs=1e-6)  # the 1 µm slack
 
 
 def test_undecided_holds_the_weights_and_covers_every_ins_by_hand() -> None:
@@ -226,24 +229,24 @@ def test_undecided_holds_the_weights_and_covers_every_ins_by_hand() -> None:
     held = fusion.update(20.0, _fixes((1.0, 35.0, 60.0)), [VALID] * 3, indices, doubtful=True)
     assert held is not None and held.cov_ne is not None and held.var_hdg is not None
     assert _units(held) == pytest.approx((2693 / 89,) * 3, abs=1e-6)
-    assert fusion.position[0] == pytest.approx([33 / 89, 33 / 89], abs=1e-9)
+    assert fusion.position[0] == pytest.approx(33 / 89, abs=1e-6)  # the 1 µm slack
     m_radius, n_radius = radii(held.lat)
     w = (33 / 89, 28 / 89, 28 / 89)
     d_units = [v - 2693 / 89 for v in (1.0, 35.0, 60.0)]
     north = [d * U * DEG * m_radius for d in d_units]
     east = [d * U * DEG * n_radius * math.cos(held.lat * DEG) for d in d_units]
     base_n = w[0] ** 2 * 1.0 + (w[1] ** 2 + w[2] ** 2) * 4.0  # Σ w²m², m = 1, 2, 2 m
-    var_n, var_e, cov = held.cov_ne
-    assert var_n == pytest.approx(base_n + sum(d * d for d in north), rel=1e-9)
-    assert var_e == pytest.approx(base_n + sum(d * d for d in east), rel=1e-9)
-    assert cov == pytest.approx(sum(a * b for a, b in zip(north, east, strict=True)), rel=1e-9)
+    var_n, var_e, cov = held.cov_ne  # (the position's weights within the hull's 1 µm slack)
+    assert var_n == pytest.approx(base_n + sum(d * d for d in north), rel=1e-6)
+    assert var_e == pytest.approx(base_n + sum(d * d for d in east), rel=1e-6)
+    assert cov == pytest.approx(sum(a * b for a, b in zip(north, east, strict=True)), rel=1e-6)
     assert held.var_hdg == pytest.approx(base_n + sum((d * U) ** 2 for d in d_units), rel=1e-9)
     det = var_n * var_e - cov * cov
     for a, b in zip(north, east, strict=True):  # dᵀC⁻¹d ≤ 1: inside the 1-σ ellipse
         assert (var_e * a * a - 2 * cov * a * b + var_n * b * b) / det <= 1.0
     # decided again: the blend goes on from the held weights
     fusion.update(30.0, _fixes((2.0, 35.0, 61.0)), [VALID] * 3, indices)
-    assert fusion.position[0][0] > 33 / 89
+    assert fusion.position[0] > 33 / 89
 
 
 def test_pipeline_epochs_at_position_rate_between_ticks() -> None:
@@ -376,9 +379,9 @@ def test_fused_fix_moves_within_the_ins_own_steps_through_trinav_analyze(tmp_pat
 
 
 def test_sog_cog_with_the_position_weights_by_hand() -> None:
-    """w_j = (w_N + w_E)/2: w_N = (2/3, 1/6, 1/6) from m_lat (1, 2, 2), w_E = (4/9, 4/9, 1/9)
-    from m_lon (2, 2, 4), so w = (5/9, 11/36, 5/36); SOG = Σ w·SOG = 372/36 kn; COG the
-    direction of Σ w·SOG·(cos, sin) COG: north 9.0821, east 0.7831 → 4.9282°."""
+    """The position weights, w ∝ 1/(m_lat² + m_lon²): m = (1, 2), (2, 2), (2, 4) give
+    w = (8, 5, 2)/15; SOG = Σ w·SOG = (80 + 60 + 16)/15 = 10.4 kn; COG the direction of
+    Σ w·SOG·(cos, sin) COG: north 9.1915, east 0.8351 → 5.1916°."""
     indices = [ix(0, 1.0, 2.0, 0.1), ix(1, 2.0, 2.0, 0.2), ix(2, 2.0, 4.0, 0.2)]
     moving = [
         InsFix(f.lat, f.lon, f.heading, sog, cog)
@@ -386,12 +389,12 @@ def test_sog_cog_with_the_position_weights_by_hand() -> None:
     ]
     fix = fuse(10.0, moving, [VALID] * 3, indices, 10)
     assert fix is not None
-    assert fix.sog == pytest.approx(372.0 / 36.0, abs=1e-12)
-    assert fix.cog == pytest.approx(4.92816, abs=1e-5)
-    # an INS without SOG: the others' weights renormalised, (5/9·10 + 11/36·12) / (31/36)
+    assert fix.sog == pytest.approx(156.0 / 15.0, abs=1e-12)
+    assert fix.cog == pytest.approx(5.19159, abs=1e-5)
+    # an INS without SOG: the others' weights renormalised, (8·10 + 5·12) / 13
     partial = [moving[0], moving[1], InsFix(58.0, 9.5, 2.0)]
     fix = fuse(10.0, partial, [VALID] * 3, indices, 10)
-    assert fix is not None and fix.sog == pytest.approx(332.0 / 31.0, abs=1e-12)
+    assert fix is not None and fix.sog == pytest.approx(140.0 / 13.0, abs=1e-12)
     # a ship at rest has a speed of 0 and no course (its INS' courses are noise)
     resting = [
         InsFix(f.lat, f.lon, f.heading, 0.0, c) for f, c in zip(FIXES, (1.0, 120.0, 250.0), strict=True)
@@ -401,9 +404,9 @@ def test_sog_cog_with_the_position_weights_by_hand() -> None:
     # no INS gives them: none; an INS not used for the position does not count
     fix = fuse(10.0, FIXES, [VALID] * 3, indices, 10)
     assert fix is not None and fix.sog is None and fix.cog is None
-    # INS 3 invalid: w_N = (4/5, 1/5), w_E = (1/2, 1/2), w = (0.65, 0.35)
+    # INS 3 invalid: w ∝ 1/5, 1/8 = (8, 5)/13
     fix = fuse(10.0, moving, [VALID, VALID, INVALID], indices, 10)
-    assert fix is not None and fix.sog == pytest.approx(0.65 * 10.0 + 0.35 * 12.0, abs=1e-12)
+    assert fix is not None and fix.sog == pytest.approx((8 * 10.0 + 5 * 12.0) / 13, abs=1e-12)
 
 
 @pytest.mark.timeout(120)

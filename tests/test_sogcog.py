@@ -99,10 +99,9 @@ def position_weights(rows: list[dict[str, str]]) -> tuple[list[float], list[floa
 
 
 def weights_of(m_lat: list[float], m_lon: list[float]) -> list[float]:
-    """w_j = (w_N + w_E)/2, w ∝ 1/m² per channel (daemon/core/fusion.py)."""
-    inv_n = [1.0 / m**2 for m in m_lat]
-    inv_e = [1.0 / m**2 for m in m_lon]
-    return [(a / sum(inv_n) + b / sum(inv_e)) / 2.0 for a, b in zip(inv_n, inv_e, strict=True)]
+    """w_j ∝ 1/(m_lat² + m_lon²), the position weights (daemon/core/fusion.py)."""
+    inv = [1.0 / (a**2 + b**2) for a, b in zip(m_lat, m_lon, strict=True)]
+    return [w / sum(inv) for w in inv]
 
 
 def motion_and_slack(

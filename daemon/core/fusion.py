@@ -45,7 +45,7 @@ others, is then covered whichever INS is at fault.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from trinav.core.estimator import prediction_factor
 from trinav.core.geometry import DEG, radii, wrap180
@@ -63,11 +63,11 @@ def _weighted_angle(values: Sequence[float], weights: Sequence[float]) -> float:
 
 
 def motion(
-    fixes: Sequence[InsFix], used: Sequence[int], w_n: Sequence[float], w_e: Sequence[float]
+    fixes: Sequence[InsFix], used: Sequence[int], weights: Sequence[float]
 ) -> tuple[float | None, float | None]:
-    """(SOG knots, COG degrees true) of the fused fix (the module's formulas); None where no
-    INS used gives it."""
-    speeds = [(fixes[j].sog, (a + b) / 2.0) for j, a, b in zip(used, w_n, w_e, strict=True)]
+    """(SOG knots, COG degrees true) of the fused fix at the position ``weights`` (the
+    module's formulas); None where no INS used gives it."""
+    speeds = [(fixes[j].sog, w) for j, w in zip(used, weights, strict=True)]
     given = [(v, w) for v, w in speeds if v is not None]
     total = math.fsum(w for _, w in given)
     sog = math.fsum(v * w for v, w in given) / total if given and total > 0 else None
@@ -118,7 +118,7 @@ def slew(shift: float, own: Sequence[float], weights: Sequence[float]) -> float:
     """λ ∈ [0, 1]: the share of an epoch's weight change whose shift of the fused fix is
     ``shift`` (Σ Δw_j·y_j) that keeps the fused step Σ p_j·Δy_j + λ·shift within the INS's
     own steps ``own`` (Δy_j), ``weights`` the last epoch's p_j of those INS (module
-    docstring); 0 when no INS has a step to compare with."""
+    docstring); 0 when no INS has a step to compare with.  One channel (the heading)."""
     if shift == 0.0:
         return 1.0
     if not own:
@@ -128,12 +128,73 @@ def slew(shift: float, own: Sequence[float], weights: Sequence[float]) -> float:
     return min(1.0, max(0.0, room / shift))
 
 
-def _targets(
+Vector = tuple[float, float]  # north, east in metres
+# m: how far the fused step may leave the hull of the INS's own steps, and own steps that
+# close to one line count as on it (coordinates in degrees round to ~1e-9 m)
+HULL_SLACK = 1e-6
+
+
+def _dot(u: Vector, v: Vector) -> float:
+    return u[0] * v[0] + u[1] * v[1]
+
+
+def slew_plane(shift: Vector, own: Sequence[Vector], weights: Sequence[float]) -> float:
+    """λ ∈ [0, 1]: the share of an epoch's weight change whose shift of the fused fix is
+    ``shift`` (Σ Δw_j·y_j, north and east) that keeps the fused step
+    a + λ·shift, a = Σ p_j·Δy_j, inside the convex hull of the INS's own steps ``own``
+    (Δy_j), ``weights`` the last epoch's p_j of those INS (module docstring); 0 when no INS
+    has a step to compare with.  The hull is cut by its supporting lines (through two own
+    steps with all the others on one side), each ``HULL_SLACK`` outward; own steps on one
+    line leave only that line's segment, all equal only the point a itself."""
+    if shift == (0.0, 0.0):
+        return 1.0
+    if not own:
+        return 0.0
+    start = (
+        math.fsum(p * d[0] for p, d in zip(weights, own, strict=True)),
+        math.fsum(p * d[1] for p, d in zip(weights, own, strict=True)),
+    )
+    share = 1.0
+
+    def keep(normal: Vector, bound: float) -> None:  # normal·(a + λ·shift) ≤ bound
+        nonlocal share
+        rate = _dot(normal, shift)
+        if rate > 0.0:
+            share = min(share, (bound - _dot(normal, start)) / rate)
+
+    longest: Vector = (0.0, 0.0)
+    flat = True  # every own step on one line
+    for i, p in enumerate(own):
+        for q in own[i + 1 :]:
+            edge = (q[0] - p[0], q[1] - p[1])
+            length = math.hypot(*edge)
+            if length <= HULL_SLACK:
+                continue
+            if length > math.hypot(*longest):
+                longest = edge
+            normal = (-edge[1], edge[0])
+            sides = [_dot(normal, (d[0] - p[0], d[1] - p[1])) for d in own]
+            slack = HULL_SLACK * length  # |normal| = length
+            if max(sides) <= slack:
+                keep(normal, _dot(normal, p) + slack)
+            if min(sides) >= -slack:
+                keep((-normal[0], -normal[1]), -_dot(normal, p) + slack)
+            flat = flat and max(sides) <= slack and min(sides) >= -slack
+    if longest == (0.0, 0.0):
+        return 0.0
+    if flat:  # a segment: its two ends
+        along = [_dot(longest, d) for d in own]
+        slack = HULL_SLACK * math.hypot(*longest)
+        keep(longest, max(along) + slack)
+        keep((-longest[0], -longest[1]), -min(along) + slack)
+    return min(1.0, max(0.0, share))
+
+
+def _estimates(
     used: Sequence[int], indices: Sequence[InsIndices | None], channels: Sequence[str], min_samples: int
-) -> tuple[list[list[float]], list[list[float]] | None, list[list[float]]]:
-    """Normalised inverse-variance weights per channel over ``used``, the σ they come from
-    and their degrees of freedom (∞ where not known); equal weights and no σ until every INS
-    used has a valid estimate."""
+) -> tuple[list[list[float]] | None, list[list[float]]]:
+    """Per channel the σ of the INS ``used`` and their degrees of freedom (∞ where not known);
+    no σ until every INS used has a valid estimate."""
     sigmas: list[list[float]] = [[] for _ in channels]
     dofs: list[list[float]] = [[] for _ in channels]
     for j in used:
@@ -147,29 +208,32 @@ def _targets(
             sigmas[c].append(float(ch.rmse))
             dofs[c].append(math.inf if ch.dof is None else float(ch.dof))
     else:
-        weights = []
-        for sig in sigmas:
-            inv = [1.0 / (x * x) for x in sig]
-            total = math.fsum(inv)
-            weights.append([w / total for w in inv])
-        return weights, sigmas, dofs
-    equal = [1.0 / len(used)] * len(used)
-    return [list(equal) for _ in channels], None, dofs
+        return sigmas, dofs
+    return None, dofs
+
+
+def _inverse(variances: Sequence[float]) -> list[float]:
+    """The weights ∝ 1/variance, summing to 1."""
+    inv = [1.0 / v for v in variances]
+    total = math.fsum(inv)
+    return [w / total for w in inv]
 
 
 class Fusion:
     """The fused fix at each epoch, its weights blended over ``blend_time`` seconds at most.
 
-    A weight moves toward its target (normalised 1/m_y²) by dt/blend_time of the way each
-    epoch, and by less where that would move the fused fix further than the INS used move
-    themselves (the slew, module docstring), so the fused fix moves as the ship does when
-    estimates turn valid, windows update or an INS returns (it starts at weight 0).  While
-    the fault test is undecided (``update``'s ``doubtful``) the weights hold and the
-    covariance covers every INS used.  The one step allowed is an exclusion: an INS marked
-    doubtful or invalid, or not delivering, leaves at once and the others' weights are
-    renormalised.  The covariance is that of the weights actually used:
-    σ² = Σ w_j²·σ_j² (weights summing to 1), cov_NE = Σ w_N,j·w_E,j·r_j·σ_N,j·σ_E,j, widened
-    for the σ_j being estimates so that its ``probability`` ellipse is predictive (module
+    One weight per INS for the position (north and east alike: the fused step is then a
+    convex combination of the INS's own steps in the plane) and one for the heading.  A
+    weight moves toward its target (normalised 1/(m_y,lat² + m_y,lon²), 1/m_y,hdg²) by
+    dt/blend_time of the way each epoch, and by less where that would move the fused fix
+    outside the INS's own steps (the slew, module docstring), so the fused fix moves as the
+    ship does when estimates turn valid, windows update or an INS returns (it starts at
+    weight 0).  While the fault test is undecided (``update``'s ``doubtful``) the weights
+    hold and the covariance covers every INS used.  The one step allowed is an exclusion:
+    an INS marked doubtful or invalid, or not delivering, leaves at once and the others'
+    weights are renormalised.  The covariance is that of the weights actually used:
+    σ² = Σ w_j²·σ_j² (weights summing to 1), cov_NE = Σ w_j²·r_j·σ_N,j·σ_E,j, widened for
+    the σ_j being estimates so that its ``probability`` ellipse is predictive (module
     docstring)."""
 
     def __init__(self, n_ins: int, blend_time: float, min_samples: int, probability: float = 0.95) -> None:
@@ -177,48 +241,38 @@ class Fusion:
         self.probability = probability
         self.blend_time = blend_time
         self.min_samples = min_samples
-        self.position: dict[int, list[float]] = {}  # INS → (w_N, w_E), normalised
-        self.heading: dict[int, list[float]] = {}
+        self.position: dict[int, float] = {}  # INS → weight, normalised
+        self.heading: dict[int, float] = {}
         # the coordinates of the INS used at the last epoch: their own steps to this one
         self.position_at: dict[int, tuple[float, float]] = {}  # INS → (lat, lon)
         self.heading_at: dict[int, float] = {}
         self.last: float | None = None
 
+    @staticmethod
     def _blend(
-        self,
-        current: dict[int, list[float]],
+        current: dict[int, float],
         used: list[int],
-        targets: list[list[float]],
+        target: list[float],
         step: float,
-        values: list[list[float]],
-        moves: list[list[float | None]],
         hold: bool,
-    ) -> list[list[float]]:
-        """This epoch's weights over ``used``, per channel c: from the last epoch's
-        (renormalised over ``used``, 0 for an INS new to it) toward ``targets`` by ``step``
-        of the way times the slew's λ (module docstring); held while ``hold``.
-        ``values[c]`` are the INS's coordinates as differences from a common reference,
-        ``moves[c]`` their own steps since the last epoch (None: not used then)."""
-        channels = len(targets)
+        share: Callable[[list[float], list[float]], float],
+    ) -> list[float]:
+        """This epoch's weights over ``used``: from the last epoch's (renormalised over
+        ``used``, 0 for an INS new to it) toward ``target`` by ``step`` of the way times the
+        slew's λ = ``share``(those weights, the weight change) (module docstring); held while
+        ``hold``."""
         kept = {j: current[j] for j in used if j in current}
         if not kept:  # nothing to blend from: the targets at once
-            out = [list(t) for t in targets]
+            out = list(target)
         else:
-            out = []
-            for c in range(channels):
-                prev = [kept[j][c] if j in kept else 0.0 for j in used]
-                total = math.fsum(prev)
-                prev = [p / total for p in prev] if total > 0 else [1.0 / len(used)] * len(used)
-                change = [(t - p) * step for p, t in zip(prev, targets[c], strict=True)]
-                share = 0.0
-                if not hold:
-                    shift = math.fsum(d * y for d, y in zip(change, values[c], strict=True))
-                    own = [(p, m) for p, m in zip(prev, moves[c], strict=True) if m is not None]
-                    share = slew(shift, [m for _, m in own], [p for p, _ in own])
-                out.append([p + d * share for p, d in zip(prev, change, strict=True)])
+            prev = [kept.get(j, 0.0) for j in used]
+            total = math.fsum(prev)
+            prev = [p / total for p in prev] if total > 0 else [1.0 / len(used)] * len(used)
+            change = [(t - p) * step for p, t in zip(prev, target, strict=True)]
+            lam = 0.0 if hold else share(prev, change)
+            out = [p + d * lam for p, d in zip(prev, change, strict=True)]
         current.clear()
-        for k, j in enumerate(used):
-            current[j] = [out[c][k] for c in range(channels)]
+        current.update(zip(used, out, strict=True))
         return out
 
     def update(
@@ -253,33 +307,51 @@ class Fusion:
             lats: list[float] = [fixes[j].lat for j in pos]  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
             lons: list[float] = [fixes[j].lon for j in pos]  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
             before = [self.position_at.get(j) for j in pos]
-            values = [lats, [wrap180(x - lons[0]) for x in lons]]
-            moves: list[list[float | None]] = [
-                [None if b is None else y - b[0] for y, b in zip(lats, before, strict=True)],
-                [None if b is None else wrap180(x - b[1]) for x, b in zip(lons, before, strict=True)],
+            # north and east in metres from the first INS (one linear map for all: the hull,
+            # and so λ, are those of the degrees)
+            m_radius, n_radius = radii(lats[0])
+            to_n, to_e = DEG * m_radius, DEG * n_radius * math.cos(lats[0] * DEG)
+            places = [
+                ((y - lats[0]) * to_n, wrap180(x - lons[0]) * to_e) for y, x in zip(lats, lons, strict=True)
             ]
-            targets, sigmas, dofs = _targets(pos, indices, ("lat", "lon"), self.min_samples)
-            w_n, w_e = self._blend(self.position, pos, targets, step, values, moves, doubtful)
+            moves = [
+                None if b is None else ((y - b[0]) * to_n, wrap180(x - b[1]) * to_e)
+                for y, x, b in zip(lats, lons, before, strict=True)
+            ]
+
+            def share_plane(prev: list[float], change: list[float]) -> float:
+                shift = (
+                    math.fsum(d * y[0] for d, y in zip(change, places, strict=True)),
+                    math.fsum(d * y[1] for d, y in zip(change, places, strict=True)),
+                )
+                own = [(p, m) for p, m in zip(prev, moves, strict=True) if m is not None]
+                return slew_plane(shift, [m for _, m in own], [p for p, _ in own])
+
+            sigmas, dofs = _estimates(pos, indices, ("lat", "lon"), self.min_samples)
+            target = (
+                [1.0 / len(pos)] * len(pos)
+                if sigmas is None
+                else _inverse([n * n + e * e for n, e in zip(*sigmas, strict=True)])
+            )
+            w = self._blend(self.position, pos, target, step, doubtful, share_plane)
             self.position_at = {j: (y, x) for j, y, x in zip(pos, lats, lons, strict=True)}
-            lat = math.fsum(w * y for w, y in zip(w_n, lats, strict=True))
-            lon = wrap180(_weighted_angle(lons, w_e))
+            lat = math.fsum(wj * y for wj, y in zip(w, lats, strict=True))
+            lon = wrap180(_weighted_angle(lons, w))
             if lon == 180.0:
                 lon = -180.0
-            sog, cog = motion(fixes, pos, w_n, w_e)
+            sog, cog = motion(fixes, pos, w)
             if sigmas is not None:
                 s_n, s_e = sigmas
                 r = [indices[j].correlation or 0.0 for j in pos]  # type: ignore[union-attr]  # None ruled out just before; mypy does not narrow indexed or generated values
-                v_n = [(w * s) ** 2 for w, s in zip(w_n, s_n, strict=True)]
-                v_e = [(w * s) ** 2 for w, s in zip(w_e, s_e, strict=True)]
+                v_n = [(wj * s) ** 2 for wj, s in zip(w, s_n, strict=True)]
+                v_e = [(wj * s) ** 2 for wj, s in zip(w, s_e, strict=True)]
                 c_n = ellipse_factor(self.probability, pooled_dof(v_n, dofs[0]))
                 c_e = ellipse_factor(self.probability, pooled_dof(v_e, dofs[1]))
                 cov = (
                     c_n * math.fsum(v_n),
                     c_e * math.fsum(v_e),
                     math.sqrt(c_n * c_e)
-                    * math.fsum(
-                        a * b * rj * x * y for a, b, rj, x, y in zip(w_n, w_e, r, s_n, s_e, strict=True)
-                    ),
+                    * math.fsum(wj * wj * rj * x * y for wj, rj, x, y in zip(w, r, s_n, s_e, strict=True)),
                 )
                 if doubtful:
                     cov = _with_scatter(cov, lat, lon, lats, lons)
@@ -288,16 +360,23 @@ class Fusion:
         if len(hdg) >= MIN_FUSED:
             headings: list[float] = [fixes[j].heading for j in hdg]  # type: ignore[misc]  # None ruled out just before; mypy does not narrow indexed or generated values
             prior = [self.heading_at.get(j) for j in hdg]
-            values = [[wrap180(h - headings[0]) for h in headings]]
-            moves = [[None if b is None else wrap180(h - b) for h, b in zip(headings, prior, strict=True)]]
-            targets, sigmas, dofs = _targets(hdg, indices, ("hdg",), self.min_samples)
-            (w_h,) = self._blend(self.heading, hdg, targets, step, values, moves, doubtful)
+            values = [wrap180(h - headings[0]) for h in headings]
+            turns = [None if b is None else wrap180(h - b) for h, b in zip(headings, prior, strict=True)]
+
+            def share_heading(prev: list[float], change: list[float]) -> float:
+                shift = math.fsum(d * y for d, y in zip(change, values, strict=True))
+                own = [(p, m) for p, m in zip(prev, turns, strict=True) if m is not None]
+                return slew(shift, [m for _, m in own], [p for p, _ in own])
+
+            sigmas, dofs = _estimates(hdg, indices, ("hdg",), self.min_samples)
+            target = [1.0 / len(hdg)] * len(hdg) if sigmas is None else _inverse([s * s for s in sigmas[0]])
+            w_h = self._blend(self.heading, hdg, target, step, doubtful, share_heading)
             self.heading_at = dict(zip(hdg, headings, strict=True))
             heading = _weighted_angle(headings, w_h) % 360.0
             if heading >= 360.0:
                 heading = 0.0
             if sigmas is not None:
-                v_h = [(w * s) ** 2 for w, s in zip(w_h, sigmas[0], strict=True)]
+                v_h = [(wj * s) ** 2 for wj, s in zip(w_h, sigmas[0], strict=True)]
                 nu = pooled_dof(v_h, dofs[0])
                 widening = 1.0 if math.isinf(nu) else prediction_factor(self.probability, nu) ** 2
                 var_hdg = widening * math.fsum(v_h)
