@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from trinav.core.fusion import Fusion, ellipse, ellipse_factor, fuse, pooled_dof, slew
+from trinav.core.fusion import Fusion, ellipse, ellipse_factor, fuse, pooled_dof, slew, slew_plane
 from trinav.core.geometry import DEG, radii
 from trinav.core.records import INVALID, VALID, ChannelIndices, InsFix, InsIndices
 
@@ -170,6 +170,47 @@ def test_slew_by_hand() -> None:
     assert slew(0.5, [1.0, 2.0, -1.0], third) == 1.0
     assert slew(0.0, [], []) == 1.0 and slew(1.0, [], []) == 0.0
     assert slew(1.0, [0.5, 0.5], [0.5, 0.5]) == 0.0  # INS moving together leave no room
+
+
+def test_slew_plane_by_hand() -> None:
+    """λ: the fused step a + λ·shift stays inside the hull of the own steps.  Own steps
+    (1, 0), (0, 1), (−1, −1) m at weights 1/3 each: a = (0, 0), the triangle's sides
+    x + y ≤ 1, x − 2y ≤ 1, −2x + y ≤ 1.  A shift (2, 0) meets x + y = 1 at λ = 1/2, (0, −4)
+    meets x − 2y = 1 at λ = 1/8, (0.3, 0.3) stays inside (λ = 1).  Two own steps are a
+    segment: a shift across it leaves no room, one along it the room to its end."""
+    tri = [(1.0, 0.0), (0.0, 1.0), (-1.0, -1.0)]
+    third = [1 / 3] * 3
+    # (the hull is HULL_SLACK = 1 µm wider: λ within 1e-6)
+    assert slew_plane((2.0, 0.0), tri, third) == pytest.approx(0.5, abs=1e-5)
+    assert slew_plane((0.0, -4.0), tri, third) == pytest.approx(1 / 8, abs=1e-5)
+    assert slew_plane((0.3, 0.3), tri, third) == 1.0
+    # a = (0.5, 0.5), the segment from (1, 0) to (0, 1): across, none; along, to (1, 0)
+    seg, half = [(1.0, 0.0), (0.0, 1.0)], [0.5, 0.5]
+    assert slew_plane((1.0, 1.0), seg, half) == pytest.approx(0.0, abs=1e-5)
+    assert slew_plane((1.0, -1.0), seg, half) == pytest.approx(0.5, abs=1e-5)
+    assert slew_plane((0.0, 0.0), [], []) == 1.0 and slew_plane((1.0, 0.0), [], []) == 0.0
+    assert slew_plane((1.0, 0.0), [(0.5, 0.5)] * 2, half) == 0.0  # INS moving together
+
+
+def test_one_position_weight_keeps_the_plane_step_within_the_ins_own() -> None:
+    """INS 1 precise north (m = 1, 10 m), INS 2 precise east (m = 10, 1 m), weights at
+    their targets from the first epoch on (nothing to blend from), unchanged after.  INS 1
+    steps 1 m north, INS 2 1 m east.  Per-channel weights (100/101 on INS 1's north and on
+    INS 2's east) would step the fused fix by (100/101, 100/101) m, 1.40 m: √2 × either
+    INS.  One weight per INS, ∝ 1/(1 + 100) for both, is 1/2 each: the step is (1/2, 1/2) m,
+    0.71 m, within the INS's own 1 m."""
+    m_radius, n_radius = radii(LAT0)
+    deg_n, deg_e = 1 / (DEG * m_radius), 1 / (DEG * n_radius * math.cos(LAT0 * DEG))
+    indices = [ix(0, 1.0, 10.0, 1.0), ix(1, 10.0, 1.0, 1.0)]
+    fusion = Fusion(2, 600.0, 10)
+    first = fusion.update(0.0, [InsFix(LAT0, LON0, 0.0), InsFix(LAT0, LON0, 0.0)], [VALID] * 2, indices)
+    moved = [InsFix(LAT0 + deg_n, LON0, 0.0), InsFix(LAT0, LON0 + deg_e, 0.0)]
+    second = fusion.update(1.0, moved, [VALID] * 2, indices)
+    assert first is not None and second is not None
+    north = (second.lat - first.lat) / deg_n  # type: ignore[operator]
+    east = (second.lon - first.lon) / deg_e  # type: ignore[operator]
+    assert (north, east) == pytest.approx((0.5, 0.5), abs=1e-6)
+    assert math.hypot(north, east) <= 1.0
 
 
 def test_fused_step_is_clipped_to_the_ins_own_steps_by_hand() -> None:
@@ -360,7 +401,9 @@ def test_fused_fix_moves_within_the_ins_own_steps_through_trinav_analyze(tmp_pat
     """Standing offsets of +10, −40, +20 m north: with equal weights the fused fix is at −3.3 m,
     with 1/m² weights (once the indices turn valid, at 10 s) near +8 m, by the two that
     agree.  At every 1-s epoch, in north and in east, the fused fix's step lies within the
-    steps the three INS made themselves (computed here from what was written), whatever
+    steps the three INS made themselves (computed here from what was written), and in the
+    plane its length is within the longest of theirs (north and east have one weight per
+    INS; weights of their own would not keep it there), whatever
     ``blend_time`` (0: as fast as that allows); and the blend finishes: the fused fix ends
     at the 1/m² weights' mean.  Switching the weights at once steps it by about 11 m, over
     5 s by about 2 m a second, where the INS step by 1.4 m at most."""
@@ -374,6 +417,10 @@ def test_fused_fix_moves_within_the_ins_own_steps_through_trinav_analyze(tmp_pat
             step = fused[k][c] - fused[k - 1][c]
             own = [e[k][c] - e[k - 1][c] for e in errors]
             assert min(own) - GGA_ROUNDING <= step <= max(own) + GGA_ROUNDING, (k, c, step, own)
+        # in the plane: the step vector's length within the longest of the INS's own
+        plane = math.dist(fused[k], fused[k - 1])
+        own_plane = max(math.dist(e[k], e[k - 1]) for e in errors)
+        assert plane <= own_plane + math.hypot(GGA_ROUNDING, GGA_ROUNDING), (k, plane, own_plane)
     assert fused[11][0] < 0.0  # equal weights while the indices are not yet valid
     assert fused[max(fused)][0] > 6.0  # the 1/m² weights' mean, by the INS at +10 and +20
 
