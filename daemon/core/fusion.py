@@ -2,37 +2,50 @@
 one epoch, with its covariance.  Pure: fixes, marks and the current indices in, a FusedFix out
 (the Fusion object keeps only the weights it blends and the INS's last coordinates).
 
-Per channel c (north, east, heading) and INS j used (delivering and marked valid):
-    target w_j ∝ 1 / m_y,jc²                (m_y the current RMSE estimate of INS j), Σ w = 1
+Per INS j used (delivering and marked valid), one weight for the position and one for the
+heading:
+    position target w_j ∝ 1 / (m_y,lat,j² + m_y,lon,j²)   (m_y the current RMSE estimate of
+                                             INS j in metres; the scalar weight that minimises
+                                             the expected squared horizontal error
+                                             Σ w_j²·(m_lat,j² + m_lon,j²)), Σ w = 1
+    heading target  w_j ∝ 1 / m_y,hdg,j²
     ŷ   = Σ w_j·y_j                         (longitude and heading as wrapped differences)
-    σ²  = Σ w_j²·m_y,jc²                    (independent INS errors, as the method assumes;
-                                             1 / Σ m⁻² at the target weights)
-Until every INS used has valid estimates, the target weights are equal and the covariance
-unknown.  The m_y are estimates with ν_j degrees of freedom (ChannelIndices.dof), so the
-covariance is widened to a predictive one, per channel c with ν_c = (Σ v_j)² / Σ v_j²/ν_j,
-v_j = w_j²·m_y,j² (Satterthwaite):
+    σ²_N = Σ w_j²·m_lat,j²,  σ²_E = Σ w_j²·m_lon,j²,  cov_NE = Σ w_j²·r_j·m_lat,j·m_lon,j,
+    σ²_hdg = Σ w_j²·m_hdg,j²                (independent INS errors, as the method assumes)
+North and east share the weight so that the fused step in the plane is a convex
+combination of the INS's own step vectors (weights of their own per channel would let it
+reach √2 × the longest of them with no weight change at all).  Until every INS used has
+valid estimates, the target weights are equal and the covariance unknown.  The m_y are
+estimates with ν_j degrees of freedom (ChannelIndices.dof), so the covariance is widened
+to a predictive one, per channel c with ν_c = (Σ v_j)² / Σ v_j²/ν_j, v_j = w_j²·m_y,jc²
+(Satterthwaite):
     σ²_N, σ²_E × c₂(P, ν) = ν·((1 − P)^(−2/ν) − 1) / (−2·ln(1 − P))
                           (the P-quantile of eᵀĈ⁻¹e = 2·F(2, ν) over that of χ²₂: the
                            P-ellipse covers the fused error with probability P)
     cov_NE × √(c₂(ν_N)·c₂(ν_E)),  σ²_hdg × T(P, ν)²  (T as for L, docs/method.md)
 Speed and course over ground, of the INS used for the position that give them, with
-w_j = (w_N,j + w_E,j) / 2 renormalised over them:
+their position weights w_j renormalised over them:
     SOG = Σ w_j·SOG_j
     COG = atan2(Σ w_j·SOG_j·sin COG_j, Σ w_j·SOG_j·cos COG_j)   (the mean velocity's direction:
                                              a ship at rest, Σ w·SOG = 0, has none)
 Fewer than two INS usable: no fused fix (the alerts say why).
 
-The slew: between two epochs the fused fix moves, per channel c, by
-    Δŷ = Σ p_j·Δy_j + λ·Σ Δw_j·y_j
+The slew: between two epochs the fused fix moves by
+    Δŷ = a + λ·b,   a = Σ p_j·Δy_j,   b = Σ Δw_j·y_j
 (p the last epoch's weights renormalised over the INS used now, 0 for an INS new to it;
 Δy_j the INS's own step since the last epoch; Δw_j = s·(w_j,target − p_j) the epoch's blend
-step, s = dt/blend_time at most 1, 1 when blend_time is 0). The first term is a weighted
-mean of the INS's own steps; λ ∈ [0, 1] is the largest share of the weight change that
-keeps the sum within them, min_j Δy_j ≤ Δŷ ≤ max_j Δy_j (j over the INS used at both
-epochs). The ship's own motion is common to every Δy_j, so the rule holds the same for the
-fused error: in each channel it never changes by more than the INS's errors do (in degrees
-as in metres: the scale cancels). A blend finishes later, it never jumps. An exclusion is
-the one step. While the fault test is undecided (an INS failed a test and none is blamed
+step, s = dt/blend_time at most 1, 1 when blend_time is 0).  a is a weighted mean of the
+INS's own steps; λ ∈ [0, 1] is the largest share of the weight change that keeps Δŷ in
+the convex hull of the Δy_j (j over the INS used at both epochs): for the position in the
+plane (north and east in metres; the hull widened by HULL_SLACK, 1 µm, own steps on one
+line a segment), for the heading between the smallest and the largest Δy_j.  The
+ship's own motion is common to every Δy_j and a hull moves with its points, so the rule
+holds the same for the fused error: it changes by a weighted mean of the INS's error
+changes, and in the plane by no more than the longest of them.  (The hull is the
+largest such set: a step outside it is longer than every INS's for some motion of the
+ship.)  A blend finishes later, it never jumps; with two INS used the hull is a segment
+and the position weights move only along it, in general not at all.  An exclusion is
+the one step.  While the fault test is undecided (an INS failed a test and none is blamed
 yet) λ = 0: the weights hold, never moving toward an INS that may be the faulty one, and
 the fused fix is doubtful: its covariance gains the scatter of the INS about it,
     C += Σ_j d_j·d_jᵀ      (d_j INS j's offset from the fused fix, north and east in m;
