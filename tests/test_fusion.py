@@ -215,9 +215,11 @@ def test_one_position_weight_keeps_the_plane_step_within_the_ins_own() -> None:
 
 def test_fused_step_is_clipped_to_the_ins_own_steps_by_hand() -> None:
     """Three INS at 0, 30, 60 units (1 unit = 1e-5°) in latitude, longitude (across ±180°)
-    and heading (across 360°).  Epoch 1: equal weights, fused at 30.  Epoch 2, 10 s later
-    with blend_time 10 (the whole way): the INS step (+1, +2, −1) to (1, 32, 59) and the
-    targets become 1/m² of m = (1, 2, 2), (2/3, 1/6, 1/6).  At once the fused fix would
+    and heading (across 360°): in the plane on one line, so the hull of their own steps is
+    the segment of that line from the lowest to the highest, as for the heading.  Epoch 1:
+    equal weights, fused at 30.  Epoch 2, 10 s later with blend_time 10 (the whole way):
+    the INS step (+1, +2, −1) to (1, 32, 59) and the targets become 1/m² (position:
+    1/(m² + m²), the same) of m = (1, 2, 2), (2/3, 1/6, 1/6).  At once the fused fix would
     go to (2/3 + 32/6 + 59/6) = 15.83, a step of −14.2; the INS's own steps move it by
     +2/3 and the weight change's shift is 1/3·1 − 1/6·32 − 1/6·59 = −89/6, of which
     λ = 10/89 keeps it at the lowest own step: fused 92/3 − 5/3 = 29, a step of −1.
@@ -237,6 +239,31 @@ def test_fused_step_is_clipped_to_the_ins_own_steps_by_hand() -> None:
     moved = still.update(10.0, _fixes((0.0, 30.0, 60.0)), [VALID] * 3, indices)
     assert moved is not None and _units(moved)[0] == pytest.approx(30.0, abs=1e-6)  # λ = 0: no room
     assert fusion.position[0] != still.position[0] == pytest.approx(1 / 3)
+
+
+def test_fused_step_stays_in_the_hull_of_the_own_steps_by_hand() -> None:
+    """In the plane, by hand (metres north, east): INS at (0, 0), (30, 0), (0, 30), equal
+    weights, fused at (10, 10).  10 s later (blend_time 10: the whole way) they step
+    (1, 0), (0, 1), (−1, −1) (a = (0, 0) at weights 1/3) and the targets become
+    1/(m_lat² + m_lon²) of m = 1, 2, 2: (2/3, 1/6, 1/6), Δw = (1/3, −1/6, −1/6), whose shift
+    is b = 1/3·(1, 0) − 1/6·(30, 1) − 1/6·(−1, 29) = (−4.5, −5).  The triangle of own steps
+    has the sides x + y ≤ 1, −2x + y ≤ 1, x − 2y ≤ 1; along λ·b they give −9.5λ ≤ 1,
+    4λ ≤ 1, 5.5λ ≤ 1: λ = 2/11, the step (−9/11, −10/11) m (1.22 m, INS 3 moved 1.41 m),
+    the fix at (101/11, 100/11), the weights (13, 10, 10)/33."""
+    m_radius, n_radius = radii(LAT0)
+    deg_n, deg_e = 1 / (DEG * m_radius), 1 / (DEG * n_radius * math.cos(LAT0 * DEG))
+
+    def at(points):  # type: ignore[no-untyped-def]
+        return [InsFix(LAT0 + n * deg_n, LON0 + e * deg_e, 0.0) for n, e in points]
+
+    indices = [ix(0, 1.0, 1.0, 1.0), ix(1, 2.0, 2.0, 2.0), ix(2, 2.0, 2.0, 2.0)]
+    fusion = Fusion(3, 10.0, 10)
+    first = fusion.update(0.0, at([(0.0, 0.0), (30.0, 0.0), (0.0, 30.0)]), [VALID] * 3, [None] * 3)
+    second = fusion.update(10.0, at([(1.0, 0.0), (30.0, 1.0), (-1.0, 29.0)]), [VALID] * 3, indices)
+    assert first is not None and second is not None
+    place = ((second.lat - LAT0) / deg_n, (second.lon - LON0) / deg_e)  # type: ignore[operator]
+    assert place == pytest.approx((101 / 11, 100 / 11), abs=1e-5)  # within the 1 µm slack
+    assert list(fusion.position.values()) == pytest.approx([13 / 33, 10 / 33, 10 / 33], abs=1e-6)
 
 
 def test_an_ins_returning_starts_at_weight_zero_and_its_step_counts() -> None:
