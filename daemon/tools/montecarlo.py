@@ -315,9 +315,9 @@ def run_figures(
     ok = np.isfinite(step) & ~excluded
     out["fused_step_ratio"] = float(np.max(step[ok] / np.maximum(own[ok], 1e-9))) if ok.any() else math.nan
     out["fused_step_m"] = float(np.max(step[ok])) if ok.any() else math.nan
-    # channel by channel: north and east have weights of their own, so the fused change is a
-    # weighted mean of the INS's changes in each channel, not in the plane (where a fix of one
-    # INS's north and another's east may move √2 × as far as either without any weight change)
+    # channel by channel too: with one position weight per INS the fused change is inside the
+    # hull of the INS's changes in the plane and so in each channel; the column stays to show
+    # both (a fusion with weights per channel could move √2 × as far in the plane)
     step_c = np.abs(fe[1:] - fe[:-1])
     own_c = np.abs(at_epochs[1:, :, :2] - at_epochs[:-1, :, :2])
     own_c = np.where(both[..., None], own_c, 0.0).max(axis=1)
