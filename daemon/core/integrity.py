@@ -69,6 +69,8 @@ from collections.abc import Sequence
 from functools import lru_cache
 from itertools import combinations, pairwise
 
+from scipy import special  # type: ignore[import-untyped]  # no stubs
+
 from trinav.config import IntegrityConfig
 from trinav.core.estimator import RECOMPUTE_EVERY, pearson_quantile
 from trinav.core.records import DOUBTFUL, INVALID, VALID, InsIndices
@@ -100,8 +102,6 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     """|x|/s above which a statistic is suspect at two-sided probability ``alpha``: the
     Student-t quantile with n_eff degrees of freedom (s estimated from n_eff samples),
     times the heavy-tail widening of the Pearson law of the window's kurtosis."""
-    from scipy import special  # type: ignore[import-untyped]  # where it is used, as in estimator
-
     p = 1.0 - alpha / 2.0
     t = float(special.stdtrit(max(n_eff, 1.0), p))
     tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(p))
@@ -114,8 +114,6 @@ def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
     ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
     each s from n_eff samples; √(−2 ln alpha), the χ² with 2 degrees of freedom, for many
     samples), times the heavy-tail widening of one channel at the same ``alpha``."""
-    from scipy import special
-
     t2 = math.sqrt(2.0 * float(special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
     tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(1.0 - alpha / 2.0))
     return t2 * max(tails, 1.0)
