@@ -532,7 +532,7 @@ class Integrity:
         self.suspect: list[bool] = [False] * n_ins  # suspect at the last tick (for status)
         self.evidence = [0.0] * n_ins  # Σ q² of the leave-one-out over the current episode
         self.fired = [False] * n_ins  # its own test failed in the current episode
-        self.undecided: set[int] = set()  # failed a test at this tick, no INS blamed yet
+        self.undecided: set[int] = set()  # failed a test at the last tick, no INS blamed yet
         self.leader: int | None = None  # the most likely faulty INS of this tick's episode
         # a failed INS comes back once its fault is seen to end: the innovation at which it
         # failed (the fault), its residuals since (with the INS they were taken against),
@@ -590,6 +590,7 @@ class Integrity:
         INS (``InsIndices.deviation``); ``fixes`` is accepted for the callers' symmetry."""
         n = self.n_ins
         t = indices[0].tick if indices else 0.0
+        self.undecided = set()  # this tick's; kept after it for the fusion's hold
         # a failed INS is judged against what it was like while consistent until it is so
         # again: its statistics do not expire meanwhile (else a fault that outlasts one
         # window would be re-admitted, judged afresh)
@@ -652,7 +653,6 @@ class Integrity:
         self.lone_pairs_before, self.lone_pairs = self.lone_pairs, set()
         self.suspect = [j in suspects for j in range(n)]
         self.quiet = [0 if self.suspect[j] or j in self.undecided else self.quiet[j] + 1 for j in range(n)]
-        self.undecided = set()
         self.leader_before, self.leader = self.leader, None
         recent = [*self.w_recent, self.w_pending] if self.w_pending is not None else []
         self.w_recent, self.w_pending = recent[-(SHORT_MEAN - 1) :], None

@@ -225,8 +225,8 @@ class Pipeline:
 
     def _epoch(self, sample: Sample) -> EpochResult:
         integrity = self.integrity
-        # the last tick's fault test undecided: an INS not suspect but in quarantine from it
-        doubtful = any(q == 0 and not s for q, s in zip(integrity.quiet, integrity.suspect, strict=True))
+        # the last tick's fault test undecided: an INS failed it and is not the suspect
+        doubtful = any(not integrity.suspect[j] for j in integrity.undecided)
         fix = self.fusion.update(sample.tick, sample.fixes, integrity.marks, self.indices, doubtful)
         self.fused = fix
         kinds = self.kinds
