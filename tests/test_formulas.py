@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import pytest
@@ -11,11 +10,9 @@ from trinav.config import parse
 from trinav.core.estimator import (
     Estimator,
     MaxHistory,
-    MomentWindow,
     autocorrelation_dof,
     deviations,
     effective_dof,
-    effective_samples,
     fft_length,
     grubbs_sigmas,
     hat_dof_factor,
@@ -208,17 +205,6 @@ def test_correlation_interval_overrides_the_effective_samples() -> None:
     assert ix.hdg.limiting_error == pytest.approx(26.02867, abs=1e-4)
 
 
-def test_window_dof_is_refreshed_at_every_change_of_a_small_window() -> None:
-    w = MomentWindow(3.5, 1)
-    for t, x in enumerate((5.0, 1.0, 0.0, 2.0, -1.0)):
-        w.expire(float(t))
-        w.push(float(t), (x,))
-    # (1, 4]: 1, 0, 2, −1 is the window; the ν of those values, not a stale one
-    assert w.count == 4 and w.dof(0) == pytest.approx(108 / 53, rel=1e-12)
-    w.expire(4.6)  # 1 leaves: 0, 2, −1
-    assert w.dof(0) == pytest.approx(autocorrelation_dof([0.0, 2.0, -1.0]), rel=1e-12)
-
-
 def test_grubbs_limiting_error_takes_the_hat_s_degrees_of_freedom() -> None:
     raw = {
         "sampling": {"interval": 3600.0, "window": 4 * 3600.0, "max_age": 2.0, "min_samples": 4},
@@ -239,21 +225,6 @@ def test_grubbs_limiting_error_takes_the_hat_s_degrees_of_freedom() -> None:
         assert ix[j].hdg.rmse == pytest.approx(hat[j][0], rel=1e-12)
         expected = pearson_quantile(0.95, ix[j].hdg.kurtosis_bound) * prediction_factor(0.95, nu) * hat[j][0]
         assert ix[j].hdg.limiting_error == pytest.approx(expected, rel=1e-9)
-
-
-def test_effective_samples_by_hand() -> None:
-    w = MomentWindow(100.0, 1, lagged=True)
-    for t, x in enumerate((2.0, 1.0, 1.0, 2.0, -1.0)):
-        w.push(float(t), (x,))
-    # Σx² = 11, Σx·x_next = 2 + 1 + 2 − 2 = 3: ρ₁ = (3/4)/(11/5) = 0.340909
-    # n_eff = 5·(1 − ρ₁)/(1 + ρ₁) = 2.457627
-    assert effective_samples(w) == pytest.approx(2.457627, abs=1e-6)
-    w.expire(100.5)  # the first sample leaves: 1, 1, 2, −1: Σx² = 7, lag 1 + 2 − 2 = 1
-    assert w.lag[0] == pytest.approx(1.0) and w.count == 4
-    rho = (1.0 / 3) / (7.0 / 4)
-    assert effective_samples(w) == pytest.approx(4 * (1 - rho) / (1 + rho), abs=1e-9)
-    w.recompute()
-    assert w.lag[0] == pytest.approx(1.0)
 
 
 def test_window_expires_old_samples() -> None:
@@ -277,31 +248,6 @@ def test_two_ins_coefficient() -> None:
     assert ix[2].hdg.n == 0 and ix[2].hdg.rmse is None
 
 
-def test_correlation_by_hand() -> None:
-    w = MomentWindow(10.0, 2)
-    for t, (x, y) in enumerate([(1.0, 2.0), (-1.0, -1.0), (2.0, 1.0)]):
-        w.push(float(t), (x, y))
-    # Σxy = 2 + 1 + 2 = 5, Σx² = 6, Σy² = 6 → r = 5/6
-    assert w.sxy / math.sqrt(w.s2[0] * w.s2[1]) == pytest.approx(5 / 6)
-
-
-def test_running_sums_equal_exact_sums_after_many_updates() -> None:
-    import random
-
-    rng = random.Random(4)
-    w = MomentWindow(100.0, 2)
-    values = []
-    for t in range(20_000):
-        v = (rng.gauss(0, 1e3), rng.gauss(0, 1e-3))
-        values.append((t, v))
-        w.expire(float(t))
-        w.push(float(t), v)
-    kept = [v for (t, v) in values if t > 19_999 - 100]
-    assert w.count == len(kept) == 100
-    assert w.s2[0] == pytest.approx(math.fsum(x * x for x, _ in kept), rel=1e-12)
-    assert w.s4[1] == pytest.approx(math.fsum((y * y) ** 2 for _, y in kept), rel=1e-9)
-
-
 def test_kurtosis_bound_is_the_max_over_the_horizon() -> None:
     h = MaxHistory(horizon=10.0)
     for t, e in [(1, -1.0), (2, 3.0), (3, 0.5), (11, 0.2)]:
@@ -309,54 +255,6 @@ def test_kurtosis_bound_is_the_max_over_the_horizon() -> None:
     assert h.maximum(11.0) == 3.0  # the 3.0 of t = 2 is still inside (1, 11]
     assert h.maximum(12.0) == 0.5  # t = 2 has left (2, 12]
     assert h.maximum(30.0) is None
-
-
-def test_ring_buffer_keeps_the_samples_in_order_across_growth_and_wrap() -> None:
-    w = MomentWindow(5.0, 2)
-    for k in range(200):  # capacity 64 at first: grows once the window is wider, wraps always
-        w.expire(float(k))
-        w.push(float(k), (float(k), -2.0 * k))
-    assert w.count == 5
-    assert w.entries == [(float(k), (float(k), -2.0 * k)) for k in range(195, 200)]
-    assert w.s2[1] == pytest.approx(math.fsum((2.0 * k) ** 2 for k in range(195, 200)), rel=1e-12)
-    big = MomentWindow(1e9, 1)
-    for k in range(1000):
-        big.push(float(k), (float(k),))
-    assert big.count == 1000 and [t for t, _ in big.entries] == [float(k) for k in range(1000)]
-
-
-@pytest.mark.parametrize("dims", [1, 2])
-def test_running_sums_with_irregular_expiries_equal_a_recomputation(dims: int) -> None:
-    """Σx², Σx⁴, Σx·y and the lag-one Σx_i·x_{i+1}, kept by push and expire over ticks that
-    come irregularly (several samples leave at once, the window empties and refills), equal
-    their sums over the samples in the window, from scratch."""
-    import random
-
-    rng = random.Random(dims)
-    w = MomentWindow(50.0, dims, lagged=True)
-    kept: list[tuple[float, tuple[float, ...]]] = []
-    t = 0.0
-    for step in range(6000):
-        t += rng.choice([0.5, 1.0, 1.0, 7.0, 60.0 if rng.random() < 0.01 else 2.0])
-        w.expire(t)
-        kept = [(s, v) for s, v in kept if s > t - 50.0]
-        if rng.random() < 0.9:
-            v = tuple(rng.gauss(0.0, rng.choice([0.5, 1.0, 3.0])) for _ in range(dims))
-            w.push(t, v)
-            kept.append((t, v))
-        assert w.count == len(kept)
-        if step % 97 or not kept:
-            continue
-        for d in range(dims):
-            xs = [v[d] for _, v in kept]
-            assert w.s2[d] == pytest.approx(math.fsum(x * x for x in xs), rel=1e-12, abs=1e-300)
-            assert w.s4[d] == pytest.approx(math.fsum(x**4 for x in xs), rel=1e-12, abs=1e-300)
-            lag = math.fsum(a * b for a, b in itertools.pairwise(xs))
-            assert w.lag[d] == pytest.approx(lag, rel=1e-12, abs=1e-12 * w.s2[d])
-        if dims == 2:
-            sxy = math.fsum(v[0] * v[1] for _, v in kept)
-            assert w.sxy == pytest.approx(sxy, rel=1e-12, abs=1e-12 * math.sqrt(w.s2[0] * w.s2[1]))
-    assert w.entries == kept
 
 
 def test_fft_length_is_the_smallest_5_smooth_length_at_or_above() -> None:

@@ -3,7 +3,6 @@ fused position, an ALR is raised, and everything clears once it is consistent ag
 
 from __future__ import annotations
 
-import itertools
 import math
 import struct
 
@@ -11,14 +10,12 @@ import numpy as np
 import pytest
 
 from trinav.config import parse
-from trinav.core.estimator import RECOMPUTE_EVERY, MomentWindow, effective_samples
 from trinav.core.geometry import radii
 from trinav.core.integrity import (
     DYNAMICS,
     HOLD,
     Dynamics,
     Integrity,
-    ScalarWindow,
     Tails,
     _residual,
     _whiten,
@@ -623,41 +620,6 @@ def test_a_step_on_slowly_varying_errors_is_held_until_it_ends_through_trinav_an
     for ins in (1, 2):
         marked = [k for k, s in enumerate(st[ins]) if k >= 20 and s in ("D", "V")]
         assert marked == [], (ins, marked[:5])
-
-
-def test_scalar_window_keeps_the_sums_of_a_moment_window() -> None:
-    """ScalarWindow's Σx², Σx⁴ and lag-one Σx_i·x_{i+1} over a random sequence with gaps and
-    expiries, past several exact recomputations and ring growths: to the bit those of
-    MomentWindow(width, 1, lagged=True), and to 1e-12 a recomputation from the samples."""
-    rng = np.random.default_rng(7)
-    width = 300.0
-    window, reference = ScalarWindow(width), MomentWindow(width, 1, lagged=True)
-    t = 0.0
-    for step in range(3 * RECOMPUTE_EVERY):
-        t += float(rng.choice([1.0, 1.0, 1.0, 0.5, 7.0, 400.0]))  # a gap empties the window
-        window.expire(t)
-        reference.expire(t)
-        if step % 5:  # some ticks expire without a push
-            x = float(rng.normal(0.0, 3.0))
-            window.push(t, x)
-            reference.push(t, (x,))
-        assert (window.count, window.s2, window.s4, window.lag) == (
-            reference.count,
-            reference.s2[0],
-            reference.s4[0],
-            reference.lag[0],
-        )
-        assert window.effective_samples() == effective_samples(reference)
-        if step % 97 == 0:
-            xs = [x for _, x in window.entries]
-            assert [x for _, (x,) in reference.entries] == xs
-            assert all(t - width < tick <= t for tick, _ in window.entries)
-            for got, terms in (
-                (window.s2, [x * x for x in xs]),
-                (window.s4, [x**4 for x in xs]),
-                (window.lag, [a * b for a, b in itertools.pairwise(xs)]),
-            ):
-                assert abs(got - math.fsum(terms)) <= 1e-12 * math.fsum(abs(v) for v in terms)
 
 
 def test_round1_is_pythons_round_to_one_decimal() -> None:

@@ -28,11 +28,9 @@ Until that window holds min_samples ticks, and with two INS, the seed's k·m_u s
 from __future__ import annotations
 
 import math
-from array import array
 from collections import deque
 from collections.abc import Collection, Sequence
 from functools import lru_cache
-from itertools import pairwise
 
 import numpy as np
 import numpy.typing as npt
@@ -40,13 +38,12 @@ import numpy.typing as npt
 from trinav.config import EstimatorConfig, SamplingConfig
 from trinav.core.geometry import DEG, radii, wrap180
 from trinav.core.records import ChannelIndices, InsFix, InsIndices, Sample
+from trinav.core.windows import MomentWindow, ScalarWindow
 
 # deviations in metres use WGS-84's radii of curvature at the mean latitude of the tick
 
 KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
-RECOMPUTE_EVERY = 4096  # pushes between exact recomputations of the running sums
 GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
-DOF_REFRESH = 64  # ν from the autocorrelation is recomputed once n/64 samples came or went
 
 
 @lru_cache(maxsize=4096)
@@ -147,22 +144,6 @@ def effective_dof(n: int, interval: float, correlation_interval: float) -> float
     return max(1.0, min(float(n), n * interval / correlation_interval))
 
 
-def effective_samples(window: MomentWindow, dim: int = 0) -> float:
-    """n_eff = n·(1 − ρ₁)/(1 + ρ₁), ρ₁ the lag-one autocorrelation of the window's values
-    about zero (an AR(1) reading of n / (1 + 2 Σ ρ_k)); between 1 and n."""
-    n = window.count
-    s2 = window.s2[dim]
-    if n < 3 or s2 <= 0.0:
-        return float(max(n, 1))
-    rho = (window.lag[dim] / (n - 1)) / (s2 / n)
-    if rho < 0.0:  # ρ₁ in [0, 0.999], as min(max(ρ₁, 0), 0.999) without the calls
-        rho = 0.0
-    elif rho > 0.999:
-        rho = 0.999
-    samples = n * (1.0 - rho) / (1.0 + rho)
-    return samples if samples > 1.0 else 1.0
-
-
 def deviations(
     fixes: Sequence[InsFix],
 ) -> tuple[list[tuple[float, float] | None], list[float | None], int, int]:
@@ -214,168 +195,6 @@ def _excluding(
     return ne, dh, len(pos), len(hdg)
 
 
-class MomentWindow:
-    """Running Σx², Σx⁴ (and Σx·y for two components) over the samples with tick time in
-    (t − width, t]: O(1) per tick, with an exact recomputation once per window turnover so
-    that subtracting expired samples never drifts.
-
-    The samples live in ring buffers of C doubles (``array('d')``), 8 bytes a value: a 72 h
-    window at 1 s ticks holds 259,200 samples per INS, which as deque entries of tuples took
-    ~400 bytes each (318 MiB for three INS, bench/README.md)."""
-
-    __slots__ = (
-        "_capacity", "_changes", "_dims", "_dof", "_head", "_pushes", "_times", "_values", "count", "lag",
-        "lagged", "s2", "s4", "sxy", "width",
-    )  # fmt: skip
-
-    def __init__(self, width: float, dims: int, lagged: bool = False) -> None:
-        self.width = width
-        self._dims = dims
-        self._capacity = 64
-        self._times = array("d", bytes(8 * self._capacity))
-        self._values = [array("d", bytes(8 * self._capacity)) for _ in range(dims)]
-        self._head = 0  # index of the oldest sample
-        self.count = 0
-        self.s2 = [0.0] * dims
-        self.s4 = [0.0] * dims
-        self.sxy = 0.0
-        # Σ x_i·x_{i+1} over consecutive samples (lag-one autocorrelation, effective_samples)
-        self.lagged = lagged
-        self.lag = [0.0] * dims
-        self._pushes = 0
-        self._changes = 0  # samples pushed or expired ever; ν per dimension with the count it is of
-        self._dof: list[tuple[int, float] | None] = [None] * dims
-
-    @property
-    def entries(self) -> list[tuple[float, tuple[float, ...]]]:
-        """The samples, oldest first (for tests and the state store; not on the hot path)."""
-        out = []
-        for k in range(self.count):
-            i = (self._head + k) % self._capacity
-            out.append((self._times[i], tuple(v[i] for v in self._values)))
-        return out
-
-    def _grow(self) -> None:
-        order = [(self._head + k) % self._capacity for k in range(self.count)]
-        self._capacity *= 2
-        pad = bytes(8 * (self._capacity - self.count))
-        self._times = array("d", [self._times[i] for i in order]) + array("d", pad)
-        self._values = [array("d", [v[i] for i in order]) + array("d", pad) for v in self._values]
-        self._head = 0
-
-    def push(self, tick: float, values: tuple[float, ...]) -> None:
-        count = self.count
-        if count == self._capacity:
-            self._grow()
-        i = self._head + count
-        if i >= self._capacity:
-            i -= self._capacity
-        self._times[i] = tick
-        s2, s4 = self.s2, self.s4
-        # one or two components written out: this runs once per window and tick
-        x = values[0]
-        buf = self._values[0]
-        if self.lagged and count:
-            self.lag[0] += buf[i - 1] * x  # i − 1 = −1: the ring's last slot
-        buf[i] = x
-        x2 = x * x
-        s2[0] += x2
-        s4[0] += x2 * x2
-        if self._dims == 2:
-            y = values[1]
-            buf = self._values[1]
-            if self.lagged and count:
-                self.lag[1] += buf[i - 1] * y
-            buf[i] = y
-            y2 = y * y
-            s2[1] += y2
-            s4[1] += y2 * y2
-            self.sxy += x * y
-        elif self._dims > 2:
-            for d in range(1, self._dims):
-                x = values[d]
-                buf = self._values[d]
-                if self.lagged and count:
-                    self.lag[d] += buf[i - 1] * x
-                buf[i] = x
-                x2 = x * x
-                s2[d] += x2
-                s4[d] += x2 * x2
-        self.count = count + 1
-        self._changes += 1
-        self._pushes += 1
-        pushes = self._pushes  # once per window turnover: O(1) amortised
-        if pushes >= RECOMPUTE_EVERY and pushes >= self.count:
-            self.recompute()
-
-    def expire(self, now: float) -> None:
-        oldest = now - self.width
-        times = self._times
-        if not self.count or times[self._head] > oldest:
-            return  # nothing leaves (the common case: at most one sample a tick does)
-        cap, s2, s4, lag = self._capacity, self.s2, self.s4, self.lag
-        lagged, dims = self.lagged, self._dims
-        while self.count and times[self._head] <= oldest:
-            i = self._head
-            nxt = i + 1 if i + 1 < cap else 0
-            for d, buf in enumerate(self._values):
-                x = buf[i]
-                x2 = x * x
-                s2[d] -= x2
-                s4[d] -= x2 * x2
-                if lagged and self.count >= 2:
-                    lag[d] -= x * buf[nxt]
-            if dims == 2:
-                self.sxy -= self._values[0][i] * self._values[1][i]
-            self._head = nxt
-            self.count -= 1
-            self._changes += 1
-        if self.count == 0:
-            self._head = 0
-            self.s2 = [0.0] * dims
-            self.s4 = [0.0] * dims
-            self.sxy = 0.0
-            self.lag = [0.0] * dims
-
-    def _live(self, buf: array[float]) -> list[float]:
-        end = self._head + self.count
-        if end <= self._capacity:
-            return buf[self._head : end].tolist()
-        return buf[self._head :].tolist() + buf[: end - self._capacity].tolist()
-
-    def dof(self, dim: int = 0) -> float:
-        """ν of the window's Σx² from its autocorrelation (:func:`autocorrelation_dof`),
-        recomputed once ⌊n/DOF_REFRESH⌋ samples (at least one) came or went since: at every
-        change while the window holds fewer than 2·DOF_REFRESH samples, and at every tick of a
-        full window (one pushed, one expired) up to 3·DOF_REFRESH, then every n/128 ticks, an
-        FFT of the window each time: about 0.3 ms a tick for nine channels whatever n (a 24 h
-        window of 1 s ticks recomputes every 11 min)."""
-        cached = self._dof[dim]
-        if cached is not None and self._changes - cached[0] < max(1, self.count // DOF_REFRESH):
-            return cached[1]
-        buf = np.frombuffer(self._values[dim], dtype=np.float64)
-        end = self._head + self.count
-        if end <= self._capacity:
-            live = buf[self._head : end]
-        else:
-            live = np.concatenate((buf[self._head :], buf[: end - self._capacity]))
-        nu = autocorrelation_dof(live)
-        self._dof[dim] = (self._changes, nu)
-        return nu
-
-    def recompute(self) -> None:
-        self._pushes = 0
-        live = [self._live(buf) for buf in self._values]
-        for d, xs in enumerate(live):
-            self.s2[d] = math.fsum(x * x for x in xs)
-            self.s4[d] = math.fsum((x * x) ** 2 for x in xs)
-        if self._dims == 2:
-            self.sxy = math.fsum(x * y for x, y in zip(live[0], live[1], strict=True))
-        if self.lagged:
-            for d, xs in enumerate(live):
-                self.lag[d] = math.fsum(a * b for a, b in pairwise(xs))
-
-
 class MaxHistory:
     """Largest value over the last ``horizon`` seconds (monotonic deque, O(1) amortised)."""
 
@@ -415,8 +234,8 @@ class Estimator:
         self.three_ins_sigma: list[list[float | None]] = [[None, None, None] for _ in range(n_ins)]
         self.sampling = sampling
         self.n_ins = n_ins
-        self.position = [MomentWindow(sampling.window, 2, lagged=True) for _ in range(n_ins)]
-        self.heading = [MomentWindow(sampling.window, 1, lagged=True) for _ in range(n_ins)]
+        self.position = [MomentWindow(sampling.window) for _ in range(n_ins)]
+        self.heading = [ScalarWindow(sampling.window) for _ in range(n_ins)]
         self.kurtosis_history = {
             (j, c): MaxHistory(estimator.kurtosis_horizon)
             for j in range(n_ins)
@@ -429,8 +248,8 @@ class Estimator:
         self._k: dict[tuple[int, int], tuple[float, float, float]] = {}
         # Grubbs: raw deviations u at the ticks when all INS delivered (the hat needs one n)
         self.grubbs = estimator.method == "grubbs" and n_ins >= 3
-        self.raw_position = [MomentWindow(sampling.window, 2) for _ in range(n_ins)] if self.grubbs else []
-        self.raw_heading = [MomentWindow(sampling.window, 1) for _ in range(n_ins)] if self.grubbs else []
+        self.raw_position = [MomentWindow(sampling.window) for _ in range(n_ins)] if self.grubbs else []
+        self.raw_heading = [ScalarWindow(sampling.window) for _ in range(n_ins)] if self.grubbs else []
 
     def update(self, sample: Sample, excluded: Collection[int] = ()) -> list[InsIndices]:
         """Add one tick's sample to the windows and return every INS's indices at that tick.
@@ -463,7 +282,7 @@ class Estimator:
                 pw.push(t, (k_lat * f[0] * d[0], k_lon * f[1] * d[1]))
             h = dh[j]
             if h is not None:
-                hw.push(t, (k_hdg * f[2] * h,))
+                hw.push(t, k_hdg * f[2] * h)
         hat: list[list[tuple[float, bool] | None]] | None = None
         shares: list[tuple[float, float, float]] | None = None
         if self.grubbs:
@@ -535,14 +354,14 @@ class Estimator:
                 self.raw_position[j].push(t, ne[j])  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
         if n_hdg == n_ins:
             for j in range(n_ins):
-                self.raw_heading[j].push(t, (dh[j],))  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
+                self.raw_heading[j].push(t, dh[j])  # type: ignore[arg-type]  # None ruled out just before; mypy does not narrow indexed or generated values
         out: list[list[tuple[float, bool] | None]] = [[None, None, None] for _ in range(n_ins)]
-        for c, (windows, dim) in enumerate(
-            ((self.raw_position, 0), (self.raw_position, 1), (self.raw_heading, 0))
+        for c, windows in enumerate(
+            ([w.x for w in self.raw_position], [w.y for w in self.raw_position], self.raw_heading)
         ):
             for j, sigma in enumerate(
                 grubbs_sigmas(
-                    [w.s2[dim] for w in windows],
+                    [w.s2 for w in windows],
                     windows[0].count,
                     self.cfg.dof_correction,
                     self.sampling.min_samples,
@@ -567,14 +386,15 @@ class Estimator:
         min_n = self.sampling.min_samples
         h = hat or (None, None, None)
         histories = self._histories[j]
-        lat = self._channel(histories[0], t, pw, 0, has_position, h[0], shares[0])
-        lon = self._channel(histories[1], t, pw, 1, has_position, h[1], shares[1])
-        hdg = self._channel(histories[2], t, hw, 0, has_heading, h[2], shares[2])
+        north, east = pw.x, pw.y
+        lat = self._channel(histories[0], t, north, has_position, h[0], shares[0])
+        lon = self._channel(histories[1], t, east, has_position, h[1], shares[1])
+        hdg = self._channel(histories[2], t, hw, has_heading, h[2], shares[2])
         r = None
-        n = pw.count
-        s2 = pw.s2
-        if n >= min_n and s2[0] > 0 and s2[1] > 0:
-            r = max(-1.0, min(1.0, pw.sxy / math.sqrt(s2[0] * s2[1])))
+        n = north.count
+        s2_north, s2_east = north.s2, east.s2
+        if n >= min_n and s2_north > 0 and s2_east > 0:
+            r = max(-1.0, min(1.0, pw.sxy / math.sqrt(s2_north * s2_east)))
         return InsIndices(
             ins=j,
             tick=t,
@@ -592,20 +412,19 @@ class Estimator:
         self,
         history: MaxHistory,
         t: float,
-        window: MomentWindow,
-        dim: int,
+        window: ScalarWindow,
         present: bool,
         hat: tuple[float, bool] | None = None,
         dof_share: float = 1.0,
     ) -> ChannelIndices:
         cfg = self.cfg
-        n, s2 = window.count, window.s2[dim]
+        n, s2 = window.count, window.s2
         dof = n - cfg.dof_correction
         rmse = math.sqrt(max(s2, 0.0) / dof) if dof > 0 else None
         clamped = False
         if hat is not None:
             rmse, clamped = hat
-        kurtosis = n * window.s4[dim] / (s2 * s2) - 3.0 if s2 > 0 and n >= 2 else None
+        kurtosis = n * window.s4 / (s2 * s2) - 3.0 if s2 > 0 and n >= 2 else None
         if present and kurtosis is not None and n >= self.sampling.min_samples:
             history.push(t, kurtosis)
         bound = history.maximum(t)
@@ -614,7 +433,7 @@ class Estimator:
             if cfg.correlation_interval is not None:
                 nu = effective_dof(n, self.sampling.interval, cfg.correlation_interval)
             else:
-                nu = window.dof(dim)
+                nu = window.dof(autocorrelation_dof)
             nu *= dof_share
             widening = prediction_factor(cfg.probability, nu)
             limiting = pearson_quantile(cfg.probability, bound) * widening * rmse

@@ -64,16 +64,16 @@ $PTNVA/$PTNVL (A valid, D doubtful, V invalid or not yet estimated).
 from __future__ import annotations
 
 import math
-from array import array
 from collections.abc import Sequence
 from functools import lru_cache
-from itertools import combinations, pairwise
+from itertools import combinations
 
 from scipy import special  # type: ignore[import-untyped]  # no stubs
 
 from trinav.config import IntegrityConfig
-from trinav.core.estimator import RECOMPUTE_EVERY, pearson_quantile
+from trinav.core.estimator import pearson_quantile
 from trinav.core.records import DOUBTFUL, INVALID, VALID, InsIndices
+from trinav.core.windows import ScalarWindow
 
 Apriori = tuple[float | None, float | None, float | None]  # lat m, lon m, hdg deg
 Values = tuple[float | None, float | None, float | None]  # north m, east m, heading deg
@@ -232,118 +232,6 @@ def round1(x: float) -> float:
             r = round(y) / 10.0
             return r if r != 0.0 else math.copysign(0.0, x)
     return round(x, 1)
-
-
-class ScalarWindow:
-    """Running Σx², Σx⁴ and Σx_i·x_{i+1} of one channel's values with tick time in
-    (t − width, t]: the sums of ``MomentWindow(width, 1, lagged=True)`` (the same ring of
-    C doubles, the same operations in the same order, the same exact recomputation once
-    per window turnover, so the same numbers to the bit), without its loops over
-    dimensions, which cost more than the sums (the statistics push 54 values a tick)."""
-
-    __slots__ = (
-        "_capacity", "_head", "_pushes", "_times", "_values", "count", "first", "lag", "s2", "s4", "width",
-    )  # fmt: skip
-
-    def __init__(self, width: float) -> None:
-        self.width = width
-        self._capacity = 64
-        self._times = array("d", bytes(8 * self._capacity))
-        self._values = array("d", bytes(8 * self._capacity))
-        self._head = 0  # index of the oldest sample
-        self.count = 0
-        self.first = math.inf  # tick time of the oldest sample
-        self.s2 = 0.0
-        self.s4 = 0.0
-        self.lag = 0.0  # Σ x_i·x_{i+1} over consecutive samples
-        self._pushes = 0
-
-    @property
-    def entries(self) -> list[tuple[float, float]]:
-        """The samples, oldest first (for tests; not on the hot path)."""
-        return list(zip(self._live(self._times), self._live(self._values), strict=True))
-
-    def _live(self, buf: array[float]) -> list[float]:
-        end = self._head + self.count
-        if end <= self._capacity:
-            return buf[self._head : end].tolist()
-        return buf[self._head :].tolist() + buf[: end - self._capacity].tolist()
-
-    def _grow(self) -> None:
-        pad = array("d", bytes(8 * self._capacity))
-        self._times = array("d", self._live(self._times)) + pad
-        self._values = array("d", self._live(self._values)) + pad
-        self._capacity *= 2
-        self._head = 0
-
-    def push(self, tick: float, x: float) -> None:
-        count = self.count
-        if count == self._capacity:
-            self._grow()
-        i = self._head + count
-        if i >= self._capacity:
-            i -= self._capacity
-        values = self._values
-        if count:
-            self.lag += values[i - 1] * x  # i − 1 = −1 is the ring's last slot
-        else:
-            self.first = tick
-        self._times[i] = tick
-        values[i] = x
-        self.count = count = count + 1
-        x2 = x * x
-        self.s2 += x2
-        self.s4 += x2 * x2
-        self._pushes += 1
-        if self._pushes >= RECOMPUTE_EVERY and self._pushes >= count:  # once per window turnover
-            self.recompute()
-
-    def expire(self, now: float) -> None:
-        oldest = now - self.width
-        if self.first > oldest:
-            return
-        times, values, cap = self._times, self._values, self._capacity
-        i, count = self._head, self.count
-        s2, s4, lag = self.s2, self.s4, self.lag
-        while count and times[i] <= oldest:
-            x = values[i]
-            x2 = x * x
-            s2 -= x2
-            s4 -= x2 * x2
-            nxt = i + 1 if i + 1 < cap else 0
-            if count >= 2:
-                lag -= x * values[nxt]
-            i = nxt
-            count -= 1
-        self._head, self.count = i, count
-        self.s2, self.s4, self.lag = s2, s4, lag
-        self.first = times[i] if count else math.inf
-        if count == 0:
-            self._head = 0
-            self.s2 = self.s4 = self.lag = 0.0
-
-    def recompute(self) -> None:
-        """The sums afresh (exactly rounded), so that subtracting expired samples never drifts."""
-        self._pushes = 0
-        xs = self._live(self._values)
-        self.s2 = math.fsum(x * x for x in xs)
-        self.s4 = math.fsum((x * x) ** 2 for x in xs)
-        self.lag = math.fsum(a * b for a, b in pairwise(xs))
-
-    def effective_samples(self) -> float:
-        """n_eff = n·(1 − ρ₁)/(1 + ρ₁), ρ₁ the lag-one autocorrelation about zero:
-        ``estimator.effective_samples`` of this window."""
-        n, s2 = self.count, self.s2
-        if n < 3 or s2 <= 0.0:
-            return float(max(n, 1))
-        rho = (self.lag / (n - 1)) / (s2 / n)
-        # min(max(ρ, 0), 0.999) and max(1, ·) as comparisons (the builtins' calls cost more)
-        if rho < 0.0:
-            rho = 0.0
-        elif rho > 0.999:
-            rho = 0.999
-        n_eff = n * (1.0 - rho) / (1.0 + rho)
-        return n_eff if n_eff > 1.0 else 1.0
 
 
 class Statistic:
