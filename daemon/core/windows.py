@@ -63,11 +63,14 @@ class ScalarWindow:
         return buf[self._head :].tolist() + buf[: end - self._capacity].tolist()
 
     def _grow(self, times: array[float] | None = None) -> None:
-        """Twice the capacity, the samples from slot 0; ``times``, the grown ring of tick
-        times of the window this one shares it with, instead of a copy of its own."""
-        pad = array("d", bytes(8 * self._capacity))
-        self._times = array("d", self._live(self._times)) + pad if times is None else times
-        self._values = array("d", self._live(self._values)) + pad
+        """Twice the capacity of the full ring, the samples from slot 0, copied as C doubles
+        (not as a list of floats, 4 × their size); ``times``, the grown ring of tick times of
+        the window this one shares it with, instead of a copy of its own."""
+        head, pad = self._head, array("d", bytes(8 * self._capacity))
+        if times is None:
+            times = self._times[head:] + self._times[:head] + pad
+        self._times = times
+        self._values = self._values[head:] + self._values[:head] + pad
         self._capacity *= 2
         self._head = 0
 
