@@ -208,11 +208,6 @@ def random_readings(rng: random.Random, n: int, n_ins: int = 3) -> list[Reading]
     return out
 
 
-def nan_none(values: tuple[float, ...]) -> tuple[float | None, ...]:
-    """A motion track's NaN (no SOG or no COG) as None, which compares equal to itself."""
-    return tuple(None if v != v else v for v in values)
-
-
 @pytest.mark.parametrize("seed", range(6))
 def test_sampler_blocks_of_any_size_equal_reading_by_reading(seed: int) -> None:
     from trinav.config import SamplingConfig
@@ -223,7 +218,7 @@ def test_sampler_blocks_of_any_size_equal_reading_by_reading(seed: int) -> None:
     sampling = SamplingConfig(interval=rng.choice([1.0, 2.0, 10.0]), window=60.0, max_age=0.75, min_samples=2)
 
     def run(sizes: list[int], one_by_one: bool) -> list:
-        """The samples and the tracks' contents at each block boundary."""
+        """The samples at each block boundary."""
         s = Sampler(3, sampling)
         s.start(readings[0].time)
         out, i, k = [], 0, 0
@@ -236,44 +231,23 @@ def test_sampler_blocks_of_any_size_equal_reading_by_reading(seed: int) -> None:
                     s.add_block(ReadingBlock.of([r]))
             else:
                 s.add_block(ReadingBlock.of(part))
-            tracks = (*s.positions, *s.headings, *s.motions)
-            out.append([(list(tr.times), [nan_none(v) for v in tr.values]) for tr in tracks])
-            out.extend(s.due(max(r.time for r in part)))
-        out.extend(s.due(max(r.time for r in readings) + 1.0))
+            out.append(s.due(max(r.time for r in part)))
+        out.append(s.due(max(r.time for r in readings) + 1.0))
         return out
 
     for sizes in ([1], [7], [1, 50, 3], [200]):
         got = run(sizes, one_by_one=False)
         assert got == run(sizes, one_by_one=True)
-        assert any(isinstance(x, type(got[-1])) for x in got)
-
-
-class EveryRow:
-    """A pipeline advanced after every reading: ``resolution_bound`` never lets a row go by."""
-
-    def __init__(self, pipeline) -> None:
-        self.pipeline = pipeline
-
-    def begin(self, t: float) -> None:
-        self.pipeline.begin(t)
-
-    def add_until(self, block: ReadingBlock, stop: int) -> None:
-        self.pipeline.add_until(block, stop)
-
-    def resolution_bound(self, block: ReadingBlock, now: np.ndarray, start: int) -> int:
-        return start
-
-    def advance(self, now: float) -> list:
-        return self.pipeline.advance(now)
+        assert sum(len(x) for x in got) > 10
 
 
 def per_reading_analyze(config, paths: list[str]) -> list[str]:
-    """analyze reading by reading (the reference of the block loop): the offline runner on a
-    pipeline advanced after every reading, the logs merged one reading at a time."""
+    """analyze reading by reading (the reference of the block path): the offline runner fed
+    blocks of one reading, the logs merged one reading at a time."""
     from trinav.core.pipeline import OfflineRun, Pipeline, merged
     from trinav.drivers.base import read_logs
 
-    run = OfflineRun(EveryRow(Pipeline(config)), config.sampling.max_age)
+    run = OfflineRun(Pipeline(config), config.sampling.max_age)
     out: list[str] = []
     for reading in merged(read_logs(config.ins, paths, RejectCounter(), None)):
         out.extend(s.text for r in run.feed(ReadingBlock.of([reading])) for s in r.sentences)

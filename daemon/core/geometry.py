@@ -54,6 +54,18 @@ def heading360(angle: float) -> float:
     return h + 360.0 if h < 0 else h
 
 
+def wrap180_array(angle: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """``wrap180`` of each element, with the same operations (the sampler's block of ticks)."""
+    a = np.fmod(angle, 360.0)
+    return np.asarray(np.where(a <= -180.0, a + 360.0, np.where(a > 180.0, a - 360.0, a)), dtype=np.float64)
+
+
+def heading360_array(angle: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """``heading360`` of each element, with the same operations."""
+    h = np.fmod(angle, 360.0)
+    return np.asarray(np.where(h < 0, h + 360.0, h), dtype=np.float64)
+
+
 def wrap_lon(lon: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Longitudes in [−180, 180) (the simulator's tracks)."""
     return np.asarray((np.asarray(lon, dtype=np.float64) + 180.0) % 360.0 - 180.0)

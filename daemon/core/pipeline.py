@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from typing import Generic, Protocol, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
 from trinav.config import SENTENCE_KINDS, Config
 from trinav.core import alerts as alert_kinds
@@ -82,8 +83,6 @@ class Pipeline:
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
         self.last: TickResult | None = None
         self.last_reading: list[Reading | None] = [None] * n
-        self._block: ReadingBlock | None = None  # being added, its rows before _stop in
-        self._stop = 0
         self.indices: list[InsIndices | None] = [None] * n  # the current estimates (fusion weights)
         self.fused: FusedFix | None = None
         # a priori RMSE per INS (lat m, lon m, hdg deg): from the config, then the larger of it
@@ -122,30 +121,15 @@ class Pipeline:
             self.epochs.start(t)
 
     def add_block(self, block: ReadingBlock) -> None:
-        self.add_until(block, len(block))
-
-    def add_until(self, block: ReadingBlock, stop: int) -> None:
-        """The block's readings of the rows before ``stop``, those before the last call's
-        ``stop`` of the same block being in already (``Sampler.add_until``)."""
-        if block is not self._block:
-            self._note_last_readings()
-            self._block, self._stop = block, 0
-        if stop <= self._stop:
-            return
-        self.sampler.add_until(block, stop)
+        """Live: what arrived; ``advance`` resolves the ticks and epochs it completes."""
+        self.sampler.add_block(block)
         if self.epochs is not None:
-            self.epochs.add_until(block, stop)
-        self._stop = stop
-        if stop >= len(block):
-            self._note_last_readings()
+            self.epochs.add_block(block)
+        self._note_last_readings(block)
 
-    def _note_last_readings(self) -> None:
-        """``last_reading`` from the rows added of the block being added, once they are all in
-        or another block comes (the daemon adds whole blocks; ``analyze`` never looks)."""
-        block, stop = self._block, self._stop
-        self._block, self._stop = None, 0
-        if block is not None and stop:
-            for reading in block.take(slice(0, stop)).last_of_each_ins():
+    def _note_last_readings(self, block: ReadingBlock) -> None:
+        if len(block):
+            for reading in block.last_of_each_ins():
                 self.last_reading[reading.ins] = reading
 
     def next_due(self) -> float | None:
@@ -156,14 +140,32 @@ class Pipeline:
             due = epochs.next_tick
         return due
 
-    def resolution_bound(self, block: ReadingBlock, now: Sequence[float], start: int) -> int:
-        """The first row of ``block`` after whose addition ``advance(now[row])`` could give a
-        result; ``advance`` at the rows before it gives nothing and changes nothing (the data
-        clock never steps back, so the epochs' step-back reset does not arise)."""
-        bound = self.sampler.resolution_bound(block, now, start)
-        if self.epochs is not None:
-            bound = min(bound, self.epochs.resolution_bound(block, now, start))
-        return bound
+    def feed(self, block: ReadingBlock, now: npt.NDArray[np.float64]) -> list[Result]:
+        """Recorded data: the block's readings one after the other, ``advance(now[row])``
+        after each row (``now`` never decreasing, so the epochs' step-back reset does not
+        arise).  Both samplers resolve the block at once (``Sampler.resolve``); the results
+        come in the order of the rows that resolve them, a tick before an epoch of the same
+        time, as ``advance`` after each row gives them."""
+        ticks, tick_rows = self.sampler.resolve(block, now)
+        epochs = self.epochs
+        if epochs is None:
+            results: list[Result] = [self._tick(sample) for sample in ticks]
+        else:
+            samples, epoch_rows = epochs.resolve(block, now)
+            results = []
+            at_tick, at_epoch = tick_rows.tolist(), epoch_rows.tolist()
+            i = k = 0
+            while i < len(ticks) or k < len(samples):
+                if k >= len(samples) or (
+                    i < len(ticks) and (at_tick[i], ticks[i].tick) <= (at_epoch[k], samples[k].tick)
+                ):
+                    results.append(self._tick(ticks[i]))
+                    i += 1
+                else:
+                    results.append(self._epoch(samples[k]))
+                    k += 1
+        self._note_last_readings(block)
+        return results
 
     def advance(self, now: float) -> list[Result]:
         """Every tick and fusion epoch the clock ``now`` resolves, in time order (a tick before
@@ -360,22 +362,20 @@ class Schedule(Protocol[R]):
     """What ``OfflineRun`` drives: a pipeline (its results) or a bare sampler (its samples)."""
 
     def begin(self, t: float) -> None: ...
-    def add_until(self, block: ReadingBlock, stop: int) -> None: ...
-    def resolution_bound(self, block: ReadingBlock, now: Sequence[float], start: int) -> int: ...
+    def feed(self, block: ReadingBlock, now: npt.NDArray[np.float64]) -> list[R]: ...
     def advance(self, now: float) -> list[R]: ...
 
 
 class OfflineRun(Generic[R]):
     """Recorded readings through a schedule on the data's own clock, as ``analyze`` runs them.
 
-    Reading by reading this is: the clock observes it, the schedule adds it (the first one
-    starts the schedules, ``begin``) and advances to the clock; the end of the data resolves
-    the ticks still waiting (``finish``: the clock moved on by ``max_age``).  ``feed`` adds a
-    block at once up to the first row at which ``advance`` could give a result
-    (``resolution_bound``, ``add_until``: the block is sorted into the sampler's tracks once),
-    which gives the same results from the same data at a fraction of the cost.  ``start``
-    starts the schedules at a given time instead of the first reading's (a reference track
-    scheduled with the INS it is compared with)."""
+    Reading by reading: the clock observes it, the schedule adds it (the first one starts
+    the schedules, ``begin``) and advances to the clock; the end of the data resolves the
+    ticks still waiting (``finish``: the clock moved on by ``max_age``).  ``feed`` hands the
+    schedule a block with the clock after each of its rows, and the schedule resolves the
+    block at once with the same results.  ``start`` starts the schedules at a given time
+    instead of the first reading's (a reference track scheduled with the INS it is compared
+    with)."""
 
     def __init__(self, schedule: Schedule[R], max_age: float, start: float | None = None) -> None:
         self.schedule = schedule
@@ -386,27 +386,12 @@ class OfflineRun(Generic[R]):
     def feed(self, block: ReadingBlock) -> list[R]:
         if not len(block):
             return []
-        schedule, clock = self.schedule, self.clock
-        now = clock.running(block.time).tolist()
-        results: list[R] = []
-        start = 0
+        clock = self.clock
+        now = clock.running(block.time)
         if clock.latest is None:  # the first reading starts the schedules
-            clock.observe_until(now[0])
-            schedule.add_until(block, 1)
-            schedule.begin(float(block.time[0]) if self._start is None else self._start)
-            results += schedule.advance(clock.now())
-            start = 1
-        n = len(block)
-        while start < n:
-            row = schedule.resolution_bound(block, now, start)
-            if row >= n:
-                schedule.add_until(block, n)
-                clock.observe_until(now[-1])
-                break
-            schedule.add_until(block, row + 1)
-            clock.observe_until(now[row])
-            results += schedule.advance(clock.now())
-            start = row + 1
+            self.schedule.begin(float(block.time[0]) if self._start is None else self._start)
+        results = self.schedule.feed(block, now)
+        clock.observe_until(float(now[-1]))
         return results
 
     def finish(self) -> list[R]:

@@ -1,12 +1,6 @@
 """The scheduler: ticks every ``interval`` seconds on UTC multiples of it, and the sample of
 each INS *at the tick time*.
 
-Readings come in column blocks (``add_block``: what arrived since the last loop in ``run``;
-``add`` is a block of one), each block taken as its readings one after the other.  A block
-is sorted into its tracks once and may be added up to a row at a time (``add_until``: a
-log's chunk in ``analyze``); ``resolution_bound`` tells ``analyze`` how far it can add before
-a tick could be due, so that a day at hourly ticks is a few dozen additions, not 777,600.
-
 For each INS and each of position and heading: interpolate between the INS's last reading at
 or before the tick and its first after it (waiting for the latter at most ``max_age``);
 else take the latest reading not older than ``max_age``; else the INS is missing at this
@@ -18,133 +12,105 @@ An INS with nothing recent before the tick is waited for too: live, its reading 
 tick may still be on its way (each INS has its own line and thread), and only the clock
 says when it is too late.
 
-The clock is passed in (``due(now)``): the data's own time in ``analyze``, the data-anchored
-wall clock in ``run`` (daemon/core/clock.py).  Nothing here reads the system time.
+Readings come in column blocks, each taken as its readings one after the other: a reading
+older than its track's newest is dropped (the parser counts real backward jumps), one of the
+newest's time replaces its value (a second sentence of the same epoch).  One block path
+serves both clocks: ``feed`` (``analyze``) takes a log's chunk with the clock after each of
+its rows and finds every tick the chunk resolves, and the row at which each resolves, at
+once; live, ``add_block`` takes what arrived and ``due(now)`` resolves at one clock.  Both
+are the same arithmetic as a reading at a time: each track's neighbours of every tick are
+found by bisection of the staged times, and what a tick sees is what had arrived by its row.
+
+The clock is passed in: the data's own time in ``analyze``, the data-anchored wall clock in
+``run`` (daemon/core/clock.py).  Nothing here reads the system time.
 """
 
 from __future__ import annotations
 
 import math
-from bisect import bisect_left, bisect_right
-from collections import deque
-from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 
 import numpy as np
+import numpy.typing as npt
 
 from trinav.config import SamplingConfig
-from trinav.core.geometry import heading360, wrap180
+from trinav.core.geometry import heading360_array, wrap180_array
 from trinav.core.records import InsFix, Reading, ReadingBlock, Sample
 
 MAX_TRACK = 10_000  # readings kept per INS and kind, whatever the input rate
 KINDS = 3  # tracks per INS: position, heading, motion (SOG/COG)
 CATCH_UP_TICKS = 10  # a clock this many intervals (and ≥ 60 s) ahead skips the ticks between
+MAX_ADDED = 4096  # readings added before they are stepped in without waiting for a tick
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+_NO_ROWS = np.empty(0, np.int64)
+_NO_TIMES = np.empty(0, np.float64)
 
 
 @dataclass(slots=True)
-class _Track:
-    """Readings of one INS of one kind (position, heading or motion), in time order."""
+class _Segment:
+    """The ticks generated from one clock jump to the next (``Sampler._schedule``)."""
 
-    times: deque[float]
-    values: deque[tuple[float, ...]]
-
-    def prune(self, tick: float) -> None:
-        """Keep the last reading at or before ``tick`` and everything after it."""
-        times, values = self.times, self.values
-        while len(times) >= 2 and times[1] <= tick:
-            times.popleft()
-            values.popleft()
-
-    def resolved(self, tick: float, now: float, max_age: float) -> bool:
-        times = self.times
-        return bool(times and times[-1] > tick) or now >= tick + max_age
-
-    def at(self, tick: float, max_age: float, angular: tuple[bool, ...]) -> tuple[float, ...] | None:
-        times, values = self.times, self.values
-        before = after = None
-        for i, t in enumerate(times):  # short: pruned to the tick's neighbourhood
-            if t <= tick:
-                before = i
-            else:
-                after = i
-                break
-        if before is None or tick - times[before] > max_age:
-            return None
-        t0, v0 = times[before], values[before]
-        if t0 == tick or after is None or times[after] - tick > max_age:
-            return v0
-        t1, v1 = times[after], values[after]
-        w = (tick - t0) / (t1 - t0)
-        out = []
-        for a, b, wraps in zip(v0, v1, angular, strict=True):
-            out.append(a + w * (wrap180(b - a) if wraps else b - a))
-        return tuple(out)
-
-    def latest(self, tick: float, max_age: float) -> tuple[float, ...] | None:
-        """The last reading at or before ``tick``, not older than ``max_age``."""
-        found = None
-        for t, value in zip(self.times, self.values, strict=True):  # short: pruned to the tick
-            if t > tick:
-                break
-            found = (t, value)
-        if found is None or tick - found[0] > max_age:
-            return None
-        return found[1]
+    start: int  # its first clock point
+    before: float | None  # the tick pending when that point came, before any catch-up
+    ticks: F64  # from the pending tick on, the last one after the segment's clock
+    points: I64  # the clock point at which each resolves (past the segment: later)
+    resolved: int  # how many resolve within the segment
 
 
-class _Staged:
-    """One track's readings of the block being added (``Sampler.add_until``), those kept by
-    the rule of a block taken one reading after the other: a time older than the track's
-    newest is dropped (the parser counts real backward jumps), the same time replaces the
-    value (a second sentence of the same epoch).  So the kept times never decrease, and a
-    tick's neighbours are found by bisection."""
+class _Entries:
+    """All tracks' readings of one step (those kept from before, at row −1, then the block's
+    that the staging rule keeps), as columns sorted by track, in arrival order within a track.
+    Readings of one track and time form a group: the track's one reading of that time,
+    whose value is the group's last reading that had arrived."""
 
-    __slots__ = ("columns", "next", "rows", "times")
+    __slots__ = (
+        "gbounds",
+        "gid",
+        "gkey",
+        "glast",
+        "grow",
+        "gsearch",
+        "gtime",
+        "key",
+        "ranks",
+        "row",
+        "rsearch",
+        "rspan",
+        "v0",
+        "v1",
+    )
 
-    def __init__(self, rows: list[int], times: list[float], columns: tuple[np.ndarray, ...]) -> None:
-        self.rows = rows  # the block's rows, increasing
-        self.times = times
-        self.columns = columns  # the block's value columns of this kind
-        self.next = 0  # the first not yet in the track
+    def __init__(self, key: I64, time: F64, row: I64, v0: F64, v1: F64, n_tracks: int, n_rows: int) -> None:
+        self.key, self.row, self.v0, self.v1 = key, row, v0, v1
+        n = key.size
+        new = np.ones(n, bool)
+        new[1:] = (key[1:] != key[:-1]) | (time[1:] != time[:-1])
+        starts = np.flatnonzero(new)
+        self.gid = np.cumsum(new) - 1  # each reading's group
+        self.glast = np.append(starts[1:], n) - 1  # each group's last reading
+        self.gkey, self.gtime, self.grow = key[starts], time[starts], row[starts]
+        self.gbounds = np.searchsorted(self.gkey, np.arange(n_tracks + 1))
+        # searches by (track, time) as one sorted integer: a time's rank among the groups'
+        # times (how many are at or before it) orders it against them exactly
+        self.ranks = np.sort(self.gtime)
+        self.gsearch = self.gkey * (self.ranks.size + 1) + np.searchsorted(self.ranks, self.gtime, "right")
+        # and by (track, row): the row after which a reading arrived (−1 to n_rows − 1)
+        self.rspan = n_rows + 1
+        self.rsearch = key * self.rspan + row + 1
 
-    def add_until(self, track: _Track, stop: int, tick: float | None) -> None:
-        """Into the track, the readings of rows before ``stop``; then only the last at or
-        before ``tick`` and those after it are kept, at most MAX_TRACK."""
-        begin = self.next
-        end = bisect_right(self.rows, stop - 1, begin)
-        if end == begin:
-            return
-        self.next = end
-        times = self.times
-        first = begin
-        if tick is not None:
-            after = bisect_right(times, tick, begin, end)
-            if after > begin:
-                # the last at or before the tick holds its time's last value; the track's
-                # readings and these before it are older or of its time: pruned anyway
-                first = after - 1
-                track.times.clear()
-                track.values.clear()
-        kept_times, kept_values, columns, rows = track.times, track.values, self.columns, self.rows
-        for i in range(first, end):
-            t = times[i]
-            value = tuple([c[rows[i]].item() for c in columns])
-            if kept_times and t == kept_times[-1]:
-                kept_values[-1] = value
-            else:
-                kept_times.append(t)
-                kept_values.append(value)
-        while len(kept_times) > MAX_TRACK:
-            kept_times.popleft()
-            kept_values.popleft()
-        if tick is not None:
-            track.prune(tick)
+    def first_after(self, tracks: I64, times: F64) -> I64:
+        """The first group of each track with its time after each time (the track's end if
+        none), broadcast."""
+        rank = np.searchsorted(self.ranks, times, "right")
+        return np.searchsorted(self.gsearch, tracks * (self.ranks.size + 1) + rank, "right")
 
-    def first_after(self, tick: float) -> int | None:
-        """The row of the first reading not yet added whose time is after ``tick``."""
-        k = bisect_right(self.times, tick, self.next)
-        return self.rows[k] if k < len(self.rows) else None
+    def arrived(self, tracks: I64, rows: I64) -> I64:
+        """The last reading of each track that arrived by each row (before the track's
+        first: none), broadcast."""
+        return np.searchsorted(self.rsearch, tracks * self.rspan + rows + 1, "right") - 1
 
 
 class Sampler:
@@ -154,17 +120,17 @@ class Sampler:
         self.n_ins = n_ins
         self.interval = sampling.interval
         self.max_age = sampling.max_age
-        self.positions = [_Track(deque(), deque()) for _ in range(n_ins)]
-        self.headings = [_Track(deque(), deque()) for _ in range(n_ins)]
-        self.motions = [_Track(deque(), deque()) for _ in range(n_ins)]  # (SOG, COG), NaN = none
         self.next_tick: float | None = None
         self.skipped_ticks = 0
-        self._waiting: list[Reading] = []  # added one by one, not yet in the tracks
-        # the block being added: its readings per track (3·ins: position, + 1: heading, + 2: motion)
-        self._block: ReadingBlock | None = None
-        self._staged: list[tuple[_Staged, _Track]] = []  # the tracks it has readings of
-        self._waited: list[tuple[_Track, _Staged | None]] = []  # position and heading tracks
-        self._stop = 0  # the rows of the block before it are in the tracks
+        self._tracks = KINDS * n_ins  # track k: INS k // KINDS, kind k % KINDS
+        self._waited = np.array([k for k in range(self._tracks) if k % KINDS != 2], np.int64)
+        # the readings kept: one per track and time (its last value), by track, then time
+        self._key = _NO_ROWS
+        self._time = self._v0 = self._v1 = _NO_TIMES
+        # added and not yet stepped: they go in with the next step (``due``), as added then,
+        # since only a step moves the schedule (``start`` and ``reset_schedule`` step them first)
+        self._added: list[ReadingBlock] = []
+        self._added_rows = 0
 
     def first_tick_after(self, t: float) -> float:
         """The first UTC multiple of ``interval`` strictly after t."""
@@ -179,6 +145,7 @@ class Sampler:
         open: a reading at ``now`` is already past); recorded data start at their first
         reading (``at_first_reading``), which a tick exactly on it samples."""
         if self.next_tick is None:
+            self._add_now()
             self.next_tick = (
                 self.first_tick_at_or_after(now) if at_first_reading else self.first_tick_after(now)
             )
@@ -188,164 +155,266 @@ class Sampler:
         self.start(t, at_first_reading=True)
 
     def add(self, reading: Reading) -> None:
-        """One reading: it waits with the others added since the tracks were last looked at,
-        and they go in as one block (the same as one at a time: a block is its readings in
-        order) when the tracks are next needed."""
-        self._waiting.append(reading)
-
-    def _take_waiting(self) -> None:
-        if self._waiting:
-            block, self._waiting = ReadingBlock.of(self._waiting), []
-            self.add_block(block)
+        """One reading (a block of one)."""
+        self.add_block(ReadingBlock.of([reading]))
 
     def add_block(self, block: ReadingBlock) -> None:
-        """All readings of the block, in order."""
-        self.add_until(block, len(block))
+        """All readings of the block, in order; ``due`` resolves the ticks they complete."""
+        if len(block):
+            self._added.append(block)
+            self._added_rows += len(block)
+            if self._added_rows > MAX_ADDED:  # hourly ticks live: memory stays bounded
+                self._add_now()
 
-    def add_until(self, block: ReadingBlock, stop: int) -> None:
-        """The block's readings of the rows before ``stop`` (those before the last call's
-        ``stop`` of the same block are in already): ``analyze`` adds a log's chunk up to
-        each row at which a tick may resolve, and the chunk is sorted into its tracks once."""
-        if block is not self._block:
-            self._take_waiting()
-            self._finish_block()
-            if not len(block):
-                return
-            self._stage(block)
-        tick = self.next_tick  # memory stays bounded between hourly ticks
-        for staged, track in self._staged:
-            staged.add_until(track, stop, tick)
-        self._stop = stop
-        if stop >= len(block):
-            self._block = None
+    def _add_now(self) -> None:
+        """Step the readings added so far in, at no clock."""
+        if self._added:
+            self._step(self._take_added(), _NO_ROWS, _NO_TIMES)
 
-    def _finish_block(self) -> None:
-        """The rest of the block being added, before another one."""
-        if self._block is not None:
-            self.add_until(self._block, len(self._block))
-
-    def _stage(self, block: ReadingBlock) -> None:
-        """Sort the block's readings into their tracks, as taken one after the other
-        (``_Staged``): a reading is kept when its time is at least the track's newest before
-        it, so a track whose times never decrease keeps them all."""
-        position = np.flatnonzero(~(np.isnan(block.lat) | np.isnan(block.lon)))
-        heading = np.flatnonzero(~np.isnan(block.heading))
-        motion = np.flatnonzero(~(np.isnan(block.sog) & np.isnan(block.cog)))
-        rows = np.concatenate((position, heading, motion))
-        key = KINDS * block.ins[rows]
-        key[position.size : position.size + heading.size] += 1
-        key[position.size + heading.size :] += 2
-        order = np.argsort(key, kind="stable")  # arrival order kept within a track
-        rows, key = rows[order], key[order]
-        times = block.time[rows]
-        n_tracks = KINDS * self.n_ins
-        kinds = (self.positions, self.headings, self.motions)
-        tracks = [kinds[k % KINDS][k // KINDS] for k in range(n_tracks)]
-        newest = np.array([tr.times[-1] if tr.times else -math.inf for tr in tracks])
-        bounds = np.searchsorted(key, np.arange(n_tracks + 1))
-        firsts = bounds[:-1][bounds[:-1] < bounds[1:]]  # each non-empty track's first reading
-        previous = np.empty_like(times)  # the time before each reading in its track
-        previous[1:] = times[:-1]
-        previous[firsts] = newest[key[firsts]]
-        back = np.flatnonzero(times < previous)
-        if back.size:  # a track stepping back: the running maximum of its times says what stays
-            kept = np.ones(times.size, bool)
-            for k in np.unique(key[back]).tolist():
-                a, b = int(bounds[k]), int(bounds[k + 1])
-                before = np.maximum.accumulate(np.concatenate(([newest[k]], times[a:b])))[:-1]
-                kept[a:b] = times[a:b] >= before
-            rows, key, times = rows[kept], key[kept], times[kept]
-            bounds = np.searchsorted(key, np.arange(n_tracks + 1))
-        bounds_l = bounds.tolist()
-        rows_l, times_l = rows.tolist(), times.tolist()
-        columns = ((block.lat, block.lon), (block.heading,), (block.sog, block.cog))
-        staged = [
-            _Staged(rows_l[a:b], times_l[a:b], columns[k % KINDS]) if a < b else None
-            for k, (a, b) in enumerate(pairwise(bounds_l))
-        ]
-        self._staged = [(st, tracks[k]) for k, st in enumerate(staged) if st is not None]
-        # the position and heading tracks (those a tick waits for) and their readings to come
-        self._waited = [(tracks[k], st) for k, st in enumerate(staged) if k % KINDS != 2]
-        self._block = block
-        self._stop = 0
-
-    def resolution_bound(self, block: ReadingBlock, now: Sequence[float], start: int) -> int:
-        """The first row of ``block`` (from ``start``; ``now`` the clock after each row) at
-        which ``due`` could give a sample, the rows before it added: before it, ``due`` would
-        give nothing and change nothing.  ``len(block)`` when no row of it can."""
-        self._take_waiting()
-        tick = self.next_tick
-        if tick is None:
-            return start
-        n = len(now)
-        first = bisect_left(now, tick, start)  # now >= tick
-        if first >= n:
-            return n
-        if block is not self._block:
-            self.add_until(block, start)  # the rows before start are in
-        m = self.max_age
-        aged = bisect_left(now, tick + m, first)  # now >= tick + max_age
-        bound = first
-        for track, staged in self._waited:
-            times = track.times
-            if times and times[-1] > tick:
-                continue  # it holds no tick back
-            # waiting for its first reading after the tick
-            row = staged.first_after(tick) if staged is not None else None
-            bound = max(bound, aged if row is None else min(row, aged))
-        return min(bound, aged)
+    def _take_added(self) -> ReadingBlock:
+        block = ReadingBlock.concat(self._added)
+        self._added, self._added_rows = [], 0
+        return block
 
     def due(self, now: float) -> list[Sample]:
         """All ticks that ``now`` resolves, oldest first."""
-        if self.next_tick is None:
-            self.start(now)
-        assert self.next_tick is not None
-        lag = now - self.max_age - self.next_tick
-        if lag > max(CATCH_UP_TICKS * self.interval, 60.0):
-            # the clock jumped ahead (a gap in a log, a stepped clock): no flood of empty ticks
-            target = math.floor((now - self.max_age) / self.interval + 1e-9) * self.interval
-            self.skipped_ticks += round((target - self.next_tick) / self.interval)
-            self.next_tick = target
-        samples: list[Sample] = []
-        while self._resolved(self.next_tick, now):
-            samples.append(self._sample(self.next_tick))
-            self.next_tick += self.interval
+        if self.next_tick is not None and now < self.next_tick:
+            return []  # no tick can resolve, nor the clock lag behind
+        block = self._take_added()
+        samples, _ = self._step(block, np.array([len(block) - 1]), np.array([now], np.float64))
         return samples
 
     def advance(self, now: float) -> list[Sample]:
         """``due``, by the name ``OfflineRun`` gives a schedule's results."""
         return self.due(now)
 
+    def feed(self, block: ReadingBlock, now: F64) -> list[Sample]:
+        """``resolve``'s samples (``OfflineRun`` on a bare sampler)."""
+        return self.resolve(block, now)[0]
+
+    def resolve(self, block: ReadingBlock, now: F64) -> tuple[list[Sample], I64]:
+        """The block's readings one after the other, ``due(now[row])`` after each row (``now``
+        never decreasing): the samples of every tick they resolve, oldest first, and the row
+        after which each resolved."""
+        self._add_now()
+        return self._step(block, np.arange(len(block)), now)
+
     def reset_schedule(self, now: float) -> None:
         """The clock stepped backwards: start the schedule again from ``now``."""
+        self._add_now()
         self.next_tick = self.first_tick_after(now)
 
-    def _resolved(self, tick: float, now: float) -> bool:
-        if now < tick:
-            return False
-        self._take_waiting()
-        m = self.max_age
-        return all(tr.resolved(tick, now, m) for tr in self.positions) and all(
-            tr.resolved(tick, now, m) for tr in self.headings
-        )
+    # --- the block step ---------------------------------------------------------------------
+    def _step(self, block: ReadingBlock, rows: I64, now: F64) -> tuple[list[Sample], I64]:
+        """The block's readings one after the other, ``due(now[i])`` once the rows up to
+        ``rows[i]`` are in (−1: none of them)."""
+        entries = self._entries(block)
+        segments = self._schedule(entries, rows, now)
+        ticks = np.concatenate([s.ticks[: s.resolved] for s in segments]) if segments else _NO_TIMES
+        points = np.concatenate([s.points[: s.resolved] for s in segments]) if segments else _NO_ROWS
+        samples = self._samples(entries, ticks, rows[points]) if ticks.size else []
+        self._keep(entries, rows, segments, float(ticks[-1]) if ticks.size else None)
+        return samples, points
 
-    def _sample(self, tick: float) -> Sample:
-        self._take_waiting()
-        fixes = []
-        for pos, hdg, motion in zip(self.positions, self.headings, self.motions, strict=True):
-            p = pos.at(tick, self.max_age, (False, True))
-            h = hdg.at(tick, self.max_age, (True,))
-            v = motion.latest(tick, self.max_age)
-            pos.prune(tick)
-            hdg.prune(tick)
-            motion.prune(tick)
-            fixes.append(
-                InsFix(
-                    lat=p[0] if p else None,
-                    lon=wrap180(p[1]) if p else None,
-                    heading=heading360(h[0]) if h else None,
-                    sog=None if v is None or math.isnan(v[0]) else v[0],
-                    cog=None if v is None or math.isnan(v[1]) else v[1],
+    def _entries(self, block: ReadingBlock) -> _Entries:
+        """The kept readings and the block's, by track; the block's as the staging rule
+        keeps them: a reading whose time is at least its track's newest before it."""
+        carried = self._key.size
+        if not len(block):
+            return _Entries(self._key, self._time, np.full(carried, -1), self._v0, self._v1, self._tracks, 0)
+        lat, lon, heading, sog, cog = block.lat, block.lon, block.heading, block.sog, block.cog
+        position = np.flatnonzero(~(np.isnan(lat) | np.isnan(lon)))
+        hdg = np.flatnonzero(~np.isnan(heading))
+        motion = np.flatnonzero(~(np.isnan(sog) & np.isnan(cog)))
+        rows = np.concatenate((-np.ones(carried, np.int64), position, hdg, motion))
+        key = np.concatenate((self._key, KINDS * block.ins[rows[carried:]]))
+        key[carried + position.size : carried + position.size + hdg.size] += 1
+        key[carried + position.size + hdg.size :] += 2
+        time = np.concatenate((self._time, block.time[rows[carried:]]))
+        v0 = np.concatenate((self._v0, lat[position], heading[hdg], sog[motion]))
+        v1 = np.concatenate((self._v1, lon[position], np.full(hdg.size, math.nan), cog[motion]))
+        order = np.argsort(key, kind="stable")  # the kept first, then arrival order
+        key, time, rows, v0, v1 = key[order], time[order], rows[order], v0[order], v1[order]
+        back = np.flatnonzero((time[1:] < time[:-1]) & (key[1:] == key[:-1]))
+        if back.size:  # a track stepping back: the running maximum of its times says what stays
+            kept = np.ones(time.size, bool)
+            for k in np.unique(key[back + 1]).tolist():
+                a, b = np.searchsorted(key, [k, k + 1])
+                newest = np.maximum.accumulate(time[a:b])
+                kept[a + 1 : b] = time[a + 1 : b] >= newest[:-1]
+            key, time, rows, v0, v1 = key[kept], time[kept], rows[kept], v0[kept], v1[kept]
+        return _Entries(key, time, rows, v0, v1, self._tracks, len(block))
+
+    def _schedule(self, entries: _Entries, rows: I64, now: F64) -> list[_Segment]:
+        """The ticks resolved at each clock point ``now[i]`` (the rows up to ``rows[i]`` in),
+        as ``due`` at each point in turn gives them: the catch-up rule where the clock is too
+        far ahead, then every tick whose tracks all have a reading after it by that point, or
+        whose ``max_age`` the clock is past.  The catch-up can only fire where the clock jumps
+        by more than the lag it needs (the tick pending after a point was not yet aged
+        there), so the points are taken a stretch between such jumps at a time."""
+        points = now.size
+        if not points:
+            return []
+        before = self.next_tick
+        if self.next_tick is None:  # ``due``'s rule: the first tick after the clock
+            self.next_tick = self.first_tick_after(float(now[0]))
+        interval, max_age = self.interval, self.max_age
+        lag_limit = max(CATCH_UP_TICKS * interval, 60.0)
+        jumps = (np.flatnonzero(np.diff(now) > lag_limit / 2) + 1).tolist()
+        waited = self._waited[:, None]
+        gend = entries.gbounds[waited + 1]
+        segments = []
+        for start, end in pairwise([0, *jumps, points]):
+            tick = self.next_tick
+            assert tick is not None
+            clock = float(now[start])
+            if clock - max_age - tick > lag_limit:
+                # the clock jumped ahead (a gap in a log, a stepped clock): no flood of empty ticks
+                target = math.floor((clock - max_age) / interval + 1e-9) * interval
+                self.skipped_ticks += round((target - tick) / interval)
+                tick = target
+            ticks = _tick_run(tick, interval, float(now[end - 1]))
+            first = np.maximum(np.searchsorted(now, ticks, "left"), start)
+            aged = np.searchsorted(now, ticks + max_age, "left")
+            if entries.gtime.size:
+                after = entries.first_after(waited, ticks[None, :])
+                has = after < gend
+                arrived = np.searchsorted(
+                    rows, entries.grow[np.minimum(after, entries.gtime.size - 1)], "left"
                 )
-            )
-        return Sample(tick=tick, fixes=tuple(fixes))
+                ready = np.where(has, arrived, points)
+                first = np.maximum(first, np.minimum(ready, aged).max(axis=0))
+            else:
+                first = np.maximum(first, aged)
+            resolved_at = np.maximum.accumulate(first)
+            resolved = int(np.searchsorted(resolved_at, end, "left"))  # the last tick never does
+            segments.append(_Segment(start, before, ticks, resolved_at, resolved))
+            self.next_tick = before = float(ticks[resolved])
+        return segments
+
+    def _samples(self, entries: _Entries, ticks: F64, rows: I64) -> list[Sample]:
+        """Each tick's sample from what had arrived by its row: per track, the group at or
+        before the tick and the one after it (a + w·(b − a), w = (tick − t0)/(t1 − t0), the
+        angles' difference wrapped), else the one before, not older than ``max_age``."""
+        n_tracks, m = self._tracks, self.max_age
+        tracks = np.arange(n_tracks)[:, None]
+        if entries.key.size:
+            last = entries.arrived(tracks, rows[None, :])
+            lastc = np.maximum(last, 0)
+            has = (last >= 0) & (entries.key[lastc] == tracks)
+            count = np.where(has, entries.gid[lastc] + 1, 0)  # the groups begun by then, as a group end
+            before = np.minimum(entries.first_after(tracks, ticks[None, :]), count) - 1
+            at = np.flatnonzero(has & (before >= entries.gbounds[tracks]) & (before >= count - MAX_TRACK))
+        else:  # no readings at all
+            lastc = count = before = np.zeros((n_tracks, ticks.size), np.int64)
+            at = _NO_ROWS
+        k, i = np.divmod(at, ticks.size)
+        tick, g0, upto, count = ticks[i], before.flat[at], lastc.flat[at], count.flat[at]
+        t0 = entries.gtime[g0]
+        fresh = np.flatnonzero(~(tick - t0 > m))
+        at, k, tick, g0, upto, count, t0 = (
+            at[fresh],
+            k[fresh],
+            tick[fresh],
+            g0[fresh],
+            upto[fresh],
+            count[fresh],
+            t0[fresh],
+        )
+        e0 = np.minimum(entries.glast[g0], upto)
+        a0, a1 = entries.v0[e0], entries.v1[e0]
+        kind = k % KINDS
+        g1 = np.minimum(g0 + 1, entries.gtime.size - 1)
+        t1 = entries.gtime[g1]
+        between = np.flatnonzero((g0 + 1 < count) & (kind != 2) & (t0 != tick) & ~(t1 - tick > m))
+        e1 = np.minimum(entries.glast[g1[between]], upto[between])
+        w = (tick[between] - t0[between]) / (t1[between] - t0[between])
+        b0, b1 = a0[between], a1[between]
+        d0, d1 = entries.v0[e1] - b0, entries.v1[e1] - b1
+        heading = kind[between] == 1
+        wrapped = wrap180_array(np.where(heading, d0, d1))  # a heading's, or a longitude's
+        v0, v1 = a0.copy(), a1.copy()
+        v0[between] = b0 + w * np.where(heading, wrapped, d0)
+        lon = ~heading
+        v1[between[lon]] = b1[lon] + w[lon] * wrapped[lon]
+        # per track and tick: found, and its two values; then InsFix's five fields, per INS
+        shape = (self.n_ins, KINDS, ticks.size)
+        found = np.zeros(n_tracks * ticks.size, bool)
+        found[at] = True
+        value0, value1 = np.zeros(found.size), np.zeros(found.size)
+        value0[at], value1[at] = v0, v1
+        found, value0, value1 = found.reshape(shape), value0.reshape(shape), value1.reshape(shape)
+        sog, cog = value0[:, 2], value1[:, 2]
+        fields = np.stack(
+            (value0[:, 0], wrap180_array(value1[:, 0]), heading360_array(value0[:, 1]), sog, cog)
+        )
+        motion = found[:, 2]
+        present = np.stack(
+            (found[:, 0], found[:, 0], found[:, 1], motion & ~np.isnan(sog), motion & ~np.isnan(cog))
+        )
+        flat: list[float | None] = list(fields.ravel().tolist())
+        for missing in np.flatnonzero(~present.ravel()).tolist():
+            flat[missing] = None
+        n, width = self.n_ins, ticks.size
+        columns = [flat[c * n * width : (c + 1) * n * width] for c in range(5)]
+        per_ins = [
+            [InsFix(*f) for f in zip(*(c[j * width : (j + 1) * width] for c in columns), strict=True)]
+            for j in range(n)
+        ]
+        return [Sample(t, fixes) for t, fixes in zip(ticks.tolist(), zip(*per_ins, strict=True), strict=True)]
+
+    def _keep(self, entries: _Entries, rows: I64, segments: list[_Segment], sampled: float | None) -> None:
+        """What the tracks keep for later ticks: per track the last group at or before the
+        tick it was last pruned to and every group after it, at most MAX_TRACK.  A track is
+        pruned to each tick sampled and, when readings are added to it, to the tick then
+        pending: as a reading at a time (the tracks' prune is seen only after a step back of
+        the schedule, ``reset_schedule``)."""
+        n_tracks = self._tracks
+        gkey = entries.gkey
+        if not gkey.size:
+            self._key, self._time, self._v0, self._v1 = _NO_ROWS, _NO_TIMES, _NO_TIMES, _NO_TIMES
+            return
+        prune = np.full(n_tracks, -math.inf if sampled is None else sampled)
+        # the tracks readings were added to: the tick pending when their last one was
+        bounds = entries.key.searchsorted(np.arange(n_tracks + 1))
+        last = entries.row[np.maximum(bounds[1:] - 1, 0)]
+        added = (bounds[1:] > bounds[:-1]) & (last >= 0)
+        if added.any():
+            pending = _pending(segments, rows, last[added], self.next_tick)
+            prune[added] = np.maximum(prune[added], pending)
+        floor = entries.first_after(np.arange(n_tracks), prune) - 1  # the last group at or before it
+        gb = entries.gbounds
+        low = np.maximum(np.maximum(floor, gb[:-1]), gb[1:] - MAX_TRACK)
+        keep = np.arange(gkey.size) >= low[gkey]
+        last = entries.glast[keep]
+        self._key, self._time = gkey[keep], entries.gtime[keep]
+        self._v0, self._v1 = entries.v0[last], entries.v1[last]
+
+
+def _tick_run(tick: float, interval: float, until: float) -> F64:
+    """tick, tick + interval, … added one at a time (as the schedule does), the last one
+    after ``until``."""
+    count = max(2, int((until - tick) / interval) + 2)
+    while True:
+        steps = np.full(count, interval)
+        steps[0] = tick
+        ticks = np.add.accumulate(steps)  # sequential: each the previous plus the interval
+        if ticks[-1] > until:
+            return ticks
+        count *= 2
+
+
+def _pending(segments: list[_Segment], rows: I64, added: I64, after: float | None) -> F64:
+    """The tick pending when the readings of these rows were added, before the first clock
+    point with them in (``after``, the tick pending at the end, when none has; −∞ for none)."""
+    points = rows.searchsorted(added)
+    pending = np.full(added.size, -math.inf if after is None else after)
+    ends = [s.start for s in segments[1:]] + [rows.size] if segments else []
+    for segment, end in zip(segments, ends, strict=True):
+        inside = (points >= segment.start) & (points < end)
+        if inside.any():
+            at = points[inside]
+            later = segment.ticks[segment.points.searchsorted(at)]  # the first not resolved before
+            before = -math.inf if segment.before is None else segment.before
+            pending[inside] = np.where(at == segment.start, before, later)
+    return pending
