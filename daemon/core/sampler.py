@@ -88,15 +88,15 @@ class _Entries:
         n = key.size
         new = np.ones(n, bool)
         new[1:] = (key[1:] != key[:-1]) | (time[1:] != time[:-1])
-        starts = np.flatnonzero(new)
+        starts = new.nonzero()[0]
         self.gid = np.cumsum(new) - 1  # each reading's group
         self.glast = np.append(starts[1:], n) - 1  # each group's last reading
         self.gkey, self.gtime, self.grow = key[starts], time[starts], row[starts]
-        self.gbounds = np.searchsorted(self.gkey, np.arange(n_tracks + 1))
+        self.gbounds = self.gkey.searchsorted(np.arange(n_tracks + 1))
         # searches by (track, time) as one sorted integer: a time's rank among the groups'
         # times (how many are at or before it) orders it against them exactly
         self.ranks = np.sort(self.gtime)
-        self.gsearch = self.gkey * (self.ranks.size + 1) + np.searchsorted(self.ranks, self.gtime, "right")
+        self.gsearch = self.gkey * (self.ranks.size + 1) + self.ranks.searchsorted(self.gtime, "right")
         # and by (track, row): the row after which a reading arrived (−1 to n_rows − 1)
         self.rspan = n_rows + 1
         self.rsearch = key * self.rspan + row + 1
@@ -104,13 +104,13 @@ class _Entries:
     def first_after(self, tracks: I64, times: F64) -> I64:
         """The first group of each track with its time after each time (the track's end if
         none), broadcast."""
-        rank = np.searchsorted(self.ranks, times, "right")
-        return np.searchsorted(self.gsearch, tracks * (self.ranks.size + 1) + rank, "right")
+        rank = self.ranks.searchsorted(times, "right")
+        return self.gsearch.searchsorted(tracks * (self.ranks.size + 1) + rank, "right")
 
     def arrived(self, tracks: I64, rows: I64) -> I64:
         """The last reading of each track that arrived by each row (before the track's
         first: none), broadcast."""
-        return np.searchsorted(self.rsearch, tracks * self.rspan + rows + 1, "right") - 1
+        return self.rsearch.searchsorted(tracks * self.rspan + rows + 1, "right") - 1
 
 
 class Sampler:
@@ -223,9 +223,9 @@ class Sampler:
         if not len(block):
             return _Entries(self._key, self._time, np.full(carried, -1), self._v0, self._v1, self._tracks, 0)
         lat, lon, heading, sog, cog = block.lat, block.lon, block.heading, block.sog, block.cog
-        position = np.flatnonzero(~(np.isnan(lat) | np.isnan(lon)))
-        hdg = np.flatnonzero(~np.isnan(heading))
-        motion = np.flatnonzero(~(np.isnan(sog) & np.isnan(cog)))
+        position = (~(np.isnan(lat) | np.isnan(lon))).nonzero()[0]
+        hdg = (~np.isnan(heading)).nonzero()[0]
+        motion = (~(np.isnan(sog) & np.isnan(cog))).nonzero()[0]
         rows = np.concatenate((-np.ones(carried, np.int64), position, hdg, motion))
         key = np.concatenate((self._key, KINDS * block.ins[rows[carried:]]))
         key[carried + position.size : carried + position.size + hdg.size] += 1
@@ -239,7 +239,7 @@ class Sampler:
         if back.size:  # a track stepping back: the running maximum of its times says what stays
             kept = np.ones(time.size, bool)
             for k in np.unique(key[back + 1]).tolist():
-                a, b = np.searchsorted(key, [k, k + 1])
+                a, b = key.searchsorted([k, k + 1])
                 newest = np.maximum.accumulate(time[a:b])
                 kept[a + 1 : b] = time[a + 1 : b] >= newest[:-1]
             key, time, rows, v0, v1 = key[kept], time[kept], rows[kept], v0[kept], v1[kept]
@@ -274,20 +274,18 @@ class Sampler:
                 self.skipped_ticks += round((target - tick) / interval)
                 tick = target
             ticks = _tick_run(tick, interval, float(now[end - 1]))
-            first = np.maximum(np.searchsorted(now, ticks, "left"), start)
-            aged = np.searchsorted(now, ticks + max_age, "left")
+            first = np.maximum(now.searchsorted(ticks, "left"), start)
+            aged = now.searchsorted(ticks + max_age, "left")
             if entries.gtime.size:
                 after = entries.first_after(waited, ticks[None, :])
                 has = after < gend
-                arrived = np.searchsorted(
-                    rows, entries.grow[np.minimum(after, entries.gtime.size - 1)], "left"
-                )
+                arrived = rows.searchsorted(entries.grow[np.minimum(after, entries.gtime.size - 1)])
                 ready = np.where(has, arrived, points)
                 first = np.maximum(first, np.minimum(ready, aged).max(axis=0))
             else:
                 first = np.maximum(first, aged)
             resolved_at = np.maximum.accumulate(first)
-            resolved = int(np.searchsorted(resolved_at, end, "left"))  # the last tick never does
+            resolved = int(resolved_at.searchsorted(end, "left"))  # the last tick never does
             segments.append(_Segment(start, before, ticks, resolved_at, resolved))
             self.next_tick = before = float(ticks[resolved])
         return segments
@@ -311,7 +309,7 @@ class Sampler:
         k, i = np.divmod(at, ticks.size)
         tick, g0, upto, count = ticks[i], before.flat[at], lastc.flat[at], count.flat[at]
         t0 = entries.gtime[g0]
-        fresh = np.flatnonzero(~(tick - t0 > m))
+        fresh = (~(tick - t0 > m)).nonzero()[0]
         at, k, tick, g0, upto, count, t0 = (
             at[fresh],
             k[fresh],
@@ -326,7 +324,7 @@ class Sampler:
         kind = k % KINDS
         g1 = np.minimum(g0 + 1, entries.gtime.size - 1)
         t1 = entries.gtime[g1]
-        between = np.flatnonzero((g0 + 1 < count) & (kind != 2) & (t0 != tick) & ~(t1 - tick > m))
+        between = ((g0 + 1 < count) & (kind != 2) & (t0 != tick) & ~(t1 - tick > m)).nonzero()[0]
         e1 = np.minimum(entries.glast[g1[between]], upto[between])
         w = (tick[between] - t0[between]) / (t1[between] - t0[between])
         b0, b1 = a0[between], a1[between]
