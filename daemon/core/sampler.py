@@ -28,6 +28,7 @@ The clock is passed in: the data's own time in ``analyze``, the data-anchored wa
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 
@@ -67,15 +68,14 @@ class _Entries:
     whose value is the group's last reading that had arrived."""
 
     __slots__ = (
+        "bounds",
         "gbounds",
         "gid",
         "gkey",
         "glast",
         "grow",
-        "gsearch",
         "gtime",
         "key",
-        "ranks",
         "row",
         "rsearch",
         "rspan",
@@ -93,19 +93,20 @@ class _Entries:
         self.glast = np.append(starts[1:], n) - 1  # each group's last reading
         self.gkey, self.gtime, self.grow = key[starts], time[starts], row[starts]
         self.gbounds = self.gkey.searchsorted(np.arange(n_tracks + 1))
-        # searches by (track, time) as one sorted integer: a time's rank among the groups'
-        # times (how many are at or before it) orders it against them exactly
-        self.ranks = np.sort(self.gtime)
-        self.gsearch = self.gkey * (self.ranks.size + 1) + self.ranks.searchsorted(self.gtime, "right")
+        self.bounds: list[int] = self.gbounds.tolist()
         # and by (track, row): the row after which a reading arrived (−1 to n_rows − 1)
         self.rspan = n_rows + 1
         self.rsearch = key * self.rspan + row + 1
 
-    def first_after(self, tracks: I64, times: F64) -> I64:
-        """The first group of each track with its time after each time (the track's end if
-        none), broadcast."""
-        rank = self.ranks.searchsorted(times, "right")
-        return self.gsearch.searchsorted(tracks * (self.ranks.size + 1) + rank, "right")
+    def first_after(self, tracks: Sequence[int], times: F64) -> I64:
+        """The first group of each track with its time after each of the times (the track's
+        end if none): a row per track."""
+        bounds, gtime = self.bounds, self.gtime
+        out = np.empty((len(tracks), times.size), np.int64)
+        for i, k in enumerate(tracks):
+            out[i] = gtime[bounds[k] : bounds[k + 1]].searchsorted(times, "right")
+            out[i] += bounds[k]
+        return out
 
     def arrived(self, tracks: I64, rows: I64) -> I64:
         """The last reading of each track that arrived by each row (before the track's
@@ -123,7 +124,7 @@ class Sampler:
         self.next_tick: float | None = None
         self.skipped_ticks = 0
         self._tracks = KINDS * n_ins  # track k: INS k // KINDS, kind k % KINDS
-        self._waited = np.array([k for k in range(self._tracks) if k % KINDS != 2], np.int64)
+        self._waited = [k for k in range(self._tracks) if k % KINDS != 2]  # position, heading
         # the readings kept: one per track and time (its last value), by track, then time
         self._key = _NO_ROWS
         self._time = self._v0 = self._v1 = _NO_TIMES
@@ -261,8 +262,7 @@ class Sampler:
         interval, max_age = self.interval, self.max_age
         lag_limit = max(CATCH_UP_TICKS * interval, 60.0)
         jumps = (np.flatnonzero(np.diff(now) > lag_limit / 2) + 1).tolist()
-        waited = self._waited[:, None]
-        gend = entries.gbounds[waited + 1]
+        gend = entries.gbounds[np.array(self._waited) + 1][:, None]  # each waited track's end
         segments = []
         for start, end in pairwise([0, *jumps, points]):
             tick = self.next_tick
@@ -277,7 +277,7 @@ class Sampler:
             first = np.maximum(now.searchsorted(ticks, "left"), start)
             aged = now.searchsorted(ticks + max_age, "left")
             if entries.gtime.size:
-                after = entries.first_after(waited, ticks[None, :])
+                after = entries.first_after(self._waited, ticks)
                 has = after < gend
                 arrived = rows.searchsorted(entries.grow[np.minimum(after, entries.gtime.size - 1)])
                 ready = np.where(has, arrived, points)
@@ -301,7 +301,7 @@ class Sampler:
             lastc = np.maximum(last, 0)
             has = (last >= 0) & (entries.key[lastc] == tracks)
             count = np.where(has, entries.gid[lastc] + 1, 0)  # the groups begun by then, as a group end
-            before = np.minimum(entries.first_after(tracks, ticks[None, :]), count) - 1
+            before = np.minimum(entries.first_after(range(n_tracks), ticks), count) - 1
             at = np.flatnonzero(has & (before >= entries.gbounds[tracks]) & (before >= count - MAX_TRACK))
         else:  # no readings at all
             lastc = count = before = np.zeros((n_tracks, ticks.size), np.int64)
@@ -380,7 +380,7 @@ class Sampler:
         if added.any():
             pending = _pending(segments, rows, last[added], self.next_tick)
             prune[added] = np.maximum(prune[added], pending)
-        floor = entries.first_after(np.arange(n_tracks), prune) - 1  # the last group at or before it
+        floor = entries.first_after(range(n_tracks), prune).diagonal() - 1  # each at or before its own
         gb = entries.gbounds
         low = np.maximum(np.maximum(floor, gb[:-1]), gb[1:] - MAX_TRACK)
         keep = np.arange(gkey.size) >= low[gkey]
