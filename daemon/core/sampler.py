@@ -15,8 +15,8 @@ says when it is too late.
 Readings come in column blocks, each taken as its readings one after the other: a reading
 older than its track's newest is dropped (the parser counts real backward jumps), one of the
 newest's time replaces its value (a second sentence of the same epoch).  One block path
-serves both clocks: ``feed`` (``analyze``) takes a log's chunk with the clock after each of
-its rows and finds every tick the chunk resolves, and the row at which each resolves, at
+serves both clocks: ``resolve`` (``analyze``) takes a log's chunk with the clock after each
+of its rows and finds every tick the chunk resolves, and the row at which each resolves, at
 once; live, ``add_block`` takes what arrived and ``due(now)`` resolves at one clock.  Both
 are the same arithmetic as a reading at a time: each track's neighbours of every tick are
 found by bisection of the staged times, and what a tick sees is what had arrived by its row.
