@@ -229,6 +229,31 @@ _COLUMNS = np.arange(_WIDTH, dtype=np.uint8)  # their sum, 120, fits the uint8 p
 _NEUTRAL, _CLAIMED, _PER_LINE = 0, 1, 2
 _COMMA_ROWS = np.arange(13)  # commas of a line the columnar path reads: RMC's field 12 ends at the 13th
 COLUMNAR_LINES = 128  # lines from which a chunk is converted columnar (measured crossover ≈ 100-190)
+LAYOUT_LINES = 256  # lines of one kind and length from which they are converted as whole columns
+_LAYOUTS = 4  # layouts tried among the lines of one kind and length (a field's dot moved)
+# the numeric fields' shapes, as ``_decimal`` takes them (int_lo, int_hi, frac_max, skip), and
+# the one-letter fields' letters: one declaration for both conversions
+_TIME = (6, 6, 4, 4)  # hhmmss(.ssss): hhmm, then the seconds
+_LAT = (4, 4, _WIDTH, 2)  # ddmm(.m+): the degrees, then the minutes
+_LON = (5, 5, _WIDTH, 3)
+_DATE = (6, 6, 0, 6)  # ddmmyy
+_SOG_FIELD = (1, SOG_DIGITS, MOTION_DECIMALS, 0)
+_COG_FIELD = (1, COG_DIGITS, MOTION_DECIMALS, 0)
+_ANGLE = (1, 3, _WIDTH, 0)
+_NUMBERS = {
+    "time": _TIME, "lat": _LAT, "lon": _LON, "date": _DATE,
+    "sog": _SOG_FIELD, "cog": _COG_FIELD, "angle": _ANGLE,
+}  # fmt: skip
+_LETTERS = {"ns": b"NS", "ew": b"EW", "quality": b"0123456789", "status": b"AV", "T": b"T"}
+# the fields each kind's conversion reads (0 GGA, 1 RMC, 2 HDT: field numbers after the type),
+# and how many fields a line of the kind must carry
+_KIND_FIELDS = (
+    {"time": 1, "lat": 2, "ns": 3, "lon": 4, "ew": 5, "quality": 6},
+    {"time": 1, "status": 2, "lat": 3, "ns": 4, "lon": 5, "ew": 6, "sog": 7, "cog": 8, "date": 9, "mode": 12},
+    {"angle": 1, "T": 2},
+)
+_REQUIRED_FIELDS = (6, 9, 2)
+_MAY_BE_EMPTY = frozenset(("date", "sog", "cog", "angle"))  # else the line goes to ``_fields``
 
 
 def _many_lines(buf: bytes) -> bool:
@@ -305,12 +330,17 @@ def _one_of(arr: np.ndarray, f: _Field, allowed: bytes) -> tuple[np.ndarray, np.
     """(the field is empty or one of ``allowed``, its character or 0 when empty)."""
     size = f.size
     char = np.where(size > 0, arr[np.minimum(f.a, arr.size - 1)], 0)
+    ok = (size == 0) | ((size == 1) & _allowed(allowed)[char])
+    return ok, char
+
+
+def _allowed(allowed: bytes) -> np.ndarray:
+    """A byte table of ``allowed``, not np.isin: a lookup per line."""
     table = _ALLOWED.get(allowed)
-    if table is None:  # a byte table, not np.isin: a lookup per line
+    if table is None:
         table = _ALLOWED[allowed] = np.zeros(256, bool)
         table[np.frombuffer(allowed, np.uint8)] = True
-    ok = (size == 0) | ((size == 1) & table[char])
-    return ok, char
+    return table
 
 
 _ALLOWED: dict[bytes, np.ndarray] = {}
@@ -352,6 +382,284 @@ class _Lines:
 
     def take(self, rows: slice) -> _Lines:
         return _Lines(*(getattr(self, f)[rows] for f in self.__slots__))
+
+    @staticmethod
+    def merge(parts: list[tuple[np.ndarray, _Lines]], rank: np.ndarray) -> _Lines:
+        """Parts of one chunk's claimed lines, each (its rows in the chunk, its columns), as
+        one in row order; ``rank`` is each row's place among the claimed."""
+        total = sum(taken.size for taken, _ in parts)
+        columns = []
+        for name in _Lines.__slots__:
+            out = np.empty(total, getattr(parts[0][1], name).dtype)
+            for taken, lines in parts:
+                out[rank[taken]] = getattr(lines, name)
+            columns.append(out)
+        return _Lines(*columns)
+
+
+def _by_layout(
+    arr: np.ndarray, rows: np.ndarray, s: np.ndarray, length: np.ndarray, kind: np.ndarray
+) -> tuple[list[tuple[np.ndarray, _Lines]], np.ndarray]:
+    """The lines ``rows`` (starts ``s``; framing and checksum checked) of each kind and line
+    length that at least ``LAYOUT_LINES`` of them share, converted as whole columns where they
+    share a layout (``_whole_columns``): (the parts converted, each its rows and columns; the
+    rows left to ``_fields``)."""
+    key = kind * 128 + length  # a line is at most MAX_LINE long
+    parts: list[tuple[np.ndarray, _Lines]] = []
+    left = np.ones(rows.size, bool)
+    for k in np.flatnonzero(np.bincount(key) >= LAYOUT_LINES).tolist():
+        group = np.flatnonzero(key == k)
+        for _ in range(_LAYOUTS):
+            taken, lines, same = _whole_columns(arr, s[group], k % 128, k // 128)
+            if lines is not None:
+                parts.append((rows[group[taken]], lines))
+                left[group[taken]] = False
+            group = group[~same]
+            if group.size < LAYOUT_LINES:
+                break
+    return parts, rows[left]
+
+
+def _whole_columns(
+    arr: np.ndarray, s: np.ndarray, length: int, kind: int
+) -> tuple[np.ndarray, _Lines | None, np.ndarray]:
+    """Lines of one kind and one length (starts ``s``) as an (n, length) byte matrix.  The
+    first line's commas fix every field's columns; a line with its commas, and its digits and
+    dots in the numeric fields, where the first line has them (``same``) has fields of the
+    first line's shapes, so one check of the first line (``_decimal``, the rule ``_fields``
+    applies) holds for all of them.  Their numbers are formed from the digit columns as
+    ``_decimal`` forms them (an integer mantissa over a power of ten), so the values are
+    bit-identical.  Returns (the lines converted, their columns or None, ``same``); a line of
+    the layout with a letter that its field does not allow, or every line when the first
+    line's fields are not of the shapes taken here, is left to ``_fields``."""
+    block = np.lib.stride_tricks.sliding_window_view(arr, length)[s]
+    first = block[0]
+    is_comma = first == 44
+    same: np.ndarray = ((block == 44) == is_comma).all(axis=1)
+    none = np.empty(0, np.int64)
+    commas = np.flatnonzero(is_comma[6 : length - 3]) + 6  # the body's: a field after each
+    count = commas.size
+    if count < _REQUIRED_FIELDS[kind]:
+        return none, None, same
+    spans = {
+        name: (int(commas[k - 1]) + 1, int(commas[k]) if k < count else length - 3)
+        for name, k in _KIND_FIELDS[kind].items()
+        if k <= count
+    }
+    # the numbers, each [start, end) of ``digit_cols`` and its decimals (None: an integer)
+    digit_cols: list[int] = []
+    dot_cols: list[int] = []
+    numbers: dict[str, tuple[int, int, int | None]] = {}
+    padded = _padded(first)
+    for name, (a, b) in spans.items():
+        shape = _NUMBERS.get(name)
+        if shape is None or (a == b and name in _MAY_BE_EMPTY):
+            continue
+        if a == b or not _decimal(padded, _Field(np.array([a]), np.array([b])), *shape)[0][0]:
+            return none, None, same
+        text = first[a:b].tobytes()
+        dot = text.find(b".")
+        start = len(digit_cols)
+        digit_cols += [a + i for i in range(b - a) if i != dot]
+        dot_cols += [a + dot] if dot >= 0 else []
+        skip = shape[3]
+        if name == "time":  # hhmm: the hours and the minutes, then the seconds
+            numbers["hh"], numbers["mm"] = (start, start + 2, None), (start + 2, start + 4, None)
+        elif name == "date":
+            numbers[name] = (start, start + skip, None)
+            continue
+        elif skip:  # the degrees, then the minutes
+            numbers[name + "_deg"] = (start, start + skip, None)
+        numbers[name] = (start + skip, len(digit_cols), b - a - 1 - dot if dot >= 0 else 0)
+    digits = block[:, digit_cols] - np.uint8(48)  # wraps below '0': a digit is 0..9
+    same &= (digits <= 9).all(axis=1)
+    if dot_cols:
+        same &= (block[:, dot_cols] == 46).all(axis=1)
+    good = same.copy()
+    letters: dict[str, np.ndarray] = {}
+    for name, (a, b) in spans.items():
+        if name in _LETTERS or name == "mode":
+            if b - a > 1:
+                if name == "mode":
+                    continue  # only a mode of one letter can be N
+                return none, None, same
+            letters[name] = block[:, a] if b > a else np.zeros(s.size, np.uint8)
+            if b > a and name in _LETTERS:
+                good &= _allowed(_LETTERS[name])[letters[name]]
+    taken = np.flatnonzero(good)
+    if taken.size == 0:
+        return taken, None, same
+    if taken.size < s.size:
+        digits = digits[taken]
+        letters = {name: char[taken] for name, char in letters.items()}
+    columns = digits.T.astype(np.int64, order="C")  # a digit column a row: contiguous
+    value: dict[str, np.ndarray] = {}
+    for name, (start, end, frac) in numbers.items():
+        mant = columns[start].copy()
+        for k in range(start + 1, end):  # the integer, as ``_decimal`` forms it
+            mant *= 10
+            mant += columns[k]
+        value[name] = mant if frac is None else mant / _POW10[frac]
+    return taken, _columns_of(kind, value, letters), same
+
+
+def _columns_of(kind: int, value: dict[str, np.ndarray], letters: dict[str, np.ndarray]) -> _Lines:
+    """``_Lines`` of lines of one kind from their numbers and letters, by ``_fields``'s
+    formulas (empty fields: absent from ``value``)."""
+    n = next(iter(letters.values())).size
+    nan = np.full(n, math.nan)
+    no = np.zeros(n, bool)
+    if kind == 2:
+        heading = value.get("angle", nan)
+        return _Lines(np.full(n, 2), nan, nan, nan, no, no, nan, no, heading, nan, nan)
+    hh, mm, secs = value["hh"], value["mm"], value["time"]
+    la_min, lo_min = value["lat"], value["lon"]
+    la = value["lat_deg"] + la_min / 60.0
+    lo = value["lon_deg"] + lo_min / 60.0
+    ns, ew = letters["ns"], letters["ew"]
+    lat = np.where(ns == 83, -la, la)
+    lon = np.where(ew == 87, -lo, lo)
+    tod = hh * 3600 + mm * 60 + secs
+    in_range = (hh <= 23) & (mm <= 59) & (secs < 61.0) & (la_min < 60.0) & (lo_min < 60.0)
+    in_range &= (la <= 90.0) & (lo <= 180.0)
+    given = (ns > 0) & (ew > 0)
+    if kind == 0:
+        quality = letters["quality"]
+        fix = given & (quality > 0) & (quality != 48)
+        return _Lines(np.zeros(n, np.int64), tod, lat, lon, fix, in_range, nan, no, nan, nan, nan)
+    mode_n = letters["mode"] == 78 if "mode" in letters else no  # 'N'
+    fix = given & (letters["status"] == 65) & ~mode_n
+    cog = value.get("cog", nan)
+    cog = np.where(cog < 360.0, cog, math.nan)
+    if "date" in value:
+        day, has_date = _date_starts(value["date"]), np.ones(n, bool)
+    else:
+        day, has_date = nan, no
+    return _Lines(
+        np.ones(n, np.int64), tod, lat, lon, fix, in_range, day, has_date, nan, value.get("sog", nan), cog
+    )
+
+
+def _fields(arr: np.ndarray, s: np.ndarray, star: np.ndarray, code: np.ndarray) -> tuple[np.ndarray, _Lines]:
+    """Lines of any layout (framing and checksum checked): which have the common shape (a
+    bool per line), and their columns.  Each field's bounds are found from the chunk's commas
+    and its bytes checked and converted by ``_decimal``/``_one_of``."""
+    commas = np.flatnonzero(arr == 44)
+    first = np.searchsorted(commas, s + 6)
+    count = np.searchsorted(commas, star) - first  # commas in the body: fields after the type
+    last_comma = commas.size - 1
+
+    fields: dict[int, _Field] = {}
+    padded = _padded(arr)
+    # row i: where each line's (i+1)-th comma of the body is, for the 13 the kinds use
+    comma_at = commas[np.minimum(first[None, :] + _COMMA_ROWS[:, None], last_comma)]
+
+    def field(k: int) -> _Field:  # each once: GGA's field k is RMC's k - 1 (``shifted``)
+        if k not in fields:
+            a = comma_at[k - 1] + 1
+            b = np.where(k < count, comma_at[k], star)
+            fields[k] = _Field(a, np.maximum(b, a))
+        return fields[k]
+
+    n = s.size
+    gga, rmc, hdt = (code == _KIND_CODE[k] for k in ("GGA", "RMC", "HDT"))
+    shape = (gga & (count >= 6)) | (rmc & (count >= 9)) | (hdt & (count >= 2))
+    pos = gga | rmc
+    # positions: GGA fields 1-6, RMC 1-6 and 9 (time, status, lat, N/S, lon, E/W … date)
+    f_time = field(1)
+
+    def shifted(k: int) -> _Field:  # field k of GGA, k + 1 of RMC
+        fg, fr = field(k), field(k + 1)
+        return _Field(np.where(rmc, fr.a, fg.a), np.where(rmc, fr.b, fg.b))
+
+    p = np.flatnonzero(pos)
+
+    def sub(f: _Field, rows: np.ndarray) -> _Field:
+        return _Field(f.a[rows], f.b[rows])
+
+    def spread(values: np.ndarray, rows: np.ndarray, fill: float | int | bool) -> np.ndarray:
+        out = np.full(n, fill, dtype=values.dtype)
+        out[rows] = values
+        return out
+
+    f_lat, f_ns, f_lon, f_ew = shifted(2), shifted(3), shifted(4), shifted(5)
+    ok_t, hhmm, secs = _decimal(padded, sub(f_time, p), *_TIME)
+    ok_la, la_deg, la_min = _decimal(padded, sub(f_lat, p), *_LAT)
+    ok_lo, lo_deg, lo_min = _decimal(padded, sub(f_lon, p), *_LON)
+    ok_ns, ns = _one_of(arr, f_ns, _LETTERS["ns"])
+    ok_ew, ew = _one_of(arr, f_ew, _LETTERS["ew"])
+    f_q = field(6)
+    ok_q, quality = _one_of(arr, f_q, _LETTERS["quality"])
+    ok_st, status = _one_of(arr, field(2), _LETTERS["status"])
+    f_date = field(9)
+    r = np.flatnonzero(rmc)
+    ok_d, ddmmyy, _ = _decimal(padded, sub(f_date, r), *_DATE)
+    ok_d, ddmmyy = spread(ok_d, r, False), spread(ddmmyy, r, 0)
+    lat_size, lon_size = f_lat.size, f_lon.size
+    shape &= ~pos | (
+        spread(ok_t, p, False)
+        & ((lat_size == 0) | spread(ok_la, p, False))
+        & ((lon_size == 0) | spread(ok_lo, p, False))
+        & ok_ns
+        & ok_ew
+        & (rmc | ok_q)
+        & (gga | (ok_st & ((f_date.size == 0) | ok_d)))
+    )
+    mode_n = rmc & (count >= 12)
+    if mode_n.any():
+        f_mode = field(12)
+        mode_n &= (f_mode.size == 1) & (arr[np.minimum(f_mode.a, arr.size - 1)] == 78)  # 'N'
+    given = (lat_size > 0) & (lon_size > 0) & (ns > 0) & (ew > 0)
+    fix = given & np.where(rmc, (status == 65) & ~mode_n, (quality > 0) & (quality != 48))
+    south, west = (ns == 83)[p], (ew == 87)[p]
+    la = la_deg + la_min / 60.0
+    lo = lo_deg + lo_min / 60.0
+    lat = spread(np.where(south, -la, la), p, math.nan)
+    lon = spread(np.where(west, -lo, lo), p, math.nan)
+    tod = spread((hhmm // 100) * 3600 + (hhmm % 100) * 60 + secs, p, math.nan)
+    in_range = spread(
+        (hhmm // 100 <= 23)
+        & (hhmm % 100 <= 59)
+        & (secs < 61.0)
+        & (la_min < 60.0)
+        & (lo_min < 60.0)
+        & (la <= 90.0)
+        & (lo <= 180.0),
+        p,
+        False,
+    )
+    # RMC's SOG and COG (fields 7, 8): a field of another shape is none, as per line
+    f_sog, f_cog = sub(field(7), r), sub(field(8), r)
+    ok_sog, _, sog_r = _decimal(padded, f_sog, *_SOG_FIELD)
+    ok_cog, _, cog_r = _decimal(padded, f_cog, *_COG_FIELD)
+    sog = spread(np.where(ok_sog, sog_r, math.nan), r, math.nan)
+    cog = spread(np.where(ok_cog & (cog_r < 360.0), cog_r, math.nan), r, math.nan)
+    has_date = rmc & (f_date.size > 0)
+    day = np.full(n, math.nan)
+    if has_date.any():
+        day[has_date] = _date_starts(ddmmyy[has_date])
+    # headings: HDT angle, T
+    h = np.flatnonzero(hdt)
+    f_angle = sub(field(1), h)
+    ok_a, _, angle = _decimal(padded, f_angle, *_ANGLE)
+    ok_T, _ = _one_of(arr, sub(field(2), h), _LETTERS["T"])
+    shape[h] &= ((f_angle.size == 0) | ok_a) & ok_T
+    heading = spread(np.where(f_angle.size > 0, angle, math.nan), h, math.nan)
+    keep = shape
+    kind = np.where(gga, 0, np.where(rmc, 1, 2))
+    return shape, _Lines(
+        kind[keep],
+        tod[keep],
+        lat[keep],
+        lon[keep],
+        fix[keep],
+        in_range[keep],
+        day[keep],
+        has_date[keep],
+        heading[keep],
+        sog[keep],
+        cog[keep],
+    )
 
 
 class NmeaParser:
@@ -549,125 +857,21 @@ class NmeaParser:
         rows = np.flatnonzero(ok)
         if rows.size == 0:
             return None
-        s, star, code = s[rows], star[rows], code[rows]
-        commas = np.flatnonzero(arr == 44)
-        first = np.searchsorted(commas, s + 6)
-        count = np.searchsorted(commas, star) - first  # commas in the body: fields after the type
-        last_comma = commas.size - 1
-
-        fields: dict[int, _Field] = {}
-        padded = _padded(arr)
-        # row i: where each line's (i+1)-th comma of the body is, for the 13 the kinds use
-        comma_at = commas[np.minimum(first[None, :] + _COMMA_ROWS[:, None], last_comma)]
-
-        def field(k: int) -> _Field:  # each once: GGA's field k is RMC's k - 1 (``shifted``)
-            if k not in fields:
-                a = comma_at[k - 1] + 1
-                b = np.where(k < count, comma_at[k], star)
-                fields[k] = _Field(a, np.maximum(b, a))
-            return fields[k]
-
-        n = rows.size
-        gga, rmc, hdt = (code == _KIND_CODE[k] for k in ("GGA", "RMC", "HDT"))
-        shape = (gga & (count >= 6)) | (rmc & (count >= 9)) | (hdt & (count >= 2))
-        pos = gga | rmc
-        # positions: GGA fields 1-6, RMC 1-6 and 9 (time, status, lat, N/S, lon, E/W … date)
-        f_time = field(1)
-
-        def shifted(k: int) -> _Field:  # field k of GGA, k + 1 of RMC
-            fg, fr = field(k), field(k + 1)
-            return _Field(np.where(rmc, fr.a, fg.a), np.where(rmc, fr.b, fg.b))
-
-        p = np.flatnonzero(pos)
-
-        def sub(f: _Field, rows: np.ndarray) -> _Field:
-            return _Field(f.a[rows], f.b[rows])
-
-        def spread(values: np.ndarray, rows: np.ndarray, fill: float | int | bool) -> np.ndarray:
-            out = np.full(n, fill, dtype=values.dtype)
-            out[rows] = values
-            return out
-
-        f_lat, f_ns, f_lon, f_ew = shifted(2), shifted(3), shifted(4), shifted(5)
-        ok_t, hhmm, secs = _decimal(padded, sub(f_time, p), 6, 6, 4, 4)
-        ok_la, la_deg, la_min = _decimal(padded, sub(f_lat, p), 4, 4, _WIDTH, 2)
-        ok_lo, lo_deg, lo_min = _decimal(padded, sub(f_lon, p), 5, 5, _WIDTH, 3)
-        ok_ns, ns = _one_of(arr, f_ns, b"NS")
-        ok_ew, ew = _one_of(arr, f_ew, b"EW")
-        f_q = field(6)
-        ok_q, quality = _one_of(arr, f_q, b"0123456789")
-        ok_st, status = _one_of(arr, field(2), b"AV")
-        f_date = field(9)
-        r = np.flatnonzero(rmc)
-        ok_d, ddmmyy, _ = _decimal(padded, sub(f_date, r), 6, 6, 0, 6)
-        ok_d, ddmmyy = spread(ok_d, r, False), spread(ddmmyy, r, 0)
-        lat_size, lon_size = f_lat.size, f_lon.size
-        shape &= ~pos | (
-            spread(ok_t, p, False)
-            & ((lat_size == 0) | spread(ok_la, p, False))
-            & ((lon_size == 0) | spread(ok_lo, p, False))
-            & ok_ns
-            & ok_ew
-            & (rmc | ok_q)
-            & (gga | (ok_st & ((f_date.size == 0) | ok_d)))
-        )
-        mode_n = rmc & (count >= 12)
-        if mode_n.any():
-            f_mode = field(12)
-            mode_n &= (f_mode.size == 1) & (arr[np.minimum(f_mode.a, arr.size - 1)] == 78)  # 'N'
-        given = (lat_size > 0) & (lon_size > 0) & (ns > 0) & (ew > 0)
-        fix = given & np.where(rmc, (status == 65) & ~mode_n, (quality > 0) & (quality != 48))
-        south, west = (ns == 83)[p], (ew == 87)[p]
-        la = la_deg + la_min / 60.0
-        lo = lo_deg + lo_min / 60.0
-        lat = spread(np.where(south, -la, la), p, math.nan)
-        lon = spread(np.where(west, -lo, lo), p, math.nan)
-        tod = spread((hhmm // 100) * 3600 + (hhmm % 100) * 60 + secs, p, math.nan)
-        in_range = spread(
-            (hhmm // 100 <= 23)
-            & (hhmm % 100 <= 59)
-            & (secs < 61.0)
-            & (la_min < 60.0)
-            & (lo_min < 60.0)
-            & (la <= 90.0)
-            & (lo <= 180.0),
-            p,
-            False,
-        )
-        # RMC's SOG and COG (fields 7, 8): a field of another shape is none, as per line
-        f_sog, f_cog = sub(field(7), r), sub(field(8), r)
-        ok_sog, _, sog_r = _decimal(padded, f_sog, 1, SOG_DIGITS, MOTION_DECIMALS, 0)
-        ok_cog, _, cog_r = _decimal(padded, f_cog, 1, COG_DIGITS, MOTION_DECIMALS, 0)
-        sog = spread(np.where(ok_sog, sog_r, math.nan), r, math.nan)
-        cog = spread(np.where(ok_cog & (cog_r < 360.0), cog_r, math.nan), r, math.nan)
-        has_date = rmc & (f_date.size > 0)
-        day = np.full(n, math.nan)
-        if has_date.any():
-            day[has_date] = _date_starts(ddmmyy[has_date])
-        # headings: HDT angle, T
-        h = np.flatnonzero(hdt)
-        f_angle = sub(field(1), h)
-        ok_a, _, angle = _decimal(padded, f_angle, 1, 3, _WIDTH, 0)
-        ok_T, _ = _one_of(arr, sub(field(2), h), b"T")
-        shape[h] &= ((f_angle.size == 0) | ok_a) & ok_T
-        heading = spread(np.where(f_angle.size > 0, angle, math.nan), h, math.nan)
+        kind = np.where(code == _KIND_CODE["GGA"], 0, np.where(code == _KIND_CODE["RMC"], 1, 2))
+        parts: list[tuple[np.ndarray, _Lines]] = []  # (rows of these lines, their columns)
+        rest = rows
+        if rows.size >= LAYOUT_LINES:
+            parts, rest = _by_layout(arr, rows, s[rows], e[rows] - s[rows], kind[rows])
+        if rest.size:
+            shape, lines = _fields(arr, s[rest], star[rest], code[rest])
+            parts.append((rest[shape], lines))
         claimed = np.zeros(ok.size, bool)
-        claimed[rows[shape]] = True
-        keep = shape
-        kind = np.where(gga, 0, np.where(rmc, 1, 2))
-        return claimed, _Lines(
-            kind[keep],
-            tod[keep],
-            lat[keep],
-            lon[keep],
-            fix[keep],
-            in_range[keep],
-            day[keep],
-            has_date[keep],
-            heading[keep],
-            sog[keep],
-            cog[keep],
-        )
+        if len(parts) == 1:
+            claimed[parts[0][0]] = True
+            return claimed, parts[0][1]
+        for taken, _ in parts:
+            claimed[taken] = True
+        return claimed, _Lines.merge(parts, np.cumsum(claimed) - 1)
 
     def _run(self, lines: _Lines, received: float) -> ReadingBlock | None:
         """The state rules over a run of claimed lines of one INS, when they are the monotone
