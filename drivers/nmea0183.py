@@ -420,48 +420,55 @@ def _by_layout(
     return parts, rows[left]
 
 
-def _whole_columns(
-    arr: np.ndarray, s: np.ndarray, length: int, kind: int
-) -> tuple[np.ndarray, _Lines | None, np.ndarray]:
-    """Lines of one kind and one length (starts ``s``) as an (n, length) byte matrix.  The
-    first line's commas fix every field's columns; a line with its commas, and its digits and
-    dots in the numeric fields, where the first line has them (``same``) has fields of the
-    first line's shapes, so one check of the first line (``_decimal``, the rule ``_fields``
-    applies) holds for all of them.  Their numbers are formed from the digit columns as
-    ``_decimal`` forms them (an integer mantissa over a power of ten), so the values are
-    bit-identical.  Returns (the lines converted, their columns or None, ``same``); a line of
-    the layout with a letter that its field does not allow, or every line when the first
-    line's fields are not of the shapes taken here, is left to ``_fields``."""
-    block = np.lib.stride_tricks.sliding_window_view(arr, length)[s]
-    first = block[0]
-    is_comma = first == 44
-    same: np.ndarray = ((block == 44) == is_comma).all(axis=1)
-    none = np.empty(0, np.int64)
-    commas = np.flatnonzero(is_comma[6 : length - 3]) + 6  # the body's: a field after each
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """Where the fields of a kind's lines of one layout are: the columns of the commas, of the
+    numeric fields' digits and dots, and of the one-letter fields."""
+
+    commas: np.ndarray  # bool per column
+    digit_cols: np.ndarray
+    dot_cols: np.ndarray
+    numbers: dict[str, tuple[int, int, int | None]]  # [start, end) of digit_cols, decimals (None: an integer)
+    letters: dict[str, int | None]  # a one-letter field's column, None when empty
+
+
+@functools.lru_cache(maxsize=256)  # a log's lines come in a few layouts
+def _layout(kind: int, pattern: bytes) -> _Layout | None:
+    """The layout of a line of ``kind`` (its bytes, digits as '0'), or None when its fields are
+    not of the shapes the whole-column conversion takes: then ``_fields`` decides.  Each
+    numeric field is checked by ``_decimal``, the rule ``_fields`` applies."""
+    first = np.frombuffer(pattern, np.uint8)
+    length = first.size
+    commas = np.flatnonzero(first[6 : length - 3] == 44) + 6  # the body's: a field after each
     count = commas.size
     if count < _REQUIRED_FIELDS[kind]:
-        return none, None, same
+        return None
     spans = {
         name: (int(commas[k - 1]) + 1, int(commas[k]) if k < count else length - 3)
         for name, k in _KIND_FIELDS[kind].items()
         if k <= count
     }
-    # the numbers, each [start, end) of ``digit_cols`` and its decimals (None: an integer)
     digit_cols: list[int] = []
     dot_cols: list[int] = []
     numbers: dict[str, tuple[int, int, int | None]] = {}
+    letters: dict[str, int | None] = {}
     padded = _padded(first)
     for name, (a, b) in spans.items():
         shape = _NUMBERS.get(name)
-        if shape is None or (a == b and name in _MAY_BE_EMPTY):
+        if shape is None:
+            if b - a <= 1:
+                letters[name] = a if b > a else None
+            elif name != "mode":  # only a mode of one letter can be N
+                return None
+            continue
+        if a == b and name in _MAY_BE_EMPTY:
             continue
         if a == b or not _decimal(padded, _Field(np.array([a]), np.array([b])), *shape)[0][0]:
-            return none, None, same
-        text = first[a:b].tobytes()
-        dot = text.find(b".")
+            return None
+        dot = pattern.find(b".", a, b)
         start = len(digit_cols)
-        digit_cols += [a + i for i in range(b - a) if i != dot]
-        dot_cols += [a + dot] if dot >= 0 else []
+        digit_cols += [i for i in range(a, b) if i != dot]
+        dot_cols += [dot] if dot >= 0 else []
         skip = shape[3]
         if name == "time":  # hhmm: the hours and the minutes, then the seconds
             numbers["hh"], numbers["mm"] = (start, start + 2, None), (start + 2, start + 4, None)
@@ -470,22 +477,39 @@ def _whole_columns(
             continue
         elif skip:  # the degrees, then the minutes
             numbers[name + "_deg"] = (start, start + skip, None)
-        numbers[name] = (start + skip, len(digit_cols), b - a - 1 - dot if dot >= 0 else 0)
-    digits = block[:, digit_cols] - np.uint8(48)  # wraps below '0': a digit is 0..9
+        numbers[name] = (start + skip, len(digit_cols), b - dot - 1 if dot >= 0 else 0)
+    return _Layout(
+        first == 44, np.array(digit_cols, np.int64), np.array(dot_cols, np.int64), numbers, letters
+    )
+
+
+def _whole_columns(
+    arr: np.ndarray, s: np.ndarray, length: int, kind: int
+) -> tuple[np.ndarray, _Lines | None, np.ndarray]:
+    """Lines of one kind and one length (starts ``s``) as an (n, length) byte matrix.  The
+    first line's commas fix every field's columns (``_layout``); a line with its commas, and
+    its digits and dots in the numeric fields, where the first line has them (``same``) has
+    fields of the first line's shapes, which ``_layout`` checked once for all of them.  Their
+    numbers are formed from the digit columns as ``_decimal`` forms them (an integer mantissa
+    over a power of ten), so the values are bit-identical.  Returns (the lines converted,
+    their columns or None, ``same``); a line of the layout with a letter that its field does
+    not allow, or every line when ``_layout`` takes none, is left to ``_fields``."""
+    block = np.lib.stride_tricks.sliding_window_view(arr, length)[s]
+    first = block[0]
+    layout = _layout(kind, np.where(first - np.uint8(48) <= 9, np.uint8(48), first).tobytes())
+    same: np.ndarray = ((block == 44) == (first == 44)).all(axis=1)
+    if layout is None:
+        return np.empty(0, np.int64), None, same
+    digits = block[:, layout.digit_cols] - np.uint8(48)  # wraps below '0': a digit is 0..9
     same &= (digits <= 9).all(axis=1)
-    if dot_cols:
-        same &= (block[:, dot_cols] == 46).all(axis=1)
+    if layout.dot_cols.size:
+        same &= (block[:, layout.dot_cols] == 46).all(axis=1)
     good = same.copy()
     letters: dict[str, np.ndarray] = {}
-    for name, (a, b) in spans.items():
-        if name in _LETTERS or name == "mode":
-            if b - a > 1:
-                if name == "mode":
-                    continue  # only a mode of one letter can be N
-                return none, None, same
-            letters[name] = block[:, a] if b > a else np.zeros(s.size, np.uint8)
-            if b > a and name in _LETTERS:
-                good &= _allowed(_LETTERS[name])[letters[name]]
+    for name, col in layout.letters.items():
+        letters[name] = block[:, col] if col is not None else np.zeros(s.size, np.uint8)
+        if col is not None and name in _LETTERS:
+            good &= _allowed(_LETTERS[name])[letters[name]]
     taken = np.flatnonzero(good)
     if taken.size == 0:
         return taken, None, same
@@ -494,7 +518,7 @@ def _whole_columns(
         letters = {name: char[taken] for name, char in letters.items()}
     columns = digits.T.astype(np.int64, order="C")  # a digit column a row: contiguous
     value: dict[str, np.ndarray] = {}
-    for name, (start, end, frac) in numbers.items():
+    for name, (start, end, frac) in layout.numbers.items():
         mant = columns[start].copy()
         for k in range(start + 1, end):  # the integer, as ``_decimal`` forms it
             mant *= 10
