@@ -227,6 +227,7 @@ _WIDTH = 16  # longest numeric field the columnar path converts (mantissa < 2**5
 _ONES = np.ones(_WIDTH, np.uint8)
 _COLUMNS = np.arange(_WIDTH, dtype=np.uint8)  # their sum, 120, fits the uint8 product
 _NEUTRAL, _CLAIMED, _PER_LINE = 0, 1, 2
+_NONE = np.empty(0, np.int64)
 _COMMA_ROWS = np.arange(13)  # commas of a line the columnar path reads: RMC's field 12 ends at the 13th
 COLUMNAR_LINES = 128  # lines from which a chunk is converted columnar (measured crossover ≈ 100-190)
 LAYOUT_LINES = 256  # lines of one kind and length from which they are converted as whole columns
@@ -348,6 +349,9 @@ _ALLOWED: dict[bytes, np.ndarray] = {}
 
 def _date_starts(ddmmyy: np.ndarray) -> np.ndarray:
     """00:00 UTC of each ddmmyy number (NaN for an impossible date), one timegm per distinct date."""
+    if ddmmyy.size and ddmmyy.min() == ddmmyy.max():  # a log's chunk: one date
+        start = _day_start(f"{int(ddmmyy[0]):06d}")
+        return np.full(ddmmyy.size, math.nan if start is None else start)
     uniq, inverse = np.unique(ddmmyy, return_inverse=True)
     starts = [_day_start(f"{int(u):06d}") for u in uniq.tolist()]
     return np.array([math.nan if s is None else s for s in starts], np.float64)[inverse]
@@ -497,13 +501,18 @@ def _whole_columns(
     block = np.lib.stride_tricks.sliding_window_view(arr, length)[s]
     first = block[0]
     layout = _layout(kind, np.where(first - np.uint8(48) <= 9, np.uint8(48), first).tobytes())
-    same: np.ndarray = ((block == 44) == (first == 44)).all(axis=1)
+    # each check over the whole matrix first (one reduction), row by row only when it fails
+    commas = (block == 44) == (first == 44)
+    same = np.ones(s.size, bool) if commas.all() else commas.all(axis=1)
     if layout is None:
         return np.empty(0, np.int64), None, same
     digits = block[:, layout.digit_cols] - np.uint8(48)  # wraps below '0': a digit is 0..9
-    same &= (digits <= 9).all(axis=1)
-    if layout.dot_cols.size:
-        same &= (block[:, layout.dot_cols] == 46).all(axis=1)
+    digit = digits <= 9
+    if not digit.all():
+        same &= digit.all(axis=1)
+    dots = block[:, layout.dot_cols] == 46
+    if not dots.all():
+        same &= dots.all(axis=1)
     good = same.copy()
     letters: dict[str, np.ndarray] = {}
     for name, col in layout.letters.items():
@@ -819,7 +828,10 @@ class NmeaParser:
             self.rejects.add("comment", int(comment.sum()))
             label[comment] = _NEUTRAL
         convertible = (size >= 10) & (size <= MAX_LINE - 2) & (label == _PER_LINE)
-        starters = np.flatnonzero((arr == 36) | (arr == 33))  # '$', '!'
+        # a chunk whose only '$' and '!' start its lines (the count tells) has no inner one
+        at_start = np.count_nonzero((arr[starts] == 36) | (arr[starts] == 33))
+        inside = np.count_nonzero(arr == 36) + np.count_nonzero(arr == 33) > at_start
+        starters = np.flatnonzero((arr == 36) | (arr == 33)) if inside else _NONE
         if starters.size:
             # a '$' or '!' inside a line (not at its start, not after a TAG block) starts a new
             # sentence: such lines are split by the per-line rules
