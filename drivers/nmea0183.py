@@ -230,7 +230,9 @@ _NEUTRAL, _CLAIMED, _PER_LINE = 0, 1, 2
 _NONE = np.empty(0, np.int64)
 _COMMA_ROWS = np.arange(13)  # commas of a line the columnar path reads: RMC's field 12 ends at the 13th
 COLUMNAR_LINES = 128  # lines from which a chunk is converted columnar (measured crossover ≈ 100-190)
-LAYOUT_LINES = 256  # lines of one kind and length from which they are converted as whole columns
+# lines of one kind and length from which they are converted as whole columns: a layout costs
+# about 0.1 ms and 0.25 µs a line, the per-field conversion about 1.3 µs a line (measured)
+LAYOUT_LINES = 128
 _LAYOUTS = 4  # layouts tried among the lines of one kind and length (a field's dot moved)
 # the numeric fields' shapes, as ``_decimal`` takes them (int_lo, int_hi, frac_max, skip), and
 # the one-letter fields' letters: one declaration for both conversions
@@ -438,9 +440,9 @@ class _Layout:
 
 @functools.lru_cache(maxsize=256)  # a log's lines come in a few layouts
 def _layout(kind: int, pattern: bytes) -> _Layout | None:
-    """The layout of a line of ``kind`` (its bytes, digits as '0'), or None when its fields are
-    not of the shapes the whole-column conversion takes: then ``_fields`` decides.  Each
-    numeric field is checked by ``_decimal``, the rule ``_fields`` applies."""
+    """The layout of a line of ``kind`` (its bytes, digits and checksum as '0'), or None when
+    its fields are not of the shapes the whole-column conversion takes: then ``_fields``
+    decides.  Each numeric field is checked by ``_decimal``, the rule ``_fields`` applies."""
     first = np.frombuffer(pattern, np.uint8)
     length = first.size
     commas = np.flatnonzero(first[6 : length - 3] == 44) + 6  # the body's: a field after each
@@ -500,7 +502,9 @@ def _whole_columns(
     not allow, or every line when ``_layout`` takes none, is left to ``_fields``."""
     block = np.lib.stride_tricks.sliding_window_view(arr, length)[s]
     first = block[0]
-    layout = _layout(kind, np.where(first - np.uint8(48) <= 9, np.uint8(48), first).tobytes())
+    pattern = np.where(first - np.uint8(48) <= 9, np.uint8(48), first)
+    pattern[-2:] = 48  # nor its checksum: a key of its layout
+    layout = _layout(kind, pattern.tobytes())
     # each check over the whole matrix first (one reduction), row by row only when it fails
     commas = (block == 44) == (first == 44)
     same = np.ones(s.size, bool) if commas.all() else commas.all(axis=1)
