@@ -500,7 +500,13 @@ def _whole_columns(
     over a power of ten), so the values are bit-identical.  Returns (the lines converted,
     their columns or None, ``same``); a line of the layout with a letter that its field does
     not allow, or every line when ``_layout`` takes none, is left to ``_fields``."""
-    block = np.lib.stride_tricks.sliding_window_view(arr, length)[s]
+    step = np.diff(s)
+    if step.size and step.min() == step.max():  # lines at one distance (a kind among others): a view
+        block = np.lib.stride_tricks.as_strided(
+            arr[s[0] :], (s.size, length), (int(step[0]), 1), writeable=False
+        )
+    else:
+        block = np.lib.stride_tricks.sliding_window_view(arr, length)[s]
     first = block[0]
     pattern = np.where(first - np.uint8(48) <= 9, np.uint8(48), first)
     pattern[-2:] = 48  # nor its checksum: a key of its layout
@@ -522,14 +528,16 @@ def _whole_columns(
     for name, col in layout.letters.items():
         letters[name] = block[:, col] if col is not None else np.zeros(s.size, np.uint8)
         if col is not None and name in _LETTERS:
-            good &= _allowed(_LETTERS[name])[letters[name]]
+            good &= _letter_in(letters[name], _LETTERS[name])
     taken = np.flatnonzero(good)
     if taken.size == 0:
         return taken, None, same
     if taken.size < s.size:
         digits = digits[taken]
         letters = {name: char[taken] for name, char in letters.items()}
-    columns = digits.T.astype(np.int64, order="C")  # a digit column a row: contiguous
+    # a digit column a row (contiguous); int32 holds the integers of up to 9 digits exactly
+    narrow = max((end - start for start, end, _ in layout.numbers.values()), default=0) <= 9
+    columns = digits.T.astype(np.int32 if narrow else np.int64, order="C")
     value: dict[str, np.ndarray] = {}
     for name, (start, end, frac) in layout.numbers.items():
         mant = columns[start].copy()
@@ -538,6 +546,18 @@ def _whole_columns(
             mant += columns[k]
         value[name] = mant if frac is None else mant / _POW10[frac]
     return taken, _columns_of(kind, value, letters), same
+
+
+def _letter_in(chars: np.ndarray, allowed: bytes) -> np.ndarray:
+    """Which of ``chars`` are one of ``allowed`` (a run of bytes, or a few): compares, cheaper
+    than a table lookup for a whole column."""
+    low, high = min(allowed), max(allowed)
+    if high - low + 1 == len(allowed):
+        return np.asarray(chars - np.uint8(low) <= high - low)  # wraps below ``low``
+    ok = chars == allowed[0]
+    for byte in allowed[1:]:
+        ok |= chars == byte
+    return np.asarray(ok)
 
 
 def _columns_of(kind: int, value: dict[str, np.ndarray], letters: dict[str, np.ndarray]) -> _Lines:
