@@ -192,13 +192,12 @@ def test_corrupted_lines_of_one_layout(seed: int, share: float) -> None:
 
 def retimed(lines: list[bytes], rng: random.Random) -> Iterator[bytes]:
     """The same sentences in several layouts of one length and others: the dot of a number
-    moved, fields emptied (no fix, no date, no heading), a talker of its own, a CR or
-    spaces less."""
+    moved, fields emptied (no fix, no date, no heading), another talker, more decimals."""
     for line in lines:
         body = body_of(line)
         fields = body.split(b",")
         kind = fields[0][2:5]
-        choice = rng.randrange(6)
+        choice = rng.randrange(7)
         if choice == 1 and kind == b"RMC":  # SOG of another width: another length
             fields[7] = rng.choice([b"9.5", b"12.05", b"7", b""])
         elif choice == 2 and kind == b"RMC":  # COG's dot moved: the same length, another layout
@@ -211,6 +210,12 @@ def retimed(lines: list[bytes], rng: random.Random) -> Iterator[bytes]:
             fields[9] = b""
         elif choice == 5:
             fields[0] = b"GP" + kind
+        elif choice == 6 and kind != b"HDT":  # minutes of 10 decimals: 12-digit integers
+            at = 2 if kind == b"GGA" else 3
+            fields[at] += b"4321"
+            fields[at + 2] += b"8765"
+        elif choice == 6:
+            fields[1] += b"1234567"
         yield framed(b",".join(fields))
 
 
