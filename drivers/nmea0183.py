@@ -1,9 +1,10 @@
 """NMEA 0183 input: the one line reader and parser, a serial Source, and a log reader.
 
 Bytes → lines (bounded buffer) → a chunk's lines checked and converted at once in numpy
-(the common GGA/RMC/HDT lines), every other line parsed by its declared pattern → a
-ReadingBlock of columns (``feed`` gives the same readings one by one).  Every line that
-gives no reading is counted by reason; nothing here raises on bad input.
+(the common GGA/RMC/HDT lines; those of one layout as a byte matrix), every other line
+parsed by its declared pattern → a ReadingBlock of columns (``feed`` gives the same
+readings one by one).  Every line that gives no reading is counted by reason; nothing here
+raises on bad input.
 
 Time rule (README, "Time of a reading"): a reading carries the UTC time of its own
 sentence (hhmmss.ss) on the INS's current date (from RMC or ZDA; a time of day more than
@@ -215,7 +216,11 @@ def _valid_date(year: int, month: int, day: int) -> bool:
 # line (garbage, TAG blocks, GLL/GNS/THS/ZDA, overlong fields) and any run of lines whose
 # state rules are not the monotone common case (midnight without a date, time going
 # backwards, no date yet) goes through the per-line rules above, in order, so both give the
-# same readings and rejects (tests/test_columnar.py holds that).
+# same readings and rejects (tests/test_columnar.py holds that).  The lines of a chunk that
+# share a kind, a length and a layout (an INS's fixed-width fields) are converted as one byte
+# matrix (``_whole_columns``); ``_fields`` stays for the others, whose fields must be found
+# line by line (variable widths, a few lines of a kind); tests/test_wholecolumns.py holds
+# the two equal.
 _HEX = np.full(256, 255, dtype=np.int64)
 for _i, _c in enumerate(b"0123456789ABCDEF"):
     _HEX[_c] = _i
@@ -227,7 +232,7 @@ _WIDTH = 16  # longest numeric field the columnar path converts (mantissa < 2**5
 _ONES = np.ones(_WIDTH, np.uint8)
 _COLUMNS = np.arange(_WIDTH, dtype=np.uint8)  # their sum, 120, fits the uint8 product
 _NEUTRAL, _CLAIMED, _PER_LINE = 0, 1, 2
-_NONE = np.empty(0, np.int64)
+_NO_ROWS = np.empty(0, np.int64)
 _COMMA_ROWS = np.arange(13)  # commas of a line the columnar path reads: RMC's field 12 ends at the 13th
 COLUMNAR_LINES = 128  # lines from which a chunk is converted columnar (measured crossover ≈ 100-190)
 # lines of one kind and length from which they are converted as whole columns: a layout costs
@@ -333,17 +338,12 @@ def _one_of(arr: np.ndarray, f: _Field, allowed: bytes) -> tuple[np.ndarray, np.
     """(the field is empty or one of ``allowed``, its character or 0 when empty)."""
     size = f.size
     char = np.where(size > 0, arr[np.minimum(f.a, arr.size - 1)], 0)
-    ok = (size == 0) | ((size == 1) & _allowed(allowed)[char])
-    return ok, char
-
-
-def _allowed(allowed: bytes) -> np.ndarray:
-    """A byte table of ``allowed``, not np.isin: a lookup per line."""
     table = _ALLOWED.get(allowed)
-    if table is None:
+    if table is None:  # a byte table, not np.isin: a lookup per line
         table = _ALLOWED[allowed] = np.zeros(256, bool)
         table[np.frombuffer(allowed, np.uint8)] = True
-    return table
+    ok = (size == 0) | ((size == 1) & table[char])
+    return ok, char
 
 
 _ALLOWED: dict[bytes, np.ndarray] = {}
@@ -428,10 +428,9 @@ def _by_layout(
 
 @dataclass(frozen=True, slots=True)
 class _Layout:
-    """Where the fields of a kind's lines of one layout are: the columns of the commas, of the
-    numeric fields' digits and dots, and of the one-letter fields."""
+    """Where the fields of a kind's lines of one layout are: the columns of the numeric
+    fields' digits and dots, and of the one-letter fields."""
 
-    commas: np.ndarray  # bool per column
     digit_cols: np.ndarray
     dot_cols: np.ndarray
     numbers: dict[str, tuple[int, int, int | None]]  # [start, end) of digit_cols, decimals (None: an integer)
@@ -484,9 +483,7 @@ def _layout(kind: int, pattern: bytes) -> _Layout | None:
         elif skip:  # the degrees, then the minutes
             numbers[name + "_deg"] = (start, start + skip, None)
         numbers[name] = (start + skip, len(digit_cols), b - dot - 1 if dot >= 0 else 0)
-    return _Layout(
-        first == 44, np.array(digit_cols, np.int64), np.array(dot_cols, np.int64), numbers, letters
-    )
+    return _Layout(np.array(digit_cols, np.int64), np.array(dot_cols, np.int64), numbers, letters)
 
 
 def _whole_columns(
@@ -855,7 +852,7 @@ class NmeaParser:
         # a chunk whose only '$' and '!' start its lines (the count tells) has no inner one
         at_start = np.count_nonzero((arr[starts] == 36) | (arr[starts] == 33))
         inside = np.count_nonzero(arr == 36) + np.count_nonzero(arr == 33) > at_start
-        starters = np.flatnonzero((arr == 36) | (arr == 33)) if inside else _NONE
+        starters = np.flatnonzero((arr == 36) | (arr == 33)) if inside else _NO_ROWS
         if starters.size:
             # a '$' or '!' inside a line (not at its start, not after a TAG block) starts a new
             # sentence: such lines are split by the per-line rules
