@@ -221,6 +221,7 @@ class Source(ABC):
 
 READ_TIMEOUT = 0.2  # s the select loop waits before it looks at its stop event and retries
 HOLD_MAX = 1.0  # s: the longest chunks wait to be decoded while no reading is wanted yet
+IDLE_CHECK = 0.1  # s between two looks for silent ports (each source's ``idle`` paces itself too)
 
 
 class SelectLoop:
@@ -250,25 +251,17 @@ class SelectLoop:
 
     def run(self, sink: BatchSink, stop: threading.Event) -> None:
         self._selector = selector = selectors.DefaultSelector()
-        self._closed = {src: (0.0, False) for src in self.sources}
+        self._closed = closed = {src: (0.0, False) for src in self.sources}
+        held, heard, monotonic = self._held, self._heard, time.monotonic
+        idle_check = 0.0  # monotonic: the next look for ports silent for a read timeout
         try:
             while not stop.is_set():
-                now = time.monotonic()
-                for src, (retry_at, absent) in list(self._closed.items()):
-                    if now >= retry_at or (absent and src._present()):
-                        self._open(src)
-                wait = READ_TIMEOUT
-                if self._closed:
-                    soonest = min(retry_at for retry_at, _ in self._closed.values())
-                    wait = min(wait, max(0.0, soonest - now))
-                    if any(absent for _, absent in self._closed.values()):
-                        wait = min(wait, PRESENCE_POLL)
-                held = self._held
+                # a wake-up per epoch is most of this thread's cost: what it does each time
+                # is kept to the select, the reads and their reception times
+                wait = self._reopen_due(monotonic()) if closed else READ_TIMEOUT
                 if held:
-                    wait = min(wait, max(0.0, min(self.decode_at, held[0][2] + HOLD_MAX) - now))
-                ready = selector.select(wait)
-                now = time.monotonic()
-                for key, _ in ready:
+                    wait = min(wait, max(0.0, min(self.decode_at, held[0][2] + HOLD_MAX) - monotonic()))
+                for key, _ in selector.select(wait):
                     src = key.data
                     try:
                         chunk = src.read_chunk()
@@ -276,23 +269,40 @@ class SelectLoop:
                         self._decode(sink)  # what it gave before it went, before its parser is reset
                         self._lost(src, err)
                         continue
+                    heard[src] = received = monotonic()
                     if chunk:
-                        held.append((src, chunk, time.monotonic()))
-                    self._heard[src] = now
+                        held.append((src, chunk, received))
+                now = monotonic()
                 if held and (now >= self.decode_at or now - held[0][2] >= HOLD_MAX):
                     self._decode(sink)
-                for src, last in list(self._heard.items()):
-                    if now - last >= READ_TIMEOUT:
-                        try:
-                            src.idle()
-                        except (OSError, ValueError) as err:
-                            self._decode(sink)
-                            self._lost(src, err)
+                if now >= idle_check:
+                    idle_check = now + IDLE_CHECK
+                    for src, last in list(heard.items()):
+                        if now - last >= READ_TIMEOUT:
+                            try:
+                                src.idle()
+                            except (OSError, ValueError) as err:
+                                self._decode(sink)
+                                self._lost(src, err)
         finally:
             self._decode(sink)
             for src in list(self._heard):
                 self._close(src)
             selector.close()
+
+    def _reopen_due(self, now: float) -> float:
+        """Open the closed sources whose retry is due (or whose absent path appeared); how long
+        the select may wait before the next retry is due."""
+        for src, (retry_at, absent) in list(self._closed.items()):
+            if now >= retry_at or (absent and src._present()):
+                self._open(src)
+        wait = READ_TIMEOUT
+        if self._closed:
+            soonest = min(retry_at for retry_at, _ in self._closed.values())
+            wait = min(wait, max(0.0, soonest - now))
+            if any(absent for _, absent in self._closed.values()):
+                wait = min(wait, PRESENCE_POLL)
+        return wait
 
     def _decode(self, sink: BatchSink) -> None:
         """The held chunks, in the order read, to the sink as one batch."""

@@ -19,10 +19,12 @@ its settings changed (then the window is restored from the state database).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import queue
+import select
 import signal
 import sqlite3
 import threading
@@ -49,7 +51,9 @@ from trinav.service.status import FORMAT, alert_rows, channel_values, json_numbe
 log = logging.getLogger("trinav.service")
 
 LOOP_PERIOD = 0.05  # s: how often the loop looks at the clock while a due tick waits for its readings
-IDLE_WAIT = 0.25  # s: the longest it waits with nothing due (a stop or a reload is seen within it)
+# s: the longest it waits with nothing due, so that the clock observes what arrived at least
+# this often; a signal, an acknowledgement or a reading it asked for ends the wait at once
+IDLE_WAIT = 1.0
 # the data's clock is steady while it keeps to the monotonic rate within this between two turns
 # of the loop and readings came within SETTLE: only then may readings wait for the next tick
 STEADY_DRIFT = 0.05  # s
@@ -67,6 +71,51 @@ FIRST_OPEN_WAIT = 5.0  # s: the longest READY waits for the inputs' first open
 LOAD_SPAN_TICKS = 5  # ticks of emitted text measured before a line is judged too slow
 
 
+class Wakeup:
+    """What the loop sleeps on between turns: a pipe, woken by a byte written to it.  Its
+    write end is the process's signal wake-up descriptor too (``signal.set_wakeup_fd``): a
+    SIGTERM or SIGHUP ends the loop's wait at once, where a wait on a lock runs the handler
+    and goes back to sleep (so the loop had to look every quarter of a second)."""
+
+    def __init__(self) -> None:
+        self.read_fd, self.write_fd = os.pipe()
+        os.set_blocking(self.read_fd, False)
+        os.set_blocking(self.write_fd, False)
+        self._poll = select.poll()
+        self._poll.register(self.read_fd, select.POLLIN)
+        self._lock = threading.Lock()  # a write never meets a closed (maybe reused) descriptor
+        self._closed = False
+
+    def set(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            with contextlib.suppress(BlockingIOError):  # the pipe is full: it is readable already
+                os.write(self.write_fd, b"\0")
+
+    def wait(self, timeout: float) -> None:
+        """Until a byte is there or ``timeout`` s passed (a signal's byte included)."""
+        if not self._closed:
+            self._poll.poll(math.ceil(timeout * 1000.0))
+
+    def clear(self) -> None:
+        with self._lock:
+            while not self._closed:
+                try:
+                    if not os.read(self.read_fd, 4096):
+                        return
+                except BlockingIOError:
+                    return
+
+    def close(self) -> None:
+        """Safe to call twice; only once the signal wake-up no longer writes to it."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                os.close(self.read_fd)
+                os.close(self.write_fd)
+
+
 class InputQueue:
     """The bounded queue of readings between the input threads and the loop.  A batch (what
     the select loop read from every port in one wake-up) goes in with one lock, and the loop
@@ -75,33 +124,39 @@ class InputQueue:
     notify and the loop no wake-up), at once while one is due; a queue half full wakes it
     whatever it said.  What does not fit is dropped and its count returned."""
 
-    def __init__(self, maxsize: int) -> None:
+    def __init__(self, maxsize: int, wakeup: Wakeup | None = None) -> None:
         self.maxsize = maxsize
         self._readings: deque[Reading] = deque()
-        self._ready = threading.Condition(threading.Lock())
+        self._lock = threading.Lock()
+        self._wakeup = wakeup if wakeup is not None else Wakeup()
         self._woken = False
         self._waiting = False  # the loop waits in ``take`` and readings are to wake it
 
     def put(self, batch: Sequence[Reading]) -> list[Reading]:
         """Add ``batch``; the readings that did not fit (the newest)."""
-        with self._ready:
+        with self._lock:
             room = self.maxsize - len(self._readings)
             self._readings.extend(batch[:room] if room < len(batch) else batch)
-            if self._waiting or 2 * len(self._readings) >= self.maxsize:
+            notify = self._waiting or 2 * len(self._readings) >= self.maxsize
+            if notify:
                 self._waiting = False
-                self._ready.notify()
+        if notify:
+            self._wakeup.set()
         return list(batch[max(room, 0) :]) if room < len(batch) else []
 
     def take(self, timeout: float, wake: bool = True) -> list[Reading]:
         """Everything waiting, after waiting up to ``timeout`` for something (only for a
-        ``wake`` when ``wake`` is false) or a ``wake`` (maybe nothing)."""
-        with self._ready:
+        ``wake`` when ``wake`` is false) or a ``wake`` or a signal (maybe nothing)."""
+        with self._lock:
             held = len(self._readings)
-            if not self._woken and (not held or not wake) and 2 * held < self.maxsize and timeout > 0:
-                self._waiting = wake
-                self._ready.wait(timeout)
-                self._waiting = False
+            sleep = not self._woken and (not held or not wake) and 2 * held < self.maxsize and timeout > 0
+            self._waiting = sleep and wake
+        if sleep:  # a put or a wake from now on finds the byte it writes waiting for this
+            self._wakeup.wait(timeout)
+        with self._lock:
+            self._waiting = False
             self._woken = False
+            self._wakeup.clear()
             taken = list(self._readings)
             self._readings.clear()
         return taken
@@ -109,9 +164,9 @@ class InputQueue:
     def wake(self) -> None:
         """Let the loop's ``take`` return now (an acknowledgement came in); never from a signal
         handler, which could run while its own thread holds the lock."""
-        with self._ready:
+        with self._lock:
             self._woken = True
-            self._ready.notify()
+        self._wakeup.set()
 
     def qsize(self) -> int:
         return len(self._readings)
@@ -193,6 +248,8 @@ class Daemon:
         self._reload_requested = False
         self._started = False
         self._loads: list[LineLoad] = []
+        self._wakeup = Wakeup()  # the loop's, for its life (each generation's queue wakes it)
+        self._signal_wakeup = False  # signals write to it (``install_signal_handlers``)
         self._build(config, outputs)
 
     def _build(
@@ -206,7 +263,7 @@ class Daemon:
         self.pipeline = pipeline if pipeline is not None else Pipeline(config)
         self.sources: list[Source] = sources if sources is not None else open_sources(config.ins)
         self.outputs = outputs if outputs is not None else make_outputs(config.outputs)
-        self.readings = InputQueue(self.input_queue)
+        self.readings = InputQueue(self.input_queue, self._wakeup)
         self.ack_input = make_ack_input(config.alerts)  # ACK/ACN from outside, or None
         self.acks: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._io_stop = threading.Event()  # stops this generation's input threads (reload)
@@ -442,6 +499,9 @@ class Daemon:
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
         signal.signal(signal.SIGHUP, hangup)
+        # the signal's byte ends the loop's wait: a stop or a reload is seen at once
+        signal.set_wakeup_fd(self._wakeup.write_fd, warn_on_full_buffer=False)
+        self._signal_wakeup = True
 
     def run_forever(self) -> None:
         """The loop: readings in, ticks out, until ``stop`` is set."""
@@ -504,7 +564,9 @@ class Daemon:
             for loop_hook in self.on_loop:
                 loop_hook()
             due = pipeline.next_due()
-            wait, wake = self._wait(due, now, at, added if pending else None, last_ping, watchdog)
+            wait, wake = self._wait(
+                due, now, at, added if pending else None, last_ping, watchdog, self.keeper.retry_at
+            )
             wake = wake or not steady
             if self._ports is not None:
                 # what the ports give before the next tick is decoded when it is due, in one go
@@ -518,13 +580,15 @@ class Daemon:
         added: float | None,
         last_ping: float,
         watchdog: float | None,
+        retry_at: float | None = None,
     ) -> tuple[float, bool]:
         """How long the loop may wait before something is due, and whether readings wake it
         before that.  Before the next tick (the data's clock ``now`` was read at monotonic
         ``at`` and runs at the monotonic rate) no reading can give a result (``advance`` gives
         nothing), so they wait for the timer; from the tick on, each batch wakes the loop at
         once, so a tick goes out as soon as its readings arrive.  The drain of readings held
-        back and the watchdog's ping are due too."""
+        back, the watchdog's ping and the state store's retry (monotonic ``retry_at``) are due
+        too."""
         mono = time.monotonic()
         wake = True
         if due is None:
@@ -537,6 +601,8 @@ class Daemon:
             wait = min(wait, added + DRAIN_PERIOD - mono)
         if watchdog is not None:
             wait = min(wait, last_ping + watchdog - mono)
+        if retry_at is not None:
+            wait = min(wait, retry_at - mono)
         return max(wait, 0.0), wake
 
     def _tick(self, result: Result) -> None:
@@ -644,6 +710,10 @@ class Daemon:
             self._write_status()
         self.keeper.close()
         self.notifier.close()
+        if self._signal_wakeup:
+            signal.set_wakeup_fd(-1)
+            self._signal_wakeup = False
+        self._wakeup.close()
 
     # --- what the status shows ------------------------------------------------------------------
     def rejects(self) -> dict[str, int]:

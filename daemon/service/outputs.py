@@ -67,8 +67,12 @@ class Output(ABC):
     @abstractmethod
     def _close(self) -> None: ...
 
+    # How often the writer thread calls ``_idle`` while it has nothing to write; None: never,
+    # it sleeps until a sentence (or the end) is queued: no wake-up of its own between ticks
+    idle_period: float | None = None
+
     def _idle(self) -> None:  # noqa: B027 - an optional hook: most outputs have nothing to do
-        """Called by the writer thread when it has nothing to write (at least every 0.2 s)."""
+        """Called by the writer thread when it has nothing to write (every ``idle_period``)."""
 
     # --- policy ----------------------------------------------------------------------------
     @property
@@ -139,7 +143,7 @@ class Output(ABC):
                 reopening.opened()
             if pending is None:
                 try:
-                    pending = self._queue.get(timeout=0.2)
+                    pending = self._queue.get(timeout=self.idle_period)
                 except queue.Empty:
                     self._idle_safely()
                     continue
@@ -187,6 +191,8 @@ class Output(ABC):
                 self._queue.put(None, timeout=timeout)
             self._thread.join(timeout)
             self._stop.set()
+            with contextlib.suppress(queue.Full):  # a writer that drained a full queue since
+                self._queue.put_nowait(None)
             self._thread.join(0.5)
         if self._open_now:
             self._safe_close()
@@ -423,6 +429,8 @@ class UdpOutput(Output):
             self._drop("refused", "nobody listens at the destination")
             return False
         return True
+
+    idle_period = 0.2
 
     def _idle(self) -> None:
         """Read and discard what the destination sent back (the socket is for sending)."""

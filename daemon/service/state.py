@@ -460,6 +460,11 @@ class StateKeeper:
         """Whether a retry is due (the loop calls ``open`` then)."""
         return self.store is None and self._retry_at is not None and monotonic >= self._retry_at
 
+    @property
+    def retry_at(self) -> float | None:
+        """The monotonic time the next retry is due (None: none waits): the loop wakes for it."""
+        return self._retry_at if self.store is None else None
+
     def _failed(self, problem: str) -> None:
         delay = min(RETRY_BASE * 1.8**self._tries, RETRY_MAX)
         level = logging.DEBUG
