@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
-import selectors
+import select
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -242,7 +242,8 @@ class SelectLoop:
         self.sources = list(sources)
         self.name = "ports: " + ", ".join(src.name for src in self.sources)
         self.decode_at = 0.0  # monotonic; set by the consumer from another thread (a float: atomic)
-        self._selector: selectors.BaseSelector | None = None
+        self._poll: select.poll | None = None
+        self._by_fd: dict[int, Source] = {}  # the open sources by descriptor
         self._reopening = {src: Reopening(src.name) for src in self.sources}
         self._closed: dict[Source, tuple[float, bool]] = {}  # a closed source → (retry at, path absent)
         self._heard: dict[Source, float] = {}  # an open source → when it last gave data (or opened)
@@ -250,9 +251,11 @@ class SelectLoop:
         self._held: list[tuple[Source, bytes, float]] = []  # read, not decoded yet: (source, chunk, received)
 
     def run(self, sink: BatchSink, stop: threading.Event) -> None:
-        self._selector = selector = selectors.DefaultSelector()
+        # select.poll, not a ``selectors`` selector: its Python wrapper cost about a third of
+        # a wake-up here (≈ 20 µs of ≈ 70, docs/performance.md)
+        self._poll = poll = select.poll()
         self._closed = closed = {src: (0.0, False) for src in self.sources}
-        held, heard, monotonic = self._held, self._heard, time.monotonic
+        held, heard, by_fd, monotonic = self._held, self._heard, self._by_fd, time.monotonic
         idle_check = 0.0  # monotonic: the next look for ports silent for a read timeout
         try:
             while not stop.is_set():
@@ -261,8 +264,8 @@ class SelectLoop:
                 wait = self._reopen_due(monotonic()) if closed else READ_TIMEOUT
                 if held:
                     wait = min(wait, max(0.0, min(self.decode_at, held[0][2] + HOLD_MAX) - monotonic()))
-                for key, _ in selector.select(wait):
-                    src = key.data
+                for fd, _ in poll.poll(wait * 1000.0):  # any event: the read says what it is
+                    src = by_fd[fd]
                     try:
                         chunk = src.read_chunk()
                     except (OSError, ValueError) as err:  # DriverError is an OSError
@@ -288,7 +291,6 @@ class SelectLoop:
             self._decode(sink)
             for src in list(self._heard):
                 self._close(src)
-            selector.close()
 
     def _reopen_due(self, now: float) -> float:
         """Open the closed sources whose retry is due (or whose absent path appeared); how long
@@ -314,7 +316,7 @@ class SelectLoop:
             sink(batch)
 
     def _open(self, src: Source) -> None:
-        assert self._selector is not None
+        assert self._poll is not None
         try:
             src._open()
             fd = src.descriptor()
@@ -322,7 +324,8 @@ class SelectLoop:
             src.first_open_tried.set()
             self._closed[src] = (time.monotonic() + self._reopening[src].failed(err), src._present() is False)
             return
-        self._selector.register(fd, selectors.EVENT_READ, src)
+        self._poll.register(fd, select.POLLIN)
+        self._by_fd[fd] = src
         self._fds[src] = fd
         del self._closed[src]
         self._heard[src] = time.monotonic()
@@ -337,8 +340,10 @@ class SelectLoop:
         self._closed[src] = (time.monotonic() + backoff_delay(0), False)
 
     def _close(self, src: Source) -> None:
-        assert self._selector is not None
-        self._selector.unregister(self._fds.pop(src))
+        assert self._poll is not None
+        fd = self._fds.pop(src)
+        self._poll.unregister(fd)
+        del self._by_fd[fd]
         del self._heard[src]
         src.connected = False
         src._safe_close()

@@ -4,6 +4,8 @@ bounded; the loop then takes what waited."""
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -15,7 +17,7 @@ from test_service import wait_for
 
 from trinav.config import parse
 from trinav.core.records import Reading
-from trinav.service.daemon import Daemon, InputQueue
+from trinav.service.daemon import Daemon, InputQueue, Wakeup
 from trinav.service.notify import Notifier
 
 
@@ -153,3 +155,32 @@ def test_the_select_loop_holds_chunks_until_decode_at_then_gives_the_same_readin
         thread.join(10)
         for src in sources:
             src.shutdown()
+
+
+@pytest.mark.timeout(60)
+def test_a_signal_ends_the_loops_wait_at_once() -> None:
+    """The loop sleeps on the pipe that is the signal wake-up descriptor: a SIGTERM or SIGHUP
+    is seen as it comes, not when the wait would have ended."""
+    wakeup = Wakeup()
+    queue = InputQueue(100, wakeup)
+    handled: list[int] = []
+    previous = signal.signal(signal.SIGUSR1, lambda signum, frame: handled.append(signum))
+    previous_fd = signal.set_wakeup_fd(wakeup.write_fd, warn_on_full_buffer=False)
+    try:
+        # waits for its timer; a signal before the wait leaves its byte for it just the same
+        thread, taken = _take_in_thread(queue, 30.0, wake=False)
+        os.kill(os.getpid(), signal.SIGUSR1)
+        thread.join(10)  # far less than its 30 s: only the signal's byte can end it
+        assert not thread.is_alive() and taken == []
+        wait_for(lambda: handled == [signal.SIGUSR1], 10, "the handler run")
+        # the byte was taken with the readings: the next wait is a whole one again
+        thread, taken = _take_in_thread(queue, 30.0, wake=False)
+        thread.join(0.2)  # a bounded look, not a wait for an event: the take must still be waiting
+        assert thread.is_alive()
+        queue.wake()
+        thread.join(10)
+        assert not thread.is_alive()
+    finally:
+        signal.set_wakeup_fd(previous_fd)
+        signal.signal(signal.SIGUSR1, previous)
+        wakeup.close()

@@ -19,6 +19,9 @@ from conftest import PtyPair, Reader, trinav_cmd, write_config
 from expected import cks
 from test_service import Feeder, service, service_config, wait_for
 
+from trinav.config import parse
+from trinav.core.emitter import Sentence
+from trinav.service.outputs import make_outputs
 from trinav.tools.simulator import simulate, write_logs
 
 T = 1765620000.0
@@ -152,3 +155,31 @@ def test_every_output_writes_crlf(tmp_path: Path, pty_pair: PtyPair) -> None:
         assert data == stdout, name  # the same bytes on every output
         assert bad_lines(data) == [], (name, bad_lines(data)[:3])
     assert all(d.endswith(b"\r\n") and d.count(b"\n") == 1 for d in datagrams)  # one sentence a datagram
+
+
+@pytest.mark.timeout(60)
+def test_a_writer_sleeps_until_a_sentence_comes_and_ends_on_shutdown(tmp_path: Path) -> None:
+    """A file or serial output has nothing to do between sentences: its writer thread sleeps
+    until one is queued (no wake-up of its own), writes it, and ends when shut down."""
+    path = tmp_path / "out.nmea"
+    config = parse(
+        {
+            "ins": [{"name": f"INS-{j}", "driver": "nmea0183", "port": "/dev/null"} for j in (1, 2)],
+            "output": [{"driver": "file", "path": str(path)}],
+        },
+        str(tmp_path / "trinav.toml"),
+    )
+    (out,) = make_outputs(config.outputs)
+    assert out.idle_period is None
+    out.start()
+    try:
+        body = "PTNVA,120000.00,1,A,0.5,0.5,0.1"  # a sentence of a kind the output takes
+        text = f"${body}*{cks(body)}\r\n"
+        for k in range(3):
+            out.send([Sentence("TNVA", text)])
+            written = text.encode() * (k + 1)
+            wait_for(lambda w=written: path.exists() and path.read_bytes() == w, 10, "the sentence")
+    finally:
+        out.shutdown(timeout=10)
+    assert out._thread is not None and not out._thread.is_alive()
+    assert out.counts["sent"] == 3
