@@ -619,7 +619,8 @@ class Daemon:
         self.keeper.save(result.sample, self.pipeline.apriori, self.pipeline.alerts.snapshot())
         self.phase = "running"
         self._write_status()
-        self.notifier.status(self.status_line())
+        if self.notifier.enabled:  # the line is built only for a service manager that listens
+            self.notifier.status(self.status_line())
         for hook in self.on_tick:
             hook(result)
 
