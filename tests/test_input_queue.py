@@ -17,7 +17,7 @@ from test_service import wait_for
 
 from trinav.config import parse
 from trinav.core.records import Reading
-from trinav.service.daemon import Daemon, InputQueue, Wakeup
+from trinav.service.daemon import Daemon, InputQueue, StopEvent, Wakeup
 from trinav.service.notify import Notifier
 
 
@@ -183,4 +183,20 @@ def test_a_signal_ends_the_loops_wait_at_once() -> None:
     finally:
         signal.set_wakeup_fd(previous_fd)
         signal.signal(signal.SIGUSR1, previous)
+        wakeup.close()
+
+
+@pytest.mark.timeout(60)
+def test_stop_set_from_another_thread_ends_the_loops_wait_at_once() -> None:
+    """A timer (``trinav demo --duration``) or a test stopping the daemon: ``stop.set()`` ends
+    the loop's wait as a signal does."""
+    wakeup = Wakeup()
+    queue = InputQueue(100, wakeup)
+    stop = StopEvent(wakeup)
+    try:
+        thread, taken = _take_in_thread(queue, 30.0, wake=False)
+        threading.Timer(0.05, stop.set).start()
+        thread.join(10)  # far less than its 30 s: only the stop's byte can end it
+        assert not thread.is_alive() and taken == [] and stop.is_set()
+    finally:
         wakeup.close()

@@ -116,6 +116,24 @@ class Wakeup:
                 os.close(self.write_fd)
 
 
+class StopEvent(threading.Event):
+    """The daemon's ``stop``: set from another thread (a timer, a test) it ends the loop's
+    wait too, as a signal's byte does."""
+
+    def __init__(self, wakeup: Wakeup) -> None:
+        super().__init__()
+        self._wakeup = wakeup
+
+    def set(self) -> None:
+        super().set()
+        self._wakeup.set()
+
+    def set_by_signal(self) -> None:
+        """From a signal handler: the signal's byte has woken the loop already, and the
+        wake-up's lock may be held by the very thread the handler interrupted."""
+        super().set()
+
+
 class InputQueue:
     """The bounded queue of readings between the input threads and the loop.  A batch (what
     the select loop read from every port in one wake-up) goes in with one lock, and the loop
@@ -233,7 +251,8 @@ class Daemon:
         self.config = config
         self.clock = LiveClock()
         self.notifier = notifier if notifier is not None else Notifier.from_env()
-        self.stop = threading.Event()
+        self._wakeup = Wakeup()  # the loop's, for its life (each generation's queue wakes it)
+        self.stop = StopEvent(self._wakeup)
         self.on_tick: list[Callable[[TickResult], None]] = []
         self.on_loop: list[Callable[[], None]] = []
         self.keeper = StateKeeper(config)
@@ -248,7 +267,6 @@ class Daemon:
         self._reload_requested = False
         self._started = False
         self._loads: list[LineLoad] = []
-        self._wakeup = Wakeup()  # the loop's, for its life (each generation's queue wakes it)
         self._signal_wakeup = False  # signals write to it (``install_signal_handlers``)
         self._build(config, outputs)
 
@@ -491,7 +509,7 @@ class Daemon:
     def install_signal_handlers(self) -> None:
         def stop(signum: int, frame: FrameType | None) -> None:
             log.info("signal %s: stopping", signal.Signals(signum).name)
-            self.stop.set()
+            self.stop.set_by_signal()
 
         def hangup(signum: int, frame: FrameType | None) -> None:
             self._reload_requested = True  # done by the loop, between ticks
