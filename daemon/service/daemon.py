@@ -74,8 +74,8 @@ LOAD_SPAN_TICKS = 5  # ticks of emitted text measured before a line is judged to
 class Wakeup:
     """What the loop sleeps on between turns: a pipe, woken by a byte written to it.  Its
     write end is the process's signal wake-up descriptor too (``signal.set_wakeup_fd``): a
-    SIGTERM or SIGHUP ends the loop's wait at once, where a wait on a lock runs the handler
-    and goes back to sleep (so the loop had to look every quarter of a second)."""
+    SIGTERM or SIGHUP ends the loop's wait at once, where a wait on a lock would run the
+    handler and go back to sleep until its timeout."""
 
     def __init__(self) -> None:
         self.read_fd, self.write_fd = os.pipe()
