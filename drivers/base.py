@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
-import selectors
+import select
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -221,6 +221,7 @@ class Source(ABC):
 
 READ_TIMEOUT = 0.2  # s the select loop waits before it looks at its stop event and retries
 HOLD_MAX = 1.0  # s: the longest chunks wait to be decoded while no reading is wanted yet
+IDLE_CHECK = 0.1  # s between two looks for silent ports (each source's ``idle`` paces itself too)
 
 
 class SelectLoop:
@@ -241,7 +242,8 @@ class SelectLoop:
         self.sources = list(sources)
         self.name = "ports: " + ", ".join(src.name for src in self.sources)
         self.decode_at = 0.0  # monotonic; set by the consumer from another thread (a float: atomic)
-        self._selector: selectors.BaseSelector | None = None
+        self._poll: select.poll | None = None
+        self._by_fd: dict[int, Source] = {}  # the open sources by descriptor
         self._reopening = {src: Reopening(src.name) for src in self.sources}
         self._closed: dict[Source, tuple[float, bool]] = {}  # a closed source → (retry at, path absent)
         self._heard: dict[Source, float] = {}  # an open source → when it last gave data (or opened)
@@ -249,50 +251,60 @@ class SelectLoop:
         self._held: list[tuple[Source, bytes, float]] = []  # read, not decoded yet: (source, chunk, received)
 
     def run(self, sink: BatchSink, stop: threading.Event) -> None:
-        self._selector = selector = selectors.DefaultSelector()
-        self._closed = {src: (0.0, False) for src in self.sources}
+        # select.poll, not a ``selectors`` selector: its Python wrapper cost about a third of
+        # a wake-up here (≈ 20 µs of ≈ 70, docs/performance.md)
+        self._poll = poll = select.poll()
+        self._closed = closed = {src: (0.0, False) for src in self.sources}
+        held, heard, by_fd, monotonic = self._held, self._heard, self._by_fd, time.monotonic
+        idle_check = 0.0  # monotonic: the next look for ports silent for a read timeout
         try:
             while not stop.is_set():
-                now = time.monotonic()
-                for src, (retry_at, absent) in list(self._closed.items()):
-                    if now >= retry_at or (absent and src._present()):
-                        self._open(src)
-                wait = READ_TIMEOUT
-                if self._closed:
-                    soonest = min(retry_at for retry_at, _ in self._closed.values())
-                    wait = min(wait, max(0.0, soonest - now))
-                    if any(absent for _, absent in self._closed.values()):
-                        wait = min(wait, PRESENCE_POLL)
-                held = self._held
+                # a wake-up per epoch is most of this thread's cost: what it does each time
+                # is kept to the select, the reads and their reception times
+                wait = self._reopen_due(monotonic()) if closed else READ_TIMEOUT
                 if held:
-                    wait = min(wait, max(0.0, min(self.decode_at, held[0][2] + HOLD_MAX) - now))
-                ready = selector.select(wait)
-                now = time.monotonic()
-                for key, _ in ready:
-                    src = key.data
+                    wait = min(wait, max(0.0, min(self.decode_at, held[0][2] + HOLD_MAX) - monotonic()))
+                for fd, _ in poll.poll(wait * 1000.0):  # any event: the read says what it is
+                    src = by_fd[fd]
                     try:
                         chunk = src.read_chunk()
                     except (OSError, ValueError) as err:  # DriverError is an OSError
                         self._decode(sink)  # what it gave before it went, before its parser is reset
                         self._lost(src, err)
                         continue
+                    heard[src] = received = monotonic()
                     if chunk:
-                        held.append((src, chunk, time.monotonic()))
-                    self._heard[src] = now
+                        held.append((src, chunk, received))
+                now = monotonic()
                 if held and (now >= self.decode_at or now - held[0][2] >= HOLD_MAX):
                     self._decode(sink)
-                for src, last in list(self._heard.items()):
-                    if now - last >= READ_TIMEOUT:
-                        try:
-                            src.idle()
-                        except (OSError, ValueError) as err:
-                            self._decode(sink)
-                            self._lost(src, err)
+                if now >= idle_check:
+                    idle_check = now + IDLE_CHECK
+                    for src, last in list(heard.items()):
+                        if now - last >= READ_TIMEOUT:
+                            try:
+                                src.idle()
+                            except (OSError, ValueError) as err:
+                                self._decode(sink)
+                                self._lost(src, err)
         finally:
             self._decode(sink)
             for src in list(self._heard):
                 self._close(src)
-            selector.close()
+
+    def _reopen_due(self, now: float) -> float:
+        """Open the closed sources whose retry is due (or whose absent path appeared); how long
+        the select may wait before the next retry is due."""
+        for src, (retry_at, absent) in list(self._closed.items()):
+            if now >= retry_at or (absent and src._present()):
+                self._open(src)
+        wait = READ_TIMEOUT
+        if self._closed:
+            soonest = min(retry_at for retry_at, _ in self._closed.values())
+            wait = min(wait, max(0.0, soonest - now))
+            if any(absent for _, absent in self._closed.values()):
+                wait = min(wait, PRESENCE_POLL)
+        return wait
 
     def _decode(self, sink: BatchSink) -> None:
         """The held chunks, in the order read, to the sink as one batch."""
@@ -304,7 +316,7 @@ class SelectLoop:
             sink(batch)
 
     def _open(self, src: Source) -> None:
-        assert self._selector is not None
+        assert self._poll is not None
         try:
             src._open()
             fd = src.descriptor()
@@ -312,7 +324,8 @@ class SelectLoop:
             src.first_open_tried.set()
             self._closed[src] = (time.monotonic() + self._reopening[src].failed(err), src._present() is False)
             return
-        self._selector.register(fd, selectors.EVENT_READ, src)
+        self._poll.register(fd, select.POLLIN)
+        self._by_fd[fd] = src
         self._fds[src] = fd
         del self._closed[src]
         self._heard[src] = time.monotonic()
@@ -327,8 +340,10 @@ class SelectLoop:
         self._closed[src] = (time.monotonic() + backoff_delay(0), False)
 
     def _close(self, src: Source) -> None:
-        assert self._selector is not None
-        self._selector.unregister(self._fds.pop(src))
+        assert self._poll is not None
+        fd = self._fds.pop(src)
+        self._poll.unregister(fd)
+        del self._by_fd[fd]
         del self._heard[src]
         src.connected = False
         src._safe_close()
