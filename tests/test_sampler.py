@@ -44,6 +44,34 @@ def test_interpolates_at_the_tick() -> None:
     assert b.heading == pytest.approx(350.0 + 20.0 * 0.1 / 0.4)
 
 
+def test_due_steps_nothing_in_until_every_track_has_a_reading_after_the_tick() -> None:
+    """Live, ``due`` runs at every wake-up after the tick: while some position or heading
+    track has nothing after it and the clock is within max_age, it answers from each
+    track's newest time and leaves the readings waiting; the tick then resolves, once the
+    last track's reading comes, as if ``due`` had not been asked before."""
+    s = sampler(n=2)
+    s.start(9.5)
+    s.add(Reading(0, 9.8, 10.0, 20.0, 359.0))
+    s.add(Reading(1, 9.9, 11.0, 21.0, 350.0))
+    s.add(Reading(0, 10.2, 10.4, 20.4, 1.0))
+    assert s.due(10.25) == []  # INS 2 has nothing after the tick
+    s.add(Reading(1, 10.3, 11.0, 21.0, None))  # its position, not yet its heading
+    assert s.due(10.3) == []
+    assert s._added_rows == 4  # nothing was stepped in
+    s.add(Reading(1, 10.3, None, None, 10.0))
+    (sample,) = s.due(10.35)
+    b = sample.fixes[1]
+    assert sample.tick == 10.0 and b.heading == pytest.approx(350.0 + 20.0 * 0.1 / 0.4)
+    late = sampler(n=2)
+    late.start(9.5)
+    late.add(Reading(0, 9.8, 10.0, 20.0, 359.0))
+    late.add(Reading(1, 9.9, 11.0, 21.0, 350.0))
+    late.add(Reading(0, 10.2, 10.4, 20.4, 1.0))
+    assert late.due(10.49) == []
+    (aged,) = late.due(10.5)  # the clock at tick + max_age: INS 2's last reading is taken
+    assert aged.tick == 10.0 and aged.fixes[1].heading == 350.0
+
+
 def test_longitude_interpolated_across_the_antimeridian() -> None:
     s = sampler(n=1)
     s.start(9.5)

@@ -132,6 +132,11 @@ class Sampler:
         # since only a step moves the schedule (``start`` and ``reset_schedule`` step them first)
         self._added: list[ReadingBlock] = []
         self._added_rows = 0
+        # each track's newest time of every reading added (kept or waiting): a track's kept
+        # times never decrease, so this is its newest kept one; ``due`` reads it to tell,
+        # without a step, that no tick can resolve yet
+        self._newest = np.full(self._tracks, -math.inf)
+        self._waited_tracks = np.array(self._waited, np.int64)
 
     def first_tick_after(self, t: float) -> float:
         """The first UTC multiple of ``interval`` strictly after t."""
@@ -162,6 +167,7 @@ class Sampler:
     def add_block(self, block: ReadingBlock) -> None:
         """All readings of the block, in order; ``due`` resolves the ticks they complete."""
         if len(block):
+            self._note_newest(block)
             self._added.append(block)
             self._added_rows += len(block)
             if self._added_rows > MAX_ADDED:  # hourly ticks live: memory stays bounded
@@ -177,10 +183,23 @@ class Sampler:
         self._added, self._added_rows = [], 0
         return block
 
+    def _note_newest(self, block: ReadingBlock) -> None:
+        position = ~(np.isnan(block.lat) | np.isnan(block.lon))
+        np.maximum.at(self._newest, KINDS * block.ins[position], block.time[position])
+        heading = ~np.isnan(block.heading)
+        np.maximum.at(self._newest, KINDS * block.ins[heading] + 1, block.time[heading])
+
     def due(self, now: float) -> list[Sample]:
         """All ticks that ``now`` resolves, oldest first."""
-        if self.next_tick is not None and now < self.next_tick:
-            return []  # no tick can resolve, nor the clock lag behind
+        tick = self.next_tick
+        if tick is not None:
+            if now < tick:
+                return []  # no tick can resolve, nor the clock lag behind
+            if now < tick + self.max_age and not bool((self._newest[self._waited_tracks] > tick).all()):
+                # a position or heading track has nothing after the tick and the clock still
+                # waits for it (nor can it be far enough ahead for the catch-up): the step
+                # would resolve nothing, and the readings wait for the next one as added
+                return []
         block = self._take_added()
         samples, _ = self._step(block, np.array([len(block) - 1]), np.array([now], np.float64))
         return samples
@@ -198,6 +217,8 @@ class Sampler:
         never decreasing): the samples of every tick they resolve, oldest first, and the row
         after which each resolved."""
         self._add_now()
+        if len(block):
+            self._note_newest(block)
         return self._step(block, np.arange(len(block)), now)
 
     def reset_schedule(self, now: float) -> None:
