@@ -29,6 +29,8 @@ from trinav.core.sampler import Sampler
 
 log = logging.getLogger("trinav.core.pipeline")
 
+KeyT = TypeVar("KeyT", float, tuple[int, float])  # what orders ticks and epochs
+
 EPOCH_STEP_BACK = 5.0  # s: a fusion epoch this far ahead of the clock means the clock stepped back
 
 
@@ -152,18 +154,12 @@ class Pipeline:
             results: list[Result] = [self._tick(sample) for sample in ticks]
         else:
             samples, epoch_rows = epochs.resolve(block, now)
-            results = []
-            at_tick, at_epoch = tick_rows.tolist(), epoch_rows.tolist()
-            i = k = 0
-            while i < len(ticks) or k < len(samples):
-                if k >= len(samples) or (
-                    i < len(ticks) and (at_tick[i], ticks[i].tick) <= (at_epoch[k], samples[k].tick)
-                ):
-                    results.append(self._tick(ticks[i]))
-                    i += 1
-                else:
-                    results.append(self._epoch(samples[k]))
-                    k += 1
+            results = self._in_order(
+                ticks,
+                list(zip(tick_rows.tolist(), [t.tick for t in ticks], strict=True)),
+                samples,
+                list(zip(epoch_rows.tolist(), [e.tick for e in samples], strict=True)),
+            )
         self._note_last_readings(block)
         return results
 
@@ -184,14 +180,25 @@ class Pipeline:
             return []
         ticks = self.sampler.due(now) if next_tick is None or now >= next_tick else []
         samples = epochs.due(now) if next_epoch is None or now >= next_epoch else []
+        return self._in_order(ticks, [t.tick for t in ticks], samples, [e.tick for e in samples])
+
+    def _in_order(
+        self,
+        ticks: Sequence[Sample],
+        tick_keys: Sequence[KeyT],
+        epochs: Sequence[Sample],
+        epoch_keys: Sequence[KeyT],
+    ) -> list[Result]:
+        """The ticks and the fusion epochs run in the order of their keys (time, or the row
+        that resolved them and time), a tick before an epoch of the same key."""
         results: list[Result] = []
         i = k = 0
-        while i < len(ticks) or k < len(samples):
-            if k >= len(samples) or (i < len(ticks) and ticks[i].tick <= samples[k].tick):
+        while i < len(ticks) or k < len(epochs):
+            if k >= len(epochs) or (i < len(ticks) and tick_keys[i] <= epoch_keys[k]):
                 results.append(self._tick(ticks[i]))
                 i += 1
             else:
-                results.append(self._epoch(samples[k]))
+                results.append(self._epoch(epochs[k]))
                 k += 1
         return results
 
