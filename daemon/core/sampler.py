@@ -31,6 +31,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import pairwise
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +60,19 @@ class _Segment:
     ticks: F64  # from the pending tick on, the last one after the segment's clock
     points: I64  # the clock point at which each resolves (past the segment: later)
     resolved: int  # how many resolve within the segment
+
+
+class _Found(NamedTuple):
+    """The (track, tick) cells a sample takes a value from: flat index (track × ticks +
+    tick), track, tick time, the group at or before the tick, the last reading of the track
+    that had arrived by the tick's row, and the groups begun by then (a group end)."""
+
+    at: I64
+    k: I64
+    tick: F64
+    g0: I64
+    upto: I64
+    groups: I64
 
 
 class _Entries:
@@ -283,7 +297,7 @@ class Sampler:
         interval, max_age = self.interval, self.max_age
         lag_limit = max(CATCH_UP_TICKS * interval, 60.0)
         jumps = (np.flatnonzero(np.diff(now) > lag_limit / 2) + 1).tolist()
-        gend = entries.gbounds[np.array(self._waited) + 1][:, None]  # each waited track's end
+        gend = entries.gbounds[self._waited_tracks + 1][:, None]  # each waited track's end
         segments = []
         for start, end in pairwise([0, *jumps, points]):
             tick = self.next_tick
@@ -315,7 +329,14 @@ class Sampler:
         """Each tick's sample from what had arrived by its row: per track, the group at or
         before the tick and the one after it (a + w·(b − a), w = (tick − t0)/(t1 − t0), the
         angles' difference wrapped), else the one before, not older than ``max_age``."""
-        n_tracks, m = self._tracks, self.max_age
+        found = self._neighbours(entries, ticks, rows)
+        v0, v1 = _interpolated(entries, found, self.max_age)
+        return self._assembled(ticks, found.at, v0, v1)
+
+    def _neighbours(self, entries: _Entries, ticks: F64, rows: I64) -> _Found:
+        """The (track, tick) cells with a group at or before the tick among what had arrived
+        by the tick's row, not older than ``max_age`` (at most MAX_TRACK groups back)."""
+        n_tracks = self._tracks
         tracks = np.arange(n_tracks)[:, None]
         if entries.key.size:
             last = entries.arrived(tracks, rows[None, :])
@@ -328,35 +349,15 @@ class Sampler:
             lastc = count = before = np.zeros((n_tracks, ticks.size), np.int64)
             at = _NO_ROWS
         k, i = np.divmod(at, ticks.size)
-        tick, g0, upto, count = ticks[i], before.flat[at], lastc.flat[at], count.flat[at]
-        t0 = entries.gtime[g0]
-        fresh = (~(tick - t0 > m)).nonzero()[0]
-        at, k, tick, g0, upto, count, t0 = (
-            at[fresh],
-            k[fresh],
-            tick[fresh],
-            g0[fresh],
-            upto[fresh],
-            count[fresh],
-            t0[fresh],
-        )
-        e0 = np.minimum(entries.glast[g0], upto)
-        a0, a1 = entries.v0[e0], entries.v1[e0]
-        kind = k % KINDS
-        g1 = np.minimum(g0 + 1, entries.gtime.size - 1)
-        t1 = entries.gtime[g1]
-        between = ((g0 + 1 < count) & (kind != 2) & (t0 != tick) & ~(t1 - tick > m)).nonzero()[0]
-        e1 = np.minimum(entries.glast[g1[between]], upto[between])
-        w = (tick[between] - t0[between]) / (t1[between] - t0[between])
-        b0, b1 = a0[between], a1[between]
-        d0, d1 = entries.v0[e1] - b0, entries.v1[e1] - b1
-        heading = kind[between] == 1
-        wrapped = wrap180_array(np.where(heading, d0, d1))  # a heading's, or a longitude's
-        v0, v1 = a0.copy(), a1.copy()
-        v0[between] = b0 + w * np.where(heading, wrapped, d0)
-        lon = ~heading
-        v1[between[lon]] = b1[lon] + w[lon] * wrapped[lon]
-        # per track and tick: found, and its two values; then InsFix's five fields, per INS
+        tick, g0 = ticks[i], before.flat[at]
+        fresh = (~(tick - entries.gtime[g0] > self.max_age)).nonzero()[0]
+        at = at[fresh]
+        return _Found(at, k[fresh], tick[fresh], g0[fresh], lastc.flat[at], count.flat[at])
+
+    def _assembled(self, ticks: F64, at: I64, v0: F64, v1: F64) -> list[Sample]:
+        """The Samples of the ticks from the cells found (``at``, flat over track and tick)
+        and their two values: InsFix's five fields per INS, None where not found."""
+        n_tracks = self._tracks
         shape = (self.n_ins, KINDS, ticks.size)
         found = np.zeros(n_tracks * ticks.size, bool)
         found[at] = True
@@ -408,6 +409,32 @@ class Sampler:
         last = entries.glast[keep]
         self._key, self._time = gkey[keep], entries.gtime[keep]
         self._v0, self._v1 = entries.v0[last], entries.v1[last]
+
+
+def _interpolated(entries: _Entries, found: _Found, max_age: float) -> tuple[F64, F64]:
+    """The two values of each cell found: its group's last arrived reading, or, for a
+    position or heading with the next group arrived, after the tick and within ``max_age``,
+    a + w·(b − a), w = (tick − t0)/(t1 − t0), the heading's or the longitude's difference
+    wrapped."""
+    k, tick, g0, upto, count = found.k, found.tick, found.g0, found.upto, found.groups
+    t0 = entries.gtime[g0]
+    e0 = np.minimum(entries.glast[g0], upto)
+    a0, a1 = entries.v0[e0], entries.v1[e0]
+    kind = k % KINDS
+    g1 = np.minimum(g0 + 1, entries.gtime.size - 1)
+    t1 = entries.gtime[g1]
+    between = ((g0 + 1 < count) & (kind != 2) & (t0 != tick) & ~(t1 - tick > max_age)).nonzero()[0]
+    e1 = np.minimum(entries.glast[g1[between]], upto[between])
+    w = (tick[between] - t0[between]) / (t1[between] - t0[between])
+    b0, b1 = a0[between], a1[between]
+    d0, d1 = entries.v0[e1] - b0, entries.v1[e1] - b1
+    heading = kind[between] == 1
+    wrapped = wrap180_array(np.where(heading, d0, d1))  # a heading's, or a longitude's
+    v0, v1 = a0.copy(), a1.copy()
+    v0[between] = b0 + w * np.where(heading, wrapped, d0)
+    lon = ~heading
+    v1[between[lon]] = b1[lon] + w[lon] * wrapped[lon]
+    return v0, v1
 
 
 def _tick_run(tick: float, interval: float, until: float) -> F64:
