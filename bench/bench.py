@@ -42,6 +42,23 @@ SENTENCES = 777_600
 TRINAV = Path(sys.executable).with_name("trinav")
 
 
+def byte_compile() -> list[str]:
+    """Byte-compile trinav's modules, as an installed package has them (pip and Debian's
+    python3 packaging compile at install; an editable install run with
+    PYTHONDONTWRITEBYTECODE, as on the development machines, would otherwise compile every
+    module at every start, about 50 ms of each ``trinav analyze``).  The directories."""
+    import compileall
+    import importlib.util
+
+    dirs = []
+    for name in ("trinav", "trinav.drivers"):
+        spec = importlib.util.find_spec(name)
+        for location in (spec.submodule_search_locations or []) if spec else []:
+            compileall.compile_dir(location, quiet=1)
+            dirs.append(location)
+    return dirs
+
+
 def trinav(*args: str) -> list[str]:
     return [str(TRINAV), *args] if TRINAV.exists() else [sys.executable, "-m", "trinav.cli", *args]
 
@@ -565,6 +582,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
     info = machine()
+    info["byte-compiled"] = ", ".join(byte_compile())
     print("machine: " + "; ".join(f"{k} {v}" for k, v in info.items()))
     results: dict[str, object] = {"machine": info}
     with tempfile.TemporaryDirectory() as d:
