@@ -152,26 +152,40 @@ def deviations(
     Returns (north/east metres per INS or None, heading degrees per INS or None,
     number of INS in the position mean, number in the heading mean).  Longitude and heading
     are averaged as differences from the first valid INS, wrapped, so ±180° and 0/360° work."""
-    pos = [(i, f.lat, f.lon) for i, f in enumerate(fixes) if f.lat is not None and f.lon is not None]
-    hdg = [(i, f.heading) for i, f in enumerate(fixes) if f.heading is not None]
-    ne: list[tuple[float, float] | None] = [None] * len(fixes)
-    dh: list[float | None] = [None] * len(fixes)
-    if len(pos) >= 2:
-        lat_mean = math.fsum(p[1] for p in pos) / len(pos)
-        lon_ref = pos[0][2]
-        dlon = [wrap180(p[2] - lon_ref) for p in pos]
-        dlon_mean = math.fsum(dlon) / len(pos)
+    count = len(fixes)
+    ne: list[tuple[float, float] | None] = [None] * count
+    dh: list[float | None] = [None] * count
+    pos: list[int] = []  # the INS with a position, and their latitudes and longitudes
+    lats: list[float] = []
+    lons: list[float] = []
+    hdg: list[int] = []
+    heads: list[float] = []
+    for i, f in enumerate(fixes):
+        lat, lon, heading = f.lat, f.lon, f.heading
+        if lat is not None and lon is not None:
+            pos.append(i)
+            lats.append(lat)
+            lons.append(lon)
+        if heading is not None:
+            hdg.append(i)
+            heads.append(heading)
+    n_pos, n_hdg = len(pos), len(hdg)
+    if n_pos >= 2:
+        lat_mean = math.fsum(lats) / n_pos
+        lon_ref = lons[0]
+        dlon = [wrap180(lon - lon_ref) for lon in lons]
+        dlon_mean = math.fsum(dlon) / n_pos
         m, n = radii(lat_mean)
         east_scale = n * math.cos(lat_mean * DEG) * DEG
-        for (i, lat, _), dl in zip(pos, dlon, strict=True):
+        for i, lat, dl in zip(pos, lats, dlon, strict=True):
             ne[i] = ((lat - lat_mean) * m * DEG, (dl - dlon_mean) * east_scale)
-    if len(hdg) >= 2:
-        ref = hdg[0][1]
-        dhead = [wrap180(h - ref) for _, h in hdg]
-        mean = math.fsum(dhead) / len(hdg)
-        for (i, _), d in zip(hdg, dhead, strict=True):
+    if n_hdg >= 2:
+        ref = heads[0]
+        dhead = [wrap180(h - ref) for h in heads]
+        mean = math.fsum(dhead) / n_hdg
+        for i, d in zip(hdg, dhead, strict=True):
             dh[i] = wrap180(d - mean)
-    return ne, dh, len(pos), len(hdg)
+    return ne, dh, n_pos, n_hdg
 
 
 def _excluding(
@@ -217,6 +231,22 @@ class MaxHistory:
         return entries[0][1] if entries else None
 
 
+class _Channel:
+    """One INS's channel as each tick reads it: its window, its E history, and L's factor
+    K_P1E(P, E_h)·T(P, ν) with the (ν, E_h) it is of (stale once either differs: the
+    functions are pure in them, so a differing value is the only thing that changes it)."""
+
+    __slots__ = ("bound", "factor", "history", "nu", "widening", "window")
+
+    def __init__(self, window: ScalarWindow, history: MaxHistory) -> None:
+        self.window = window
+        self.history = history
+        self.nu: float | None = None  # ν of ``widening``
+        self.widening = 1.0  # T(P, ν)
+        self.bound: float | None = None  # E_h of ``factor`` (with ``nu``)
+        self.factor = 1.0  # K_P1E(P, E_h)·T(P, ν)
+
+
 class Estimator:
     """Per INS: a position window (x_north, x_east) and a heading window (x_hdg), and the
     kurtosis history of each channel over ``kurtosis_horizon``."""
@@ -241,11 +271,23 @@ class Estimator:
             for j in range(n_ins)
             for c in ("lat", "lon", "hdg")
         }
-        # the same histories by INS in channel order, and k by the INS counts of a tick
-        self._histories = [
-            tuple(self.kurtosis_history[(j, c)] for c in ("lat", "lon", "hdg")) for j in range(n_ins)
+        # the channels by INS in channel order, and k by the INS counts of a tick
+        history = self.kurtosis_history
+        self._channels = [
+            (
+                _Channel(self.position[j].x, history[(j, "lat")]),
+                _Channel(self.position[j].y, history[(j, "lon")]),
+                _Channel(self.heading[j], history[(j, "hdg")]),
+            )
+            for j in range(n_ins)
         ]
         self._k: dict[tuple[int, int], tuple[float, float, float]] = {}
+        # the configuration each channel reads, as plain attributes (one lookup, not two, a tick)
+        self._dof_correction = estimator.dof_correction
+        self._probability = estimator.probability
+        self._correlation_interval = estimator.correlation_interval
+        self._interval = sampling.interval
+        self._min_samples = sampling.min_samples
         # Grubbs: raw deviations u at the ticks when all INS delivered (the hat needs one n)
         self.grubbs = estimator.method == "grubbs" and n_ins >= 3
         self.raw_position = [MomentWindow(sampling.window) for _ in range(n_ins)] if self.grubbs else []
@@ -259,56 +301,55 @@ class Estimator:
         windows take nothing meanwhile.  ``InsIndices.deviation`` stays the deviation from
         the mean of all delivering INS (what the integrity test learns)."""
         t = sample.tick
-        all_ne, all_dh, _, _ = deviations(sample.fixes)
+        n_ins = self.n_ins
+        all_ne, all_dh, n_pos, n_hdg = deviations(sample.fixes)
         if excluded:
             ne, dh, n_pos, n_hdg = _excluding(all_ne, all_dh, excluded)
-        else:  # what _excluding gives for no exclusion
+        else:  # what _excluding gives for no exclusion: no deviations from fewer than two
             ne, dh = all_ne, all_dh
-            n_pos, n_hdg = len(ne) - ne.count(None), len(dh) - dh.count(None)
+            if n_pos < 2:
+                n_pos = 0
+            if n_hdg < 2:
+                n_hdg = 0
         k = self._k.get((n_pos, n_hdg))
         if k is None:
             cfg = self.cfg
             k = self._k[(n_pos, n_hdg)] = (cfg.k("lat", n_pos), cfg.k("lon", n_pos), cfg.k("hdg", n_hdg))
         k_lat, k_lon, k_hdg = k
-        pair = self.n_ins >= 3 and (n_pos == 2 or n_hdg == 2)
+        pair = n_ins >= 3 and (n_pos == 2 or n_hdg == 2)
         share = self._pair_shares(ne, dh, n_pos, n_hdg) if pair else None
-        for j in range(self.n_ins):
-            pw, hw = self.position[j], self.heading[j]
+        position, heading = self.position, self.heading
+        for j in range(n_ins):
+            pw, hw = position[j], heading[j]
             pw.expire(t)
             hw.expire(t)
-            f = share[j] if share is not None else (1.0, 1.0, 1.0)
             d = ne[j]
-            if d is not None:
-                pw.push(t, (k_lat * f[0] * d[0], k_lon * f[1] * d[1]))
             h = dh[j]
-            if h is not None:
-                hw.push(t, k_hdg * f[2] * h)
-        hat: list[list[tuple[float, bool] | None]] | None = None
-        shares: list[tuple[float, float, float]] | None = None
+            if share is None:  # a share of 1: k·f·x is k·x to the bit
+                if d is not None:
+                    pw.push(t, (k_lat * d[0], k_lon * d[1]))
+                if h is not None:
+                    hw.push(t, k_hdg * h)
+            else:
+                f = share[j]
+                if d is not None:
+                    pw.push(t, (k_lat * f[0] * d[0], k_lon * f[1] * d[1]))
+                if h is not None:
+                    hw.push(t, k_hdg * f[2] * h)
+        indices = self._indices
         if self.grubbs:
             hat = self._grubbs_update(t, ne, dh, n_pos, n_hdg)
             shares = _hat_shares(hat)
-        out = [
-            self._indices(
-                j,
-                t,
-                all_ne[j] is not None,
-                all_dh[j] is not None,
-                all_ne[j],
-                all_dh[j],
-                hat[j] if hat else None,
-                pair,
-                shares[j] if shares else (1.0, 1.0, 1.0),
-            )
-            for j in range(self.n_ins)
-        ]
-        if n_pos == self.n_ins >= 3:  # the ratio a later two-INS stretch is apportioned by
+            out = [indices(j, t, all_ne[j], all_dh[j], pair, hat[j], shares[j]) for j in range(n_ins)]
+        else:
+            out = [indices(j, t, all_ne[j], all_dh[j], pair) for j in range(n_ins)]
+        if n_pos == n_ins >= 3:  # the ratio a later two-INS stretch is apportioned by
             for ix in out:
                 if ix.valid:
                     self.three_ins_sigma[ix.ins] = [ix.lat.rmse, ix.lon.rmse, self.three_ins_sigma[ix.ins][2]]
-        if n_hdg == self.n_ins >= 3:
+        if n_hdg == n_ins >= 3:
             for ix in out:
-                if ix.valid and ix.hdg.rmse is not None and ix.hdg.n >= self.sampling.min_samples:
+                if ix.valid and ix.hdg.rmse is not None and ix.hdg.n >= self._min_samples:
                     self.three_ins_sigma[ix.ins][2] = ix.hdg.rmse
         return out
 
@@ -374,69 +415,85 @@ class Estimator:
         self,
         j: int,
         t: float,
-        has_position: bool,
-        has_heading: bool,
         ne: tuple[float, float] | None,
         dh: float | None,
+        pair: bool,
         hat: list[tuple[float, bool] | None] | None = None,
-        pair: bool = False,
         shares: tuple[float, float, float] = (1.0, 1.0, 1.0),
     ) -> InsIndices:
-        pw, hw = self.position[j], self.heading[j]
-        min_n = self.sampling.min_samples
-        h = hat or (None, None, None)
-        histories = self._histories[j]
-        north, east = pw.x, pw.y
-        lat = self._channel(histories[0], t, north, has_position, h[0], shares[0])
-        lon = self._channel(histories[1], t, east, has_position, h[1], shares[1])
-        hdg = self._channel(histories[2], t, hw, has_heading, h[2], shares[2])
-        r = None
+        """INS j's indices at tick t from its windows; ``ne`` and ``dh`` its deviations from
+        the mean of all delivering INS (None: not delivering)."""
+        lat_ch, lon_ch, hdg_ch = self._channels[j]
+        has_position = ne is not None
+        channel = self._channel
+        if hat is None:
+            lat = channel(lat_ch, t, has_position)
+            lon = channel(lon_ch, t, has_position)
+            hdg = channel(hdg_ch, t, dh is not None)
+        else:
+            lat = channel(lat_ch, t, has_position, hat[0], shares[0])
+            lon = channel(lon_ch, t, has_position, hat[1], shares[1])
+            hdg = channel(hdg_ch, t, dh is not None, hat[2], shares[2])
+        north, east = lat_ch.window, lon_ch.window
         n = north.count
+        min_n = self._min_samples
         s2_north, s2_east = north.s2, east.s2
+        r = None
         if n >= min_n and s2_north > 0 and s2_east > 0:
-            r = max(-1.0, min(1.0, pw.sxy / math.sqrt(s2_north * s2_east)))
+            r = self.position[j].sxy / math.sqrt(s2_north * s2_east)
+            # max(−1, min(1, r)) as comparisons (the builtins' calls cost more; NaN → 1 alike)
+            if not r < 1.0:
+                r = 1.0
+            elif not r > -1.0:
+                r = -1.0
         return InsIndices(
-            ins=j,
-            tick=t,
-            n=n,
-            valid=has_position and n >= min_n,
-            lat=lat,
-            lon=lon,
-            hdg=hdg,
-            correlation=r,
-            deviation=(ne[0] if ne else None, ne[1] if ne else None, dh),
-            pair=pair and (ne is not None or dh is not None),
+            j,
+            t,
+            n,
+            has_position and n >= min_n,
+            lat,
+            lon,
+            hdg,
+            r,
+            (ne[0], ne[1], dh) if ne is not None else (None, None, dh),
+            pair and (has_position or dh is not None),
         )
 
     def _channel(
         self,
-        history: MaxHistory,
+        channel: _Channel,
         t: float,
-        window: ScalarWindow,
         present: bool,
         hat: tuple[float, bool] | None = None,
         dof_share: float = 1.0,
     ) -> ChannelIndices:
-        cfg = self.cfg
+        window = channel.window
         n, s2 = window.count, window.s2
-        dof = n - cfg.dof_correction
-        rmse = math.sqrt(max(s2, 0.0) / dof) if dof > 0 else None
+        dof = n - self._dof_correction
+        # max(s2, 0.0) as a comparison (the builtin's call costs more; NaN and −0.0 alike)
+        rmse = math.sqrt((0.0 if s2 < 0.0 else s2) / dof) if dof > 0 else None
         clamped = False
         if hat is not None:
             rmse, clamped = hat
         kurtosis = n * window.s4 / (s2 * s2) - 3.0 if s2 > 0 and n >= 2 else None
-        if present and kurtosis is not None and n >= self.sampling.min_samples:
+        history = channel.history
+        if present and kurtosis is not None and n >= self._min_samples:
             history.push(t, kurtosis)
         bound = history.maximum(t)
         limiting = nu = None
         if rmse is not None and bound is not None:
-            if cfg.correlation_interval is not None:
-                nu = effective_dof(n, self.sampling.interval, cfg.correlation_interval)
+            if self._correlation_interval is not None:
+                nu = effective_dof(n, self._interval, self._correlation_interval)
             else:
                 nu = window.dof(autocorrelation_dof)
             nu *= dof_share
-            widening = prediction_factor(cfg.probability, nu)
-            limiting = pearson_quantile(cfg.probability, bound) * widening * rmse
+            if nu != channel.nu or bound != channel.bound:  # as the functions' caches compare
+                if nu != channel.nu:
+                    channel.widening = prediction_factor(self._probability, nu)
+                    channel.nu = nu
+                channel.factor = pearson_quantile(self._probability, bound) * channel.widening
+                channel.bound = bound
+            limiting = channel.factor * rmse
         return ChannelIndices(n, rmse, kurtosis, bound, limiting, clamped, nu)
 
 
