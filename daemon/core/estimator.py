@@ -51,8 +51,9 @@ def pearson_quantile(probability: float, kurtosis: float) -> float:
     """K_P1E: two-sided P-quantile, in units of σ, of the symmetric Pearson law with excess
     kurtosis E (docs/method.md): E < 0 → beta(a, a), a = (−6/E − 3)/2; E = 0 → normal;
     E > 0 → Student t with ν = 4 + 6/E scaled to unit variance."""
-    # scipy (0.25 s to import) where it is used: the C inverse CDFs under scipy.stats' ppf
-    from scipy import special  # type: ignore[import-untyped]  # no stubs
+    # scipy (0.25 s to import) where it is used: the C inverse CDFs under scipy.stats' ppf,
+    # through their scalar (Cython) entry points, the same functions without a ufunc's overhead
+    from scipy.special import cython_special as special  # type: ignore[import-untyped]  # no stubs
 
     p = (1.0 + probability) / 2.0
     e = max(kurtosis, KURTOSIS_MIN)
@@ -71,7 +72,7 @@ def prediction_factor(probability: float, dof: float) -> float:
     """T = t_ν((1 + P)/2) / z((1 + P)/2), ν at least 1: how much wider than its known-σ
     value a two-sided P bound must be when σ is an RMS estimated with ν degrees of freedom,
     for its content to be P on average (for a normal error e and s² ~ σ²·χ²_ν/ν, e/s ~ t_ν)."""
-    from scipy import special
+    from scipy.special import cython_special as special
 
     p = (1.0 + probability) / 2.0
     return float(special.stdtrit(max(dof, 1.0), p)) / float(special.ndtri(p))
