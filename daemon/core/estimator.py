@@ -344,14 +344,16 @@ class Estimator:
             out = [indices(j, t, all_ne[j], all_dh[j], pair, hat[j], shares[j]) for j in range(n_ins)]
         else:
             out = [indices(j, t, all_ne[j], all_dh[j], pair) for j in range(n_ins)]
+        three_ins_sigma = self.three_ins_sigma
         if n_pos == n_ins >= 3:  # the ratio a later two-INS stretch is apportioned by
             for ix in out:
                 if ix.valid:
-                    self.three_ins_sigma[ix.ins] = [ix.lat.rmse, ix.lon.rmse, self.three_ins_sigma[ix.ins][2]]
+                    sigma = three_ins_sigma[ix.ins]
+                    sigma[0], sigma[1] = ix.lat.rmse, ix.lon.rmse
         if n_hdg == n_ins >= 3:
             for ix in out:
                 if ix.valid and ix.hdg.rmse is not None and ix.hdg.n >= self._min_samples:
-                    self.three_ins_sigma[ix.ins][2] = ix.hdg.rmse
+                    three_ins_sigma[ix.ins][2] = ix.hdg.rmse
         return out
 
     def _pair_shares(
