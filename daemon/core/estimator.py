@@ -108,7 +108,10 @@ def autocorrelation_dof(values: Sequence[float] | npt.NDArray[np.float64]) -> fl
     there (docs/method.md)."""
     n = len(values)
     x = np.asarray(values, dtype=np.float64)
-    c0 = float(np.dot(x, x))
+    # Σx² by numpy's own pairwise sum, not BLAS: OpenBLAS's ddot splits a window of over
+    # 10,000 values across its threads (waking them costs 8–14 ms a call on a loaded
+    # machine, against 0.05 ms on one) and its last bits depend on the thread count
+    c0 = float(np.add.reduce(x * x))
     if n < 3 or c0 <= 0.0:
         return float(max(n, 1))
     size = fft_length(2 * n - 1)  # zeros past 2n − 1 leave every lag's sum as it is
