@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -45,9 +46,12 @@ def checksum(body: str | bytes) -> int:
     return folded & 0xFF
 
 
+_TAILS = tuple(f"*{value:02X}\r\n" for value in range(256))  # '*hh' + CRLF of each checksum
+
+
 def frame(body: str) -> str:
     """'$' + body + '*hh' + CRLF; body is the text between '$' and '*'."""
-    return f"${body}*{checksum(body):02X}\r\n"
+    return "$" + body + _TAILS[checksum(body)]
 
 
 def unframe(line: str) -> str:
@@ -181,9 +185,16 @@ def _text_or(render: Callable[[Any], str]) -> Callable[[object], str]:
     return one
 
 
+# The kinds whose renderer, for any value that is not None, is one '%' conversion, apart from
+# what a rendered line shows (a non-finite number, a negative zero; _render_fields): a
+# sentence of them is one '%' of a template, not one call a field.  A number kind given text
+# (a parsed line rendered back) makes the '%' fail, and the fields render one by one.
+_CONVERSION = {"int": "%d", "id3": "%03d", "str": "%s", **{f"f{d}": f"%.{d}f" for d in range(1, 5)}}
+
+
 def _fixed(decimals: int) -> Callable[[object], str]:
     """Fixed decimals, '-0.00' as '0.00', non-finite as empty; the hot path of every tick."""
-    fmt = f"{{:.{decimals}f}}".format
+    conversion = _CONVERSION[f"f{decimals}"]
     negative_zero = "-0." + "0" * decimals
     zero = negative_zero[1:]
     isfinite = math.isfinite
@@ -195,7 +206,7 @@ def _fixed(decimals: int) -> Callable[[object], str]:
             return value
         if not isfinite(value):  # type: ignore[arg-type]  # a number by the renderers' contract
             return ""
-        text: str = fmt(value)
+        text: str = conversion % value
         return zero if text == negative_zero else text
 
     return one
@@ -214,20 +225,80 @@ _RENDER: dict[str, Callable[[object], str]] = {
 }
 
 
-Plan = tuple[tuple[Callable[[object], str], object], ...]  # (renderer, default) per field
+_NEGATIVE_ZERO = re.compile(r",-0\.0+(?=,|$)")  # a whole field '-0.00' (of a '%.2f')
+_PERCENT_FAILS = (TypeError, ValueError, OverflowError)  # a value '%' does not convert
 
 
-def _plan(fields: tuple[Field, ...]) -> Plan:
-    return tuple((_RENDER[f.kind], f.default) for f in fields)
+@dataclass(frozen=True, slots=True)
+class _Template:
+    text: str  # '%s' (the address), then each field's conversion or constant text
+    renders: tuple[tuple[int, Callable[[object], str]], ...]  # (argument, renderer) rendered first
+
+
+class Plan:
+    """How one sentence's fields render: each field's renderer and default, and the '%'
+    templates of the patterns of absent fields met so far (a handful a sentence)."""
+
+    __slots__ = ("_templates", "complete", "fields")
+
+    def __init__(self, fields: tuple[Field, ...]) -> None:
+        self.fields = tuple((_RENDER[f.kind], f.default, f.kind) for f in fields)
+        self._templates: dict[tuple[bool, ...], _Template] = {}
+        self.complete = self.template((False,) * len(fields))  # every field given
+
+    def template(self, absent: tuple[bool, ...]) -> _Template:
+        """The template of the address and the fields, with ``absent`` (one flag a field)
+        marking those given as None: each is its default's rendering in the text."""
+        found = self._templates.get(absent)
+        if found is not None:
+            return found
+        parts, renders = ["%s"], []
+        argument = 1  # the address is the first
+        for (render, default, kind), none in zip(self.fields, absent, strict=True):
+            if none:
+                parts.append(render(default).replace("%", "%%"))  # a constant of the sentence
+                continue
+            if kind in _CONVERSION:
+                parts.append(_CONVERSION[kind])
+            else:  # time, date, coordinates, angles: the field's own renderer, into a '%s'
+                renders.append((argument, render))
+                parts.append("%s")
+            argument += 1
+        made = self._templates[absent] = _Template(",".join(parts), tuple(renders))
+        return made
+
+
+def _render_each(address: str, plan: Plan, values: Sequence[object]) -> str:
+    """The body of ``address`` and the fields, field by field: the rule the template follows."""
+    parts = [address]
+    append = parts.append
+    for (render, default, _), value in zip(plan.fields, values, strict=True):
+        append(render(default if value is None else value))
+    return ",".join(parts)
 
 
 def _render_fields(address: str, plan: Plan, values: Sequence[object]) -> str:
-    """The framed line of ``address`` and one value per field, in the fields' order."""
-    parts = [address]
-    append = parts.append
-    for (render, default), value in zip(plan, values, strict=True):
-        append(render(default if value is None else value))
-    line = frame(",".join(parts))
+    """The framed line of ``address`` and one value per field, in the fields' order.
+
+    One '%' of the plan's template for the fields absent; the fields one by one
+    (``_render_each``) where the template's line is not theirs: a value '%' refuses, a
+    non-finite number ('nan', 'inf': an empty field) or a negative zero ('0.00') in it."""
+    if None in values:
+        template = plan.template(tuple([value is None for value in values]))
+        args = [address, *[value for value in values if value is not None]]
+    else:
+        template = plan.complete
+        args = [address, *values]
+    for i, render in template.renders:
+        args[i] = render(args[i])
+    body: str | None
+    try:
+        body = template.text % tuple(args)
+    except _PERCENT_FAILS:
+        body = None
+    if body is None or "nan" in body or "inf" in body or ("-0." in body and _NEGATIVE_ZERO.search(body)):
+        body = _render_each(address, plan, values)
+    line = frame(body)
     if len(line) > MAX_SENTENCE:
         raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
     return line
@@ -254,7 +325,7 @@ class SentenceSpec:
     names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "plan", _plan(self.fields))
+        object.__setattr__(self, "plan", Plan(self.fields))
         object.__setattr__(self, "names", tuple(f.name for f in self.fields))
 
     def address(self, manufacturer: str) -> str:
@@ -286,7 +357,7 @@ class StandardSpec:
     names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "plan", _plan(self.fields))
+        object.__setattr__(self, "plan", Plan(self.fields))
         object.__setattr__(self, "names", tuple(f.name for f in self.fields))
 
     def render(self, talker: str, values: Mapping[str, object]) -> str:
