@@ -133,6 +133,9 @@ class Alerts:
         self._alc_sequence = 0
         self._alc_sent = -float("inf")
         self._acknowledgeable = config.ack_input is not None
+        # the conditions the states were last set to: every alert named there has its state
+        # (or was never raised, when off) until a restore; the same again changes nothing
+        self._applied: dict[AlertKind, bool] | None = None
 
     def active(self) -> list[AlertKind]:
         return [k for k, s in self.states.items() if s.active]
@@ -145,6 +148,8 @@ class Alerts:
     def update(self, t: float, conditions: dict[AlertKind, bool]) -> list[tuple[str, str]]:
         """Set the conditions known at ``t``; returns (kind, line) of what changed and of the
         repetitions due.  An alert not named keeps its state."""
+        if conditions == self._applied:
+            return self.repeat(t)
         out: list[tuple[str, str]] = []
         for kind, on in conditions.items():
             state = self.states.get(kind)
@@ -163,6 +168,7 @@ class Alerts:
             state.active = on
             state.changed = t
             out.append(self._change(kind, state, t))
+        self._applied = dict(conditions)
         out.extend(self.repeat(t))  # what was just sent has sent == t: not due again
         return out
 
@@ -272,6 +278,7 @@ class Alerts:
         ``repeat``.  An alert whose text changed with the configuration (a new alert_limit_m)
         is matched by its ALR identifier when it is next evaluated."""
         self._sequence = int(saved.get("sequence", 0)) % 10
+        self._applied = None
         for entry in saved.get("alerts", []):
             kind = AlertKind(**entry["kind"])
             self.states[kind] = _State(

@@ -96,6 +96,16 @@ class Pipeline:
             alert_kinds.limit_exceeded(j, config.alerts.alert_limit_m) for j in range(1, n + 1)
         ]
         self._alert_clamped = [alert_kinds.clamped(j) for j in range(1, n + 1)]
+        # the alerts _conditions sets at every tick, in its order, and its last answer:
+        # the same flags again give the same mapping, not a new one to build and compare
+        ordered: list[AlertKind] = []
+        for j in range(n):
+            ordered += (self._alert_ins_invalid[j], self._alert_limit[j], self._alert_clamped[j])
+        if n >= 3:
+            ordered.append(alert_kinds.FEWER_THAN_THREE)
+        self._alert_kinds = (*ordered, alert_kinds.FEWER_THAN_TWO)
+        self._alert_flags: tuple[bool, ...] = ()
+        self._alert_conditions: dict[AlertKind, bool] = {}
         self.epochs: Sampler | None = None
         self.kinds: frozenset[str] = frozenset()
         if kinds is None:
@@ -248,26 +258,31 @@ class Pipeline:
     def _conditions(
         self, sample: Sample, indices: list[InsIndices], marks: list[str]
     ) -> dict[AlertKind, bool]:
-        delivering = [f.lat is not None and f.lon is not None for f in sample.fixes]
+        """Each alert's condition at this tick (none before some INS delivered)."""
         if not self._started:
-            self._started = any(delivering)
+            self._started = any(f.lat is not None and f.lon is not None for f in sample.fixes)
             if not self._started:
                 return {}
-        valid = sum(1 for d, m in zip(delivering, marks, strict=True) if d and m != INVALID)
         limit = self.config.alerts.alert_limit_m
-        conditions: dict[AlertKind, bool] = {}
-        for j, ix in enumerate(indices):
-            conditions[self._alert_ins_invalid[j]] = marks[j] == INVALID
-            shown = ix.valid and marks[j] != INVALID
-            lim = max(ix.lat.limiting_error or 0.0, ix.lon.limiting_error or 0.0)
-            conditions[self._alert_limit[j]] = shown and lim > limit
-            conditions[self._alert_clamped[j]] = shown and (
-                ix.lat.clamped or ix.lon.clamped or ix.hdg.clamped
+        flags: list[bool] = []
+        valid = 0
+        for fix, ix, mark in zip(sample.fixes, indices, marks, strict=True):
+            invalid = mark == INVALID
+            valid += fix.lat is not None and fix.lon is not None and not invalid
+            shown = ix.valid and not invalid
+            lat, lon = ix.lat, ix.lon
+            flags += (
+                invalid,
+                shown and max(lat.limiting_error or 0.0, lon.limiting_error or 0.0) > limit,
+                shown and (lat.clamped or lon.clamped or ix.hdg.clamped),
             )
         if len(indices) >= 3:
-            conditions[alert_kinds.FEWER_THAN_THREE] = valid < 3
-        conditions[alert_kinds.FEWER_THAN_TWO] = valid < 2
-        return conditions
+            flags.append(valid < 3)
+        flags.append(valid < 2)
+        if tuple(flags) != self._alert_flags:
+            self._alert_flags = tuple(flags)
+            self._alert_conditions = dict(zip(self._alert_kinds, flags, strict=True))
+        return self._alert_conditions
 
     def update_apriori(self, indices: list[InsIndices]) -> None:
         min_n = self.config.sampling.min_samples
