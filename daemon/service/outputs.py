@@ -124,9 +124,14 @@ class Output(ABC):
         if not self._open_now:
             self._open()
             self._open_now = True
-        for s in sentences:
-            if self.accepts(s) and self._write(self.encode(s)):
-                self.counts["sent"] += 1
+        texts = [self.encode(s) for s in sentences if self.accepts(s)]
+        if texts:
+            self.counts["sent"] += self._write_through(texts)
+
+    def _write_through(self, texts: list[str]) -> int:
+        """Offline: write these sentences in order, each whole; how many were written.  A
+        stream output writes them at once (one write and one flush a tick, not a sentence)."""
+        return sum(1 for text in texts if self._write(text))
 
     def _run(self) -> None:
         reopening = Reopening(self.name, log)
@@ -199,7 +204,15 @@ class Output(ABC):
             self._open_now = False
 
 
-class StdoutOutput(Output):
+class _StreamOutput(Output):
+    """An output that takes any text whole (a stream, not datagrams or a paced line)."""
+
+    def _write_through(self, texts: list[str]) -> int:
+        self._write("".join(texts))
+        return len(texts)
+
+
+class StdoutOutput(_StreamOutput):
     """The sentences as they are, CRLF-terminated, on the process's standard output."""
 
     def _open(self) -> None:
@@ -223,7 +236,7 @@ class StdoutOutput(Output):
         pass
 
 
-class FileOutput(Output):
+class FileOutput(_StreamOutput):
     def __init__(self, name: str, config: OutputConfig) -> None:
         super().__init__(name, config)
         self._fh: IO[str] | None = None
