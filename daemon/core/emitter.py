@@ -15,12 +15,13 @@ and D, empty for V.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 from trinav.core.fusion import ellipse
 from trinav.core.records import DOUBTFUL, INVALID, FusedFix, InsIndices
-from trinav.core.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP, VTG, hhmmss
+from trinav.core.sentences import GGA, GST, HDT, RMC, THS, TNVA, TNVL, TNVP, VTG, ddmmyy, hhmmss
 
 Apriori = tuple[float | None, float | None, float | None]
 
@@ -61,11 +62,19 @@ class Emitter:
         self.talker = talker
         self._addresses = (TNVA.address(manufacturer), TNVL.address(manufacturer), TNVP.address(manufacturer))
         self._time: tuple[float, str] | None = None  # the last tick's hhmmss: a tick's sentences share it
+        self._date: tuple[int, str] | None = None  # the last UTC day's ddmmyy
 
     def _hhmmss(self, tick: float) -> str:
         cached = self._time
         if cached is None or cached[0] != tick:
             cached = self._time = (tick, hhmmss(tick))
+        return cached[1]
+
+    def _ddmmyy(self, t: float) -> str:
+        day = math.floor(t) // 86_400  # what ddmmyy reads of t: the UTC day of its whole second
+        cached = self._date
+        if cached is None or cached[0] != day:
+            cached = self._date = (day, ddmmyy(t))
         return cached[1]
 
     def render(
@@ -88,11 +97,12 @@ class Emitter:
         """GGA, RMC (position, SOG/COG), VTG (SOG/COG), HDT, THS (heading), then GST (position
         accuracy) of the fused fix, those asked for."""
         t, talker = fix.time, self.talker
+        time = self._hhmmss(t)  # the epoch's sentences share it (and a tick's at the same time)
         out: list[Sentence] = []
         if fix.lat is not None:  # GGA before RMC: gpsd 3.22 loses the fix mode the other way round
             if "GGA" in kinds:
                 values: dict[str, object] = {
-                    "time": t,
+                    "time": time,
                     "lat": fix.lat,
                     "lon": fix.lon,
                     "quality": GGA_QUALITY,
@@ -102,13 +112,13 @@ class Emitter:
                 out.append(Sentence("GGA", GGA.render(talker, values), t))
             if "RMC" in kinds:
                 values = {
-                    "time": t,
+                    "time": time,
                     "status": "A",
                     "lat": fix.lat,
                     "lon": fix.lon,
                     "sog": fix.sog,
                     "cog": fix.cog,
-                    "date": t,
+                    "date": self._ddmmyy(t),
                     "mode": RMC_MODE,
                 }
                 out.append(Sentence("RMC", RMC.render(talker, values), t))
@@ -129,7 +139,7 @@ class Emitter:
         if fix.lat is not None and "GST" in kinds and fix.cov_ne is not None:
             major, minor, orientation = ellipse(fix.cov_ne)
             values = {
-                "time": t,
+                "time": time,
                 "major": major,
                 "minor": minor,
                 "orientation": orientation,

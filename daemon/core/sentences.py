@@ -332,8 +332,7 @@ class SentenceSpec:
         return f"P{manufacturer}{self.suffix}"
 
     def render(self, manufacturer: str, values: Mapping[str, object]) -> str:
-        get = values.get
-        return _render_fields(self.address(manufacturer), self.plan, [get(name) for name in self.names])
+        return _render_fields(self.address(manufacturer), self.plan, list(map(values.get, self.names)))
 
     def render_row(self, address: str, row: Sequence[object]) -> str:
         """``render`` of the values given in the fields' order (None: absent), at an
@@ -361,8 +360,7 @@ class StandardSpec:
         object.__setattr__(self, "names", tuple(f.name for f in self.fields))
 
     def render(self, talker: str, values: Mapping[str, object]) -> str:
-        get = values.get
-        return _render_fields(f"{talker}{self.formatter}", self.plan, [get(name) for name in self.names])
+        return _render_fields(talker + self.formatter, self.plan, list(map(values.get, self.names)))
 
     def parse(self, line: str) -> tuple[str, dict[str, object]]:
         """(talker, values) of a line of this formatter; raises SentenceError."""
