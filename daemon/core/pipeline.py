@@ -291,10 +291,9 @@ class Pipeline:
                 continue
             prior = self.apriori[ix.ins]
             for c, channel in enumerate((ix.lat, ix.lon, ix.hdg)):
-                if channel.rmse is None or channel.n < min_n:
-                    continue
-                if prior[c] is None or channel.rmse > prior[c]:  # type: ignore[operator]  # None ruled out just before; mypy does not narrow indexed or generated values
-                    prior[c] = channel.rmse
+                rmse, known = channel.rmse, prior[c]
+                if rmse is not None and channel.n >= min_n and (known is None or rmse > known):
+                    prior[c] = rmse
 
 
 def merged(streams: Sequence[Iterable[Reading]]) -> Iterable[Reading]:
