@@ -277,11 +277,19 @@ def _render_each(address: str, plan: Plan, values: Sequence[object]) -> str:
     return ",".join(parts)
 
 
+def _emitted(body: str) -> str:
+    """The framed line of a sentence trinav emits, refused when longer than MAX_SENTENCE."""
+    line = frame(body)
+    if len(line) > MAX_SENTENCE:
+        raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
+    return line
+
+
 def _render_fields(address: str, plan: Plan, values: Sequence[object]) -> str:
     """The framed line of ``address`` and one value per field, in the fields' order.
 
     One '%' of the plan's template for the fields absent; the fields one by one
-    (``_render_each``) where the template's line is not theirs: a value '%' refuses, a
+    (``_render_each``) where the template's text is not theirs: a value '%' refuses, a
     non-finite number ('nan', 'inf': an empty field) or a negative zero ('0.00') in it."""
     if None in values:
         template = plan.template(tuple([value is None for value in values]))
@@ -296,12 +304,9 @@ def _render_fields(address: str, plan: Plan, values: Sequence[object]) -> str:
         body = template.text % tuple(args)
     except _PERCENT_FAILS:
         body = None
-    if body is None or "nan" in body or "inf" in body or ("-0." in body and _NEGATIVE_ZERO.search(body)):
+    if body is None or "nan" in body or "inf" in body or ("-0.0" in body and _NEGATIVE_ZERO.search(body)):
         body = _render_each(address, plan, values)
-    line = frame(body)
-    if len(line) > MAX_SENTENCE:
-        raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
-    return line
+    return _emitted(body)
 
 
 def _parse_fields(parts: list[str], fields: tuple[Field, ...], line: str) -> dict[str, object]:
@@ -588,10 +593,7 @@ def render_alc(talker: str, sequence: int, entries: list[Mapping[str, object]]) 
     for number, chunk in enumerate(chunks, start=1):
         fields = [f"{talker}ALC", f"{len(chunks):02d}", f"{number:02d}", f"{sequence:02d}", str(len(chunk))]
         fields += [f.render(entry.get(f.name)) for entry in chunk for f in ALC_ENTRY]
-        line = frame(",".join(fields))
-        if len(line) > MAX_SENTENCE:
-            raise SentenceError(f"rendered sentence longer than {MAX_SENTENCE}: {line!r}")
-        lines.append(line)
+        lines.append(_emitted(",".join(fields)))
     return lines
 
 
