@@ -127,12 +127,15 @@ class Tails:
     t, ν = 5: median 0.9 at 144 samples where the law's is 3) and scatters on normal errors
     (±0.4), both of which a pool of thousands of samples does far less."""
 
-    __slots__ = ("count", "s2", "s4")
+    __slots__ = ("_rounded", "count", "s2", "s4")
 
     def __init__(self) -> None:
         self.count = [0, 0]
         self.s2 = [0.0, 0.0]
         self.s4 = [0.0, 0.0]
+        # (count, round1(kurtosis)) per group: valid while the count is the same (each value
+        # added changes it), so the statistics that share the pool compute it once a tick
+        self._rounded: list[tuple[int, float | None]] = [(-1, None), (-1, None)]
 
     def add(self, c: int, z: float) -> None:
         g = 1 if c == 2 else 0
@@ -147,6 +150,16 @@ class Tails:
         if n < TAIL_SAMPLES or self.s2[g] <= 0.0:
             return None
         return n * self.s4[g] / (self.s2[g] * self.s2[g]) - 3.0
+
+    def rounded_kurtosis(self, g: int) -> float | None:
+        """``round1(kurtosis)`` of group g (0 the position channels, 1 the heading): the
+        kurtosis the thresholds are taken at."""
+        count, rounded = self._rounded[g]
+        if count != self.count[g]:
+            kurt = self.kurtosis(2 * g)  # channel 0 is of group 0, channel 2 of group 1
+            rounded = None if kurt is None else round1(kurt)
+            self._rounded[g] = (self.count[g], rounded)
+        return rounded
 
 
 class Dynamics:
@@ -246,9 +259,7 @@ class Statistic:
         self.tails = tails
 
     def expire(self, t: float) -> None:
-        for w in self.windows:
-            if w.first <= t - w.width:  # the window's own test, without a call for nothing
-                w.expire(t)
+        _expire(self.windows, t)
 
     def learn(self, t: float, values: Values) -> None:
         tails, windows = self.tails, self.windows
@@ -279,9 +290,10 @@ class Statistic:
         together they need a step √2 × smaller than either alone."""
         q: float | None = None
         windows, tails = self.windows, self.tails
-        for group in GROUPS:
+        for g, group in enumerate(GROUPS):
             z2, n_eff, kurt_sum, ready = 0.0, math.inf, 0.0, 0
-            pooled = None if tails is None else tails.kurtosis(group[0])  # one pool per group
+            # one pool per group; the mean over the channels of one pooled value is that value
+            pooled = None if tails is None else tails.rounded_kurtosis(g)
             for c in group:
                 x = values[c]
                 if x is None:
@@ -293,16 +305,24 @@ class Statistic:
                 z2 += x * x / (s2 / n if inflation is None else s2 / n * inflation[c])
                 n_w = w.effective_samples()
                 n_eff = n_w if n_w < n_eff else n_eff  # min(n_eff, n_w)
-                kurt_sum += n * w.s4 / (s2 * s2) - 3.0 if pooled is None else pooled
+                if pooled is None:
+                    kurt_sum += n * w.s4 / (s2 * s2) - 3.0
                 ready += 1
             if not ready:
                 continue
-            kurt = round1(kurt_sum / ready)
+            kurt = round1(kurt_sum / ready) if pooled is None else pooled
             k = (threshold if ready == 1 else threshold_2d)(alpha, round1(n_eff), kurt)
             v = math.sqrt(z2) / k
             q = q or 0.0
             q = v if v > q else q  # max(q, v)
         return q
+
+
+def _expire(windows: Sequence[ScalarWindow], t: float) -> None:
+    """The windows' samples older than their width out."""
+    for w in windows:
+        if w.first <= t - w.width:  # the window's own test, without a call for nothing
+            w.expire(t)
 
 
 def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values]) -> Values:
@@ -395,6 +415,87 @@ def _whiten(
     return w, s11 + s22
 
 
+class WTests:
+    """Baarda's w-test of a fault on each of three INS, squared, on the level or on the
+    change since the last consistent tick, summed over channels (the likelihood ratio of
+    a fault on that INS; a channel whose covariance is nearly singular adds nearly the
+    same to every INS and does not decide the ranking); None until the
+    covariances are learnt.  The two differences d = (y_a − y_c, y_b − y_c) have the
+    covariance S from the pairs' second moments (cov = (V_ac + V_bc − V_ab)/2), and a
+    fault f on INS i moves d by f·a_i, a = (1, 0), (0, 1), (−1, −1): w_i = a_i'S⁻¹d /
+    √(a_i'S⁻¹a_i), the most likely faulty INS the largest |w_i| whatever the INS's
+    errors' correlation (INS that share a Schuler frequency are correlated over a
+    window by the cosine of their phase difference; independent errors make w the
+    normalised leave-one-out residual).
+
+    Computed when first asked for (``value``), from the inputs of the tick they are of:
+    only an episode that is open or opens within SHORT_MEAN − 1 ticks takes them in."""
+
+    __slots__ = ("_done", "_inputs", "_value")
+
+    def __init__(
+        self,
+        members: tuple[int, int, int],
+        diffs: dict[tuple[int, int], Values],
+        moments: dict[tuple[int, int], Values],
+        references: tuple[dict[tuple[int, int], Values], dict[tuple[int, int], Values]] | None,
+        k: int,
+        phis: list[tuple[float, float]] | None,
+        changes: list[Values] | None,
+    ) -> None:
+        """``members`` sorted; the tick's pair ``diffs`` and second ``moments``; the pair
+        differences at the last consistent tick and the one before (``references``, None
+        when there are none: the level alone), k ticks ago, the dynamics' (φ₁, φ₂) per
+        channel and the second moments of the changes of the pairs (a, c), (b, c), (a, b)."""
+        self._inputs = (members, diffs, moments, references, k, phis, changes)
+        self._value: dict[int, float] | None = None
+        self._done = False  # _value computed
+
+    def value(self) -> dict[int, float] | None:
+        """w_i² summed over the channels, per INS; None until the covariances are learnt."""
+        if self._done:
+            return self._value
+        self._done = True
+        (a, b, c), diffs, moments, references, k, phis, changes = self._inputs
+        out = {a: 0.0, b: 0.0, c: 0.0}
+        ready = False
+        d_ac, d_bc = diffs[(a, c)], diffs[(b, c)]
+        v_ac, v_bc, v_ab = moments[(a, c)], moments[(b, c)], moments[(a, b)]
+        last = (
+            None
+            if references is None
+            else (references[0][(a, c)], references[0][(b, c)], references[1][(a, c)], references[1][(b, c)])
+        )
+        for ch in range(N_CHANNELS):
+            d1, d2 = d_ac[ch], d_bc[ch]
+            if d1 is None or d2 is None:
+                continue
+            level = _whiten(v_ac[ch], v_bc[ch], v_ab[ch], d1, d2, 1.0)
+            if level is None:
+                continue
+            chosen = level
+            if last is not None and phis is not None and changes is not None:
+                ra, rb, pa, pb = last[0][ch], last[1][ch], last[2][ch], last[3][ch]
+                if ra is not None and rb is not None and pa is not None and pb is not None:
+                    r1, growth = prediction(ra, pa, k, phis[ch])
+                    r2, _ = prediction(rb, pb, k, phis[ch])
+                    v0, v1 = v_ac[ch], changes[0][ch]
+                    if v0 is not None and v1 is not None:
+                        growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
+                        change = _whiten(
+                            changes[0][ch], changes[1][ch], changes[2][ch], d1 - r1, d2 - r2, growth
+                        )
+                        # the more precise of the two observations of a fault: the change where
+                        # the errors vary slowly (its variance below the level's), else the level
+                        if change is not None and change[1] < level[1]:
+                            chosen = change
+            for j, v in zip((a, b, c), chosen[0], strict=True):
+                out[j] += v
+            ready = True
+        self._value = out if ready else None
+        return self._value
+
+
 class Integrity:
     """The marks of N INS, updated once per accuracy tick."""
 
@@ -434,8 +535,8 @@ class Integrity:
         self.growths: list[list[float]] = [[1.0] * N_CHANNELS for _ in range(n_ins)]
         self.leader_before: int | None = None  # and of the last tick's
         # the w-tests of the last SHORT_MEAN − 1 ticks (with their INS) and of this tick
-        self.w_recent: list[tuple[tuple[int, ...], dict[int, float] | None]] = []
-        self.w_pending: tuple[tuple[int, ...], dict[int, float] | None] | None = None
+        self.w_recent: list[tuple[tuple[int, ...], WTests | None]] = []
+        self.w_pending: tuple[tuple[int, ...], WTests | None] | None = None
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.tails = {kind: Tails() for kind in ("residual", "change", "short", "pair")}
         self.leave_one_out = [Statistic(width, self.tails["residual"]) for _ in range(n_ins)]
@@ -472,6 +573,20 @@ class Integrity:
         self.diffs: dict[tuple[int, int], Values] = {}
         self.pair_moments: dict[tuple[int, int], Values] = {}
         self.tested: dict[tuple[int, tuple[int, ...]], tuple[Values, Values | None, Values | None]] = {}
+        # the windows that expire together (see ``update``): each INS's, each pair's, and all
+        self.ins_windows = [
+            [*self.leave_one_out[j].windows, *self.change[j].windows, *self.short_mean[j].windows]
+            for j in range(n_ins)
+        ]
+        self.pair_windows = {
+            pair: [*stat.windows, *self.pair_changes[pair].windows] for pair, stat in self.pairs.items()
+        }
+        self.spread_windows = [w for stat in self.spreads.values() for w in stat.windows]
+        self.all_windows = [
+            *(w for ws in self.ins_windows for w in ws),
+            *(w for ws in self.pair_windows.values() for w in ws),
+            *self.spread_windows,
+        ]
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
         """The marks at this tick from every INS's deviation from the mean of the delivering
@@ -483,17 +598,17 @@ class Integrity:
         # again: its statistics do not expire meanwhile (else a fault that outlasts one
         # window would be re-admitted, judged afresh)
         self.tick_count += 1
-        for j, stat in enumerate(self.leave_one_out):
-            if not self.failed[j]:
-                stat.expire(t)
-                self.change[j].expire(t)
-                self.short_mean[j].expire(t)
-        for (a, b), stat in self.pairs.items():
-            if not (self.failed[a] or self.failed[b]):
-                stat.expire(t)
-                self.pair_changes[(a, b)].expire(t)
-        for stat in self.spreads.values():
-            stat.expire(t)
+        failed = self.failed
+        if not any(failed):  # the common case: every window
+            _expire(self.all_windows, t)
+        else:
+            for j, windows in enumerate(self.ins_windows):
+                if not failed[j]:
+                    _expire(windows, t)
+            for (a, b), windows in self.pair_windows.items():
+                if not (failed[a] or failed[b]):
+                    _expire(windows, t)
+            _expire(self.spread_windows, t)
         dev: list[Values] = [ix.deviation for ix in indices]
         self.diffs = {(a, b): _difference(dev[a], dev[b]) for a, b in self.pairs}
         self.pair_moments = {pair: stat.second_moments(self.min_samples) for pair, stat in self.pairs.items()}
@@ -578,9 +693,9 @@ class Integrity:
                 # hysteresis: a doubtful INS stays suspect while its statistic is above HOLD
                 # of the threshold, so a fault near the threshold does not flicker D, A, D
                 holding = any(self.marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members)
-                w = self._w_tests(dev, members) if len(members) == 3 else None
+                w_tests = self._w_tests(members) if len(members) == 3 else None
                 key = tuple(members)
-                self.w_pending = (key, w)
+                self.w_pending = (key, w_tests)
                 if holding or max(v or 0.0 for v in loo.values()) > 1.0:
                     # a fault persists and noise does not: over the ticks of one episode the
                     # squared statistics add up, which separates an INS from a neighbour whose
@@ -589,10 +704,12 @@ class Integrity:
                     # before it, as the short mean does (a step found at its third tick has
                     # three ticks of evidence)
                     if not any(self.evidence):
-                        for past_key, past in self.w_recent:
-                            if past_key == key and past is not None:
+                        for past_key, past_tests in self.w_recent:
+                            past = None if past_tests is None or past_key != key else past_tests.value()
+                            if past is not None:
                                 for j in members:
                                     self.evidence[j] += past[j]
+                    w = None if w_tests is None else w_tests.value()
                     for j, v in loo.items():
                         self.evidence[j] += (v or 0.0) ** 2 if w is None else w[j]
                     # only an INS whose own test failed in this episode (or holds) may be
@@ -702,64 +819,18 @@ class Integrity:
             return level
         return step if level is None else max(level, step)
 
-    def _w_tests(self, dev: list[Values], members: list[int]) -> dict[int, float] | None:
-        """Baarda's w-test of a fault on each of three INS, squared, on the level or on the
-        change since the last consistent tick, summed over channels (the likelihood ratio of
-        a fault on that INS; a channel whose covariance is nearly singular adds nearly the
-        same to every INS and does not decide the ranking); None until the
-        covariances are learnt.  The two differences d = (y_a − y_c, y_b − y_c) have the
-        covariance S from the pairs' second moments (cov = (V_ac + V_bc − V_ab)/2), and a
-        fault f on INS i moves d by f·a_i, a = (1, 0), (0, 1), (−1, −1): w_i = a_i'S⁻¹d /
-        √(a_i'S⁻¹a_i), the most likely faulty INS the largest |w_i| whatever the INS's
-        errors' correlation (INS that share a Schuler frequency are correlated over a
-        window by the cosine of their phase difference; independent errors make w the
-        normalised leave-one-out residual)."""
+    def _w_tests(self, members: list[int]) -> WTests:
+        """This tick's ``WTests`` of three INS: what they are computed from, taken now."""
         a, b, c = sorted(members)
         ref, prev = self.reference_diffs, self.reference_diffs_prev
         k = self.tick_count - self.reference_dev_tick
-        out = {a: 0.0, b: 0.0, c: 0.0}
-        ready = False
-        d_ac, d_bc = self.diffs[(a, c)], self.diffs[(b, c)]
-        v_ac, v_bc, v_ab = self.pair_moments[(a, c)], self.pair_moments[(b, c)], self.pair_moments[(a, b)]
-        last = (
-            None
-            if ref is None or k < 1 or prev is None
-            else (ref[(a, c)], ref[(b, c)], prev[(a, c)], prev[(b, c)])
-        )
-        changes: list[Values] | None = None
-        for ch in range(N_CHANNELS):
-            d1, d2 = d_ac[ch], d_bc[ch]
-            if d1 is None or d2 is None:
-                continue
-            level = _whiten(v_ac[ch], v_bc[ch], v_ab[ch], d1, d2, 1.0)
-            if level is None:
-                continue
-            chosen = level
-            if last is not None:
-                ra, rb, pa, pb = last[0][ch], last[1][ch], last[2][ch], last[3][ch]
-                if ra is not None and rb is not None and pa is not None and pb is not None:
-                    phi = self.dynamics.coefficients(ch)
-                    r1, growth = prediction(ra, pa, k, phi)
-                    r2, _ = prediction(rb, pb, k, phi)
-                    if changes is None:
-                        changes = [
-                            self.pair_changes[p].second_moments(self.min_samples)
-                            for p in ((a, c), (b, c), (a, b))
-                        ]
-                    v0, v1 = v_ac[ch], changes[0][ch]
-                    if v0 is not None and v1 is not None:
-                        growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
-                        change = _whiten(
-                            changes[0][ch], changes[1][ch], changes[2][ch], d1 - r1, d2 - r2, growth
-                        )
-                        # the more precise of the two observations of a fault: the change where
-                        # the errors vary slowly (its variance below the level's), else the level
-                        if change is not None and change[1] < level[1]:
-                            chosen = change
-            for j, v in zip((a, b, c), chosen[0], strict=True):
-                out[j] += v
-            ready = True
-        return out if ready else None
+        moments = self.pair_moments
+        if ref is None or k < 1 or prev is None:
+            return WTests((a, b, c), self.diffs, moments, None, k, None, None)
+        # the change's inputs too: the dynamics and the changes' spreads learn at the tick's end
+        phis = [self.dynamics.coefficients(ch) for ch in range(N_CHANNELS)]
+        changes = [self.pair_changes[p].second_moments(self.min_samples) for p in ((a, c), (b, c), (a, b))]
+        return WTests((a, b, c), self.diffs, moments, (ref, prev), k, phis, changes)
 
     def _whitened(
         self,
