@@ -29,6 +29,7 @@ from trinav.core.integrity import (
 from trinav.core.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
 from trinav.core.records import DOUBTFUL, INVALID, VALID, Reading, ReadingBlock
 from trinav.core.sentences import ALR, GGA, TNVA
+from trinav.core.windows import ScalarWindow
 
 START = 1765620000.0
 LAT0, LON0 = 58.0, 9.5
@@ -471,8 +472,14 @@ def test_pooled_tails_by_hand() -> None:
     """Σz² and Σz⁴ over every value of the pool, position channels together, heading apart:
     z = ±1, ±2 repeated, n = 500: 500·4250 / 1250² − 3 = −1.64; nothing below 500 values."""
     tails = Tails()
+    windows = [ScalarWindow(100.0) for _ in range(3)]
+    for w in windows:
+        for k in range(50):  # Σx²/n = 1: each value is its own z
+            w.push(float(k), 1.0)
     for k in range(500):
-        tails.add(k % 2, (1.0, -1.0, 2.0, -2.0)[k % 4])  # north and east pool
+        values = [None, None, None]
+        values[k % 2] = (1.0, -1.0, 2.0, -2.0)[k % 4]
+        tails.add(tuple(values), windows)  # north and east pool
         if k == 498:
             assert tails.kurtosis(0) is None  # 499 values
     assert tails.kurtosis(0) == pytest.approx(500 * 4250 / 1250**2 - 3.0) == pytest.approx(-1.64)

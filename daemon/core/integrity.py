@@ -86,6 +86,7 @@ TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHO
 SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
 TAIL_SAMPLES = 500  # standardised values a pool of tails needs before it replaces the window's
 DYNAMICS = 50  # triplets of pair differences before their AR(2) law replaces the plain change
+NO_GROWTH = (1.0,) * N_CHANNELS  # the growth of the change's variance one tick on
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
 
 
@@ -137,12 +138,23 @@ class Tails:
         # added changes it), so the statistics that share the pool compute it once a tick
         self._rounded: list[tuple[int, float | None]] = [(-1, None), (-1, None)]
 
-    def add(self, c: int, z: float) -> None:
-        g = 1 if c == 2 else 0
-        z2 = z * z
-        self.count[g] += 1
-        self.s2[g] += z2
-        self.s4[g] += z2 * z2
+    def add(self, values: Values, windows: Sequence[ScalarWindow]) -> None:
+        """Each value z = x / √(Σx²/n) over its channel's window as it is before x enters it
+        (once the window holds TAIL_SAMPLES // 10 values) into its group's pool."""
+        count, s2, s4 = self.count, self.s2, self.s4
+        for c in range(N_CHANNELS):
+            x = values[c]
+            if x is None:
+                continue
+            w = windows[c]
+            n = w.count
+            if n >= TAIL_SAMPLES // 10 and w.s2 > 0.0:
+                z = x / math.sqrt(w.s2 / n)
+                z2 = z * z
+                g = 1 if c == 2 else 0
+                count[g] += 1
+                s2[g] += z2
+                s4[g] += z2 * z2
 
     def kurtosis(self, c: int) -> float | None:
         g = 1 if c == 2 else 0
@@ -262,14 +274,13 @@ class Statistic:
         _expire(self.windows, t)
 
     def learn(self, t: float, values: Values) -> None:
-        tails, windows = self.tails, self.windows
+        windows = self.windows
+        if self.tails is not None:
+            self.tails.add(values, windows)  # against the spreads before the values enter
         for c in range(N_CHANNELS):
             x = values[c]
             if x is not None:
-                w = windows[c]
-                if tails is not None and w.count >= TAIL_SAMPLES // 10 and w.s2 > 0.0:
-                    tails.add(c, x / math.sqrt(w.s2 / w.count))
-                w.push(t, x)
+                windows[c].push(t, x)
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]
@@ -370,11 +381,11 @@ def _residual_of_two(y: Values, ya: Values, yb: Values, wa: Values, wb: Values) 
 
 
 def _mean(values: list[Values]) -> Values:
-    out: list[float | None] = []
-    for c in range(N_CHANNELS):
-        column = [v[c] for v in values]
-        out.append(None if None in column else math.fsum(column) / len(values))  # type: ignore[arg-type]  # None ruled out just before
-    return out[0], out[1], out[2]
+    n = len(values)
+    north, east, heading = [
+        None if None in column else math.fsum(column) / n for column in zip(*values, strict=True)
+    ]
+    return north, east, heading
 
 
 def _difference(a: Values, b: Values) -> Values:
@@ -532,7 +543,7 @@ class Integrity:
         self.returned = [True] * n_ins
         self.failed_at = [0.0] * n_ins
         self.innovations: list[Values | None] = [None] * n_ins
-        self.growths: list[list[float]] = [[1.0] * N_CHANNELS for _ in range(n_ins)]
+        self.growths: list[Sequence[float]] = [NO_GROWTH] * n_ins
         self.leader_before: int | None = None  # and of the last tick's
         # the w-tests of the last SHORT_MEAN − 1 ticks (with their INS) and of this tick
         self.w_recent: list[tuple[tuple[int, ...], WTests | None]] = []
@@ -645,7 +656,10 @@ class Integrity:
                 self.fault_step[j], self.returned[j] = self.innovations[j], self.innovations[j] is None
                 self.track[j], self.failed_at[j] = ((), 0, []), t
         self.innovations = [None] * n
-        if any(b == INVALID and m != INVALID for b, m in zip(before, self.marks, strict=True)):
+        back = INVALID in before and any(
+            m != INVALID for b, m in zip(before, self.marks, strict=True) if b == INVALID
+        )
+        if back:
             # an INS is back: the residuals' references were of another set of INS (a fault
             # it carried is in the others' references), so the change tests start afresh
             self.reference = [None] * n
@@ -677,16 +691,11 @@ class Integrity:
         tested = False
         if len(members) >= 3:
             alpha = pfa / (TESTS * n * len(GROUPS))  # level, change and short mean per INS and group
-            loo = {
-                j: self._residual_test(
-                    j,
-                    _residual(dev, j, [k for k in members if k != j], weights),
-                    alpha,
-                    [k for k in members if k != j],
-                )
-                for j in members
-            }
-            if all(v is not None for v in loo.values()):
+            loo: dict[int, float | None] = {}
+            for j in members:
+                others = [k for k in members if k != j]
+                loo[j] = self._residual_test(j, _residual(dev, j, others, weights), alpha, others)
+            if None not in loo.values():
                 tested = True
                 for j, v in loo.items():
                     q[j] = max(q[j], v or 0.0)
@@ -738,8 +747,10 @@ class Integrity:
                         self.undecided.update(members)
                         return suspects
 
+        if tested and not suspects:  # the common case: every INS consistent
+            return suspects
         pairs = list(combinations(sorted(rest), 2))
-        if not pairs or (tested and not suspects):
+        if not pairs:
             return suspects
         alpha = pfa / (len(pairs) * len(GROUPS))
         pq: dict[tuple[int, int], float] = {}
@@ -792,6 +803,25 @@ class Integrity:
         if ref is None or prev is None or k < 1:
             self.tested[(j, key)] = (residual, mean, None)
             return level
+        if k == 1:  # the common case: the inflation is max(1, min(1, cap)) = 1 whatever the cap
+            innovations = self._innovation(residual, ref, prev)
+            self.innovations[j] = innovations
+            self.growths[j] = NO_GROWTH
+            # the innovation is the one the change statistic learns from
+            self.tested[(j, key)] = (residual, mean, innovations)
+            step = self.change[j].exceedance(innovations, alpha, min_n)  # s² × 1 is s²
+        else:
+            self.tested[(j, key)] = (residual, mean, None)
+            step = self._change_test(j, residual, ref, prev, k, alpha)
+        if step is None:
+            return level
+        return step if level is None else max(level, step)
+
+    def _change_test(
+        self, j: int, residual: Values, ref: Values, prev: Values, k: int, alpha: float
+    ) -> float | None:
+        """``_residual_test``'s change of INS j, k > 1 ticks after its last consistent one."""
+        min_n = self.min_samples
         inflation: list[float] = []
         innovation: list[float | None] = []
         for c in range(N_CHANNELS):
@@ -802,9 +832,6 @@ class Integrity:
                 continue
             predicted, growth = prediction(r, p, k, self.dynamics.coefficients(c))
             innovation.append(x - predicted)
-            if k == 1:  # max(1, min(1, cap)) whatever the cap
-                inflation.append(1.0)
-                continue
             v1 = self.change[j].second_moment(c, min_n)
             v0 = self.leave_one_out[j].second_moment(c, min_n)
             cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else growth
@@ -812,12 +839,7 @@ class Integrity:
         innovations: Values = (innovation[0], innovation[1], innovation[2])
         self.innovations[j] = innovations
         self.growths[j] = inflation
-        # at one tick the innovation is the one the change statistic learns from
-        self.tested[(j, key)] = (residual, mean, innovations if k == 1 else None)
-        step = self.change[j].exceedance(innovations, alpha, min_n, inflation)
-        if step is None:
-            return level
-        return step if level is None else max(level, step)
+        return self.change[j].exceedance(innovations, alpha, min_n, inflation)
 
     def _w_tests(self, members: list[int]) -> WTests:
         """This tick's ``WTests`` of three INS: what they are computed from, taken now."""
@@ -878,14 +900,12 @@ class Integrity:
             return [(None, None, None)] * self.n_ins
         out: list[Values] = []
         moments = self.pair_moments
-        for j in range(3):
-            jk, jl, kl = PAIRS_OF[j]
-            m_jk, m_jl, m_kl = moments[jk], moments[jl], moments[kl]
-            w: list[float | None] = []
-            for c in range(N_CHANNELS):
-                v = _sigma2(m_jk[c], m_jl[c], m_kl[c])
-                w.append(None if v is None or v <= 0.0 else 1.0 / v)
-            out.append((w[0], w[1], w[2]))
+        for jk, jl, kl in PAIRS_OF:
+            north, east, heading = (
+                None if v is None or v <= 0.0 else 1.0 / v
+                for v in map(_sigma2, moments[jk], moments[jl], moments[kl])
+            )
+            out.append((north, east, heading))
         return out
 
     def _beyond_apriori(self, j: int) -> bool:
@@ -904,7 +924,7 @@ class Integrity:
     def _recent(self, j: int, key: tuple[int, ...], clean_only: bool = False) -> list[Values] | None:
         """INS j's residuals of the last SHORT_MEAN − 1 ticks, taken against the same INS
         (and at consistent ticks only, for learning); None if there are fewer."""
-        past = self.history[j][-(SHORT_MEAN - 1) :]
+        past = self.history[j]  # the last SHORT_MEAN − 1 at most (``_remember``)
         if len(past) < SHORT_MEAN - 1:
             return None
         for k, _, ok in past:
@@ -929,16 +949,18 @@ class Integrity:
         suspect or invalid."""
         # an INS suspect within the last recover_after ticks is in quarantine: a fault that
         # flickers below the threshold must not teach its own spread (nor its kurtosis) in
-        quiet = self.cfg.recover_after
-        clean = [j for j in present if self.quiet[j] >= quiet and self.marks[j] != INVALID]
-        if len(clean) == self.n_ins >= 3:
+        quiet, marks, n = self.cfg.recover_after, self.marks, self.n_ins
+        clean = [j for j in present if self.quiet[j] >= quiet and marks[j] != INVALID]
+        diffs, tick_count = self.diffs, self.tick_count
+        if len(clean) == n >= 3:
             # the reference of the change test moves only at such ticks too: an outlier that
             # was blamed on a neighbour must not become the INS's reference
+            tested = self.tested
             for j in clean:
                 others = [k for k in clean if k != j]
                 key = tuple(others)
                 # this tick's test of j against the same INS computed the same values
-                residual, mean, innovation = self.tested.get((j, key)) or (
+                residual, mean, innovation = tested.get((j, key)) or (
                     _residual(dev, j, others, weights),
                     None,
                     None,
@@ -948,36 +970,39 @@ class Integrity:
                 if recent is not None:
                     self.short_mean[j].learn(t, _mean([*recent, residual]) if mean is None else mean)
                 ref, prev = self.reference[j], self.reference_prev[j]
-                consecutive = ref is not None and self.tick_count - self.reference_tick[j] == 1
+                consecutive = ref is not None and tick_count - self.reference_tick[j] == 1
                 if consecutive and prev is not None:
                     if innovation is None:
                         innovation = self._innovation(residual, ref, prev)  # type: ignore[arg-type]  # ref is not None when consecutive
                     self.change[j].learn(t, innovation)
                 self.reference_prev[j] = ref if consecutive else None
                 self.reference[j] = residual
-                self.reference_tick[j] = self.tick_count
+                self.reference_tick[j] = tick_count
             before, earlier = self.reference_diffs, self.reference_diffs_prev
-            consecutive = before is not None and self.tick_count - self.reference_dev_tick == 1
+            consecutive = before is not None and tick_count - self.reference_dev_tick == 1
             if consecutive and earlier is not None:
+                moments, add = self.pair_moments, self.dynamics.add  # the pairs learn below
                 for pair, stat in self.pair_changes.items():
-                    now = self.diffs[pair]
+                    now = diffs[pair]
                     last = before[pair]  # type: ignore[index]  # before is not None when consecutive
                     first = earlier[pair]
                     stat.learn(t, self._innovation(now, last, first))
-                    for c in range(N_CHANNELS):
-                        spread = self.pair_moments[pair][c]  # the pairs learn below
-                        x0, x1, x2 = now[c], last[c], first[c]
+                    channels = zip(moments[pair], now, last, first, strict=True)
+                    for c, (spread, x0, x1, x2) in enumerate(channels):
                         if spread is not None and x0 is not None and x1 is not None and x2 is not None:
                             s = math.sqrt(spread)
-                            self.dynamics.add(c, x0 / s, x1 / s, x2 / s)
+                            add(c, x0 / s, x1 / s, x2 / s)
             self.reference_diffs_prev = before if consecutive else None
-            self.reference_diffs = self.diffs
-            self.reference_dev_tick = self.tick_count
+            self.reference_diffs = diffs
+            self.reference_dev_tick = tick_count
         self._remember(clean)
-        for pair in combinations(sorted(clean), 2):
-            self.pairs[pair].learn(t, self.diffs[pair])
-        for pair in combinations(sorted(present), 2):
-            self.spreads[pair].learn(t, self.diffs[pair])
+        every = self.pairs.keys()  # combinations(range(n), 2), as of every INS sorted
+        pairs = self.pairs
+        for pair in every if len(clean) == n else combinations(sorted(clean), 2):
+            pairs[pair].learn(t, diffs[pair])
+        spreads = self.spreads
+        for pair in every if len(present) == n else combinations(sorted(present), 2):
+            spreads[pair].learn(t, diffs[pair])
 
     def _returned(self, j: int, t: float, residual: Values, key: tuple[int, ...]) -> bool:
         """Whether the fault of failed INS j is seen to have ended, in units of the
@@ -1018,14 +1043,12 @@ class Integrity:
 
     def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
         """x less its one-tick AR(2) prediction from the two consistent values before it."""
-        out: list[float | None] = []
-        for c in range(N_CHANNELS):
-            v, r, p = x[c], ref[c], prev[c]
-            if v is None or r is None or p is None:
-                out.append(None)
-                continue
-            out.append(v - prediction(r, p, 1, self.dynamics.coefficients(c))[0])
-        return tuple(out)  # type: ignore[return-value]  # three channels
+        coefficients = self.dynamics.coefficients
+        north, east, heading = (
+            None if v is None or r is None or p is None else v - prediction(r, p, 1, coefficients(c))[0]
+            for c, (v, r, p) in enumerate(zip(x, ref, prev, strict=True))
+        )
+        return north, east, heading
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:
         cfg = self.cfg
