@@ -221,11 +221,17 @@ def yule_walker(rho1: float, rho2: float) -> tuple[float, float]:
     """AR(2) coefficients from the lag-one and lag-two autocorrelations:
     φ₁ = ρ₁(1 − ρ₂)/(1 − ρ₁²), φ₂ = (ρ₂ − ρ₁²)/(1 − ρ₁²), clamped to the triangle
     φ₂ ≥ −1, φ₂ ≤ 1 − |φ₁| (no explosive prediction)."""
-    den = max(1.0 - rho1 * rho1, 1e-6)
+    # max(a, b) as ``b if b > a else a`` and min(a, b) as ``b if b < a else a``, what the
+    # builtins return, without their calls (nine times a tick)
+    den = 1.0 - rho1 * rho1
+    den = 1e-6 if den < 1e-6 else den
     phi1 = rho1 * (1.0 - rho2) / den
     phi2 = (rho2 - rho1 * rho1) / den
-    phi2 = min(max(phi2, -1.0), 1.0)
-    phi1 = min(max(phi1, -(1.0 - phi2)), 1.0 - phi2)
+    phi2 = -1.0 if phi2 < -1.0 else phi2
+    phi2 = 1.0 if phi2 > 1.0 else phi2
+    low, high = -(1.0 - phi2), 1.0 - phi2
+    phi1 = low if low > phi1 else phi1
+    phi1 = high if high < phi1 else phi1
     return phi1, phi2
 
 
@@ -402,8 +408,11 @@ def _sigma2(v_jk: float | None, v_jl: float | None, v_kl: float | None) -> float
     """σ_j² = (V_jk + V_jl − V_kl)/2 from the pairs' second moments; None while one is unknown."""
     if v_jk is None or v_jl is None or v_kl is None:
         return None
-    # a negative estimate (a much better INS beside two worse) is floored: it still weighs most
-    return max((v_jk + v_jl - v_kl) / 2.0, WEIGHT_FLOOR * min(v_jk, v_jl))
+    # a negative estimate (a much better INS beside two worse) is floored: it still weighs most;
+    # max(estimate, floor) and min(v_jk, v_jl) as the builtins return them, without their calls
+    estimate = (v_jk + v_jl - v_kl) / 2.0
+    floor = WEIGHT_FLOOR * (v_jl if v_jl < v_jk else v_jk)
+    return floor if floor > estimate else estimate
 
 
 def _whiten(
@@ -569,8 +578,13 @@ class Integrity:
         self.lone_pairs_before: set[tuple[int, int]] = set()
         self.pairs = {pair: Statistic(width, self.tails["pair"]) for pair in combinations(range(n_ins), 2)}
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
-        # must include what the INS does while excluded (a standing offset stays out)
-        self.spreads = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        # must include what the INS does while excluded (a standing offset stays out); only
+        # the a priori test reads them, so without a priori RMSE (fixed here) there are none
+        self.spreads = (
+            {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+            if any(self.with_apriori)
+            else {}
+        )
         # one tick's change of each pair's difference at consecutive consistent ticks, and the
         # deviations at the last consistent tick: the covariance the isolation whitens with
         self.pair_changes = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
@@ -901,11 +915,14 @@ class Integrity:
         out: list[Values] = []
         moments = self.pair_moments
         for jk, jl, kl in PAIRS_OF:
-            north, east, heading = (
-                None if v is None or v <= 0.0 else 1.0 / v
-                for v in map(_sigma2, moments[jk], moments[jl], moments[kl])
+            north, east, heading = map(_sigma2, moments[jk], moments[jl], moments[kl])
+            out.append(
+                (
+                    None if north is None or north <= 0.0 else 1.0 / north,
+                    None if east is None or east <= 0.0 else 1.0 / east,
+                    None if heading is None or heading <= 0.0 else 1.0 / heading,
+                )
             )
-            out.append((north, east, heading))
         return out
 
     def _beyond_apriori(self, j: int) -> bool:
@@ -1001,8 +1018,9 @@ class Integrity:
         for pair in every if len(clean) == n else combinations(sorted(clean), 2):
             pairs[pair].learn(t, diffs[pair])
         spreads = self.spreads
-        for pair in every if len(present) == n else combinations(sorted(present), 2):
-            spreads[pair].learn(t, diffs[pair])
+        if spreads:
+            for pair in every if len(present) == n else combinations(sorted(present), 2):
+                spreads[pair].learn(t, diffs[pair])
 
     def _returned(self, j: int, t: float, residual: Values, key: tuple[int, ...]) -> bool:
         """Whether the fault of failed INS j is seen to have ended, in units of the
@@ -1044,11 +1062,13 @@ class Integrity:
     def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
         """x less its one-tick AR(2) prediction from the two consistent values before it."""
         coefficients = self.dynamics.coefficients
-        north, east, heading = (
-            None if v is None or r is None or p is None else v - prediction(r, p, 1, coefficients(c))[0]
-            for c, (v, r, p) in enumerate(zip(x, ref, prev, strict=True))
-        )
-        return north, east, heading
+        out: list[float | None] = []
+        for c in range(N_CHANNELS):
+            v, r, p = x[c], ref[c], prev[c]
+            out.append(
+                None if v is None or r is None or p is None else v - prediction(r, p, 1, coefficients(c))[0]
+            )
+        return out[0], out[1], out[2]
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:
         cfg = self.cfg
