@@ -85,6 +85,7 @@ HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above th
 TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
 SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
 TAIL_SAMPLES = 500  # standardised values a pool of tails needs before it replaces the window's
+TAIL_START = TAIL_SAMPLES // 10  # values a window needs before its values' z enter the pool
 DYNAMICS = 50  # triplets of pair differences before their AR(2) law replaces the plain change
 NO_GROWTH = (1.0,) * N_CHANNELS  # the growth of the change's variance one tick on
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
@@ -140,7 +141,7 @@ class Tails:
 
     def add(self, values: Values, windows: Sequence[ScalarWindow]) -> None:
         """Each value z = x / √(Σx²/n) over its channel's window as it is before x enters it
-        (once the window holds TAIL_SAMPLES // 10 values) into its group's pool."""
+        (once the window holds TAIL_START values) into its group's pool."""
         count, s2, s4 = self.count, self.s2, self.s4
         for c in range(N_CHANNELS):
             x = values[c]
@@ -148,7 +149,7 @@ class Tails:
                 continue
             w = windows[c]
             n = w.count
-            if n >= TAIL_SAMPLES // 10 and w.s2 > 0.0:
+            if n >= TAIL_START and w.s2 > 0.0:
                 z = x / math.sqrt(w.s2 / n)
                 z2 = z * z
                 g = 1 if c == 2 else 0
@@ -258,9 +259,10 @@ def round1(x: float) -> float:
     double cannot move it across, and d/10 is the double nearest the decimal d/10."""
     y = x * 10.0
     if -1e9 < y < 1e9:
-        f = y - math.floor(y)
-        if abs(f - 0.5) > 1e-6:
-            r = round(y) / 10.0
+        i = math.floor(y)
+        d = (y - i) - 0.5  # |d| > 1e-6: no tie, round(y) is the nearer of i and i + 1
+        if d > 1e-6 or d < -1e-6:
+            r = (i + 1 if d > 0.0 else i) / 10.0
             return r if r != 0.0 else math.copysign(0.0, x)
     return round(x, 1)
 
@@ -715,7 +717,10 @@ class Integrity:
                     q[j] = max(q[j], v or 0.0)
                 # hysteresis: a doubtful INS stays suspect while its statistic is above HOLD
                 # of the threshold, so a fault near the threshold does not flicker D, A, D
-                holding = any(self.marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members)
+                marks = self.marks
+                holding = DOUBTFUL in marks and any(
+                    marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members
+                )
                 w_tests = self._w_tests(members) if len(members) == 3 else None
                 key = tuple(members)
                 self.w_pending = (key, w_tests)
@@ -811,7 +816,7 @@ class Integrity:
             mean = _mean([*recent, residual])
             short = self.short_mean[j].exceedance(mean, alpha, min_n)
             if short is not None:
-                level = short if level is None else max(level, short)
+                level = short if level is None or short > level else level  # max(level, short)
         ref, prev = self.reference[j], self.reference_prev[j]
         k = self.tick_count - self.reference_tick[j]
         if ref is None or prev is None or k < 1:
@@ -829,7 +834,7 @@ class Integrity:
             step = self._change_test(j, residual, ref, prev, k, alpha)
         if step is None:
             return level
-        return step if level is None else max(level, step)
+        return step if level is None or step > level else level  # max(level, step)
 
     def _change_test(
         self, j: int, residual: Values, ref: Values, prev: Values, k: int, alpha: float
@@ -1065,9 +1070,11 @@ class Integrity:
         out: list[float | None] = []
         for c in range(N_CHANNELS):
             v, r, p = x[c], ref[c], prev[c]
-            out.append(
-                None if v is None or r is None or p is None else v - prediction(r, p, 1, coefficients(c))[0]
-            )
+            if v is None or r is None or p is None:
+                out.append(None)
+            else:
+                phi1, phi2 = coefficients(c)
+                out.append(v - (phi1 * r + phi2 * p))  # prediction(r, p, 1, φ), six times a tick
         return out[0], out[1], out[2]
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:
