@@ -662,9 +662,10 @@ class Integrity:
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
-        for j in trusted + candidates:
-            if self.with_apriori[j] and j not in suspects and self._beyond_apriori(j):
-                suspects.add(j)
+        if self.spreads:  # kept where some INS has a priori RMSE
+            for j in trusted + candidates:
+                if self.with_apriori[j] and j not in suspects and self._beyond_apriori(j):
+                    suspects.add(j)
         before = list(self.marks)
         for j in range(n):
             self._step(j, delivering[j], j in suspects)
