@@ -590,10 +590,15 @@ def test_dynamics_until_enough_triplets_is_the_change() -> None:
     pooled Yule–Walker of the triplets of a sinusoid at θ = π/3."""
     dyn = Dynamics()
     x = [math.sin(k * math.pi / 3) for k in range(DYNAMICS + 2)]
+
+    def north(k: int) -> tuple[float, None, None]:
+        return (x[k], None, None)
+
+    spread = (1.0, None, None)  # x over √1: as it is
     for k in range(2, DYNAMICS + 1):
-        dyn.add(0, x[k], x[k - 1], x[k - 2])
+        dyn.add(north(k), north(k - 1), north(k - 2), spread)
     assert dyn.coefficients(0) == (1.0, 0.0)  # DYNAMICS − 1 triplets
-    dyn.add(0, x[DYNAMICS + 1], x[DYNAMICS], x[DYNAMICS - 1])
+    dyn.add(north(DYNAMICS + 1), north(DYNAMICS), north(DYNAMICS - 1), spread)
     assert dyn.coefficients(0) == pytest.approx((1.0, -1.0), abs=0.05)
     assert dyn.coefficients(1) == (1.0, 0.0)  # each channel apart
 

@@ -197,13 +197,21 @@ class Dynamics:
         # (φ₁, φ₂) per channel until the next triplet: a tick asks for them about 30 times
         self._phi: list[tuple[float, float] | None] = [None] * N_CHANNELS
 
-    def add(self, c: int, x0: float, x1: float, x2: float) -> None:
-        """One triplet of a difference at consecutive consistent ticks, x0 the newest."""
-        self.count[c] += 1
-        self.s00[c] += (x0 * x0 + x1 * x1 + x2 * x2) / 3.0
-        self.s01[c] += (x0 * x1 + x1 * x2) / 2.0
-        self.s02[c] += x0 * x2
-        self._phi[c] = None
+    def add(self, now: Values, last: Values, first: Values, spreads: Values) -> None:
+        """One triplet of a pair's difference at consecutive consistent ticks (``now`` the
+        newest), each channel divided by its pair's spread √V where all four are known."""
+        count, s00, s01, s02, phi = self.count, self.s00, self.s01, self.s02, self._phi
+        for c in range(N_CHANNELS):
+            spread, y0, y1, y2 = spreads[c], now[c], last[c], first[c]
+            if spread is None or y0 is None or y1 is None or y2 is None:
+                continue
+            s = math.sqrt(spread)
+            x0, x1, x2 = y0 / s, y1 / s, y2 / s
+            count[c] += 1
+            s00[c] += (x0 * x0 + x1 * x1 + x2 * x2) / 3.0
+            s01[c] += (x0 * x1 + x1 * x2) / 2.0
+            s02[c] += x0 * x2
+            phi[c] = None
 
     def coefficients(self, c: int) -> tuple[float, float]:
         """(φ₁, φ₂) of channel c; (1, 0), the change since the last tick, until DYNAMICS
@@ -1010,11 +1018,7 @@ class Integrity:
                     last = before[pair]  # type: ignore[index]  # before is not None when consecutive
                     first = earlier[pair]
                     stat.learn(t, self._innovation(now, last, first))
-                    channels = zip(moments[pair], now, last, first, strict=True)
-                    for c, (spread, x0, x1, x2) in enumerate(channels):
-                        if spread is not None and x0 is not None and x1 is not None and x2 is not None:
-                            s = math.sqrt(spread)
-                            add(c, x0 / s, x1 / s, x2 / s)
+                    add(now, last, first, moments[pair])
             self.reference_diffs_prev = before if consecutive else None
             self.reference_diffs = diffs
             self.reference_dev_tick = tick_count
