@@ -14,9 +14,13 @@ from trinav.core.geometry import radii
 from trinav.core.integrity import (
     DYNAMICS,
     HOLD,
+    TAIL_SAMPLES,
+    TAIL_START,
     Dynamics,
     Integrity,
+    Statistic,
     Tails,
+    WTests,
     _residual,
     _whiten,
     isolation_margin,
@@ -485,6 +489,64 @@ def test_pooled_tails_by_hand() -> None:
     assert tails.kurtosis(0) == pytest.approx(500 * 4250 / 1250**2 - 3.0) == pytest.approx(-1.64)
     assert tails.kurtosis(1) == tails.kurtosis(0)
     assert tails.kurtosis(2) is None  # heading has its own pool
+
+
+def test_pooled_tails_z_is_over_the_window_before_the_value() -> None:
+    """z = x / √(Σx²/n) of the window as it is before x enters it; none before TAIL_START
+    values; the rounded kurtosis the thresholds use follows every value added."""
+    tails = Tails()
+    windows = [ScalarWindow(1e9) for _ in range(3)]
+    stat = Statistic(1e9, tails)
+    stat.windows = windows
+    for k in range(TAIL_START):
+        stat.learn(float(k), (2.0, None, 3.0))  # Σx²/n = 4 north, 9 heading
+    assert tails.count == [0, 0]  # the window had fewer than TAIL_START values at each
+    stat.learn(float(TAIL_START), (4.0, None, -3.0))  # z = 4 / 2 north, −3 / 3 heading
+    assert tails.count == [1, 1]
+    assert tails.s2 == [4.0, 1.0] and tails.s4 == [16.0, 1.0]
+    rng = np.random.default_rng(11)
+    for k in range(2 * TAIL_SAMPLES):
+        stat.learn(float(TAIL_START + 1 + k), tuple(rng.standard_t(5, 3)))
+        for g, c in ((0, 0), (1, 2)):
+            fresh = tails.kurtosis(c)
+            assert tails.rounded_kurtosis(g) == (None if fresh is None else round1(fresh))
+
+
+def test_w_tests_taken_later_are_those_of_their_tick() -> None:
+    """The w-tests are computed only when an episode takes them in, up to SHORT_MEAN − 1
+    ticks after theirs (the statistics have learnt since): marks, exceedances and evidence
+    are those of w-tests computed at their own tick, through faults that open episodes."""
+
+    class Eager(Integrity):
+        def _w_tests(self, members: list[int]) -> WTests:
+            tests = super()._w_tests(members)
+            tests.value()
+            return tests
+
+    cfg = parse(config())
+    lazy = Integrity(3, cfg.integrity, width=1e9, min_samples=10)
+    eager = Eager(3, cfg.integrity, width=1e9, min_samples=10)
+    rng = np.random.default_rng(8)
+    # slowly varying errors (Gauss–Markov, φ = 0.98) beside white noise: the w-tests take
+    # the change, whose covariance is learnt at every consistent tick
+    drift = np.zeros((3, 3))
+    rows = []
+    for i in range(900):
+        drift = 0.98 * drift + rng.normal(0.0, 1.0, (3, 3))
+        row = [tuple(drift[j] + rng.normal(0.0, 0.3, 3)) for j in range(3)]
+        if 300 <= i < 340:  # a step on INS-2, north
+            row[1] = (row[1][0] + 12.0, row[1][1], row[1][2])
+        if 600 <= i < 700 and i % 9 == 0:  # single peaks on INS-3, east
+            row[2] = (row[2][0], row[2][1] + 6.0, row[2][2])
+        rows.append(row)
+    opened = 0
+    for i, row in enumerate(rows):
+        assert ticks(lazy, [row], t0=i) == ticks(eager, [row], t0=i), i
+        assert lazy.exceedance == eager.exceedance, i
+        assert lazy.evidence == eager.evidence, i
+        assert (lazy.leader, lazy.undecided) == (eager.leader, eager.undecided), i
+        opened += any(lazy.evidence)
+    assert opened > 0  # episodes opened: the w-tests were taken in
 
 
 class Moments:
