@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from trinav.config import parse
+from trinav.core.estimator import pearson_quantile
 from trinav.core.geometry import radii
 from trinav.core.integrity import (
     DYNAMICS,
@@ -663,6 +664,21 @@ def test_dynamics_until_enough_triplets_is_the_change() -> None:
     dyn.add(north(DYNAMICS + 1), north(DYNAMICS), north(DYNAMICS - 1), spread)
     assert dyn.coefficients(0) == pytest.approx((1.0, -1.0), abs=0.05)
     assert dyn.coefficients(1) == (1.0, 0.0)  # each channel apart
+
+
+def test_thresholds_are_scipys_ufuncs_bit_for_bit() -> None:
+    """The thresholds call scipy.special's scalar kernels: the same doubles as its ufuncs."""
+    from scipy import special
+
+    for alpha in (1e-3 / 18, 1e-3 / 6, 1e-3 / 2, 1e-4):
+        for n_eff in [1.0, 1.5, 2.0, 3.3, 10.0, 57.1, 144.0, 999.9, 86400.0, 1e7]:
+            for kurt in (0.0, 0.4, 3.0):
+                p = 1.0 - alpha / 2.0
+                tails = max(pearson_quantile(1.0 - alpha, kurt) / float(special.ndtri(p)), 1.0)
+                one = float(special.stdtrit(n_eff, p)) * tails
+                two = math.sqrt(2.0 * float(special.fdtri(2.0, n_eff, 1.0 - alpha))) * tails
+                assert struct.pack("d", threshold(alpha, n_eff, kurt)) == struct.pack("d", one)
+                assert struct.pack("d", threshold_2d(alpha, n_eff, kurt)) == struct.pack("d", two)
 
 
 def test_two_channel_threshold_by_hand() -> None:

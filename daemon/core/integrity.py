@@ -68,7 +68,9 @@ from collections.abc import Sequence
 from functools import lru_cache
 from itertools import combinations
 
-from scipy import special  # type: ignore[import-untyped]  # no stubs
+# the scalar entry points of scipy.special's kernels: the same doubles as its ufuncs, at a
+# third of a ufunc's call (a tick meets about three new thresholds while the windows fill)
+from scipy.special import cython_special  # type: ignore[import-untyped]  # no stubs
 
 from trinav.config import IntegrityConfig
 from trinav.core.estimator import pearson_quantile
@@ -105,8 +107,8 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     Student-t quantile with n_eff degrees of freedom (s estimated from n_eff samples),
     times the heavy-tail widening of the Pearson law of the window's kurtosis."""
     p = 1.0 - alpha / 2.0
-    t = float(special.stdtrit(max(n_eff, 1.0), p))
-    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(p))
+    t = float(cython_special.stdtrit(max(n_eff, 1.0), p))
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(cython_special.ndtri(p))
     return t * max(tails, 1.0)
 
 
@@ -116,8 +118,8 @@ def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
     ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
     each s from n_eff samples; √(−2 ln alpha), the χ² with 2 degrees of freedom, for many
     samples), times the heavy-tail widening of one channel at the same ``alpha``."""
-    t2 = math.sqrt(2.0 * float(special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
-    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(1.0 - alpha / 2.0))
+    t2 = math.sqrt(2.0 * float(cython_special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(cython_special.ndtri(1.0 - alpha / 2.0))
     return t2 * max(tails, 1.0)
 
 
