@@ -354,7 +354,7 @@ def _expire(windows: Sequence[ScalarWindow], t: float) -> None:
             w.expire(t)
 
 
-def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values]) -> Values:
+def _residual(dev: list[Values], j: int, others: Sequence[int], weights: list[Values]) -> Values:
     """INS j less the weighted mean of ``others`` (weights 1/σ², equal where unknown), per
     channel: Σ_k w_k·(y_j − y_k) / Σ_k w_k."""
     if len(others) == 2:
@@ -586,6 +586,9 @@ class Integrity:
         self.history: list[list[tuple[tuple[int, ...], Values, bool]]] = [[] for _ in range(n_ins)]
         self.pending: list[tuple[tuple[int, ...], Values] | None] = [None] * n_ins
         # pairs that disagreed with nobody else to judge them, at this tick and the last
+        self.others_of = [
+            tuple(k for k in range(n_ins) if k != j) for j in range(n_ins)
+        ]  # the rest of the INS
         self.lone_pairs: set[tuple[int, int]] = set()
         self.lone_pairs_before: set[tuple[int, int]] = set()
         self.pairs = {pair: Statistic(width, self.tails["pair"]) for pair in combinations(range(n_ins), 2)}
@@ -718,9 +721,10 @@ class Integrity:
         tested = False
         if len(members) >= 3:
             alpha = pfa / (TESTS * n * len(GROUPS))  # level, change and short mean per INS and group
+            every = len(members) == n
             loo: dict[int, float | None] = {}
             for j in members:
-                others = [k for k in members if k != j]
+                others = self.others_of[j] if every else tuple(k for k in members if k != j)
                 loo[j] = self._residual_test(j, _residual(dev, j, others, weights), alpha, others)
             if None not in loo.values():
                 tested = True
@@ -990,11 +994,10 @@ class Integrity:
             # was blamed on a neighbour must not become the INS's reference
             tested = self.tested
             for j in clean:
-                others = [k for k in clean if k != j]
-                key = tuple(others)
+                key = self.others_of[j]  # clean is every INS
                 # this tick's test of j against the same INS computed the same values
                 residual, mean, innovation = tested.get((j, key)) or (
-                    _residual(dev, j, others, weights),
+                    _residual(dev, j, key, weights),
                     None,
                     None,
                 )
