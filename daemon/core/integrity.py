@@ -585,10 +585,9 @@ class Integrity:
         self.short_mean = [Statistic(width, self.tails["short"]) for _ in range(n_ins)]
         self.history: list[list[tuple[tuple[int, ...], Values, bool]]] = [[] for _ in range(n_ins)]
         self.pending: list[tuple[tuple[int, ...], Values] | None] = [None] * n_ins
+        # the others of each INS, the leave-one-out key when every INS is tested
+        self.others_of = [tuple(k for k in range(n_ins) if k != j) for j in range(n_ins)]
         # pairs that disagreed with nobody else to judge them, at this tick and the last
-        self.others_of = [
-            tuple(k for k in range(n_ins) if k != j) for j in range(n_ins)
-        ]  # the rest of the INS
         self.lone_pairs: set[tuple[int, int]] = set()
         self.lone_pairs_before: set[tuple[int, int]] = set()
         self.pairs = {pair: Statistic(width, self.tails["pair"]) for pair in combinations(range(n_ins), 2)}
