@@ -10,13 +10,18 @@ import numpy as np
 import pytest
 
 from trinav.config import parse
+from trinav.core.estimator import pearson_quantile
 from trinav.core.geometry import radii
 from trinav.core.integrity import (
     DYNAMICS,
     HOLD,
+    TAIL_SAMPLES,
+    TAIL_START,
     Dynamics,
     Integrity,
+    Statistic,
     Tails,
+    WTests,
     _residual,
     _whiten,
     isolation_margin,
@@ -29,6 +34,7 @@ from trinav.core.integrity import (
 from trinav.core.pipeline import EpochResult, OfflineRun, Pipeline, TickResult
 from trinav.core.records import DOUBTFUL, INVALID, VALID, Reading, ReadingBlock
 from trinav.core.sentences import ALR, GGA, TNVA
+from trinav.core.windows import ScalarWindow
 
 START = 1765620000.0
 LAT0, LON0 = 58.0, 9.5
@@ -471,13 +477,77 @@ def test_pooled_tails_by_hand() -> None:
     """Σz² and Σz⁴ over every value of the pool, position channels together, heading apart:
     z = ±1, ±2 repeated, n = 500: 500·4250 / 1250² − 3 = −1.64; nothing below 500 values."""
     tails = Tails()
+    windows = [ScalarWindow(100.0) for _ in range(3)]
+    for w in windows:
+        for k in range(50):  # Σx²/n = 1: each value is its own z
+            w.push(float(k), 1.0)
     for k in range(500):
-        tails.add(k % 2, (1.0, -1.0, 2.0, -2.0)[k % 4])  # north and east pool
+        values = [None, None, None]
+        values[k % 2] = (1.0, -1.0, 2.0, -2.0)[k % 4]
+        tails.add(tuple(values), windows)  # north and east pool
         if k == 498:
             assert tails.kurtosis(0) is None  # 499 values
     assert tails.kurtosis(0) == pytest.approx(500 * 4250 / 1250**2 - 3.0) == pytest.approx(-1.64)
     assert tails.kurtosis(1) == tails.kurtosis(0)
     assert tails.kurtosis(2) is None  # heading has its own pool
+
+
+def test_pooled_tails_z_is_over_the_window_before_the_value() -> None:
+    """z = x / √(Σx²/n) of the window as it is before x enters it; none before TAIL_START
+    values; the rounded kurtosis the thresholds use follows every value added."""
+    tails = Tails()
+    windows = [ScalarWindow(1e9) for _ in range(3)]
+    stat = Statistic(1e9, tails)
+    stat.windows = windows
+    for k in range(TAIL_START):
+        stat.learn(float(k), (2.0, None, 3.0))  # Σx²/n = 4 north, 9 heading
+    assert tails.count == [0, 0]  # the window had fewer than TAIL_START values at each
+    stat.learn(float(TAIL_START), (4.0, None, -3.0))  # z = 4 / 2 north, −3 / 3 heading
+    assert tails.count == [1, 1]
+    assert tails.s2 == [4.0, 1.0] and tails.s4 == [16.0, 1.0]
+    rng = np.random.default_rng(11)
+    for k in range(2 * TAIL_SAMPLES):
+        stat.learn(float(TAIL_START + 1 + k), tuple(rng.standard_t(5, 3)))
+        for g, c in ((0, 0), (1, 2)):
+            fresh = tails.kurtosis(c)
+            assert tails.rounded_kurtosis(g) == (None if fresh is None else round1(fresh))
+
+
+def test_w_tests_taken_later_are_those_of_their_tick() -> None:
+    """The w-tests are computed only when an episode takes them in, up to SHORT_MEAN − 1
+    ticks after theirs (the statistics have learnt since): marks, exceedances and evidence
+    are those of w-tests computed at their own tick, through faults that open episodes."""
+
+    class Eager(Integrity):
+        def _w_tests(self, members: list[int]) -> WTests:
+            tests = super()._w_tests(members)
+            tests.value()
+            return tests
+
+    cfg = parse(config())
+    lazy = Integrity(3, cfg.integrity, width=1e9, min_samples=10)
+    eager = Eager(3, cfg.integrity, width=1e9, min_samples=10)
+    rng = np.random.default_rng(8)
+    # slowly varying errors (Gauss–Markov, φ = 0.98) beside white noise: the w-tests take
+    # the change, whose covariance is learnt at every consistent tick
+    drift = np.zeros((3, 3))
+    rows = []
+    for i in range(900):
+        drift = 0.98 * drift + rng.normal(0.0, 1.0, (3, 3))
+        row = [tuple(drift[j] + rng.normal(0.0, 0.3, 3)) for j in range(3)]
+        if 300 <= i < 340:  # a step on INS-2, north
+            row[1] = (row[1][0] + 12.0, row[1][1], row[1][2])
+        if 600 <= i < 700 and i % 9 == 0:  # single peaks on INS-3, east
+            row[2] = (row[2][0], row[2][1] + 6.0, row[2][2])
+        rows.append(row)
+    opened = 0
+    for i, row in enumerate(rows):
+        assert ticks(lazy, [row], t0=i) == ticks(eager, [row], t0=i), i
+        assert lazy.exceedance == eager.exceedance, i
+        assert lazy.evidence == eager.evidence, i
+        assert (lazy.leader, lazy.undecided) == (eager.leader, eager.undecided), i
+        opened += any(lazy.evidence)
+    assert opened > 0  # episodes opened: the w-tests were taken in
 
 
 class Moments:
@@ -583,12 +653,32 @@ def test_dynamics_until_enough_triplets_is_the_change() -> None:
     pooled Yule–Walker of the triplets of a sinusoid at θ = π/3."""
     dyn = Dynamics()
     x = [math.sin(k * math.pi / 3) for k in range(DYNAMICS + 2)]
+
+    def north(k: int) -> tuple[float, None, None]:
+        return (x[k], None, None)
+
+    spread = (1.0, None, None)  # x over √1: as it is
     for k in range(2, DYNAMICS + 1):
-        dyn.add(0, x[k], x[k - 1], x[k - 2])
+        dyn.add(north(k), north(k - 1), north(k - 2), spread)
     assert dyn.coefficients(0) == (1.0, 0.0)  # DYNAMICS − 1 triplets
-    dyn.add(0, x[DYNAMICS + 1], x[DYNAMICS], x[DYNAMICS - 1])
+    dyn.add(north(DYNAMICS + 1), north(DYNAMICS), north(DYNAMICS - 1), spread)
     assert dyn.coefficients(0) == pytest.approx((1.0, -1.0), abs=0.05)
     assert dyn.coefficients(1) == (1.0, 0.0)  # each channel apart
+
+
+def test_thresholds_are_scipys_ufuncs_bit_for_bit() -> None:
+    """The thresholds call scipy.special's scalar kernels: the same doubles as its ufuncs."""
+    from scipy import special
+
+    for alpha in (1e-3 / 18, 1e-3 / 6, 1e-3 / 2, 1e-4):
+        for n_eff in [1.0, 1.5, 2.0, 3.3, 10.0, 57.1, 144.0, 999.9, 86400.0, 1e7]:
+            for kurt in (0.0, 0.4, 3.0):
+                p = 1.0 - alpha / 2.0
+                tails = max(pearson_quantile(1.0 - alpha, kurt) / float(special.ndtri(p)), 1.0)
+                one = float(special.stdtrit(n_eff, p)) * tails
+                two = math.sqrt(2.0 * float(special.fdtri(2.0, n_eff, 1.0 - alpha))) * tails
+                assert struct.pack("d", threshold(alpha, n_eff, kurt)) == struct.pack("d", one)
+                assert struct.pack("d", threshold_2d(alpha, n_eff, kurt)) == struct.pack("d", two)
 
 
 def test_two_channel_threshold_by_hand() -> None:

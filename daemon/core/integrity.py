@@ -68,7 +68,9 @@ from collections.abc import Sequence
 from functools import lru_cache
 from itertools import combinations
 
-from scipy import special  # type: ignore[import-untyped]  # no stubs
+# the scalar entry points of scipy.special's kernels: the same doubles as its ufuncs, at a
+# third of a ufunc's call (a tick meets about three new thresholds while the windows fill)
+from scipy.special import cython_special  # type: ignore[import-untyped]  # no stubs
 
 from trinav.config import IntegrityConfig
 from trinav.core.estimator import pearson_quantile
@@ -85,7 +87,9 @@ HOLD = 0.7  # a doubtful INS stays suspect while its leave-one-out q is above th
 TESTS = 3  # statistics per INS and channel: level, change, mean of the last SHORT_MEAN ticks
 SHORT_MEAN = 3  # ticks of the short mean: a persistent step at the third tick, √3 × clearer
 TAIL_SAMPLES = 500  # standardised values a pool of tails needs before it replaces the window's
+TAIL_START = TAIL_SAMPLES // 10  # values a window needs before its values' z enter the pool
 DYNAMICS = 50  # triplets of pair differences before their AR(2) law replaces the plain change
+NO_GROWTH = (1.0,) * N_CHANNELS  # the growth of the change's variance one tick on
 WEIGHT_FLOOR = 0.05  # σ_j² from the pairs is at least this share of its smaller pair spread
 
 
@@ -103,8 +107,8 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     Student-t quantile with n_eff degrees of freedom (s estimated from n_eff samples),
     times the heavy-tail widening of the Pearson law of the window's kurtosis."""
     p = 1.0 - alpha / 2.0
-    t = float(special.stdtrit(max(n_eff, 1.0), p))
-    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(p))
+    t = float(cython_special.stdtrit(max(n_eff, 1.0), p))
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(cython_special.ndtri(p))
     return t * max(tails, 1.0)
 
 
@@ -114,8 +118,8 @@ def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
     ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
     each s from n_eff samples; √(−2 ln alpha), the χ² with 2 degrees of freedom, for many
     samples), times the heavy-tail widening of one channel at the same ``alpha``."""
-    t2 = math.sqrt(2.0 * float(special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
-    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(special.ndtri(1.0 - alpha / 2.0))
+    t2 = math.sqrt(2.0 * float(cython_special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(cython_special.ndtri(1.0 - alpha / 2.0))
     return t2 * max(tails, 1.0)
 
 
@@ -127,19 +131,33 @@ class Tails:
     t, ν = 5: median 0.9 at 144 samples where the law's is 3) and scatters on normal errors
     (±0.4), both of which a pool of thousands of samples does far less."""
 
-    __slots__ = ("count", "s2", "s4")
+    __slots__ = ("_rounded", "count", "s2", "s4")
 
     def __init__(self) -> None:
         self.count = [0, 0]
         self.s2 = [0.0, 0.0]
         self.s4 = [0.0, 0.0]
+        # (count, round1(kurtosis)) per group: valid while the count is the same (each value
+        # added changes it), so the statistics that share the pool compute it once a tick
+        self._rounded: list[tuple[int, float | None]] = [(-1, None), (-1, None)]
 
-    def add(self, c: int, z: float) -> None:
-        g = 1 if c == 2 else 0
-        z2 = z * z
-        self.count[g] += 1
-        self.s2[g] += z2
-        self.s4[g] += z2 * z2
+    def add(self, values: Values, windows: Sequence[ScalarWindow]) -> None:
+        """Each value z = x / √(Σx²/n) over its channel's window as it is before x enters it
+        (once the window holds TAIL_START values) into its group's pool."""
+        count, s2, s4 = self.count, self.s2, self.s4
+        for c in range(N_CHANNELS):
+            x = values[c]
+            if x is None:
+                continue
+            w = windows[c]
+            n = w.count
+            if n >= TAIL_START and w.s2 > 0.0:
+                z = x / math.sqrt(w.s2 / n)
+                z2 = z * z
+                g = 1 if c == 2 else 0
+                count[g] += 1
+                s2[g] += z2
+                s4[g] += z2 * z2
 
     def kurtosis(self, c: int) -> float | None:
         g = 1 if c == 2 else 0
@@ -147,6 +165,16 @@ class Tails:
         if n < TAIL_SAMPLES or self.s2[g] <= 0.0:
             return None
         return n * self.s4[g] / (self.s2[g] * self.s2[g]) - 3.0
+
+    def rounded_kurtosis(self, g: int) -> float | None:
+        """``round1(kurtosis)`` of group g (0 the position channels, 1 the heading): the
+        kurtosis the thresholds are taken at."""
+        count, rounded = self._rounded[g]
+        if count != self.count[g]:
+            kurt = self.kurtosis(2 * g)  # channel 0 is of group 0, channel 2 of group 1
+            rounded = None if kurt is None else round1(kurt)
+            self._rounded[g] = (self.count[g], rounded)
+        return rounded
 
 
 class Dynamics:
@@ -171,13 +199,21 @@ class Dynamics:
         # (φ₁, φ₂) per channel until the next triplet: a tick asks for them about 30 times
         self._phi: list[tuple[float, float] | None] = [None] * N_CHANNELS
 
-    def add(self, c: int, x0: float, x1: float, x2: float) -> None:
-        """One triplet of a difference at consecutive consistent ticks, x0 the newest."""
-        self.count[c] += 1
-        self.s00[c] += (x0 * x0 + x1 * x1 + x2 * x2) / 3.0
-        self.s01[c] += (x0 * x1 + x1 * x2) / 2.0
-        self.s02[c] += x0 * x2
-        self._phi[c] = None
+    def add(self, now: Values, last: Values, first: Values, spreads: Values) -> None:
+        """One triplet of a pair's difference at consecutive consistent ticks (``now`` the
+        newest), each channel divided by its pair's spread √V where all four are known."""
+        count, s00, s01, s02, phi = self.count, self.s00, self.s01, self.s02, self._phi
+        for c in range(N_CHANNELS):
+            spread, y0, y1, y2 = spreads[c], now[c], last[c], first[c]
+            if spread is None or y0 is None or y1 is None or y2 is None:
+                continue
+            s = math.sqrt(spread)
+            x0, x1, x2 = y0 / s, y1 / s, y2 / s
+            count[c] += 1
+            s00[c] += (x0 * x0 + x1 * x1 + x2 * x2) / 3.0
+            s01[c] += (x0 * x1 + x1 * x2) / 2.0
+            s02[c] += x0 * x2
+            phi[c] = None
 
     def coefficients(self, c: int) -> tuple[float, float]:
         """(φ₁, φ₂) of channel c; (1, 0), the change since the last tick, until DYNAMICS
@@ -196,11 +232,17 @@ def yule_walker(rho1: float, rho2: float) -> tuple[float, float]:
     """AR(2) coefficients from the lag-one and lag-two autocorrelations:
     φ₁ = ρ₁(1 − ρ₂)/(1 − ρ₁²), φ₂ = (ρ₂ − ρ₁²)/(1 − ρ₁²), clamped to the triangle
     φ₂ ≥ −1, φ₂ ≤ 1 − |φ₁| (no explosive prediction)."""
-    den = max(1.0 - rho1 * rho1, 1e-6)
+    # max(a, b) as ``b if b > a else a`` and min(a, b) as ``b if b < a else a``, what the
+    # builtins return, without their calls (nine times a tick)
+    den = 1.0 - rho1 * rho1
+    den = 1e-6 if den < 1e-6 else den
     phi1 = rho1 * (1.0 - rho2) / den
     phi2 = (rho2 - rho1 * rho1) / den
-    phi2 = min(max(phi2, -1.0), 1.0)
-    phi1 = min(max(phi1, -(1.0 - phi2)), 1.0 - phi2)
+    phi2 = -1.0 if phi2 < -1.0 else phi2
+    phi2 = 1.0 if phi2 > 1.0 else phi2
+    low, high = -(1.0 - phi2), 1.0 - phi2
+    phi1 = low if low > phi1 else phi1
+    phi1 = high if high < phi1 else phi1
     return phi1, phi2
 
 
@@ -227,9 +269,10 @@ def round1(x: float) -> float:
     double cannot move it across, and d/10 is the double nearest the decimal d/10."""
     y = x * 10.0
     if -1e9 < y < 1e9:
-        f = y - math.floor(y)
-        if abs(f - 0.5) > 1e-6:
-            r = round(y) / 10.0
+        i = math.floor(y)
+        d = (y - i) - 0.5  # |d| > 1e-6: no tie, round(y) is the nearer of i and i + 1
+        if d > 1e-6 or d < -1e-6:
+            r = (i + 1 if d > 0.0 else i) / 10.0
             return r if r != 0.0 else math.copysign(0.0, x)
     return round(x, 1)
 
@@ -246,19 +289,16 @@ class Statistic:
         self.tails = tails
 
     def expire(self, t: float) -> None:
-        for w in self.windows:
-            if w.first <= t - w.width:  # the window's own test, without a call for nothing
-                w.expire(t)
+        _expire(self.windows, t)
 
     def learn(self, t: float, values: Values) -> None:
-        tails, windows = self.tails, self.windows
+        windows = self.windows
+        if self.tails is not None:
+            self.tails.add(values, windows)  # against the spreads before the values enter
         for c in range(N_CHANNELS):
             x = values[c]
             if x is not None:
-                w = windows[c]
-                if tails is not None and w.count >= TAIL_SAMPLES // 10 and w.s2 > 0.0:
-                    tails.add(c, x / math.sqrt(w.s2 / w.count))
-                w.push(t, x)
+                windows[c].push(t, x)
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]
@@ -279,9 +319,10 @@ class Statistic:
         together they need a step √2 × smaller than either alone."""
         q: float | None = None
         windows, tails = self.windows, self.tails
-        for group in GROUPS:
+        for g, group in enumerate(GROUPS):
             z2, n_eff, kurt_sum, ready = 0.0, math.inf, 0.0, 0
-            pooled = None if tails is None else tails.kurtosis(group[0])  # one pool per group
+            # one pool per group; the mean over the channels of one pooled value is that value
+            pooled = None if tails is None else tails.rounded_kurtosis(g)
             for c in group:
                 x = values[c]
                 if x is None:
@@ -293,11 +334,12 @@ class Statistic:
                 z2 += x * x / (s2 / n if inflation is None else s2 / n * inflation[c])
                 n_w = w.effective_samples()
                 n_eff = n_w if n_w < n_eff else n_eff  # min(n_eff, n_w)
-                kurt_sum += n * w.s4 / (s2 * s2) - 3.0 if pooled is None else pooled
+                if pooled is None:
+                    kurt_sum += n * w.s4 / (s2 * s2) - 3.0
                 ready += 1
             if not ready:
                 continue
-            kurt = round1(kurt_sum / ready)
+            kurt = round1(kurt_sum / ready) if pooled is None else pooled
             k = (threshold if ready == 1 else threshold_2d)(alpha, round1(n_eff), kurt)
             v = math.sqrt(z2) / k
             q = q or 0.0
@@ -305,7 +347,14 @@ class Statistic:
         return q
 
 
-def _residual(dev: list[Values], j: int, others: list[int], weights: list[Values]) -> Values:
+def _expire(windows: Sequence[ScalarWindow], t: float) -> None:
+    """The windows' samples older than their width out."""
+    for w in windows:
+        if w.first <= t - w.width:  # the window's own test, without a call for nothing
+            w.expire(t)
+
+
+def _residual(dev: list[Values], j: int, others: Sequence[int], weights: list[Values]) -> Values:
     """INS j less the weighted mean of ``others`` (weights 1/σ², equal where unknown), per
     channel: Σ_k w_k·(y_j − y_k) / Σ_k w_k."""
     if len(others) == 2:
@@ -350,11 +399,11 @@ def _residual_of_two(y: Values, ya: Values, yb: Values, wa: Values, wb: Values) 
 
 
 def _mean(values: list[Values]) -> Values:
-    out: list[float | None] = []
-    for c in range(N_CHANNELS):
-        column = [v[c] for v in values]
-        out.append(None if None in column else math.fsum(column) / len(values))  # type: ignore[arg-type]  # None ruled out just before
-    return out[0], out[1], out[2]
+    n = len(values)
+    north, east, heading = [
+        None if None in column else math.fsum(column) / n for column in zip(*values, strict=True)
+    ]
+    return north, east, heading
 
 
 def _difference(a: Values, b: Values) -> Values:
@@ -371,8 +420,11 @@ def _sigma2(v_jk: float | None, v_jl: float | None, v_kl: float | None) -> float
     """σ_j² = (V_jk + V_jl − V_kl)/2 from the pairs' second moments; None while one is unknown."""
     if v_jk is None or v_jl is None or v_kl is None:
         return None
-    # a negative estimate (a much better INS beside two worse) is floored: it still weighs most
-    return max((v_jk + v_jl - v_kl) / 2.0, WEIGHT_FLOOR * min(v_jk, v_jl))
+    # a negative estimate (a much better INS beside two worse) is floored: it still weighs most;
+    # max(estimate, floor) and min(v_jk, v_jl) as the builtins return them, without their calls
+    estimate = (v_jk + v_jl - v_kl) / 2.0
+    floor = WEIGHT_FLOOR * (v_jl if v_jl < v_jk else v_jk)
+    return floor if floor > estimate else estimate
 
 
 def _whiten(
@@ -393,6 +445,87 @@ def _whiten(
     i3 = i1 + i2
     w = (i1 * i1 / (s22 / det), i2 * i2 / (s11 / det), i3 * i3 / ((s22 - 2.0 * s12 + s11) / det))
     return w, s11 + s22
+
+
+class WTests:
+    """Baarda's w-test of a fault on each of three INS, squared, on the level or on the
+    change since the last consistent tick, summed over channels (the likelihood ratio of
+    a fault on that INS; a channel whose covariance is nearly singular adds nearly the
+    same to every INS and does not decide the ranking); None until the
+    covariances are learnt.  The two differences d = (y_a − y_c, y_b − y_c) have the
+    covariance S from the pairs' second moments (cov = (V_ac + V_bc − V_ab)/2), and a
+    fault f on INS i moves d by f·a_i, a = (1, 0), (0, 1), (−1, −1): w_i = a_i'S⁻¹d /
+    √(a_i'S⁻¹a_i), the most likely faulty INS the largest |w_i| whatever the INS's
+    errors' correlation (INS that share a Schuler frequency are correlated over a
+    window by the cosine of their phase difference; independent errors make w the
+    normalised leave-one-out residual).
+
+    Computed when first asked for (``value``), from the inputs of the tick they are of:
+    only an episode that is open or opens within SHORT_MEAN − 1 ticks takes them in."""
+
+    __slots__ = ("_done", "_inputs", "_value")
+
+    def __init__(
+        self,
+        members: tuple[int, int, int],
+        diffs: dict[tuple[int, int], Values],
+        moments: dict[tuple[int, int], Values],
+        references: tuple[dict[tuple[int, int], Values], dict[tuple[int, int], Values]] | None,
+        k: int,
+        phis: list[tuple[float, float]] | None,
+        changes: list[Values] | None,
+    ) -> None:
+        """``members`` sorted; the tick's pair ``diffs`` and second ``moments``; the pair
+        differences at the last consistent tick and the one before (``references``, None
+        when there are none: the level alone), k ticks ago, the dynamics' (φ₁, φ₂) per
+        channel and the second moments of the changes of the pairs (a, c), (b, c), (a, b)."""
+        self._inputs = (members, diffs, moments, references, k, phis, changes)
+        self._value: dict[int, float] | None = None
+        self._done = False  # _value computed
+
+    def value(self) -> dict[int, float] | None:
+        """w_i² summed over the channels, per INS; None until the covariances are learnt."""
+        if self._done:
+            return self._value
+        self._done = True
+        (a, b, c), diffs, moments, references, k, phis, changes = self._inputs
+        out = {a: 0.0, b: 0.0, c: 0.0}
+        ready = False
+        d_ac, d_bc = diffs[(a, c)], diffs[(b, c)]
+        v_ac, v_bc, v_ab = moments[(a, c)], moments[(b, c)], moments[(a, b)]
+        last = (
+            None
+            if references is None
+            else (references[0][(a, c)], references[0][(b, c)], references[1][(a, c)], references[1][(b, c)])
+        )
+        for ch in range(N_CHANNELS):
+            d1, d2 = d_ac[ch], d_bc[ch]
+            if d1 is None or d2 is None:
+                continue
+            level = _whiten(v_ac[ch], v_bc[ch], v_ab[ch], d1, d2, 1.0)
+            if level is None:
+                continue
+            chosen = level
+            if last is not None and phis is not None and changes is not None:
+                ra, rb, pa, pb = last[0][ch], last[1][ch], last[2][ch], last[3][ch]
+                if ra is not None and rb is not None and pa is not None and pb is not None:
+                    r1, growth = prediction(ra, pa, k, phis[ch])
+                    r2, _ = prediction(rb, pb, k, phis[ch])
+                    v0, v1 = v_ac[ch], changes[0][ch]
+                    if v0 is not None and v1 is not None:
+                        growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
+                        change = _whiten(
+                            changes[0][ch], changes[1][ch], changes[2][ch], d1 - r1, d2 - r2, growth
+                        )
+                        # the more precise of the two observations of a fault: the change where
+                        # the errors vary slowly (its variance below the level's), else the level
+                        if change is not None and change[1] < level[1]:
+                            chosen = change
+            for j, v in zip((a, b, c), chosen[0], strict=True):
+                out[j] += v
+            ready = True
+        self._value = out if ready else None
+        return self._value
 
 
 class Integrity:
@@ -431,11 +564,11 @@ class Integrity:
         self.returned = [True] * n_ins
         self.failed_at = [0.0] * n_ins
         self.innovations: list[Values | None] = [None] * n_ins
-        self.growths: list[list[float]] = [[1.0] * N_CHANNELS for _ in range(n_ins)]
+        self.growths: list[Sequence[float]] = [NO_GROWTH] * n_ins
         self.leader_before: int | None = None  # and of the last tick's
         # the w-tests of the last SHORT_MEAN − 1 ticks (with their INS) and of this tick
-        self.w_recent: list[tuple[tuple[int, ...], dict[int, float] | None]] = []
-        self.w_pending: tuple[tuple[int, ...], dict[int, float] | None] | None = None
+        self.w_recent: list[tuple[tuple[int, ...], WTests | None]] = []
+        self.w_pending: tuple[tuple[int, ...], WTests | None] | None = None
         self.quiet = [config.recover_after] * n_ins  # ticks since the INS was last suspect
         self.tails = {kind: Tails() for kind in ("residual", "change", "short", "pair")}
         self.leave_one_out = [Statistic(width, self.tails["residual"]) for _ in range(n_ins)]
@@ -452,13 +585,20 @@ class Integrity:
         self.short_mean = [Statistic(width, self.tails["short"]) for _ in range(n_ins)]
         self.history: list[list[tuple[tuple[int, ...], Values, bool]]] = [[] for _ in range(n_ins)]
         self.pending: list[tuple[tuple[int, ...], Values] | None] = [None] * n_ins
+        # the others of each INS, the leave-one-out key when every INS is tested
+        self.others_of = [tuple(k for k in range(n_ins) if k != j) for j in range(n_ins)]
         # pairs that disagreed with nobody else to judge them, at this tick and the last
         self.lone_pairs: set[tuple[int, int]] = set()
         self.lone_pairs_before: set[tuple[int, int]] = set()
         self.pairs = {pair: Statistic(width, self.tails["pair"]) for pair in combinations(range(n_ins), 2)}
         # the same pairs learning from every tick both deliver: the σ held against a priori RMSE
-        # must include what the INS does while excluded (a standing offset stays out)
-        self.spreads = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+        # must include what the INS does while excluded (a standing offset stays out); only
+        # the a priori test reads them, so without a priori RMSE (fixed here) there are none
+        self.spreads = (
+            {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
+            if any(self.with_apriori)
+            else {}
+        )
         # one tick's change of each pair's difference at consecutive consistent ticks, and the
         # deviations at the last consistent tick: the covariance the isolation whitens with
         self.pair_changes = {pair: Statistic(width) for pair in combinations(range(n_ins), 2)}
@@ -472,6 +612,20 @@ class Integrity:
         self.diffs: dict[tuple[int, int], Values] = {}
         self.pair_moments: dict[tuple[int, int], Values] = {}
         self.tested: dict[tuple[int, tuple[int, ...]], tuple[Values, Values | None, Values | None]] = {}
+        # the windows that expire together (see ``update``): each INS's, each pair's, and all
+        self.ins_windows = [
+            [*self.leave_one_out[j].windows, *self.change[j].windows, *self.short_mean[j].windows]
+            for j in range(n_ins)
+        ]
+        self.pair_windows = {
+            pair: [*stat.windows, *self.pair_changes[pair].windows] for pair, stat in self.pairs.items()
+        }
+        self.spread_windows = [w for stat in self.spreads.values() for w in stat.windows]
+        self.all_windows = [
+            *(w for ws in self.ins_windows for w in ws),
+            *(w for ws in self.pair_windows.values() for w in ws),
+            *self.spread_windows,
+        ]
 
     def update(self, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
         """The marks at this tick from every INS's deviation from the mean of the delivering
@@ -483,17 +637,17 @@ class Integrity:
         # again: its statistics do not expire meanwhile (else a fault that outlasts one
         # window would be re-admitted, judged afresh)
         self.tick_count += 1
-        for j, stat in enumerate(self.leave_one_out):
-            if not self.failed[j]:
-                stat.expire(t)
-                self.change[j].expire(t)
-                self.short_mean[j].expire(t)
-        for (a, b), stat in self.pairs.items():
-            if not (self.failed[a] or self.failed[b]):
-                stat.expire(t)
-                self.pair_changes[(a, b)].expire(t)
-        for stat in self.spreads.values():
-            stat.expire(t)
+        failed = self.failed
+        if not any(failed):  # the common case: every window
+            _expire(self.all_windows, t)
+        else:
+            for j, windows in enumerate(self.ins_windows):
+                if not failed[j]:
+                    _expire(windows, t)
+            for (a, b), windows in self.pair_windows.items():
+                if not (failed[a] or failed[b]):
+                    _expire(windows, t)
+            _expire(self.spread_windows, t)
         dev: list[Values] = [ix.deviation for ix in indices]
         self.diffs = {(a, b): _difference(dev[a], dev[b]) for a, b in self.pairs}
         self.pair_moments = {pair: stat.second_moments(self.min_samples) for pair, stat in self.pairs.items()}
@@ -520,9 +674,10 @@ class Integrity:
                     suspects.add(c)
         elif candidates:  # nobody to compare with but themselves (e.g. all back from a gap)
             suspects |= self._isolate(dev, sorted(candidates + reference), weights, q) - set(reference)
-        for j in trusted + candidates:
-            if self.with_apriori[j] and j not in suspects and self._beyond_apriori(j):
-                suspects.add(j)
+        if self.spreads:  # kept where some INS has a priori RMSE
+            for j in trusted + candidates:
+                if self.with_apriori[j] and j not in suspects and self._beyond_apriori(j):
+                    suspects.add(j)
         before = list(self.marks)
         for j in range(n):
             self._step(j, delivering[j], j in suspects)
@@ -530,7 +685,10 @@ class Integrity:
                 self.fault_step[j], self.returned[j] = self.innovations[j], self.innovations[j] is None
                 self.track[j], self.failed_at[j] = ((), 0, []), t
         self.innovations = [None] * n
-        if any(b == INVALID and m != INVALID for b, m in zip(before, self.marks, strict=True)):
+        back = INVALID in before and any(
+            m != INVALID for b, m in zip(before, self.marks, strict=True) if b == INVALID
+        )
+        if back:
             # an INS is back: the residuals' references were of another set of INS (a fault
             # it carried is in the others' references), so the change tests start afresh
             self.reference = [None] * n
@@ -562,25 +720,24 @@ class Integrity:
         tested = False
         if len(members) >= 3:
             alpha = pfa / (TESTS * n * len(GROUPS))  # level, change and short mean per INS and group
-            loo = {
-                j: self._residual_test(
-                    j,
-                    _residual(dev, j, [k for k in members if k != j], weights),
-                    alpha,
-                    [k for k in members if k != j],
-                )
-                for j in members
-            }
-            if all(v is not None for v in loo.values()):
+            every = len(members) == n
+            loo: dict[int, float | None] = {}
+            for j in members:
+                others = self.others_of[j] if every else tuple(k for k in members if k != j)
+                loo[j] = self._residual_test(j, _residual(dev, j, others, weights), alpha, others)
+            if None not in loo.values():
                 tested = True
                 for j, v in loo.items():
                     q[j] = max(q[j], v or 0.0)
                 # hysteresis: a doubtful INS stays suspect while its statistic is above HOLD
                 # of the threshold, so a fault near the threshold does not flicker D, A, D
-                holding = any(self.marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members)
-                w = self._w_tests(dev, members) if len(members) == 3 else None
+                marks = self.marks
+                holding = DOUBTFUL in marks and any(
+                    marks[j] == DOUBTFUL and (loo[j] or 0.0) > HOLD for j in members
+                )
+                w_tests = self._w_tests(members) if len(members) == 3 else None
                 key = tuple(members)
-                self.w_pending = (key, w)
+                self.w_pending = (key, w_tests)
                 if holding or max(v or 0.0 for v in loo.values()) > 1.0:
                     # a fault persists and noise does not: over the ticks of one episode the
                     # squared statistics add up, which separates an INS from a neighbour whose
@@ -589,10 +746,12 @@ class Integrity:
                     # before it, as the short mean does (a step found at its third tick has
                     # three ticks of evidence)
                     if not any(self.evidence):
-                        for past_key, past in self.w_recent:
-                            if past_key == key and past is not None:
+                        for past_key, past_tests in self.w_recent:
+                            past = None if past_tests is None or past_key != key else past_tests.value()
+                            if past is not None:
                                 for j in members:
                                     self.evidence[j] += past[j]
+                    w = None if w_tests is None else w_tests.value()
                     for j, v in loo.items():
                         self.evidence[j] += (v or 0.0) ** 2 if w is None else w[j]
                     # only an INS whose own test failed in this episode (or holds) may be
@@ -621,8 +780,10 @@ class Integrity:
                         self.undecided.update(members)
                         return suspects
 
+        if tested and not suspects:  # the common case: every INS consistent
+            return suspects
         pairs = list(combinations(sorted(rest), 2))
-        if not pairs or (tested and not suspects):
+        if not pairs:
             return suspects
         alpha = pfa / (len(pairs) * len(GROUPS))
         pq: dict[tuple[int, int], float] = {}
@@ -669,12 +830,31 @@ class Integrity:
             mean = _mean([*recent, residual])
             short = self.short_mean[j].exceedance(mean, alpha, min_n)
             if short is not None:
-                level = short if level is None else max(level, short)
+                level = short if level is None or short > level else level  # max(level, short)
         ref, prev = self.reference[j], self.reference_prev[j]
         k = self.tick_count - self.reference_tick[j]
         if ref is None or prev is None or k < 1:
             self.tested[(j, key)] = (residual, mean, None)
             return level
+        if k == 1:  # the common case: the inflation is max(1, min(1, cap)) = 1 whatever the cap
+            innovations = self._innovation(residual, ref, prev)
+            self.innovations[j] = innovations
+            self.growths[j] = NO_GROWTH
+            # the innovation is the one the change statistic learns from
+            self.tested[(j, key)] = (residual, mean, innovations)
+            step = self.change[j].exceedance(innovations, alpha, min_n)  # s² × 1 is s²
+        else:
+            self.tested[(j, key)] = (residual, mean, None)
+            step = self._change_test(j, residual, ref, prev, k, alpha)
+        if step is None:
+            return level
+        return step if level is None or step > level else level  # max(level, step)
+
+    def _change_test(
+        self, j: int, residual: Values, ref: Values, prev: Values, k: int, alpha: float
+    ) -> float | None:
+        """``_residual_test``'s change of INS j, k > 1 ticks after its last consistent one."""
+        min_n = self.min_samples
         inflation: list[float] = []
         innovation: list[float | None] = []
         for c in range(N_CHANNELS):
@@ -685,9 +865,6 @@ class Integrity:
                 continue
             predicted, growth = prediction(r, p, k, self.dynamics.coefficients(c))
             innovation.append(x - predicted)
-            if k == 1:  # max(1, min(1, cap)) whatever the cap
-                inflation.append(1.0)
-                continue
             v1 = self.change[j].second_moment(c, min_n)
             v0 = self.leave_one_out[j].second_moment(c, min_n)
             cap = 2.0 * v0 / v1 if v1 is not None and v0 is not None else growth
@@ -695,71 +872,20 @@ class Integrity:
         innovations: Values = (innovation[0], innovation[1], innovation[2])
         self.innovations[j] = innovations
         self.growths[j] = inflation
-        # at one tick the innovation is the one the change statistic learns from
-        self.tested[(j, key)] = (residual, mean, innovations if k == 1 else None)
-        step = self.change[j].exceedance(innovations, alpha, min_n, inflation)
-        if step is None:
-            return level
-        return step if level is None else max(level, step)
+        return self.change[j].exceedance(innovations, alpha, min_n, inflation)
 
-    def _w_tests(self, dev: list[Values], members: list[int]) -> dict[int, float] | None:
-        """Baarda's w-test of a fault on each of three INS, squared, on the level or on the
-        change since the last consistent tick, summed over channels (the likelihood ratio of
-        a fault on that INS; a channel whose covariance is nearly singular adds nearly the
-        same to every INS and does not decide the ranking); None until the
-        covariances are learnt.  The two differences d = (y_a − y_c, y_b − y_c) have the
-        covariance S from the pairs' second moments (cov = (V_ac + V_bc − V_ab)/2), and a
-        fault f on INS i moves d by f·a_i, a = (1, 0), (0, 1), (−1, −1): w_i = a_i'S⁻¹d /
-        √(a_i'S⁻¹a_i), the most likely faulty INS the largest |w_i| whatever the INS's
-        errors' correlation (INS that share a Schuler frequency are correlated over a
-        window by the cosine of their phase difference; independent errors make w the
-        normalised leave-one-out residual)."""
+    def _w_tests(self, members: list[int]) -> WTests:
+        """This tick's ``WTests`` of three INS: what they are computed from, taken now."""
         a, b, c = sorted(members)
         ref, prev = self.reference_diffs, self.reference_diffs_prev
         k = self.tick_count - self.reference_dev_tick
-        out = {a: 0.0, b: 0.0, c: 0.0}
-        ready = False
-        d_ac, d_bc = self.diffs[(a, c)], self.diffs[(b, c)]
-        v_ac, v_bc, v_ab = self.pair_moments[(a, c)], self.pair_moments[(b, c)], self.pair_moments[(a, b)]
-        last = (
-            None
-            if ref is None or k < 1 or prev is None
-            else (ref[(a, c)], ref[(b, c)], prev[(a, c)], prev[(b, c)])
-        )
-        changes: list[Values] | None = None
-        for ch in range(N_CHANNELS):
-            d1, d2 = d_ac[ch], d_bc[ch]
-            if d1 is None or d2 is None:
-                continue
-            level = _whiten(v_ac[ch], v_bc[ch], v_ab[ch], d1, d2, 1.0)
-            if level is None:
-                continue
-            chosen = level
-            if last is not None:
-                ra, rb, pa, pb = last[0][ch], last[1][ch], last[2][ch], last[3][ch]
-                if ra is not None and rb is not None and pa is not None and pb is not None:
-                    phi = self.dynamics.coefficients(ch)
-                    r1, growth = prediction(ra, pa, k, phi)
-                    r2, _ = prediction(rb, pb, k, phi)
-                    if changes is None:
-                        changes = [
-                            self.pair_changes[p].second_moments(self.min_samples)
-                            for p in ((a, c), (b, c), (a, b))
-                        ]
-                    v0, v1 = v_ac[ch], changes[0][ch]
-                    if v0 is not None and v1 is not None:
-                        growth = max(1.0, min(growth, 2.0 * v0 / v1))  # as in _residual_test
-                        change = _whiten(
-                            changes[0][ch], changes[1][ch], changes[2][ch], d1 - r1, d2 - r2, growth
-                        )
-                        # the more precise of the two observations of a fault: the change where
-                        # the errors vary slowly (its variance below the level's), else the level
-                        if change is not None and change[1] < level[1]:
-                            chosen = change
-            for j, v in zip((a, b, c), chosen[0], strict=True):
-                out[j] += v
-            ready = True
-        return out if ready else None
+        moments = self.pair_moments
+        if ref is None or k < 1 or prev is None:
+            return WTests((a, b, c), self.diffs, moments, None, k, None, None)
+        # the change's inputs too: the dynamics and the changes' spreads learn at the tick's end
+        phis = [self.dynamics.coefficients(ch) for ch in range(N_CHANNELS)]
+        changes = [self.pair_changes[p].second_moments(self.min_samples) for p in ((a, c), (b, c), (a, b))]
+        return WTests((a, b, c), self.diffs, moments, (ref, prev), k, phis, changes)
 
     def _whitened(
         self,
@@ -807,14 +933,15 @@ class Integrity:
             return [(None, None, None)] * self.n_ins
         out: list[Values] = []
         moments = self.pair_moments
-        for j in range(3):
-            jk, jl, kl = PAIRS_OF[j]
-            m_jk, m_jl, m_kl = moments[jk], moments[jl], moments[kl]
-            w: list[float | None] = []
-            for c in range(N_CHANNELS):
-                v = _sigma2(m_jk[c], m_jl[c], m_kl[c])
-                w.append(None if v is None or v <= 0.0 else 1.0 / v)
-            out.append((w[0], w[1], w[2]))
+        for jk, jl, kl in PAIRS_OF:
+            north, east, heading = map(_sigma2, moments[jk], moments[jl], moments[kl])
+            out.append(
+                (
+                    None if north is None or north <= 0.0 else 1.0 / north,
+                    None if east is None or east <= 0.0 else 1.0 / east,
+                    None if heading is None or heading <= 0.0 else 1.0 / heading,
+                )
+            )
         return out
 
     def _beyond_apriori(self, j: int) -> bool:
@@ -833,7 +960,7 @@ class Integrity:
     def _recent(self, j: int, key: tuple[int, ...], clean_only: bool = False) -> list[Values] | None:
         """INS j's residuals of the last SHORT_MEAN − 1 ticks, taken against the same INS
         (and at consistent ticks only, for learning); None if there are fewer."""
-        past = self.history[j][-(SHORT_MEAN - 1) :]
+        past = self.history[j]  # the last SHORT_MEAN − 1 at most (``_remember``)
         if len(past) < SHORT_MEAN - 1:
             return None
         for k, _, ok in past:
@@ -858,17 +985,18 @@ class Integrity:
         suspect or invalid."""
         # an INS suspect within the last recover_after ticks is in quarantine: a fault that
         # flickers below the threshold must not teach its own spread (nor its kurtosis) in
-        quiet = self.cfg.recover_after
-        clean = [j for j in present if self.quiet[j] >= quiet and self.marks[j] != INVALID]
-        if len(clean) == self.n_ins >= 3:
+        quiet, marks, n = self.cfg.recover_after, self.marks, self.n_ins
+        clean = [j for j in present if self.quiet[j] >= quiet and marks[j] != INVALID]
+        diffs, tick_count = self.diffs, self.tick_count
+        if len(clean) == n >= 3:
             # the reference of the change test moves only at such ticks too: an outlier that
             # was blamed on a neighbour must not become the INS's reference
+            tested = self.tested
             for j in clean:
-                others = [k for k in clean if k != j]
-                key = tuple(others)
+                key = self.others_of[j]  # clean is every INS
                 # this tick's test of j against the same INS computed the same values
-                residual, mean, innovation = self.tested.get((j, key)) or (
-                    _residual(dev, j, others, weights),
+                residual, mean, innovation = tested.get((j, key)) or (
+                    _residual(dev, j, key, weights),
                     None,
                     None,
                 )
@@ -877,36 +1005,36 @@ class Integrity:
                 if recent is not None:
                     self.short_mean[j].learn(t, _mean([*recent, residual]) if mean is None else mean)
                 ref, prev = self.reference[j], self.reference_prev[j]
-                consecutive = ref is not None and self.tick_count - self.reference_tick[j] == 1
+                consecutive = ref is not None and tick_count - self.reference_tick[j] == 1
                 if consecutive and prev is not None:
                     if innovation is None:
                         innovation = self._innovation(residual, ref, prev)  # type: ignore[arg-type]  # ref is not None when consecutive
                     self.change[j].learn(t, innovation)
                 self.reference_prev[j] = ref if consecutive else None
                 self.reference[j] = residual
-                self.reference_tick[j] = self.tick_count
+                self.reference_tick[j] = tick_count
             before, earlier = self.reference_diffs, self.reference_diffs_prev
-            consecutive = before is not None and self.tick_count - self.reference_dev_tick == 1
+            consecutive = before is not None and tick_count - self.reference_dev_tick == 1
             if consecutive and earlier is not None:
+                moments, add = self.pair_moments, self.dynamics.add  # the pairs learn below
                 for pair, stat in self.pair_changes.items():
-                    now = self.diffs[pair]
+                    now = diffs[pair]
                     last = before[pair]  # type: ignore[index]  # before is not None when consecutive
                     first = earlier[pair]
                     stat.learn(t, self._innovation(now, last, first))
-                    for c in range(N_CHANNELS):
-                        spread = self.pair_moments[pair][c]  # the pairs learn below
-                        x0, x1, x2 = now[c], last[c], first[c]
-                        if spread is not None and x0 is not None and x1 is not None and x2 is not None:
-                            s = math.sqrt(spread)
-                            self.dynamics.add(c, x0 / s, x1 / s, x2 / s)
+                    add(now, last, first, moments[pair])
             self.reference_diffs_prev = before if consecutive else None
-            self.reference_diffs = self.diffs
-            self.reference_dev_tick = self.tick_count
+            self.reference_diffs = diffs
+            self.reference_dev_tick = tick_count
         self._remember(clean)
-        for pair in combinations(sorted(clean), 2):
-            self.pairs[pair].learn(t, self.diffs[pair])
-        for pair in combinations(sorted(present), 2):
-            self.spreads[pair].learn(t, self.diffs[pair])
+        every = self.pairs.keys()  # combinations(range(n), 2), as of every INS sorted
+        pairs = self.pairs
+        for pair in every if len(clean) == n else combinations(sorted(clean), 2):
+            pairs[pair].learn(t, diffs[pair])
+        spreads = self.spreads
+        if spreads:
+            for pair in every if len(present) == n else combinations(sorted(present), 2):
+                spreads[pair].learn(t, diffs[pair])
 
     def _returned(self, j: int, t: float, residual: Values, key: tuple[int, ...]) -> bool:
         """Whether the fault of failed INS j is seen to have ended, in units of the
@@ -947,14 +1075,16 @@ class Integrity:
 
     def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
         """x less its one-tick AR(2) prediction from the two consistent values before it."""
+        coefficients = self.dynamics.coefficients
         out: list[float | None] = []
         for c in range(N_CHANNELS):
             v, r, p = x[c], ref[c], prev[c]
             if v is None or r is None or p is None:
                 out.append(None)
-                continue
-            out.append(v - prediction(r, p, 1, self.dynamics.coefficients(c))[0])
-        return tuple(out)  # type: ignore[return-value]  # three channels
+            else:
+                phi1, phi2 = coefficients(c)
+                out.append(v - (phi1 * r + phi2 * p))  # prediction(r, p, 1, φ), six times a tick
+        return out[0], out[1], out[2]
 
     def _step(self, j: int, delivering: bool, suspect: bool) -> None:
         cfg = self.cfg
