@@ -67,7 +67,9 @@ def pearson_quantile(probability: float, kurtosis: float) -> float:
     return float(special.stdtrit(nu, p)) * math.sqrt((nu - 2.0) / nu)  # t.ppf
 
 
-@lru_cache(maxsize=4096)
+# not cached: ν is a float that differs at nearly every call (no hit in 3,753 calls over the
+# 3 h head, none in 31,221 with a 600 s window), and each INS channel keeps its last T with
+# the ν it is of (``_Channel``); a cache would only grow the live daemon's memory for an hour
 def prediction_factor(probability: float, dof: float) -> float:
     """T = t_ν((1 + P)/2) / z((1 + P)/2), ν at least 1: how much wider than its known-σ
     value a two-sided P bound must be when σ is an RMS estimated with ν degrees of freedom,
