@@ -46,7 +46,8 @@ KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
 GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
 
 
-@lru_cache(maxsize=4096)
+# not cached here: the estimator's E_h is a float each INS channel keeps its factor for
+# (``_Channel``), and integrity caches its widening on the kurtosis rounded
 def pearson_quantile(probability: float, kurtosis: float) -> float:
     """K_P1E: two-sided P-quantile, in units of σ, of the symmetric Pearson law with excess
     kurtosis E (docs/method.md): E < 0 → beta(a, a), a = (−6/E − 3)/2; E = 0 → normal;

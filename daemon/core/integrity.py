@@ -101,26 +101,44 @@ def isolation_margin(false_alarm: float) -> float:
     return 2.0 * math.log(1.0 / false_alarm)
 
 
-@lru_cache(maxsize=4096)
+# The quantiles are cached on what they depend on: the tails on (alpha, kurtosis), a few
+# hundred values (kurtosis rounded to 0.1), the t and F quantiles on (alpha, n_eff), n_eff
+# rounded to 0.1 and moving slowly from tick to tick, so a few hundred recent ones serve and
+# the caches are full within minutes (the live daemon's memory flat once its window is).
+QUANTILE_CACHE = 512
+
+
+@lru_cache(maxsize=QUANTILE_CACHE)
+def tail_widening(alpha: float, kurtosis: float) -> float:
+    """The heavy-tail widening of a statistic at two-sided probability ``alpha``: the
+    Pearson law's quantile for the kurtosis over the normal one, never below 1."""
+    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(cython_special.ndtri(1.0 - alpha / 2.0))
+    return max(tails, 1.0)
+
+
+@lru_cache(maxsize=QUANTILE_CACHE)
+def _student(alpha: float, n_eff: float) -> float:
+    return float(cython_special.stdtrit(max(n_eff, 1.0), 1.0 - alpha / 2.0))
+
+
+@lru_cache(maxsize=QUANTILE_CACHE)
+def _hotelling(alpha: float, n_eff: float) -> float:
+    return math.sqrt(2.0 * float(cython_special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
+
+
 def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     """|x|/s above which a statistic is suspect at two-sided probability ``alpha``: the
     Student-t quantile with n_eff degrees of freedom (s estimated from n_eff samples),
     times the heavy-tail widening of the Pearson law of the window's kurtosis."""
-    p = 1.0 - alpha / 2.0
-    t = float(cython_special.stdtrit(max(n_eff, 1.0), p))
-    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(cython_special.ndtri(p))
-    return t * max(tails, 1.0)
+    return _student(alpha, n_eff) * tail_widening(alpha, kurtosis)
 
 
-@lru_cache(maxsize=4096)
 def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
     """|z| = √(z_N² + z_E²) above which a pair of channels is suspect at probability
     ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
     each s from n_eff samples; √(−2 ln alpha), the χ² with 2 degrees of freedom, for many
     samples), times the heavy-tail widening of one channel at the same ``alpha``."""
-    t2 = math.sqrt(2.0 * float(cython_special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
-    tails = pearson_quantile(1.0 - alpha, max(kurtosis, 0.0)) / float(cython_special.ndtri(1.0 - alpha / 2.0))
-    return t2 * max(tails, 1.0)
+    return _hotelling(alpha, n_eff) * tail_widening(alpha, kurtosis)
 
 
 class Tails:
