@@ -44,6 +44,8 @@ from trinav.core.windows import MomentWindow, ScalarWindow
 
 KURTOSIS_MIN = -1.98  # E_h is clamped above −2 (the two-point law, a = 0)
 GRUBBS_FLOOR = 0.25  # σ_j ≥ m_uj/4: a clamped estimate still weighs an INS at most ~16× its k·m_u peer
+UNSCALED = (1.0, 1.0, 1.0)  # the shares of a channel left as it is (lat, lon, hdg)
+NO_HAT: list[tuple[float, bool] | None] = [None, None, None]  # no Grubbs σ: k·m_u stands
 
 
 # not cached here: the estimator's E_h is a float each INS channel keeps its factor for
@@ -332,24 +334,18 @@ class Estimator:
             hw.expire(t)
             d = ne[j]
             h = dh[j]
-            if share is None:  # a share of 1: k·f·x is k·x to the bit
-                if d is not None:
-                    pw.push(t, (k_lat * d[0], k_lon * d[1]))
-                if h is not None:
-                    hw.push(t, k_hdg * h)
-            else:
-                f = share[j]
-                if d is not None:
-                    pw.push(t, (k_lat * f[0] * d[0], k_lon * f[1] * d[1]))
-                if h is not None:
-                    hw.push(t, k_hdg * f[2] * h)
-        indices = self._indices
+            f = UNSCALED if share is None else share[j]  # k·1.0·x is k·x to the bit
+            if d is not None:
+                pw.push(t, (k_lat * f[0] * d[0], k_lon * f[1] * d[1]))
+            if h is not None:
+                hw.push(t, k_hdg * f[2] * h)
         if self.grubbs:
             hat = self._grubbs_update(t, ne, dh, n_pos, n_hdg)
             shares = _hat_shares(hat)
-            out = [indices(j, t, all_ne[j], all_dh[j], pair, hat[j], shares[j]) for j in range(n_ins)]
         else:
-            out = [indices(j, t, all_ne[j], all_dh[j], pair) for j in range(n_ins)]
+            hat, shares = [NO_HAT] * n_ins, [UNSCALED] * n_ins
+        indices = self._indices
+        out = [indices(j, t, all_ne[j], all_dh[j], pair, hat[j], shares[j]) for j in range(n_ins)]
         three_ins_sigma = self.three_ins_sigma
         if n_pos == n_ins >= 3:  # the ratio a later two-INS stretch is apportioned by
             for ix in out:
@@ -427,22 +423,18 @@ class Estimator:
         ne: tuple[float, float] | None,
         dh: float | None,
         pair: bool,
-        hat: list[tuple[float, bool] | None] | None = None,
-        shares: tuple[float, float, float] = (1.0, 1.0, 1.0),
+        hat: list[tuple[float, bool] | None],
+        shares: tuple[float, float, float],
     ) -> InsIndices:
         """INS j's indices at tick t from its windows; ``ne`` and ``dh`` its deviations from
-        the mean of all delivering INS (None: not delivering)."""
+        the mean of all delivering INS (None: not delivering); ``hat`` its Grubbs σ per
+        channel (None: k·m_u stands) and ``shares`` the share of ν left to them."""
         lat_ch, lon_ch, hdg_ch = self._channels[j]
         has_position = ne is not None
         channel = self._channel
-        if hat is None:
-            lat = channel(lat_ch, t, has_position)
-            lon = channel(lon_ch, t, has_position)
-            hdg = channel(hdg_ch, t, dh is not None)
-        else:
-            lat = channel(lat_ch, t, has_position, hat[0], shares[0])
-            lon = channel(lon_ch, t, has_position, hat[1], shares[1])
-            hdg = channel(hdg_ch, t, dh is not None, hat[2], shares[2])
+        lat = channel(lat_ch, t, has_position, hat[0], shares[0])
+        lon = channel(lon_ch, t, has_position, hat[1], shares[1])
+        hdg = channel(hdg_ch, t, dh is not None, hat[2], shares[2])
         north, east = lat_ch.window, lon_ch.window
         n = north.count
         min_n = self._min_samples
@@ -473,8 +465,8 @@ class Estimator:
         channel: _Channel,
         t: float,
         present: bool,
-        hat: tuple[float, bool] | None = None,
-        dof_share: float = 1.0,
+        hat: tuple[float, bool] | None,
+        dof_share: float,
     ) -> ChannelIndices:
         window = channel.window
         n, s2 = window.count, window.s2
