@@ -322,10 +322,16 @@ def _free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def live(seconds: float, tmp: Path) -> dict[str, float]:
+def live(seconds: float, tmp: Path, warmup: float = 0.0) -> dict[str, float]:
     """trinav run on four ptys: three INS at 20 Hz (RMC+GGA+HDT) in real time, 1 s ticks;
     gpsd (Debian's, foreground, read-only) on three more ptys fed the same bytes at the same
-    moments, so that one run gives both CPU shares and their ratio."""
+    moments, so that one run gives both CPU shares and their ratio.
+
+    ``warmup`` seconds of the voyage before those go to both daemons first, as fast as they
+    read them (they are in the past: a daemon that was running), and the measurement starts
+    once the feed is in real time: the daemon's windows then hold ``warmup`` seconds of
+    ticks, as after that long at sea, where without it the first minute is measured, in
+    which each tick still meets new thresholds and refreshes every ν (docs/performance.md)."""
     from trinav.tools.simulator import nmea_lines, simulate
 
     ours = [_pty() for _ in range(4)]
@@ -368,25 +374,42 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
     time.sleep(2.0)  # the daemons open their ports
     rate = 20.0
     start = (int(time.time()) + 2) * 1.0
-    voyage = simulate(start, seconds, rate, seed=2)
+    past = round(warmup * rate)  # epochs before ``start``
+    voyage = simulate(start - past / rate, seconds + past / rate, rate, seed=2)
     feeds = [list(nmea_lines(voyage, j)) for j in range(3)]
     epochs = len(voyage)
     chunks = [
         ["".join(line for _, line in feeds[j][3 * i : 3 * i + 3]).encode() for j in range(3)]
         for i in range(epochs)
     ]
-    cpu0, wall0 = _proc_cpu(proc.pid), time.monotonic()
-    peer0 = _proc_cpu(gpsd.pid) if gpsd else 0.0
-    threads0, peer_threads0 = _threads(proc.pid), _threads(gpsd.pid) if gpsd else {}
+
+    def mark() -> tuple[float, float, float, dict[int, tuple[float, int]], dict[int, tuple[float, int]]]:
+        return (
+            _proc_cpu(proc.pid),
+            time.monotonic(),
+            _proc_cpu(gpsd.pid) if gpsd else 0.0,
+            _threads(proc.pid),
+            _threads(gpsd.pid) if gpsd else {},
+        )
+
+    measured_from, caught_up = (start, 0) if not past else (math.inf, epochs)
+    cpu0, wall0, peer0, threads0, peer_threads0 = mark()
     for i in range(epochs):
-        due = start + i / rate
+        due = start + (i - past) / rate  # the past epochs are written as soon as read
         delay = due - time.time()
+        if delay > 0 and caught_up == epochs:
+            caught_up = i  # real time from here on
+        if i == caught_up + round(rate) and past:  # a second after: what was read is digested
+            cpu0, wall0, peer0, threads0, peer_threads0 = mark()
+            measured_from = due
         if delay > 0:
             time.sleep(delay)
         for j in range(3):
             os.write(ours[j][0], chunks[i][j])
             if theirs:
                 os.write(theirs[j][0], chunks[i][j])
+    if past and measured_from == math.inf:
+        print("the warm-up did not end in real time: the live row is of the catch-up", file=sys.stderr)
     cpu1, wall1 = _proc_cpu(proc.pid), time.monotonic()
     peer1 = _proc_cpu(gpsd.pid) if gpsd else 0.0
     threads1, peer_threads1 = _threads(proc.pid), _threads(gpsd.pid) if gpsd else {}
@@ -410,7 +433,7 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
         tick = day0 + int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
         # the feed's last epoch is 1/rate before start + seconds: a tick there has no reading
         # after it and is resolved by max_age, which says nothing of the daemon
-        if start < tick < start + seconds:
+        if measured_from < tick < start + seconds:
             latencies.append(arrived - tick)
     latencies.sort()
     share = (cpu1 - cpu0) / (wall1 - wall0)
@@ -431,6 +454,7 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
     peer = (peer1 - peer0) / (wall1 - wall0) if gpsd else float("nan")
     return {
         "seconds": seconds,
+        "warmup": warmup,
         "cpu share": share,
         "gpsd cpu share": peer,
         "× gpsd": share / peer if gpsd and peer > 0 else float("nan"),
@@ -448,6 +472,7 @@ def live(seconds: float, tmp: Path) -> dict[str, float]:
 def print_live(res: dict[str, float]) -> None:
     print(
         f"\n3. live: trinav run, three INS at 20 Hz × 3 sentences on ptys, 1 s ticks, {res['seconds']:.0f} s"
+        + (f" after {res['warmup']:.0f} s of the voyage fed at once" if res["warmup"] else "")
     )
     print(
         f"   CPU share {res['cpu share'] * 100:.2f}% of one core; gpsd on the same streams "
@@ -576,6 +601,12 @@ def main() -> int:
     )
     parser.add_argument("--runs", type=int, default=3, help="runs per timed command (best is kept)")
     parser.add_argument("--live-seconds", type=float, default=30.0)
+    parser.add_argument(
+        "--live-warmup",
+        type=float,
+        default=0.0,
+        help="seconds of the voyage fed to both daemons at once before the live row is measured",
+    )
     parser.add_argument("--profile", action="store_true", help="profile analyze instead of benchmarking")
     parser.add_argument("--interval", type=float, default=3600.0, help="tick interval of --profile")
     parser.add_argument("--top", type=int, default=25)
@@ -601,7 +632,7 @@ def main() -> int:
             results["estimator"] = res = estimator_cost(tmp, args.runs)
             print_estimator(res)
         if "live" in only:
-            results["live"] = res = live(args.live_seconds, tmp)
+            results["live"] = res = live(args.live_seconds, tmp, args.live_warmup)
             print_live(res)
         if "rss" in only:
             results["rss"] = res = rss_72h()
