@@ -571,8 +571,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--only",
-        default="throughput,parse,estimator,live,rss",
-        help="comma-separated: throughput, parse, estimator, live, rss",
+        default="throughput,parse,estimator,live,rss,ticks",
+        help="comma-separated: throughput, parse, estimator, live, rss, ticks",
     )
     parser.add_argument("--runs", type=int, default=3, help="runs per timed command (best is kept)")
     parser.add_argument("--live-seconds", type=float, default=30.0)
@@ -606,6 +606,13 @@ def main() -> int:
         if "rss" in only:
             results["rss"] = res = rss_72h()
             print_rss(res)
+        if "ticks" in only:  # bench/ticks.py: each component's CPU per tick against the budget
+            import ticks
+
+            measured = results.get("throughput")
+            peer = measured.get("gpsdecode -m") if isinstance(measured, dict) else None
+            results["ticks"] = res = ticks.run(args.runs, tmp, peer)
+            ticks.print_ticks(res)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0
