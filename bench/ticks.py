@@ -257,8 +257,9 @@ def replay_render(rec: Recording, fresh: Pipeline) -> Replay:
 def replay_glue(config: Config, rec: Recording, output: Path) -> Replay:
     """A tick's work after ``assess`` (a priori, rendering, alert conditions and alerts, the
     outputs' write) as ``analyze`` does it, ``assess`` giving the recorded answers: the
-    output file it wrote."""
+    output file it wrote (a ``file`` output appends: each run starts it afresh)."""
     samples = [sample for sample, _, _ in rec.assessed]
+    output.unlink(missing_ok=True)
 
     class Assessed(Pipeline):
         """``assess`` answers from the recording, in order: the estimator and integrity left out."""
@@ -289,6 +290,9 @@ def replay_glue(config: Config, rec: Recording, output: Path) -> Replay:
 
 
 def replay_analyze(config: Config, paths: Sequence[str], output: Path) -> Replay:
+    """``analyze`` over the head: the output file it wrote (started afresh, as the glue's)."""
+    output.unlink(missing_ok=True)
+
     def once(keep: bool) -> list[Any]:
         run_analyze(config, paths)
         return [output]
@@ -297,7 +301,22 @@ def replay_analyze(config: Config, paths: Sequence[str], output: Path) -> Replay
 
 
 def same_file(path: Any, recorded: Any) -> bool:
-    return bool(path.read_bytes() == recorded)
+    """The file at ``path`` holds the recorded bytes; if not, its first line that differs
+    is told on stderr."""
+    written = path.read_bytes()
+    if written == recorded:
+        return True
+    lines, expected = written.splitlines(), recorded.splitlines()
+    first = next(
+        (i for i, (a, b) in enumerate(zip(lines, expected, strict=False)) if a != b),
+        min(len(lines), len(expected)),
+    )
+    print(
+        f"{path.name}: {len(lines)} lines against {len(expected)} recorded; line {first + 1}: "
+        f"{lines[first : first + 1]!r} against {expected[first : first + 1]!r}",
+        file=sys.stderr,
+    )
+    return False
 
 
 @dataclass(frozen=True, slots=True)
