@@ -59,7 +59,11 @@ class Recording:
     sampler: list[tuple[str, tuple[Any, ...], dict[str, Any], Any]] = field(default_factory=list)
     estimator: list[tuple[Sample, frozenset[int], list[InsIndices]]] = field(default_factory=list)
     dof: list[tuple[npt.NDArray[np.float64], float]] = field(default_factory=list)
-    integrity: list[tuple[Sequence[object], list[InsIndices], list[str]]] = field(default_factory=list)
+    # the marks, and each INS's largest q of the tick's tests (on healthy INS every mark is
+    # valid: the exceedance is what shows the tests computed the same)
+    integrity: list[tuple[Sequence[object], list[InsIndices], tuple[list[str], tuple[float, ...]]]] = field(
+        default_factory=list
+    )
     assessed: list[tuple[Sample, list[InsIndices], list[str]]] = field(default_factory=list)
     render: list[tuple[list[InsIndices], list[Apriori], list[str] | None, frozenset[str], list[Sentence]]] = (
         field(default_factory=list)
@@ -140,7 +144,7 @@ def record(config: Config, paths: Sequence[str], output: Path) -> Recording:
 
     def integrity(self: Integrity, fixes: Sequence[object], indices: Sequence[InsIndices]) -> list[str]:
         marks = integrity_update(self, fixes, indices)
-        rec.integrity.append((fixes, list(indices), list(marks)))
+        rec.integrity.append((fixes, list(indices), (list(marks), tuple(self.exceedance))))
         return marks
 
     assess = Pipeline.assess
@@ -197,17 +201,22 @@ def cpu(replay: Replay, keep: bool) -> tuple[float, list[Any]]:
     return time.process_time() - t, answers
 
 
-def each(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Replay:
-    """``fn(*call)`` of every call in order.  The timed runs keep only the last answer, as
-    ``analyze`` keeps none (a list of 10,800 answers costs the collector 5–10 % more)."""
+def each(
+    fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], state: Callable[[], Any] | None = None
+) -> Replay:
+    """``fn(*call)`` of every call in order, and with it ``state()`` after it if given.  The
+    timed runs keep only the last answer, as ``analyze`` keeps none (a list of 10,800 answers
+    costs the collector 5–10 % more), and read the state only at their end."""
 
     def once(keep: bool) -> list[Any]:
         if keep:
-            return [fn(*args) for args in calls]
+            if state is None:
+                return [fn(*args) for args in calls]
+            return [(fn(*args), state()) for args in calls]
         answer = None
         for args in calls:
             answer = fn(*args)
-        return [answer]
+        return [answer if state is None else (answer, state())]
 
     return once
 
@@ -247,7 +256,13 @@ def replay_dof(rec: Recording) -> Replay:
 
 
 def replay_integrity(rec: Recording, fresh: Pipeline) -> Replay:
-    return each(fresh.integrity.update, [(fixes, indices) for fixes, indices, _ in rec.integrity])
+    """The marks and the exceedance of each INS after each tick."""
+    integrity = fresh.integrity
+    return each(
+        integrity.update,
+        [(fixes, indices) for fixes, indices, _ in rec.integrity],
+        lambda: tuple(integrity.exceedance),
+    )
 
 
 def replay_render(rec: Recording, fresh: Pipeline) -> Replay:
