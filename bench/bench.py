@@ -609,9 +609,7 @@ def main() -> int:
         if "ticks" in only:  # bench/ticks.py: each component's CPU per tick against the budget
             import ticks
 
-            measured = results.get("throughput")
-            peer = measured.get("gpsdecode -m") if isinstance(measured, dict) else None
-            results["ticks"] = res = ticks.run(args.runs, tmp, peer)
+            results["ticks"] = res = ticks.run(args.runs, tmp)
             ticks.print_ticks(res)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

@@ -21,6 +21,7 @@ import gc
 import json
 import operator
 import os
+import resource
 import shutil
 import sys
 import tempfile
@@ -403,19 +404,20 @@ ROWS = (
 )
 
 
-def gpsdecode_seconds(runs: int) -> float | None:
-    """``gpsdecode -m`` over the whole day's concatenated log, best of ``runs`` (wall), as
-    bench.py's throughput measures it; None without gpsdecode."""
-    found = shutil.which("gpsdecode")
-    if not found:
-        return None
-    return bench.best_of(runs, lambda: bench.timed([found, "-m"], bench.logs()[3]))
+def gpsdecode_seconds(gpsdecode: str) -> tuple[float, float]:
+    """One ``gpsdecode -m`` over the whole day's concatenated log: its wall time (as
+    bench.py's throughput measures it) and its CPU time (user + system)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = bench.timed([gpsdecode, "-m"], bench.logs()[3])
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
 
 
-def run(runs: int, tmp: Path, peer: float | None = None) -> dict[str, float]:
+def run(runs: int, tmp: Path) -> dict[str, float]:
     """µs per tick of each row of ``ROWS``, the budget (µs a tick that the 1.0× target leaves:
-    ``gpsdecode -m``'s time on the day over its 86,400 ticks, ``peer`` if already measured)
-    and the ticks.  Raises AssertionError when a replay does not give what was recorded."""
+    ``gpsdecode -m``'s time on the day over its 86,400 ticks, wall and CPU; NaN without
+    gpsdecode) and the ticks.  Raises AssertionError when a replay does not give what was
+    recorded."""
     paths = head(tmp)
     outputs = {name: tmp / f"{name}.nmea" for name in ("recorded", "analyze", "glue")}
     configs = {
@@ -465,18 +467,23 @@ def run(runs: int, tmp: Path, peer: float | None = None) -> dict[str, float]:
             if component.keeps:
                 component.check(name, cpu(component.replay(), True)[1])
         best = dict.fromkeys(components, float("inf"))
+        day_wall = day_cpu = float("inf")  # gpsdecode -m on the day: the budget's
+        gpsdecode = shutil.which("gpsdecode")
         for _ in range(runs):  # the components interleaved: a shared machine's load hits them alike
             for name, component in components.items():
                 seconds, answers = cpu(component.replay(), False)
                 component.check(name, answers)
                 best[name] = min(best[name], seconds)
+            if gpsdecode:  # and the budget with them
+                wall, seconds = gpsdecode_seconds(gpsdecode)
+                day_wall, day_cpu = min(day_wall, wall), min(day_cpu, seconds)
     finally:
         gc.unfreeze()
     res = {name: seconds / ticks * 1e6 for name, seconds in best.items()}
+    res["budget"] = day_cpu / DAY_TICKS * 1e6 if gpsdecode else float("nan")
+    res["budget wall"] = day_wall / DAY_TICKS * 1e6 if gpsdecode else float("nan")
     res["estimator without ν"] = res["estimator"] - res["dof"]
     res["rest"] = res["analyze"] - res["sampler"] - res["estimator"] - res["integrity"] - res["glue"]
-    day = peer if peer is not None else gpsdecode_seconds(runs)
-    res["budget"] = day / DAY_TICKS * 1e6 if day is not None else float("nan")
     res["ticks"] = float(ticks)
     res["runs"] = float(runs)
     res["dof calls"] = float(len(rec.dof))
@@ -493,7 +500,7 @@ def print_ticks(res: dict[str, float]) -> None:
     if budget == budget:  # not NaN
         print(
             f"   budget of the 1.0× target: gpsdecode -m's time on the day / {DAY_TICKS:,} ticks "
-            f"= {budget:.1f} µs a tick"
+            f"= {budget:.1f} µs a tick of CPU ({res['budget wall']:.1f} µs of wall)"
         )
     else:
         print("   budget: gpsdecode not found (apt-get install -y gpsd-clients), no 1.0× budget")
