@@ -41,11 +41,13 @@ from trinav.core import estimator as estimator_module
 from trinav.core.emitter import PROPRIETARY_KINDS, Apriori, Emitter, Sentence
 from trinav.core.estimator import Estimator
 from trinav.core.integrity import Integrity
-from trinav.core.pipeline import Pipeline
-from trinav.core.records import InsIndices, Sample
+from trinav.core.pipeline import Pipeline, merged_blocks
+from trinav.core.records import InsIndices, ReadingBlock, Sample
 from trinav.core.sampler import Sampler
 from trinav.core.sentences import Plan, SentenceSpec
+from trinav.drivers.base import RejectCounter, read_log_blocks
 from trinav.service.outputs import make_outputs
+from trinav.tools import analyze as analyze_module
 from trinav.tools.analyze import analyze
 
 HEAD_BYTES = 1_814_400  # the first 3 h of each INS's log: 10,800 epochs of RMC + GGA + HDT
@@ -223,6 +225,28 @@ def each(
 
 
 # --- the replays: each one component alone, into a fresh instance ----------------------------
+def replay_reading(config: Config, paths: Sequence[str]) -> Replay:
+    """The logs read as column blocks and merged in time order, as ``analyze`` reads them:
+    the blocks that are not empty (the ones the sampler is given)."""
+
+    def once(keep: bool) -> list[Any]:
+        blocks = merged_blocks(read_log_blocks(config.ins, paths, RejectCounter(), None))
+        if keep:
+            return [block for block in blocks if len(block)]
+        last = None
+        for block in blocks:
+            if len(block):
+                last = block
+        return [last]
+
+    return once
+
+
+def same_block(a: ReadingBlock, b: ReadingBlock) -> bool:
+    names = ("ins", "time", "lat", "lon", "heading", "received", "sog", "cog")
+    return all(np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True) for name in names)
+
+
 def replay_sampler(rec: Recording, fresh: Pipeline) -> Replay:
     """The pipeline's sampler's recorded calls (``start``, ``resolve`` a block, ``due`` at the end)."""
     sampler = fresh.sampler
@@ -316,6 +340,23 @@ def replay_analyze(config: Config, paths: Sequence[str], output: Path) -> Replay
     return once
 
 
+def replay_pipeline(config: Config, paths: Sequence[str], rec: Recording, output: Path) -> Replay:
+    """``analyze`` itself, its logs' merged blocks replaced by the recorded ones: the whole
+    tick but the reading (the output file it wrote)."""
+    output.unlink(missing_ok=True)
+    blocks = [args[0] for name, args, _, _ in rec.sampler if name == "resolve"]
+
+    def once(keep: bool) -> list[Any]:
+        with (
+            mock.patch.object(analyze_module, "read_log_blocks", lambda *args: []),
+            mock.patch.object(analyze_module, "merged_blocks", lambda streams: iter(blocks)),
+        ):
+            run_analyze(config, paths)
+        return [output]
+
+    return once
+
+
 def same_file(path: Any, recorded: Any) -> bool:
     """The file at ``path`` holds the recorded bytes; if not, its first line that differs
     is told on stderr."""
@@ -392,6 +433,8 @@ class Component:
 
 ROWS = (
     ("analyze", "analyze in-process, the whole tick (read, parse, merge, all below)"),
+    ("reading", "reading: the logs' column blocks, merged (read_log_blocks, merged_blocks)"),
+    ("pipeline", "the pipeline: analyze given the recorded blocks, no reading"),
     ("sampler", "sampler (Sampler.start/resolve/due as the pipeline calls them)"),
     ("estimator", "Estimator.update"),
     ("dof", "  of that: the ν refreshes (autocorrelation_dof)"),
@@ -400,7 +443,7 @@ ROWS = (
     ("render", "rendering: Emitter.render (TNVA, TNVL, TNVP of each INS)"),
     ("glue", "the glue after assess (a priori, rendering, alerts, the write)"),
     ("floor", "the rendering floor: each sentence's text by one '%', no checksum"),
-    ("rest", "analyze less sampler, assess and glue (read, parse, merge, the feed)"),
+    ("rest", "the pipeline less the sampler, estimator, integrity and glue rows"),
 )
 
 
@@ -419,7 +462,7 @@ def run(runs: int, tmp: Path) -> dict[str, float]:
     gpsdecode) and the ticks.  Raises AssertionError when a replay does not give what was
     recorded."""
     paths = head(tmp)
-    outputs = {name: tmp / f"{name}.nmea" for name in ("recorded", "analyze", "glue")}
+    outputs = {name: tmp / f"{name}.nmea" for name in ("recorded", "analyze", "pipeline", "glue")}
     configs = {
         name: load(bench.config(tmp / f"{name}.toml", 1, bench.DAY, output=str(path)))
         for name, path in outputs.items()
@@ -443,6 +486,17 @@ def run(runs: int, tmp: Path) -> dict[str, float]:
     components = {
         "analyze": Component(
             lambda: replay_analyze(configs["analyze"], paths, outputs["analyze"]),
+            [rec.output],
+            same_file,
+            keeps=False,
+        ),
+        "reading": Component(
+            lambda: replay_reading(recorded, paths),
+            [args[0] for name, args, _, _ in rec.sampler if name == "resolve"],
+            same_block,
+        ),
+        "pipeline": Component(
+            lambda: replay_pipeline(configs["pipeline"], paths, rec, outputs["pipeline"]),
             [rec.output],
             same_file,
             keeps=False,
@@ -483,7 +537,7 @@ def run(runs: int, tmp: Path) -> dict[str, float]:
     res["budget"] = day_cpu / DAY_TICKS * 1e6 if gpsdecode else float("nan")
     res["budget wall"] = day_wall / DAY_TICKS * 1e6 if gpsdecode else float("nan")
     res["estimator without ν"] = res["estimator"] - res["dof"]
-    res["rest"] = res["analyze"] - res["sampler"] - res["estimator"] - res["integrity"] - res["glue"]
+    res["rest"] = res["pipeline"] - res["sampler"] - res["estimator"] - res["integrity"] - res["glue"]
     res["ticks"] = float(ticks)
     res["runs"] = float(runs)
     res["dof calls"] = float(len(rec.dof))
