@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
-"""What a 1 s tick of ``trinav analyze`` costs, component by component, against the budget
-the 1.0× throughput target gives a tick.
+"""What a 1 s tick of ``trinav analyze`` costs, component by component, against its budget.
 
+The budget is what the 1.0× throughput target (``gpsdecode -m`` on the day) leaves a tick.
 Over the first 3 h of the benchmark day (10,800 ticks at 1 s, 24 h window) ``analyze`` runs
 in-process once while every component's inputs and answers are recorded; then each component
 is replayed alone into a fresh instance (built by a fresh ``Pipeline`` from the same
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import gc
 import json
 import operator
@@ -243,8 +244,11 @@ def replay_reading(config: Config, paths: Sequence[str]) -> Replay:
 
 
 def same_block(a: ReadingBlock, b: ReadingBlock) -> bool:
-    names = ("ins", "time", "lat", "lon", "heading", "received", "sog", "cog")
-    return all(np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True) for name in names)
+    """Every column equal, NaN (no value) where the other has NaN."""
+    return all(
+        np.array_equal(getattr(a, column.name), getattr(b, column.name), equal_nan=True)
+        for column in dataclasses.fields(ReadingBlock)
+    )
 
 
 def replay_sampler(rec: Recording, fresh: Pipeline) -> Replay:
