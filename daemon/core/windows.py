@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections.abc import Callable
-from itertools import pairwise
+from itertools import repeat
 
 import numpy as np
 import numpy.typing as npt
@@ -124,10 +124,21 @@ class ScalarWindow:
         """The sums afresh (exactly rounded), so that subtracting expired samples never drifts."""
         self._pushed += self._pushes
         self._pushes = 0
-        xs = self._live(self._values)
-        self.s2 = math.fsum(x * x for x in xs)
-        self.s4 = math.fsum((x * x) ** 2 for x in xs)
-        self.lag = math.fsum(a * b for a, b in pairwise(xs))
+        live = self._live_array()
+        # the products as numpy rounds them are Python's (x·x, a·b: one IEEE multiplication);
+        # x⁴ is (x·x)**2, C's pow, which is not always (x·x)·(x·x) to the last bit
+        squares = (live * live).tolist()
+        self.s2 = math.fsum(squares)
+        self.s4 = math.fsum(map(math.pow, squares, repeat(2.0)))
+        self.lag = math.fsum((live[:-1] * live[1:]).tolist())
+
+    def _live_array(self) -> npt.NDArray[np.float64]:
+        """The values, oldest first, as a numpy array (a view where the ring does not wrap)."""
+        buf = np.frombuffer(self._values, dtype=np.float64)
+        end = self._head + self.count
+        if end <= self._capacity:
+            return buf[self._head : end]
+        return np.concatenate((buf[self._head :], buf[: end - self._capacity]))
 
     def effective_samples(self) -> float:
         """n_eff = n·(1 − ρ₁)/(1 + ρ₁), ρ₁ the lag-one autocorrelation of the values about
@@ -156,13 +167,7 @@ class ScalarWindow:
         cached = self._dof
         if cached is not None and changes - cached[0] < (count // DOF_REFRESH or 1):  # max(1, ·)
             return cached[1]
-        buf = np.frombuffer(self._values, dtype=np.float64)
-        end = self._head + count
-        if end <= self._capacity:
-            live = buf[self._head : end]
-        else:
-            live = np.concatenate((buf[self._head :], buf[: end - self._capacity]))
-        nu = estimate(live)
+        nu = estimate(self._live_array())
         self._dof = (changes, nu)
         return nu
 
