@@ -104,7 +104,8 @@ def isolation_margin(false_alarm: float) -> float:
 # The quantiles are cached on what they depend on: the tails on (alpha, kurtosis), a few
 # hundred values (kurtosis rounded to 0.1), the t and F quantiles on (alpha, n_eff), n_eff
 # rounded to 0.1 and moving slowly from tick to tick, so a few hundred recent ones serve and
-# the caches are full within minutes (the live daemon's memory flat once its window is).
+# the caches are full within minutes (the live daemon's memory flat once its window is);
+# the thresholds on all three, so that a tick's eighteen find theirs in one look-up.
 QUANTILE_CACHE = 512
 
 
@@ -126,6 +127,7 @@ def _hotelling(alpha: float, n_eff: float) -> float:
     return math.sqrt(2.0 * float(cython_special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
 
 
+@lru_cache(maxsize=QUANTILE_CACHE)
 def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     """|x|/s above which a statistic is suspect at two-sided probability ``alpha``: the
     Student-t quantile with n_eff degrees of freedom (s estimated from n_eff samples),
@@ -133,6 +135,7 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     return _student(alpha, n_eff) * tail_widening(alpha, kurtosis)
 
 
+@lru_cache(maxsize=QUANTILE_CACHE)
 def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
     """|z| = √(z_N² + z_E²) above which a pair of channels is suspect at probability
     ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
@@ -245,6 +248,13 @@ class Dynamics:
             self._phi[c] = phi
         return phi
 
+    def laws(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+        """``coefficients`` of the three channels (in one call: about seven times a tick)."""
+        north, east, heading = self._phi
+        if north is None or east is None or heading is None:
+            return self.coefficients(0), self.coefficients(1), self.coefficients(2)
+        return north, east, heading
+
 
 def yule_walker(rho1: float, rho2: float) -> tuple[float, float]:
     """AR(2) coefficients from the lag-one and lag-two autocorrelations:
@@ -324,8 +334,8 @@ class Statistic:
 
     def second_moments(self, min_samples: int) -> tuple[float | None, float | None, float | None]:
         """``second_moment`` of the three channels."""
-        out = [w.s2 / w.count if w.count >= min_samples and w.s2 > 0.0 else None for w in self.windows]
-        return out[0], out[1], out[2]
+        second_moment = self.second_moment
+        return second_moment(0, min_samples), second_moment(1, min_samples), second_moment(2, min_samples)
 
     def exceedance(
         self, values: Values, alpha: float, min_samples: int, inflation: Sequence[float] | None = None
@@ -417,11 +427,13 @@ def _residual_of_two(y: Values, ya: Values, yb: Values, wa: Values, wb: Values) 
 
 
 def _mean(values: list[Values]) -> Values:
-    n = len(values)
-    north, east, heading = [
-        None if None in column else math.fsum(column) / n for column in zip(*values, strict=True)
-    ]
-    return north, east, heading
+    n, fsum = len(values), math.fsum
+    north, east, heading = zip(*values, strict=True)
+    return (
+        None if None in north else fsum(north) / n,
+        None if None in east else fsum(east) / n,
+        None if None in heading else fsum(heading) / n,
+    )
 
 
 def _difference(a: Values, b: Values) -> Values:
@@ -901,7 +913,7 @@ class Integrity:
         if ref is None or k < 1 or prev is None:
             return WTests((a, b, c), self.diffs, moments, None, k, None, None)
         # the change's inputs too: the dynamics and the changes' spreads learn at the tick's end
-        phis = [self.dynamics.coefficients(ch) for ch in range(N_CHANNELS)]
+        phis = list(self.dynamics.laws())
         changes = [self.pair_changes[p].second_moments(self.min_samples) for p in ((a, c), (b, c), (a, b))]
         return WTests((a, b, c), self.diffs, moments, (ref, prev), k, phis, changes)
 
@@ -1093,14 +1105,14 @@ class Integrity:
 
     def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
         """x less its one-tick AR(2) prediction from the two consistent values before it."""
-        coefficients = self.dynamics.coefficients
+        laws = self.dynamics.laws()
         out: list[float | None] = []
         for c in range(N_CHANNELS):
             v, r, p = x[c], ref[c], prev[c]
             if v is None or r is None or p is None:
                 out.append(None)
             else:
-                phi1, phi2 = coefficients(c)
+                phi1, phi2 = laws[c]
                 out.append(v - (phi1 * r + phi2 * p))  # prediction(r, p, 1, φ), six times a tick
         return out[0], out[1], out[2]
 
