@@ -323,10 +323,9 @@ class Statistic:
         windows = self.windows
         if self.tails is not None:
             self.tails.add(values, windows)  # against the spreads before the values enter
-        for c in range(N_CHANNELS):
-            x = values[c]
+        for w, x in zip(windows, values, strict=True):
             if x is not None:
-                windows[c].push(t, x)
+                w.push(t, x)
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]

@@ -75,12 +75,13 @@ class ScalarWindow:
         self._head = 0
 
     def push(self, tick: float, x: float) -> None:
-        count = self.count
-        if count == self._capacity:
+        count, capacity = self.count, self._capacity
+        if count == capacity:
             self._grow()
+            capacity = self._capacity
         i = self._head + count
-        if i >= self._capacity:
-            i -= self._capacity
+        if i >= capacity:
+            i -= capacity
         values = self._values
         if count:
             self.lag += values[i - 1] * x  # i − 1 = −1 is the ring's last slot
@@ -92,8 +93,8 @@ class ScalarWindow:
         x2 = x * x
         self.s2 += x2
         self.s4 += x2 * x2
-        self._pushes += 1
-        if self._pushes >= RECOMPUTE_EVERY and self._pushes >= count:  # once per window turnover
+        self._pushes = pushes = self._pushes + 1
+        if pushes >= RECOMPUTE_EVERY and pushes >= count:  # once per window turnover
             self.recompute()
 
     def expire(self, now: float) -> None:
