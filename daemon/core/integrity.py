@@ -323,9 +323,10 @@ class Statistic:
         windows = self.windows
         if self.tails is not None:
             self.tails.add(values, windows)  # against the spreads before the values enter
-        for w, x in zip(windows, values, strict=True):
+        for c in range(N_CHANNELS):
+            x = values[c]
             if x is not None:
-                w.push(t, x)
+                windows[c].push(t, x)
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]
