@@ -297,10 +297,10 @@ def round1(x: float) -> float:
     double cannot move it across, and d/10 is the double nearest the decimal d/10."""
     y = x * 10.0
     if -1e9 < y < 1e9:
-        i = math.floor(y)
+        i = y // 1.0  # ⌊y⌋, a float (exact below 1e9), without math.floor's call
         d = (y - i) - 0.5  # |d| > 1e-6: no tie, round(y) is the nearer of i and i + 1
         if d > 1e-6 or d < -1e-6:
-            r = (i + 1 if d > 0.0 else i) / 10.0
+            r = (i + 1.0 if d > 0.0 else i) / 10.0
             return r if r != 0.0 else math.copysign(0.0, x)
     return round(x, 1)
 
