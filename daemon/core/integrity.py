@@ -163,22 +163,8 @@ class Tails:
         self._rounded: list[tuple[int, float | None]] = [(-1, None), (-1, None)]
 
     def add(self, values: Values, windows: Sequence[ScalarWindow]) -> None:
-        """Each value z = x / √(Σx²/n) over its channel's window as it is before x enters it
-        (once the window holds TAIL_START values) into its group's pool."""
-        count, s2, s4 = self.count, self.s2, self.s4
-        for c in range(N_CHANNELS):
-            x = values[c]
-            if x is None:
-                continue
-            w = windows[c]
-            n = w.count
-            if n >= TAIL_START and w.s2 > 0.0:
-                z = x / math.sqrt(w.s2 / n)
-                z2 = z * z
-                g = 1 if c == 2 else 0
-                count[g] += 1
-                s2[g] += z2
-                s4[g] += z2 * z2
+        """Each value into its group's pool (``_enter``'s z), the windows left as they are."""
+        _enter(windows, values, self, None)
 
     def kurtosis(self, c: int) -> float | None:
         g = 1 if c == 2 else 0
@@ -320,13 +306,7 @@ class Statistic:
         _expire(self.windows, t)
 
     def learn(self, t: float, values: Values) -> None:
-        windows = self.windows
-        if self.tails is not None:
-            self.tails.add(values, windows)  # against the spreads before the values enter
-        for c in range(N_CHANNELS):
-            x = values[c]
-            if x is not None:
-                windows[c].push(t, x)
+        _enter(self.windows, values, self.tails, t)
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]
@@ -373,6 +353,28 @@ class Statistic:
             q = q or 0.0
             q = v if v > q else q  # max(q, v)
         return q
+
+
+def _enter(windows: Sequence[ScalarWindow], values: Values, tails: Tails | None, tick: float | None) -> None:
+    """Each value, z = x / √(Σx²/n) over its channel's window as it is before x enters it
+    (once the window holds TAIL_START values), into its group's pool of ``tails``; then, at
+    a ``tick``, x into the window.  One loop for both: a statistic learns 15 times a tick."""
+    for c in range(N_CHANNELS):
+        x = values[c]
+        if x is None:
+            continue
+        w = windows[c]
+        if tails is not None:
+            n = w.count
+            if n >= TAIL_START and w.s2 > 0.0:
+                z = x / math.sqrt(w.s2 / n)
+                z2 = z * z
+                g = 1 if c == 2 else 0
+                tails.count[g] += 1
+                tails.s2[g] += z2
+                tails.s4[g] += z2 * z2
+        if tick is not None:
+            w.push(tick, x)
 
 
 def _expire(windows: Sequence[ScalarWindow], t: float) -> None:
