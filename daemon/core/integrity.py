@@ -104,7 +104,8 @@ def isolation_margin(false_alarm: float) -> float:
 # The quantiles are cached on what they depend on: the tails on (alpha, kurtosis), a few
 # hundred values (kurtosis rounded to 0.1), the t and F quantiles on (alpha, n_eff), n_eff
 # rounded to 0.1 and moving slowly from tick to tick, so a few hundred recent ones serve and
-# the caches are full within minutes (the live daemon's memory flat once its window is).
+# the caches are full within minutes (the live daemon's memory flat once its window is);
+# the thresholds on all three, so that a tick's eighteen find theirs in one look-up.
 QUANTILE_CACHE = 512
 
 
@@ -126,6 +127,7 @@ def _hotelling(alpha: float, n_eff: float) -> float:
     return math.sqrt(2.0 * float(cython_special.fdtri(2.0, max(n_eff, 1.0), 1.0 - alpha)))
 
 
+@lru_cache(maxsize=QUANTILE_CACHE)
 def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     """|x|/s above which a statistic is suspect at two-sided probability ``alpha``: the
     Student-t quantile with n_eff degrees of freedom (s estimated from n_eff samples),
@@ -133,6 +135,7 @@ def threshold(alpha: float, n_eff: float, kurtosis: float) -> float:
     return _student(alpha, n_eff) * tail_widening(alpha, kurtosis)
 
 
+@lru_cache(maxsize=QUANTILE_CACHE)
 def threshold_2d(alpha: float, n_eff: float, kurtosis: float) -> float:
     """|z| = √(z_N² + z_E²) above which a pair of channels is suspect at probability
     ``alpha``: √(2·F⁻¹_{2,n_eff}(1 − alpha)) (Hotelling's T² of two independent channels,
@@ -160,22 +163,8 @@ class Tails:
         self._rounded: list[tuple[int, float | None]] = [(-1, None), (-1, None)]
 
     def add(self, values: Values, windows: Sequence[ScalarWindow]) -> None:
-        """Each value z = x / √(Σx²/n) over its channel's window as it is before x enters it
-        (once the window holds TAIL_START values) into its group's pool."""
-        count, s2, s4 = self.count, self.s2, self.s4
-        for c in range(N_CHANNELS):
-            x = values[c]
-            if x is None:
-                continue
-            w = windows[c]
-            n = w.count
-            if n >= TAIL_START and w.s2 > 0.0:
-                z = x / math.sqrt(w.s2 / n)
-                z2 = z * z
-                g = 1 if c == 2 else 0
-                count[g] += 1
-                s2[g] += z2
-                s4[g] += z2 * z2
+        """Each value into its group's pool (``_enter``'s z), the windows left as they are."""
+        _enter(windows, values, self, None)
 
     def kurtosis(self, c: int) -> float | None:
         g = 1 if c == 2 else 0
@@ -245,6 +234,13 @@ class Dynamics:
             self._phi[c] = phi
         return phi
 
+    def laws(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+        """``coefficients`` of the three channels (in one call: about seven times a tick)."""
+        north, east, heading = self._phi
+        if north is None or east is None or heading is None:
+            return self.coefficients(0), self.coefficients(1), self.coefficients(2)
+        return north, east, heading
+
 
 def yule_walker(rho1: float, rho2: float) -> tuple[float, float]:
     """AR(2) coefficients from the lag-one and lag-two autocorrelations:
@@ -287,10 +283,10 @@ def round1(x: float) -> float:
     double cannot move it across, and d/10 is the double nearest the decimal d/10."""
     y = x * 10.0
     if -1e9 < y < 1e9:
-        i = math.floor(y)
+        i = y // 1.0  # ⌊y⌋, a float (exact below 1e9), without math.floor's call
         d = (y - i) - 0.5  # |d| > 1e-6: no tie, round(y) is the nearer of i and i + 1
         if d > 1e-6 or d < -1e-6:
-            r = (i + 1 if d > 0.0 else i) / 10.0
+            r = (i + 1.0 if d > 0.0 else i) / 10.0
             return r if r != 0.0 else math.copysign(0.0, x)
     return round(x, 1)
 
@@ -310,13 +306,7 @@ class Statistic:
         _expire(self.windows, t)
 
     def learn(self, t: float, values: Values) -> None:
-        windows = self.windows
-        if self.tails is not None:
-            self.tails.add(values, windows)  # against the spreads before the values enter
-        for c in range(N_CHANNELS):
-            x = values[c]
-            if x is not None:
-                windows[c].push(t, x)
+        _enter(self.windows, values, self.tails, t)
 
     def second_moment(self, c: int, min_samples: int) -> float | None:
         w = self.windows[c]
@@ -324,8 +314,8 @@ class Statistic:
 
     def second_moments(self, min_samples: int) -> tuple[float | None, float | None, float | None]:
         """``second_moment`` of the three channels."""
-        out = [w.s2 / w.count if w.count >= min_samples and w.s2 > 0.0 else None for w in self.windows]
-        return out[0], out[1], out[2]
+        second_moment = self.second_moment
+        return second_moment(0, min_samples), second_moment(1, min_samples), second_moment(2, min_samples)
 
     def exceedance(
         self, values: Values, alpha: float, min_samples: int, inflation: Sequence[float] | None = None
@@ -363,6 +353,28 @@ class Statistic:
             q = q or 0.0
             q = v if v > q else q  # max(q, v)
         return q
+
+
+def _enter(windows: Sequence[ScalarWindow], values: Values, tails: Tails | None, tick: float | None) -> None:
+    """Each value, z = x / √(Σx²/n) over its channel's window as it is before x enters it
+    (once the window holds TAIL_START values), into its group's pool of ``tails``; then, at
+    a ``tick``, x into the window.  One loop for both: a statistic learns 15 times a tick."""
+    for c in range(N_CHANNELS):
+        x = values[c]
+        if x is None:
+            continue
+        w = windows[c]
+        if tails is not None:
+            n = w.count
+            if n >= TAIL_START and w.s2 > 0.0:
+                z = x / math.sqrt(w.s2 / n)
+                z2 = z * z
+                g = 1 if c == 2 else 0
+                tails.count[g] += 1
+                tails.s2[g] += z2
+                tails.s4[g] += z2 * z2
+        if tick is not None:
+            w.push(tick, x)
 
 
 def _expire(windows: Sequence[ScalarWindow], t: float) -> None:
@@ -417,11 +429,13 @@ def _residual_of_two(y: Values, ya: Values, yb: Values, wa: Values, wb: Values) 
 
 
 def _mean(values: list[Values]) -> Values:
-    n = len(values)
-    north, east, heading = [
-        None if None in column else math.fsum(column) / n for column in zip(*values, strict=True)
-    ]
-    return north, east, heading
+    n, fsum = len(values), math.fsum
+    north, east, heading = zip(*values, strict=True)
+    return (
+        None if None in north else fsum(north) / n,
+        None if None in east else fsum(east) / n,
+        None if None in heading else fsum(heading) / n,
+    )
 
 
 def _difference(a: Values, b: Values) -> Values:
@@ -901,7 +915,7 @@ class Integrity:
         if ref is None or k < 1 or prev is None:
             return WTests((a, b, c), self.diffs, moments, None, k, None, None)
         # the change's inputs too: the dynamics and the changes' spreads learn at the tick's end
-        phis = [self.dynamics.coefficients(ch) for ch in range(N_CHANNELS)]
+        phis = list(self.dynamics.laws())
         changes = [self.pair_changes[p].second_moments(self.min_samples) for p in ((a, c), (b, c), (a, b))]
         return WTests((a, b, c), self.diffs, moments, (ref, prev), k, phis, changes)
 
@@ -1093,14 +1107,14 @@ class Integrity:
 
     def _innovation(self, x: Values, ref: Values, prev: Values) -> Values:
         """x less its one-tick AR(2) prediction from the two consistent values before it."""
-        coefficients = self.dynamics.coefficients
+        laws = self.dynamics.laws()
         out: list[float | None] = []
         for c in range(N_CHANNELS):
             v, r, p = x[c], ref[c], prev[c]
             if v is None or r is None or p is None:
                 out.append(None)
             else:
-                phi1, phi2 = coefficients(c)
+                phi1, phi2 = laws[c]
                 out.append(v - (phi1 * r + phi2 * p))  # prediction(r, p, 1, φ), six times a tick
         return out[0], out[1], out[2]
 
