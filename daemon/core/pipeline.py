@@ -9,6 +9,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
+import threading
 from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Generic, Protocol, TypeVar
@@ -31,6 +32,10 @@ log = logging.getLogger("trinav.core.pipeline")
 
 KeyT = TypeVar("KeyT", float, tuple[int, float])  # what orders ticks and epochs
 
+UNSEEN_BLOCKS = 64  # blocks added before their last readings are looked at unasked
+# one look at a time at the blocks added (the status may ask from another thread than the
+# loop's); the module's, not the pipeline's, so that a pipeline can be copied (Monte Carlo)
+_LAST_READING_LOCK = threading.Lock()
 EPOCH_STEP_BACK = 5.0  # s: a fusion epoch this far ahead of the clock means the clock stepped back
 
 
@@ -84,7 +89,10 @@ class Pipeline:
         )
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
         self.last: TickResult | None = None
-        self.last_reading: list[Reading | None] = [None] * n
+        # each INS's last reading, made a Reading only when asked for (the status, once a tick):
+        # the blocks added since then wait as they came, at most UNSEEN_BLOCKS of them
+        self._last_reading: list[Reading | None] = [None] * n
+        self._unseen: list[ReadingBlock] = []
         self.indices: list[InsIndices | None] = [None] * n  # the current estimates (fusion weights)
         self.fused: FusedFix | None = None
         # a priori RMSE per INS (lat m, lon m, hdg deg): from the config, then the larger of it
@@ -141,8 +149,31 @@ class Pipeline:
 
     def _note_last_readings(self, block: ReadingBlock) -> None:
         if len(block):
-            for reading in block.last_of_each_ins():
-                self.last_reading[reading.ins] = reading
+            self._unseen.append(block)
+            if len(self._unseen) >= UNSEEN_BLOCKS:
+                self._fold_last_readings()
+
+    @property
+    def last_reading(self) -> list[Reading | None]:
+        """Each INS's last reading added, None before its first."""
+        if self._unseen:
+            self._fold_last_readings()
+        return self._last_reading
+
+    def _fold_last_readings(self) -> None:
+        """The blocks added since the last look, newest first, until every INS is found."""
+        with _LAST_READING_LOCK:
+            blocks = self._unseen
+            count = len(blocks)  # the loop may append more meanwhile: they wait for the next look
+            missing = set(range(len(self._last_reading)))
+            for block in reversed(blocks[:count]):
+                for j, row in block.last_rows().items():
+                    if j in missing:
+                        missing.discard(j)
+                        self._last_reading[j] = block.reading(row)
+                if not missing:
+                    break
+            del blocks[:count]
 
     def next_due(self) -> float | None:
         """The earliest clock at which ``advance`` can give a result (None: not scheduled)."""

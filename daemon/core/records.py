@@ -146,17 +146,13 @@ class ReadingBlock:
         """The block of these readings (a block of one for a single live reading)."""
         if not readings:
             return ReadingBlock.empty()
-        nan = math.nan
-        return ReadingBlock(
-            np.array([r.ins for r in readings], np.int64),
-            np.array([r.time for r in readings], np.float64),
-            np.array([nan if r.lat is None else r.lat for r in readings], np.float64),
-            np.array([nan if r.lon is None else r.lon for r in readings], np.float64),
-            np.array([nan if r.heading is None else r.heading for r in readings], np.float64),
-            np.array([r.received for r in readings], np.float64),
-            np.array([nan if r.sog is None else r.sog for r in readings], np.float64),
-            np.array([nan if r.cog is None else r.cog for r in readings], np.float64),
+        # one row per reading, in _BLOCK_FIELDS' order; numpy makes None a float64 NaN
+        rows = np.array(
+            [(r.ins, r.time, r.lat, r.lon, r.heading, r.received, r.sog, r.cog) for r in readings],
+            np.float64,
         )
+        ins, time, lat, lon, heading, received, sog, cog = rows.T.copy()  # contiguous columns
+        return ReadingBlock(ins.astype(np.int64), time, lat, lon, heading, received, sog, cog)
 
     @staticmethod
     def concat(blocks: Sequence[ReadingBlock]) -> ReadingBlock:
@@ -170,16 +166,16 @@ class ReadingBlock:
     def take(self, rows: np.ndarray | slice) -> ReadingBlock:
         return ReadingBlock(*(getattr(self, f)[rows] for f in _BLOCK_FIELDS))
 
-    def last_of_each_ins(self) -> list[Reading]:
-        """The last reading of each INS in the block."""
-        ins = self.ins.tolist() if self.ins.size <= 64 else None
-        if ins is None:  # a long block: each INS's last row, found in numpy
-            _, at = np.unique(self.ins[::-1], return_index=True)
-            return self.take(self.ins.size - 1 - at).readings()
-        rows: dict[int, int] = {}
-        for row in range(len(ins) - 1, -1, -1):
-            rows.setdefault(ins[row], row)
-        return self.take(np.array(sorted(rows.values()))).readings()
+    def last_rows(self) -> dict[int, int]:
+        """The row of each INS's last reading in the block, by INS."""
+        if self.ins.size > 64:  # a long block: each INS's last row, found in numpy
+            ins, at = np.unique(self.ins[::-1], return_index=True)
+            return dict(zip(ins.tolist(), (self.ins.size - 1 - at).tolist(), strict=True))
+        return {j: row for row, j in enumerate(self.ins.tolist())}  # the last row of each wins
+
+    def reading(self, row: int) -> Reading:
+        """The reading of one row."""
+        return self.take(slice(row, row + 1)).readings()[0]
 
     def readings(self) -> list[Reading]:
         """The same readings one by one (live outputs, tests, per-reading consumers)."""

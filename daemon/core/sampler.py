@@ -49,6 +49,7 @@ F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 _NO_ROWS = np.empty(0, np.int64)
 _NO_TIMES = np.empty(0, np.float64)
+_POSITION_HEADING = np.array([[0], [1]])  # the kinds of the tracks ``due`` waits for
 
 
 @dataclass(slots=True)
@@ -198,10 +199,12 @@ class Sampler:
         return block
 
     def _note_newest(self, block: ReadingBlock) -> None:
-        position = ~(np.isnan(block.lat) | np.isnan(block.lon))
-        np.maximum.at(self._newest, KINDS * block.ins[position], block.time[position])
-        heading = ~np.isnan(block.heading)
-        np.maximum.at(self._newest, KINDS * block.ins[heading] + 1, block.time[heading])
+        # a row's position track (kind 0) and heading track (kind 1), each with the row's time
+        # where the row has one (both of lat and lon for a position), −∞ where not
+        none = np.isnan(np.stack((block.lat + block.lon, block.heading)))
+        np.maximum.at(
+            self._newest, KINDS * block.ins + _POSITION_HEADING, np.where(none, -math.inf, block.time)
+        )
 
     def due(self, now: float) -> list[Sample]:
         """All ticks that ``now`` resolves, oldest first."""
