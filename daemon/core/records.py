@@ -146,13 +146,17 @@ class ReadingBlock:
         """The block of these readings (a block of one for a single live reading)."""
         if not readings:
             return ReadingBlock.empty()
-        # one row per reading, in _BLOCK_FIELDS' order; numpy makes None a float64 NaN
-        rows = np.array(
-            [(r.ins, r.time, r.lat, r.lon, r.heading, r.received, r.sog, r.cog) for r in readings],
-            np.float64,
+        nan = math.nan
+        return ReadingBlock(
+            np.array([r.ins for r in readings], np.int64),
+            np.array([r.time for r in readings], np.float64),
+            np.array([nan if r.lat is None else r.lat for r in readings], np.float64),
+            np.array([nan if r.lon is None else r.lon for r in readings], np.float64),
+            np.array([nan if r.heading is None else r.heading for r in readings], np.float64),
+            np.array([r.received for r in readings], np.float64),
+            np.array([nan if r.sog is None else r.sog for r in readings], np.float64),
+            np.array([nan if r.cog is None else r.cog for r in readings], np.float64),
         )
-        ins, time, lat, lon, heading, received, sog, cog = rows.T.copy()  # contiguous columns
-        return ReadingBlock(ins.astype(np.int64), time, lat, lon, heading, received, sog, cog)
 
     @staticmethod
     def concat(blocks: Sequence[ReadingBlock]) -> ReadingBlock:

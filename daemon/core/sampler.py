@@ -202,9 +202,8 @@ class Sampler:
         # a row's position track (kind 0) and heading track (kind 1), each with the row's time
         # where the row has one (both of lat and lon for a position), −∞ where not
         none = np.isnan(np.stack((block.lat + block.lon, block.heading)))
-        np.maximum.at(
-            self._newest, KINDS * block.ins + _POSITION_HEADING, np.where(none, -math.inf, block.time)
-        )
+        tracks = (KINDS * block.ins + _POSITION_HEADING).ravel()  # ufunc.at is fast on one axis
+        np.maximum.at(self._newest, tracks, np.where(none, -math.inf, block.time).ravel())
 
     def due(self, now: float) -> list[Sample]:
         """All ticks that ``now`` resolves, oldest first."""
