@@ -50,9 +50,9 @@ from trinav.service.status import FORMAT, alert_rows, channel_values, json_numbe
 
 log = logging.getLogger("trinav.service")
 
-LOOP_PERIOD = 0.05  # s: how often the loop looks at the clock while a due tick waits for its readings
-# s: the longest it waits with nothing due, so that the clock observes what arrived at least
-# this often; a signal, an acknowledgement or a reading it asked for ends the wait at once
+# s: the longest the loop waits while no tick is due within it, so that the clock observes what
+# arrived at least this often; a signal, an acknowledgement or a reading it asked for ends
+# the wait at once
 IDLE_WAIT = 1.0
 # the data's clock is steady while it keeps to the monotonic rate within this between two turns
 # of the loop and readings came within SETTLE: only then may readings wait for the next tick
@@ -137,10 +137,11 @@ class StopEvent(threading.Event):
 class InputQueue:
     """The bounded queue of readings between the input threads and the loop.  A batch (what
     the select loop read from every port in one wake-up) goes in with one lock, and the loop
-    takes everything waiting at once.  The loop says whether readings should wake it: not
-    while no tick can be due (they wait for its timer, which costs the input thread no
-    notify and the loop no wake-up), at once while one is due; a queue half full wakes it
-    whatever it said.  What does not fit is dropped and its count returned."""
+    takes everything waiting at once.  The loop says which readings should wake it: those
+    of a data time after the tick it waits for (no earlier one can resolve it: they wait
+    for the next wake-up, which costs the input thread no notify and the loop no turn),
+    every one, or none; a queue half full wakes it whatever it said.  What does not fit is
+    dropped and its count returned."""
 
     def __init__(self, maxsize: int, wakeup: Wakeup | None = None) -> None:
         self.maxsize = maxsize
@@ -149,26 +150,32 @@ class InputQueue:
         self._wakeup = wakeup if wakeup is not None else Wakeup()
         self._woken = False
         self._waiting = False  # the loop waits in ``take`` and readings are to wake it
+        self._after = -math.inf  # … those of a time after this
+        self._newest = -math.inf  # the latest time of the readings waiting
 
     def put(self, batch: Sequence[Reading]) -> list[Reading]:
         """Add ``batch``; the readings that did not fit (the newest)."""
+        newest = max((reading.time for reading in batch), default=-math.inf)
         with self._lock:
             room = self.maxsize - len(self._readings)
             self._readings.extend(batch[:room] if room < len(batch) else batch)
-            notify = self._waiting or 2 * len(self._readings) >= self.maxsize
+            self._newest = max(self._newest, newest)  # over a full queue too, which wakes it anyway
+            notify = (self._waiting and newest > self._after) or 2 * len(self._readings) >= self.maxsize
             if notify:
                 self._waiting = False
         if notify:
             self._wakeup.set()
         return list(batch[max(room, 0) :]) if room < len(batch) else []
 
-    def take(self, timeout: float, wake: bool = True) -> list[Reading]:
-        """Everything waiting, after waiting up to ``timeout`` for something (only for a
-        ``wake`` when ``wake`` is false) or a ``wake`` or a signal (maybe nothing)."""
+    def take(self, timeout: float, wake: bool = True, after: float = -math.inf) -> list[Reading]:
+        """Everything waiting, after waiting up to ``timeout`` for a reading of a time after
+        ``after`` (for none when ``wake`` is false), a ``wake`` or a signal (maybe nothing)."""
         with self._lock:
             held = len(self._readings)
-            sleep = not self._woken and (not held or not wake) and 2 * held < self.maxsize and timeout > 0
+            wanted = wake and self._newest > after  # one that would wake it is waiting already
+            sleep = not self._woken and not wanted and 2 * held < self.maxsize and timeout > 0
             self._waiting = sleep and wake
+            self._after = after
         if sleep:  # a put or a wake from now on finds the byte it writes waiting for this
             self._wakeup.wait(timeout)
         with self._lock:
@@ -177,6 +184,7 @@ class InputQueue:
             self._wakeup.clear()
             taken = list(self._readings)
             self._readings.clear()
+            self._newest = -math.inf
         return taken
 
     def wake(self) -> None:
@@ -530,11 +538,11 @@ class Daemon:
             self.notifier.watchdog()
         pending: list[Reading] = []  # observed by the clock, not yet in the pipeline
         added = time.monotonic()
-        wait, wake = 0.0, True
+        wait, after = 0.0, -math.inf
         last_arrival, previous = -math.inf, (math.nan, math.nan)
         while not self.stop.is_set():
             readings, pipeline = self.readings, self.pipeline  # both change on reload
-            arrived = readings.take(wait, wake)
+            arrived = readings.take(wait, True, after)
             for reading in arrived:
                 clock.observe(reading)
             pending += arrived
@@ -582,46 +590,47 @@ class Daemon:
             for loop_hook in self.on_loop:
                 loop_hook()
             due = pipeline.next_due()
-            wait, wake = self._wait(
-                due, now, at, added if pending else None, last_ping, watchdog, self.keeper.retry_at
+            max_age = pipeline.config.sampling.max_age
+            wait, after = self._wait(
+                due, now, at, max_age, added if pending else None, last_ping, watchdog, self.keeper.retry_at
             )
-            wake = wake or not steady
+            if not steady:
+                after = -math.inf
             if self._ports is not None:
                 # what the ports give before the next tick is decoded when it is due, in one go
-                self._ports.decode_at = 0.0 if wake or due is None else at + (due - now)
+                self._ports.decode_at = 0.0 if due is None or after == -math.inf else at + (due - now)
 
     @staticmethod
     def _wait(
         due: float | None,
         now: float,
         at: float,
+        max_age: float,
         added: float | None,
         last_ping: float,
         watchdog: float | None,
         retry_at: float | None = None,
-    ) -> tuple[float, bool]:
-        """How long the loop may wait before something is due, and whether readings wake it
-        before that.  Before the next tick (the data's clock ``now`` was read at monotonic
-        ``at`` and runs at the monotonic rate) no reading can give a result (``advance`` gives
-        nothing), so they wait for the timer; from the tick on, each batch wakes the loop at
-        once, so a tick goes out as soon as its readings arrive.  The drain of readings held
-        back, the watchdog's ping and the state store's retry (monotonic ``retry_at``) are due
-        too."""
+    ) -> tuple[float, float]:
+        """How long the loop may wait before something is due, and the data time after which
+        a reading wakes it before that.  Only a reading after the tick due (the data's clock
+        ``now`` was read at monotonic ``at`` and runs at the monotonic rate) can resolve it, so
+        earlier ones wait for that reading, and the clock past the tick by ``max_age``
+        resolves it whatever came: the wait ends then, or after IDLE_WAIT while the tick is
+        further away.  The drain of readings held back (before the tick), the watchdog's
+        ping and the state store's retry (monotonic ``retry_at``) are due too."""
         mono = time.monotonic()
-        wake = True
         if due is None:
-            wait = IDLE_WAIT
-        elif now + (mono - at) < due:
-            wait, wake = min(due - now - (mono - at), IDLE_WAIT), False
-        else:  # a due tick waits for its INS' readings after it, or for max_age to pass
-            wait = LOOP_PERIOD
-        if added is not None:
+            wait, after, ahead = IDLE_WAIT, -math.inf, math.inf
+        else:
+            ahead = due - now - (mono - at)  # until the tick
+            wait, after = (IDLE_WAIT if ahead > IDLE_WAIT else ahead + max_age), due
+        if added is not None and added + DRAIN_PERIOD - mono < ahead:
             wait = min(wait, added + DRAIN_PERIOD - mono)
         if watchdog is not None:
             wait = min(wait, last_ping + watchdog - mono)
         if retry_at is not None:
             wait = min(wait, retry_at - mono)
-        return max(wait, 0.0), wake
+        return max(wait, 0.0), after
 
     def _tick(self, result: Result) -> None:
         if result.sentences:

@@ -1,0 +1,74 @@
+"""Which readings wake the loop while a tick is due: only one of a data time after the tick
+can resolve it, so earlier ones wait (in the queue) for that one or for the loop's timeout;
+and how long the loop waits: until the clock is past the tick by ``max_age``, or at most
+IDLE_WAIT while the tick is further away."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from conftest import wait_for
+
+from trinav.core.records import Reading
+from trinav.service import daemon as daemon_module
+from trinav.service.daemon import Daemon, InputQueue
+
+
+def _at(t: float) -> Reading:
+    return Reading(0, t, 59.9, 10.7, None, t - 1000.0)
+
+
+def _take_in_thread(queue: InputQueue, after: float) -> tuple[threading.Thread, list[Reading]]:
+    taken: list[Reading] = []
+    thread = threading.Thread(target=lambda: taken.extend(queue.take(30.0, True, after)), daemon=True)
+    thread.start()
+    return thread, taken
+
+
+@pytest.mark.timeout(60)
+def test_only_a_reading_after_the_tick_wakes_the_loop() -> None:
+    queue = InputQueue(100)
+    thread, taken = _take_in_thread(queue, after=1010.0)
+    wait_for(lambda: queue._waiting, 10, "the loop waiting")
+    queue.put([_at(1009.95), _at(1010.0)])  # the tick's own epoch: not after it
+    thread.join(0.2)  # a bounded look, not a wait for an event: the take must still be waiting
+    assert thread.is_alive() and taken == [] and queue._waiting
+    queue.put([_at(1010.05)])
+    thread.join(10)
+    assert not thread.is_alive() and taken == [_at(1009.95), _at(1010.0), _at(1010.05)]
+
+
+@pytest.mark.timeout(60)
+def test_a_reading_after_the_tick_already_waiting_ends_the_take_at_once() -> None:
+    queue = InputQueue(100)
+    queue.put([_at(1010.05), _at(1009.0)])  # came while the loop was busy, the later one first
+    assert queue.take(30.0, True, after=1010.0) == [_at(1010.05), _at(1009.0)]
+    # what it took no longer counts: the next take waits for a new one (here: its timeout)
+    queue.put([_at(1009.5)])
+    start = time.monotonic()
+    assert queue.take(0.05, True, after=1010.0) == [_at(1009.5)]
+    assert time.monotonic() - start >= 0.04
+
+
+def test_the_wait_ends_max_age_past_the_tick_or_after_idle_wait() -> None:
+    idle, drain = daemon_module.IDLE_WAIT, daemon_module.DRAIN_PERIOD
+    mono = time.monotonic()
+    # the tick 0.3 s away, max_age 0.2: wait 0.5 s for a reading after the tick
+    wait, after = Daemon._wait(100.0, 99.7, mono, 0.2, None, mono, None)
+    assert after == 100.0 and wait == pytest.approx(0.5, abs=0.01)
+    # due already: until the clock is past it by max_age
+    wait, after = Daemon._wait(100.0, 100.05, mono, 0.2, None, mono, None)
+    assert after == 100.0 and wait == pytest.approx(0.15, abs=0.01)
+    # far away: at most IDLE_WAIT, and readings held back drain before the tick
+    wait, after = Daemon._wait(100.0, 100.0 - 10 * idle, mono, 0.2, None, mono, None)
+    assert after == 100.0 and wait == pytest.approx(idle, abs=0.01)
+    wait, _ = Daemon._wait(100.0, 100.0 - 10 * idle, mono, 0.2, mono - drain / 2, mono, None)
+    assert wait == pytest.approx(drain / 2, abs=0.01)
+    # … but not once the tick is nearer than the drain: the tick's readings take them in
+    wait, _ = Daemon._wait(100.0, 100.0 - drain / 4, mono, 0.2, mono - drain / 2, mono, None)
+    assert wait == pytest.approx(drain / 4 + 0.2, abs=0.01)
+    # nothing scheduled: every reading wakes it, and the drain is due too
+    wait, after = Daemon._wait(None, 100.0, mono, 0.2, mono - drain / 2, mono, None)
+    assert after == -float("inf") and wait == pytest.approx(min(idle, drain / 2), abs=0.01)
