@@ -16,13 +16,17 @@ from trinav.service import daemon as daemon_module
 from trinav.service.daemon import Daemon, InputQueue
 
 
-def _at(t: float) -> Reading:
-    return Reading(0, t, 59.9, 10.7, None, t - 1000.0)
+def _at(t: float, ins: int = 0) -> Reading:
+    return Reading(ins, t, 59.9, 10.7, None, t - 1000.0)
 
 
-def _take_in_thread(queue: InputQueue, after: float) -> tuple[threading.Thread, list[Reading]]:
+def _take_in_thread(
+    queue: InputQueue, after: float, lacking: frozenset[int] = frozenset()
+) -> tuple[threading.Thread, list[Reading]]:
     taken: list[Reading] = []
-    thread = threading.Thread(target=lambda: taken.extend(queue.take(30.0, True, after)), daemon=True)
+    thread = threading.Thread(
+        target=lambda: taken.extend(queue.take(30.0, True, after, lacking)), daemon=True
+    )
     thread.start()
     return thread, taken
 
@@ -38,6 +42,27 @@ def test_only_a_reading_after_the_tick_wakes_the_loop() -> None:
     queue.put([_at(1010.05)])
     thread.join(10)
     assert not thread.is_alive() and taken == [_at(1009.95), _at(1010.0), _at(1010.05)]
+
+
+@pytest.mark.timeout(60)
+def test_the_loop_is_woken_once_each_ins_it_lacks_has_a_reading_after_the_tick() -> None:
+    queue = InputQueue(100)
+    thread, taken = _take_in_thread(queue, after=1010.0, lacking=frozenset({0, 2}))
+    wait_for(lambda: queue._waiting, 10, "the loop waiting")
+    queue.put([_at(1010.05, 0), _at(1010.05, 1), _at(1010.0, 2)])  # INS 3 at the tick, not after
+    thread.join(0.2)  # a bounded look, not a wait for an event: the take must still be waiting
+    assert thread.is_alive() and taken == [] and queue._waiting
+    queue.put([_at(1010.05, 2)])
+    thread.join(10)
+    assert not thread.is_alive() and len(taken) == 4
+    # what it gave, the latest of each INS: the loop's record of whom it lacks
+    assert queue.taken_newest == {0: 1010.05, 1: 1010.05, 2: 1010.05}
+    # lacking none, after nothing: any reading wakes it, whichever INS
+    thread, taken = _take_in_thread(queue, after=-float("inf"))
+    wait_for(lambda: queue._waiting, 10, "the loop waiting")
+    queue.put([_at(1009.0, 1)])
+    thread.join(10)
+    assert not thread.is_alive() and taken == [_at(1009.0, 1)] and queue.taken_newest == {1: 1009.0}
 
 
 @pytest.mark.timeout(60)

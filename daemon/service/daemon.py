@@ -30,7 +30,7 @@ import sqlite3
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -138,9 +138,10 @@ class InputQueue:
     """The bounded queue of readings between the input threads and the loop.  A batch (what
     the select loop read from every port in one wake-up) goes in with one lock, and the loop
     takes everything waiting at once.  The loop says which readings should wake it: those
-    of a data time after the tick it waits for (no earlier one can resolve it: they wait
-    for the next wake-up, which costs the input thread no notify and the loop no turn),
-    every one, or none; a queue half full wakes it whatever it said.  What does not fit is
+    of a data time after the tick it waits for, once every INS it names (those it has
+    nothing after the tick of) has one (no earlier batch can resolve the tick: it waits for
+    the next wake-up, which costs the input thread no notify and the loop no turn), every
+    one, or none; a queue half full wakes it whatever it said.  What does not fit is
     dropped and its count returned."""
 
     def __init__(self, maxsize: int, wakeup: Wakeup | None = None) -> None:
@@ -151,31 +152,49 @@ class InputQueue:
         self._woken = False
         self._waiting = False  # the loop waits in ``take`` and readings are to wake it
         self._after = -math.inf  # … those of a time after this
-        self._newest = -math.inf  # the latest time of the readings waiting
+        self._lacking: Collection[int] = ()  # … once each of these INS has one
+        self._newest: dict[int, float] = {}  # by INS, the latest time of the readings waiting
+        self.taken_newest: dict[int, float] = {}  # the same of those the last ``take`` gave
 
     def put(self, batch: Sequence[Reading]) -> list[Reading]:
         """Add ``batch``; the readings that did not fit (the newest)."""
-        newest = max((reading.time for reading in batch), default=-math.inf)
+        newest: dict[int, float] = {}
+        for reading in batch:
+            if reading.time > newest.get(reading.ins, -math.inf):
+                newest[reading.ins] = reading.time
         with self._lock:
             room = self.maxsize - len(self._readings)
             self._readings.extend(batch[:room] if room < len(batch) else batch)
-            self._newest = max(self._newest, newest)  # over a full queue too, which wakes it anyway
-            notify = (self._waiting and newest > self._after) or 2 * len(self._readings) >= self.maxsize
+            held = self._newest  # over a full queue too, which wakes it anyway
+            for j, t in newest.items():
+                if t > held.get(j, -math.inf):
+                    held[j] = t
+            notify = (self._waiting and self._wanted()) or 2 * len(self._readings) >= self.maxsize
             if notify:
                 self._waiting = False
         if notify:
             self._wakeup.set()
         return list(batch[max(room, 0) :]) if room < len(batch) else []
 
-    def take(self, timeout: float, wake: bool = True, after: float = -math.inf) -> list[Reading]:
-        """Everything waiting, after waiting up to ``timeout`` for a reading of a time after
-        ``after`` (for none when ``wake`` is false), a ``wake`` or a signal (maybe nothing)."""
+    def _wanted(self) -> bool:
+        """The readings waiting are some after ``_after``, one of each INS lacking among them."""
+        after, held = self._after, self._newest
+        return any(t > after for t in held.values()) and all(
+            held.get(j, -math.inf) > after for j in self._lacking
+        )
+
+    def take(
+        self, timeout: float, wake: bool = True, after: float = -math.inf, lacking: Collection[int] = ()
+    ) -> list[Reading]:
+        """Everything waiting, after waiting up to ``timeout`` for readings of a time after
+        ``after``, one of each INS ``lacking`` among them (for none when ``wake`` is false),
+        a ``wake`` or a signal (maybe nothing)."""
         with self._lock:
             held = len(self._readings)
-            wanted = wake and self._newest > after  # one that would wake it is waiting already
+            self._after, self._lacking = after, lacking
+            wanted = wake and self._wanted()  # what would wake it is waiting already
             sleep = not self._woken and not wanted and 2 * held < self.maxsize and timeout > 0
             self._waiting = sleep and wake
-            self._after = after
         if sleep:  # a put or a wake from now on finds the byte it writes waiting for this
             self._wakeup.wait(timeout)
         with self._lock:
@@ -184,7 +203,7 @@ class InputQueue:
             self._wakeup.clear()
             taken = list(self._readings)
             self._readings.clear()
-            self._newest = -math.inf
+            self.taken_newest, self._newest = self._newest, {}
         return taken
 
     def wake(self) -> None:
@@ -538,11 +557,15 @@ class Daemon:
             self.notifier.watchdog()
         pending: list[Reading] = []  # observed by the clock, not yet in the pipeline
         added = time.monotonic()
-        wait, after = 0.0, -math.inf
+        wait, after, lacking = 0.0, -math.inf, frozenset[int]()
+        newest: dict[int, float] = {}  # by INS, the latest time of every reading taken
         last_arrival, previous = -math.inf, (math.nan, math.nan)
         while not self.stop.is_set():
             readings, pipeline = self.readings, self.pipeline  # both change on reload
-            arrived = readings.take(wait, True, after)
+            arrived = readings.take(wait, True, after, lacking)
+            for j, t in readings.taken_newest.items():
+                if t > newest.get(j, -math.inf):
+                    newest[j] = t
             for reading in arrived:
                 clock.observe(reading)
             pending += arrived
@@ -596,6 +619,12 @@ class Daemon:
             )
             if not steady:
                 after = -math.inf
+            # the INS with nothing after the tick yet: a batch without a reading of each cannot resolve it
+            lacking = frozenset(
+                j
+                for j in range(len(self.config.ins))
+                if after > -math.inf and newest.get(j, -math.inf) <= after
+            )
             if self._ports is not None:
                 # what the ports give before the next tick is decoded when it is due, in one go
                 self._ports.decode_at = 0.0 if due is None or after == -math.inf else at + (due - now)
