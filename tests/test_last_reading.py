@@ -53,6 +53,21 @@ def test_blocks_nobody_looks_at_are_not_kept_without_bound() -> None:
     ]
 
 
+def test_long_blocks_nobody_looks_at_are_not_kept_past_a_bound_of_readings() -> None:
+    """A replay's first seconds come in blocks of thousands: few of them are held."""
+    pipeline = _pipeline(n=2)
+    rows = pipeline_module.UNSEEN_ROWS // 3 + 1
+    for k in range(10):
+        times = [10.0 + k + i / rows for i in range(rows)]
+        pipeline.add_block(
+            ReadingBlock.of([Reading(i % 2, t, 59.9, 10.7, None, t) for i, t in enumerate(times)])
+        )
+        assert pipeline._unseen_rows < pipeline_module.UNSEEN_ROWS
+        assert sum(map(len, pipeline._unseen)) == pipeline._unseen_rows
+    expected = {i % 2: t for i, t in enumerate(times)}  # the last block's last of each
+    assert [r.time if r is not None else None for r in pipeline.last_reading] == [expected[0], expected[1]]
+
+
 def test_a_long_block_gives_the_same_last_rows_as_a_short_one() -> None:
     readings = [Reading(k % 3, 10.0 + k, 59.9, 10.7, None, float(k)) for k in range(200)]
     long, short = ReadingBlock.of(readings), ReadingBlock.of(readings[-9:])

@@ -32,7 +32,9 @@ log = logging.getLogger("trinav.core.pipeline")
 
 KeyT = TypeVar("KeyT", float, tuple[int, float])  # what orders ticks and epochs
 
-UNSEEN_BLOCKS = 64  # blocks added before their last readings are looked at unasked
+# blocks, and readings in them, added before their last readings are looked at unasked
+UNSEEN_BLOCKS = 64
+UNSEEN_ROWS = 4096
 # one look at a time at the blocks added (the status may ask from another thread than the
 # loop's); the module's, not the pipeline's, so that a pipeline can be copied (Monte Carlo)
 _LAST_READING_LOCK = threading.Lock()
@@ -90,9 +92,10 @@ class Pipeline:
         self.alerts = Alerts(config.alerts, config.fusion.talker, config.emitter.manufacturer)
         self.last: TickResult | None = None
         # each INS's last reading, made a Reading only when asked for (the status, once a tick):
-        # the blocks added since then wait as they came, at most UNSEEN_BLOCKS of them
+        # the blocks added since then wait as they came, at most UNSEEN_BLOCKS or UNSEEN_ROWS
         self._last_reading: list[Reading | None] = [None] * n
         self._unseen: list[ReadingBlock] = []
+        self._unseen_rows = 0
         self.indices: list[InsIndices | None] = [None] * n  # the current estimates (fusion weights)
         self.fused: FusedFix | None = None
         # a priori RMSE per INS (lat m, lon m, hdg deg): from the config, then the larger of it
@@ -150,7 +153,8 @@ class Pipeline:
     def _note_last_readings(self, block: ReadingBlock) -> None:
         if len(block):
             self._unseen.append(block)
-            if len(self._unseen) >= UNSEEN_BLOCKS:
+            self._unseen_rows += len(block)
+            if len(self._unseen) >= UNSEEN_BLOCKS or self._unseen_rows >= UNSEEN_ROWS:
                 self._fold_last_readings()
 
     @property
@@ -174,6 +178,9 @@ class Pipeline:
                 if not missing:
                     break
             del blocks[:count]
+            self._unseen_rows = sum(
+                map(len, blocks)
+            )  # a bound only: a race with the loop's count is harmless
 
     def next_due(self) -> float | None:
         """The earliest clock at which ``advance`` can give a result (None: not scheduled)."""
