@@ -77,23 +77,38 @@ def test_a_reading_after_the_tick_already_waiting_ends_the_take_at_once() -> Non
     assert time.monotonic() - start >= 0.04
 
 
+def _wait(due: float | None, now: float, added_ago: float | None = None) -> tuple[float, float, float]:
+    """``Daemon._wait`` with the clock read at ``at`` = now (max_age 0.2 s, no watchdog) and
+    the readings held back since ``added_ago`` s, and how late it ran after that: the wait
+    it gives counts down from the monotonic time it reads itself."""
+    mono = time.monotonic()
+    added = None if added_ago is None else mono - added_ago
+    wait, after = Daemon._wait(due, now, mono, 0.2, added, mono, None)
+    return wait, after, time.monotonic() - mono
+
+
 def test_the_wait_ends_max_age_past_the_tick_or_after_idle_wait() -> None:
     idle, drain = daemon_module.IDLE_WAIT, daemon_module.DRAIN_PERIOD
-    mono = time.monotonic()
+
+    def within(wait: float, expected: float, late: float) -> bool:
+        # between what it is at the clock read and what it is ``late`` s on (a loaded
+        # machine may stop the test between the two reads)
+        return expected - late - 1e-9 <= wait <= expected + 1e-9
+
     # the tick 0.3 s away, max_age 0.2: wait 0.5 s for a reading after the tick
-    wait, after = Daemon._wait(100.0, 99.7, mono, 0.2, None, mono, None)
-    assert after == 100.0 and wait == pytest.approx(0.5, abs=0.01)
+    wait, after, late = _wait(100.0, 99.7)
+    assert after == 100.0 and within(wait, 0.5, late)
     # due already: until the clock is past it by max_age
-    wait, after = Daemon._wait(100.0, 100.05, mono, 0.2, None, mono, None)
-    assert after == 100.0 and wait == pytest.approx(0.15, abs=0.01)
+    wait, after, late = _wait(100.0, 100.05)
+    assert after == 100.0 and within(wait, 0.15, late)
     # far away: at most IDLE_WAIT, and readings held back drain before the tick
-    wait, after = Daemon._wait(100.0, 100.0 - 10 * idle, mono, 0.2, None, mono, None)
-    assert after == 100.0 and wait == pytest.approx(idle, abs=0.01)
-    wait, _ = Daemon._wait(100.0, 100.0 - 10 * idle, mono, 0.2, mono - drain / 2, mono, None)
-    assert wait == pytest.approx(drain / 2, abs=0.01)
+    wait, after, _ = _wait(100.0, 100.0 - 10 * idle)
+    assert after == 100.0 and wait == idle
+    wait, _, late = _wait(100.0, 100.0 - 10 * idle, drain / 2)
+    assert within(wait, drain / 2, late)
     # … but not once the tick is nearer than the drain: the tick's readings take them in
-    wait, _ = Daemon._wait(100.0, 100.0 - drain / 4, mono, 0.2, mono - drain / 2, mono, None)
-    assert wait == pytest.approx(drain / 4 + 0.2, abs=0.01)
+    wait, _, late = _wait(100.0, 100.0 - drain / 4, drain / 2)
+    assert within(wait, drain / 4 + 0.2, late)
     # nothing scheduled: every reading wakes it, and the drain is due too
-    wait, after = Daemon._wait(None, 100.0, mono, 0.2, mono - drain / 2, mono, None)
-    assert after == -float("inf") and wait == pytest.approx(min(idle, drain / 2), abs=0.01)
+    wait, after, late = _wait(None, 100.0, drain / 2)
+    assert after == -float("inf") and within(wait, min(idle, drain / 2), late)
