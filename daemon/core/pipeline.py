@@ -9,7 +9,6 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-import threading
 from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Generic, Protocol, TypeVar
@@ -35,9 +34,6 @@ KeyT = TypeVar("KeyT", float, tuple[int, float])  # what orders ticks and epochs
 # blocks, and readings in them, added before their last readings are looked at unasked
 UNSEEN_BLOCKS = 64
 UNSEEN_ROWS = 4096
-# one look at a time at the blocks added (the status may ask from another thread than the
-# loop's); the module's, not the pipeline's, so that a pipeline can be copied (Monte Carlo)
-_LAST_READING_LOCK = threading.Lock()
 EPOCH_STEP_BACK = 5.0  # s: a fusion epoch this far ahead of the clock means the clock stepped back
 
 
@@ -166,21 +162,16 @@ class Pipeline:
 
     def _fold_last_readings(self) -> None:
         """The blocks added since the last look, newest first, until every INS is found."""
-        with _LAST_READING_LOCK:
-            blocks = self._unseen
-            count = len(blocks)  # the loop may append more meanwhile: they wait for the next look
-            missing = set(range(len(self._last_reading)))
-            for block in reversed(blocks[:count]):
-                for j, row in block.last_rows().items():
-                    if j in missing:
-                        missing.discard(j)
-                        self._last_reading[j] = block.reading(row)
-                if not missing:
-                    break
-            del blocks[:count]
-            self._unseen_rows = sum(
-                map(len, blocks)
-            )  # a bound only: a race with the loop's count is harmless
+        # the loop's thread only: it adds the blocks, and its status snapshot asks
+        missing = set(range(len(self._last_reading)))
+        for block in reversed(self._unseen):
+            for j, row in block.last_rows().items():
+                if j in missing:
+                    missing.discard(j)
+                    self._last_reading[j] = block.reading(row)
+            if not missing:
+                break
+        self._unseen, self._unseen_rows = [], 0
 
     def next_due(self) -> float | None:
         """The earliest clock at which ``advance`` can give a result (None: not scheduled)."""
